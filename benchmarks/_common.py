@@ -1,0 +1,71 @@
+"""Shared helpers of the benchmark scripts: machine description, BLAS threads, JSON output."""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import resource
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def limit_blas_threads() -> dict[str, Any]:
+    """Pin BLAS to one thread (small matrices; avoids thread start-up in the loop)."""
+    try:
+        from threadpoolctl import threadpool_info, threadpool_limits
+
+        threadpool_limits(1)
+        return {
+            "threadpoolctl": [
+                {k: d.get(k) for k in ("internal_api", "num_threads", "version")}
+                for d in threadpool_info()
+            ]
+        }
+    except ImportError:
+        return {"threadpoolctl": "not installed (pip install '.[bench]')"}
+
+
+def machine() -> dict[str, Any]:
+    import piqp
+    import qpsolvers
+    import scipy
+
+    return {
+        "python": sys.version.split()[0],
+        "platform": platform.platform(),
+        "processor": platform.processor() or platform.machine(),
+        "cpu_count": os.cpu_count(),
+        "numpy": np.__version__,
+        "scipy": scipy.__version__,
+        "piqp": getattr(piqp, "__version__", "?"),
+        "piqp_instruction_set": str(getattr(piqp, "instruction_set", "?")),
+        "qpsolvers": qpsolvers.__version__,
+        "OPENBLAS_CORETYPE": os.environ.get("OPENBLAS_CORETYPE"),
+    }
+
+
+def peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def write_json(path: Path, payload: dict[str, Any]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    payload = {"created": time.strftime("%Y-%m-%dT%H:%M:%S"), **payload}
+    path.write_text(json.dumps(payload, indent=2, default=float))
+    print(f"wrote {path}")
+
+
+def table(rows: list[dict[str, Any]], columns: list[tuple[str, str, str]]) -> str:
+    """Format rows as a Markdown table; columns are (key, header, format)."""
+    head = "| " + " | ".join(h for _, h, _ in columns) + " |"
+    sep = "|" + "|".join("---:" for _ in columns) + "|"
+    body = [
+        "| " + " | ".join(format(r[k], f) if f else str(r[k]) for k, _, f in columns) + " |"
+        for r in rows
+    ]
+    return "\n".join([head, sep, *body])

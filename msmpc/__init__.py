@@ -1,0 +1,67 @@
+"""msmpc — multi-stage (scenario-tree) robust MPC for linear systems with polytopic uncertainty.
+
+Data flow: :class:`LinearSystem` → :meth:`~LinearSystem.discretize` → per-scenario
+:class:`DiscreteSystem` (from the vertices of a :class:`Box` / :class:`Polytope`) →
+:class:`MultiStageProblem` (with its :class:`ScenarioTree`) → :func:`assemble` → :func:`solve`
+→ :class:`Plan`; :class:`MPC` and :func:`closed_loop` run it in receding or shrinking horizon.
+Plotting lives in :mod:`msmpc.plotting` and is not imported here.
+"""
+
+from .errors import InfeasibleError as InfeasibleError
+from .errors import MSMPCError as MSMPCError
+from .errors import ShapeError as ShapeError
+from .errors import SolverError as SolverError
+from .errors import SolverNotFoundError as SolverNotFoundError
+from .errors import UnknownOptionError as UnknownOptionError
+from .errors import ValidationError as ValidationError
+from .mpc import MPC as MPC
+from .mpc import StepRecord as StepRecord
+from .plan import Plan as Plan
+from .problem import MultiStageProblem as MultiStageProblem
+from .problem import QuadraticCost as QuadraticCost
+from .simulate import ClosedLoopResult as ClosedLoopResult
+from .simulate import closed_loop as closed_loop
+from .solve import PIQPWorkspace as PIQPWorkspace
+from .solve import available_solvers as available_solvers
+from .solve import solve as solve
+from .solve import solve_qp as solve_qp
+from .systems import DiscreteSystem as DiscreteSystem
+from .systems import LinearSystem as LinearSystem
+from .tree import ScenarioTree as ScenarioTree
+from .tree_qp import QPIndex as QPIndex
+from .tree_qp import TreeQP as TreeQP
+from .tree_qp import assemble as assemble
+from .uncertainty import Box as Box
+from .uncertainty import Polytope as Polytope
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "MPC",
+    "Box",
+    "ClosedLoopResult",
+    "DiscreteSystem",
+    "InfeasibleError",
+    "LinearSystem",
+    "MSMPCError",
+    "MultiStageProblem",
+    "PIQPWorkspace",
+    "Plan",
+    "Polytope",
+    "QPIndex",
+    "QuadraticCost",
+    "ScenarioTree",
+    "ShapeError",
+    "SolverError",
+    "SolverNotFoundError",
+    "StepRecord",
+    "TreeQP",
+    "UnknownOptionError",
+    "ValidationError",
+    "__version__",
+    "assemble",
+    "available_solvers",
+    "closed_loop",
+    "solve",
+    "solve_qp",
+]

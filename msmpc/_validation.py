@@ -1,0 +1,83 @@
+"""Input validation helpers shared by the public constructors (private module)."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from typing import Any
+
+import numpy as np
+
+from .errors import ShapeError, UnknownOptionError, ValidationError
+
+__all__ = [
+    "as_array",
+    "broadcast_bound",
+    "check_choice",
+    "check_finite",
+    "check_options",
+    "positive_int",
+]
+
+
+def as_array(name: str, value: Any, ndim: int | None = None) -> np.ndarray:
+    """Convert ``value`` to a float array, naming ``name`` in any error."""
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValidationError(f"{name} must be numeric array-like, got {value!r}") from exc
+    if ndim is not None and arr.ndim != ndim:
+        raise ShapeError(f"{name} must be {ndim}-dimensional, got shape {arr.shape}")
+    return arr
+
+
+def check_finite(name: str, arr: np.ndarray) -> np.ndarray:
+    """Raise if ``arr`` holds NaN or ±inf."""
+    if not np.all(np.isfinite(arr)):
+        raise ValidationError(f"{name} contains NaN or inf (shape {arr.shape})")
+    return arr
+
+
+def broadcast_bound(
+    name: str, value: Any, shape: tuple[int, ...], fill: float, allowed: Iterable[tuple[int, ...]]
+) -> np.ndarray:
+    """Broadcast a bound to ``shape``; ``None`` means ``fill`` (±inf); NaN is rejected.
+
+    ``allowed`` lists the input shapes accepted besides a scalar (for instance ``(nx,)`` and
+    ``(S, nx)``); anything else raises :class:`ShapeError` naming the expected shapes.
+    """
+    if value is None:
+        return np.full(shape, fill)
+    arr = as_array(name, value)
+    if np.any(np.isnan(arr)):
+        raise ValidationError(f"{name} contains NaN (shape {arr.shape})")
+    allowed = tuple(allowed)
+    if arr.ndim != 0 and arr.shape not in allowed:
+        expected = " or ".join(str(s) for s in allowed)
+        raise ShapeError(f"{name} must be a scalar or have shape {expected}, got {arr.shape}")
+    return np.broadcast_to(arr, shape).astype(float, copy=True)
+
+
+def positive_int(name: str, value: Any, minimum: int = 1) -> int:
+    """Return ``value`` as an ``int`` ≥ ``minimum`` (bools are rejected)."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ValidationError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    if value < minimum:
+        raise ValidationError(f"{name} must be >= {minimum}, got {value}")
+    return int(value)
+
+
+def check_choice(name: str, value: Any, choices: Iterable[str]) -> str:
+    """Raise unless ``value`` is one of ``choices``."""
+    choices = tuple(choices)
+    if value not in choices:
+        raise ValidationError(f"{name} must be one of {choices}, got {value!r}")
+    return value
+
+
+def check_options(where: str, options: dict[str, Any], known: Iterable[str]) -> None:
+    """Raise :class:`UnknownOptionError` for option names not in ``known``."""
+    unknown = sorted(set(options) - set(known))
+    if unknown:
+        raise UnknownOptionError(
+            f"{where} got unknown option(s) {unknown}; known options: {sorted(known)}"
+        )

@@ -1,0 +1,145 @@
+"""Figures of plans, closed loops and scenario trees (matplotlib is imported lazily here).
+
+Nothing in the engine imports this module; :meth:`Plan.plot` and
+:meth:`ClosedLoopResult.plot` import it when called.  Every function returns the
+:class:`matplotlib.figure.Figure` and, given ``path``, saves it (format from the suffix).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["plot_closed_loop", "plot_plan", "plot_tree"]
+
+
+def _figure(nrows: int, ncols: int = 1, **kwargs: Any):
+    import matplotlib.pyplot as plt
+
+    return plt.subplots(nrows, ncols, squeeze=False, layout="constrained", **kwargs)
+
+
+def _save(fig, path: Any) -> None:
+    if path is not None:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, dpi=150)
+
+
+def plot_plan(
+    plan: Any,
+    *,
+    dt: float | None = None,
+    state_labels: list[str] | None = None,
+    input_labels: list[str] | None = None,
+    path: Any = None,
+):
+    """Scenario fan: every scenario's predicted states and controls, one panel per signal."""
+    S, n1, nx = plan.x.shape
+    nu = plan.u.shape[2]
+    t = np.arange(n1) * (dt or 1.0)
+    xlabel = "time [s]" if dt else "stage k"
+    fig, axes = _figure(nx + nu, 1, figsize=(7, 1.9 * (nx + nu)), sharex=True)
+    colors = [f"C{s % 10}" for s in range(S)]
+    for i in range(nx):
+        ax = axes[i, 0]
+        for s in range(S):
+            ax.plot(
+                t,
+                plan.x[s, :, i],
+                color=colors[s],
+                lw=1.2,
+                alpha=0.85,
+                label=f"scenario {s}" if i == 0 and S <= 10 else None,
+            )
+        ax.set_ylabel(state_labels[i] if state_labels else f"$x_{{{i + 1}}}$")
+        ax.grid(alpha=0.3)
+    tu = t[: plan.u.shape[1]]
+    for j in range(nu):
+        ax = axes[nx + j, 0]
+        for s in range(S):
+            ax.step(tu, plan.u[s, :, j], where="post", color=colors[s], lw=1.2, alpha=0.85)
+        ax.set_ylabel(input_labels[j] if input_labels else f"$u_{{{j + 1}}}$")
+        ax.grid(alpha=0.3)
+    axes[-1, 0].set_xlabel(xlabel)
+    fig.suptitle(f"Plan: {S} scenarios, objective {plan.objective:.4g} ({plan.status})")
+    if S <= 10:
+        fig.legend(fontsize="small", ncol=min(S, 5), loc="outside upper center")
+    _save(fig, path)
+    return fig
+
+
+def plot_closed_loop(
+    result: Any,
+    *,
+    state_labels: list[str] | None = None,
+    input_labels: list[str] | None = None,
+    path: Any = None,
+):
+    """Closed-loop states, controls and per-step solve time."""
+    steps, nu = result.u.shape
+    nx = result.x.shape[1]
+    dt = result.dt or 1.0
+    t = np.arange(steps + 1) * dt
+    xlabel = "time [s]" if result.dt else "step k"
+    fig, axes = _figure(nx + nu + 1, 1, figsize=(7, 1.8 * (nx + nu + 1)), sharex=True)
+    for i in range(nx):
+        axes[i, 0].plot(t, result.x[:, i], color="C0")
+        axes[i, 0].set_ylabel(state_labels[i] if state_labels else f"$x_{{{i + 1}}}$")
+        axes[i, 0].grid(alpha=0.3)
+    for j in range(nu):
+        axes[nx + j, 0].step(t[:-1], result.u[:, j], where="post", color="C1")
+        axes[nx + j, 0].set_ylabel(input_labels[j] if input_labels else f"$u_{{{j + 1}}}$")
+        axes[nx + j, 0].grid(alpha=0.3)
+    ax = axes[-1, 0]
+    ax.plot(t[:-1], 1e3 * result.step_time, ".", color="C2", label="controller step")
+    if np.all(np.isfinite(result.solve_time)):
+        ax.plot(t[:-1], 1e3 * result.solve_time, ".", color="C3", label="QP solve")
+    fb = np.flatnonzero(result.fallback)
+    if fb.size:
+        ax.plot(t[fb], 1e3 * result.step_time[fb], "x", color="k", label="soft fallback")
+    ax.set_ylabel("time [ms]")
+    ax.set_xlabel(xlabel)
+    ax.legend(fontsize="small")
+    ax.grid(alpha=0.3)
+    _save(fig, path)
+    return fig
+
+
+def plot_tree(tree: Any, *, max_stage: int | None = None, path: Any = None):
+    """Draw a :class:`~msmpc.tree.ScenarioTree`: nodes by stage, width = scenarios sharing."""
+    import networkx as nx
+
+    g = tree.graph
+    last = tree.horizon if max_stage is None else min(max_stage, tree.horizon)
+    sub = g.subgraph([n for n, d in g.nodes(data=True) if d["stage"] <= last])
+    pos = {}
+    S = tree.n_scenarios
+    for n, d in sub.nodes(data=True):
+        scen = d["scenarios"]
+        pos[n] = (d["stage"], -(min(scen) + max(scen)) / 2.0)
+    sizes = [60 + 240 * len(d["scenarios"]) / S for _, d in sub.nodes(data=True)]
+    shared = ["C3" if len(d["scenarios"]) > 1 else "C0" for _, d in sub.nodes(data=True)]
+    fig, axes = _figure(1, 1, figsize=(min(2 + 0.6 * last, 12), min(1.5 + 0.35 * S, 8)))
+    ax = axes[0, 0]
+    nx.draw_networkx(
+        sub,
+        pos=pos,
+        ax=ax,
+        node_size=sizes,
+        node_color=shared,
+        with_labels=False,
+        arrows=False,
+        width=0.8,
+    )
+    ax.set_xlabel("stage k")
+    ax.set_yticks([-s for s in range(S)])
+    ax.set_yticklabels([f"s={s}" for s in range(S)])
+    ax.tick_params(left=True, bottom=True, labelleft=True, labelbottom=True)
+    ax.set_title(
+        f"{tree.branching} tree, S={S}, robust horizon {tree.shared_stages} (red: shared control)"
+    )
+    _save(fig, path)
+    return fig

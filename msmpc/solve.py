@@ -1,0 +1,434 @@
+"""Solving tree QPs: a cached native PIQP workspace and any qpsolvers backend.
+
+``solver="piqp"`` (default) goes through :class:`PIQPWorkspace`, which sets PIQP up once and
+afterwards calls ``update()`` with only the arrays that changed (PIQP then reuses its memory,
+ordering and symbolic factorisation).  Any other name known to :mod:`qpsolvers` is solved
+through :func:`qpsolvers.solve_problem`.  Either way the result is a certified
+:class:`~msmpc.plan.Plan`; a non-optimal status raises :class:`~msmpc.errors.SolverError`
+(:class:`~msmpc.errors.InfeasibleError` when the solver proves infeasibility) unless
+``raise_on_failure=False``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from ._validation import as_array, check_finite
+from .errors import (
+    InfeasibleError,
+    ShapeError,
+    SolverError,
+    SolverNotFoundError,
+    UnknownOptionError,
+)
+from .plan import Plan
+from .problem import MultiStageProblem
+from .tree_qp import TreeQP, assemble
+
+__all__ = ["PIQPWorkspace", "QPSolution", "available_solvers", "solve", "solve_qp"]
+
+
+def available_solvers() -> list[str]:
+    """QP solvers usable here: ``"piqp"`` (native path) and every installed qpsolvers backend."""
+    import qpsolvers
+
+    names = set(qpsolvers.available_solvers)
+    try:
+        import piqp  # noqa: F401
+
+        names.add("piqp")
+    except ImportError:  # pragma: no cover - piqp is a core dependency
+        pass
+    return sorted(names)
+
+
+@dataclass(frozen=True, eq=False)
+class QPSolution:
+    """Raw solver output in msmpc's sign convention (see :func:`msmpc.plan.kkt_residuals`)."""
+
+    z: np.ndarray
+    y: np.ndarray
+    lam: np.ndarray
+    mu: np.ndarray
+    status: str
+    solver_status: str
+    solve_time: float
+    setup_time: float
+    iterations: int
+
+
+_PIQP_STATUS = {
+    "PIQP_SOLVED": "optimal",
+    "PIQP_PRIMAL_INFEASIBLE": "infeasible",
+    "PIQP_DUAL_INFEASIBLE": "unbounded",
+    "PIQP_MAX_ITER_REACHED": "max_iter",
+}
+
+
+def _check_qp_data(qp: TreeQP, b: np.ndarray) -> None:
+    """Guard PIQP against data it would reject (a failed setup can crash the process)."""
+    n = qp.n_variables
+    if b.shape != (qp.n_equalities,):
+        raise ShapeError(f"b must have shape ({qp.n_equalities},), got {b.shape}")
+    for name, arr in (
+        ("P", qp.P.data),
+        ("q", qp.q),
+        ("A", qp.A.data),
+        ("b", b),
+        ("G", qp.G.data),
+        ("h", qp.h),
+    ):
+        if not np.all(np.isfinite(arr)):
+            raise SolverError(
+                f"QP data {name} contains NaN or inf", status="invalid_data", solver="piqp"
+            )
+    if (
+        qp.lb.shape != (n,)
+        or qp.ub.shape != (n,)
+        or np.any(np.isnan(qp.lb))
+        or np.any(np.isnan(qp.ub))
+    ):
+        raise SolverError("QP bounds lb/ub are malformed", status="invalid_data", solver="piqp")
+    if np.any(qp.lb > qp.ub):
+        raise InfeasibleError("QP bounds have lb > ub", status="invalid_bounds", solver="piqp")
+
+
+class PIQPWorkspace:
+    """A PIQP sparse solver that is set up once and then only updated.
+
+    Parameters
+    ----------
+    **settings
+        PIQP settings (``eps_abs``, ``eps_rel``, ``max_iter``, ``kkt_solver`` as a
+        ``piqp.KKTSolver`` member name, ...).  Unknown names raise
+        :class:`~msmpc.errors.UnknownOptionError`.
+
+    Notes
+    -----
+    :meth:`solve` compares the new QP data with the data PIQP holds: an unchanged sparsity
+    pattern leads to ``update()`` with only the changed arrays, a changed pattern to a new
+    ``setup()``.  ``n_setups`` and ``n_updates`` count both.
+    """
+
+    def __init__(self, **settings: Any) -> None:
+        import piqp
+
+        self._piqp = piqp
+        probe = piqp.SparseSolver()
+        known = [a for a in dir(probe.settings) if not a.startswith("_")]
+        unknown = sorted(set(settings) - set(known))
+        if unknown:
+            raise UnknownOptionError(f"PIQP has no setting(s) {unknown}; known settings: {known}")
+        self._settings = {"verbose": False, **settings}
+        if isinstance(self._settings.get("kkt_solver"), str):
+            name = self._settings["kkt_solver"]
+            members = list(piqp.KKTSolver.__members__)
+            if name not in members:
+                raise UnknownOptionError(f"kkt_solver must be one of {members}, got {name!r}")
+            self._settings["kkt_solver"] = piqp.KKTSolver.__members__[name]
+        self._solver = None
+        self._qp: TreeQP | None = None
+        self._data: dict[str, Any] = {}
+        self.n_setups = 0
+        self.n_updates = 0
+
+    @staticmethod
+    def _pattern(mat: sp.csc_matrix) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
+        return mat.indptr, mat.indices, mat.shape
+
+    def _new_data(self, qp: TreeQP, b: np.ndarray) -> dict[str, Any]:
+        m = qp.n_inequalities
+        P_up = sp.triu(qp.P, format="csc")
+        return {
+            "P": P_up,
+            "c": qp.q,
+            "A": qp.A,
+            "b": b,
+            "G": qp.G if m else None,
+            "h_l": np.full(m, -np.inf) if m else None,
+            "h_u": qp.h if m else None,
+            "x_l": qp.lb,
+            "x_u": qp.ub,
+        }
+
+    def _same_pattern(self, new: dict[str, Any]) -> bool:
+        old = self._data
+        if not old:
+            return False
+        for key in ("P", "A", "G"):
+            a, b = old[key], new[key]
+            if (a is None) != (b is None):
+                return False
+            if a is None:
+                continue
+            pa, pb = self._pattern(a), self._pattern(b)
+            if pa[2] != pb[2] or not (
+                np.array_equal(pa[0], pb[0]) and np.array_equal(pa[1], pb[1])
+            ):
+                return False
+        return all(
+            (old[k] is None and new[k] is None)
+            or (old[k] is not None and new[k] is not None and old[k].shape == new[k].shape)
+            for k in ("c", "b", "h_u", "x_l", "x_u")
+        )
+
+    def solve(self, qp: TreeQP, b: np.ndarray) -> QPSolution:
+        """Solve ``qp`` with right-hand side ``b`` (setup or in-place update as needed)."""
+        t0 = time.perf_counter()
+        if self._solver is not None and qp is self._qp:
+            # Same assembled QP object: only the right-hand side can differ.
+            if b.shape != self._data["b"].shape or not np.all(np.isfinite(b)):
+                _check_qp_data(qp, b)
+            if not np.array_equal(b, self._data["b"]):
+                self._solver.update(b=b)
+                self._data["b"] = b
+                self.n_updates += 1
+            return self._run(qp, t0)
+        _check_qp_data(qp, b)
+        new = self._new_data(qp, b)
+        if self._solver is None or not self._same_pattern(new):
+            solver = self._piqp.SparseSolver()
+            for key, val in self._settings.items():
+                setattr(solver.settings, key, val)
+            solver.setup(**new)
+            self._solver = solver
+            self.n_setups += 1
+        else:
+            changed = {}
+            for key, val in new.items():
+                old = self._data[key]
+                if val is None:
+                    continue
+                if sp.issparse(val):
+                    if not np.array_equal(val.data, old.data):
+                        changed[key] = val
+                elif not np.array_equal(val, old):
+                    changed[key] = val
+            if "h_u" in changed:
+                changed["h_l"] = new["h_l"]
+            if changed:
+                self._solver.update(**changed)
+                self.n_updates += 1
+        self._data = new
+        self._qp = qp
+        return self._run(qp, t0)
+
+    def _run(self, qp: TreeQP, t0: float) -> QPSolution:
+        t1 = time.perf_counter()
+        status = self._solver.solve()
+        t2 = time.perf_counter()
+        res = self._solver.result
+        lam = (np.asarray(res.z_u) - np.asarray(res.z_l)) if qp.n_inequalities else np.zeros(0)
+        mu = np.asarray(res.z_bu) - np.asarray(res.z_bl)
+        raw = status.name
+        return QPSolution(
+            z=np.array(res.x),
+            y=np.array(res.y),
+            lam=lam,
+            mu=mu,
+            status=_PIQP_STATUS.get(raw, "failed"),
+            solver_status=raw,
+            solve_time=t2 - t1,
+            setup_time=t1 - t0,
+            iterations=int(res.info.iter),
+        )
+
+
+def _solve_qpsolvers(qp: TreeQP, b: np.ndarray, solver: str, options: dict[str, Any]) -> QPSolution:
+    import qpsolvers
+
+    t0 = time.perf_counter()
+    problem = qpsolvers.Problem(
+        qp.P,
+        qp.q,
+        qp.G if qp.n_inequalities else None,
+        qp.h if qp.n_inequalities else None,
+        qp.A,
+        b,
+        qp.lb,
+        qp.ub,
+    )
+    t1 = time.perf_counter()
+    try:
+        sol = qpsolvers.solve_problem(problem, solver=solver, **options)
+    except qpsolvers.exceptions.QPError as exc:
+        raise SolverError(
+            f"{solver} failed: {exc}", status=type(exc).__name__, solver=solver
+        ) from exc
+    t2 = time.perf_counter()
+    n = qp.n_variables
+    found = bool(sol.found) and sol.x is not None
+    raw_status = str(getattr(sol, "extras", {}).get("status", "found" if found else "not found"))
+    return QPSolution(
+        z=np.asarray(sol.x, dtype=float) if found else np.full(n, np.nan),
+        y=np.asarray(sol.y, dtype=float) if sol.y is not None else np.zeros(qp.n_equalities),
+        lam=np.asarray(sol.z, dtype=float) if sol.z is not None else np.zeros(qp.n_inequalities),
+        mu=np.asarray(sol.z_box, dtype=float) if sol.z_box is not None else np.zeros(n),
+        status="optimal" if found else "failed",
+        solver_status=raw_status,
+        solve_time=t2 - t1,
+        setup_time=t1 - t0,
+        iterations=-1,
+    )
+
+
+def solve_qp(
+    qp: TreeQP,
+    b: np.ndarray,
+    *,
+    solver: str = "piqp",
+    solver_options: dict[str, Any] | None = None,
+    workspace: PIQPWorkspace | None = None,
+) -> QPSolution:
+    """Solve an assembled :class:`TreeQP` with right-hand side ``b``.
+
+    ``workspace`` (PIQP only) is reused, so repeated solves of QPs with one sparsity pattern
+    only update PIQP's data.
+    """
+    options = dict(solver_options or {})
+    if solver == "piqp":
+        ws = workspace if workspace is not None else PIQPWorkspace(**options)
+        return ws.solve(qp, b)
+    if solver not in available_solvers():
+        raise SolverNotFoundError(
+            f"solver {solver!r} is not available; available solvers: {available_solvers()}"
+        )
+    if workspace is not None:
+        raise UnknownOptionError("workspace is only used with solver='piqp'")
+    return _solve_qpsolvers(qp, b, solver, options)
+
+
+def _split_scenarios(qp: TreeQP) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Variable, equality-row and inequality-row indices of each scenario of a decoupled QP."""
+    idx = qp.index
+    S = idx.x.shape[0]
+    n_per = (qp.n_variables - idx.slack.size) // S
+    owners = idx.slack_owner[:, 0] if idx.slack.size else np.zeros(0, dtype=int)
+    out = []
+    for s in range(S):
+        var = np.concatenate([np.arange(s * n_per, (s + 1) * n_per), idx.slack[owners == s]])
+        eq = np.concatenate([idx.initial_rows[s], idx.dynamics_rows[s].ravel()])
+        ineq = np.flatnonzero(owners == s)  # G row i belongs to slack i
+        out.append((var, eq, ineq))
+    return out
+
+
+def _sub_qp(qp: TreeQP, var: np.ndarray, eq: np.ndarray, ineq: np.ndarray) -> TreeQP:
+    return TreeQP(
+        P=qp.P[var][:, var].tocsc(),
+        q=qp.q[var],
+        A=qp.A[eq][:, var].tocsc(),
+        b=qp.b[eq],
+        G=qp.G[ineq][:, var].tocsc(),
+        h=qp.h[ineq],
+        lb=qp.lb[var],
+        ub=qp.ub[var],
+        index=qp.index,
+    )
+
+
+def _raise_for(sol: QPSolution, solver: str) -> None:
+    if sol.status == "optimal":
+        return
+    cls = InfeasibleError if sol.status == "infeasible" else SolverError
+    raise cls(
+        f"{solver} did not solve the tree QP: status {sol.status} ({sol.solver_status})",
+        status=sol.solver_status,
+        solver=solver,
+    )
+
+
+def solve(
+    problem: MultiStageProblem,
+    x0: Any,
+    *,
+    solver: str = "piqp",
+    solver_options: dict[str, Any] | None = None,
+    decompose: bool | str = "auto",
+    raise_on_failure: bool = True,
+) -> Plan:
+    """Solve ``problem`` from initial state ``x0`` and return a certified :class:`Plan`.
+
+    Parameters
+    ----------
+    problem : MultiStageProblem
+        The tree problem.
+    x0 : array_like, shape (nx,)
+        Initial state shared by all scenarios.
+    solver : str
+        ``"piqp"`` (native, default) or any name in :func:`available_solvers`.
+    solver_options : dict, optional
+        Passed to the solver (PIQP settings are checked by name).
+    decompose : {"auto", True, False}
+        Solve a decoupled tree (OLMC: no shared control) as S independent QPs.  ``"auto"``
+        does so when the tree is decoupled and the objective is ``"expected"``.
+    raise_on_failure : bool
+        Raise :class:`~msmpc.errors.SolverError` on a non-optimal status (default).  With
+        ``False`` the plan is returned with its status and residuals for inspection.
+    """
+    if not isinstance(problem, MultiStageProblem):
+        raise TypeError(f"problem must be a MultiStageProblem, got {type(problem).__name__}")
+    if decompose not in ("auto", True, False):
+        raise UnknownOptionError(f"decompose must be 'auto', True or False, got {decompose!r}")
+    x0 = check_finite("x0", as_array("x0", x0))
+    if x0.shape != (problem.nx,):
+        raise ShapeError(f"x0 must have shape ({problem.nx},), got {x0.shape}")
+    if solver != "piqp" and solver not in available_solvers():
+        raise SolverNotFoundError(
+            f"solver {solver!r} is not available; available solvers: {available_solvers()}"
+        )
+    qp = assemble(problem)
+    b = qp.with_initial_state(x0)
+    can_split = problem.tree.is_decoupled and problem.objective == "expected"
+    if decompose is True and not can_split:
+        raise UnknownOptionError(
+            "decompose=True needs a decoupled tree (no shared control) and objective='expected'"
+        )
+    split = can_split and problem.n_scenarios > 1 and decompose in ("auto", True)
+    if not split:
+        sol = solve_qp(qp, b, solver=solver, solver_options=solver_options)
+    else:
+        n = qp.n_variables
+        z, mu = np.zeros(n), np.zeros(n)
+        y, lam = np.zeros(qp.n_equalities), np.zeros(qp.n_inequalities)
+        subs = []
+        for var, eq, ineq in _split_scenarios(qp):
+            sub = _sub_qp(qp, var, eq, ineq)
+            s_sol = solve_qp(sub, b[eq], solver=solver, solver_options=solver_options)
+            z[var], mu[var], y[eq] = s_sol.z, s_sol.mu, s_sol.y
+            lam[ineq] = s_sol.lam
+            subs.append(s_sol)
+        worst = next((s for s in subs if s.status != "optimal"), subs[0])
+        sol = QPSolution(
+            z=z,
+            y=y,
+            lam=lam,
+            mu=mu,
+            status=worst.status,
+            solver_status=worst.solver_status,
+            solve_time=sum(s.solve_time for s in subs),
+            setup_time=sum(s.setup_time for s in subs),
+            iterations=max(s.iterations for s in subs),
+        )
+    if raise_on_failure:
+        _raise_for(sol, solver)
+    return Plan.from_qp(
+        problem,
+        qp,
+        b,
+        sol.z,
+        sol.y,
+        sol.lam,
+        sol.mu,
+        status=sol.status,
+        solver=solver,
+        solver_status=sol.solver_status,
+        solve_time=sol.solve_time,
+        setup_time=sol.setup_time,
+        iterations=sol.iterations,
+    )

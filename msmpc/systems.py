@@ -1,0 +1,189 @@
+r"""Linear systems: continuous time, and their discretisations.
+
+A :class:`LinearSystem` is :math:`\dot x = A x + B u`.  :meth:`LinearSystem.discretize`
+returns a :class:`DiscreteSystem` in the general one-step form
+
+.. math::  x_{k+1} = A_d\,x_k + B_d\,u_k + B^{+}_d\,u_{k+1},
+
+which covers zero-order hold and forward Euler (:math:`B^{+}_d = 0`) as well as the
+trapezoidal / first-order-hold "TR" defects of direct transcription, whose controls live on
+the :math:`N+1` grid points.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import scipy.linalg
+
+from ._validation import as_array, check_choice, check_finite
+from .errors import ShapeError, ValidationError
+
+__all__ = ["DISCRETIZATION_METHODS", "DiscreteSystem", "LinearSystem"]
+
+#: Discretisation methods understood by :meth:`LinearSystem.discretize`.
+DISCRETIZATION_METHODS = ("zoh", "trapezoidal", "foh", "euler")
+
+
+def _frozen(arr: np.ndarray) -> np.ndarray:
+    arr = np.array(arr, dtype=float)
+    arr.setflags(write=False)
+    return arr
+
+
+def _matrices(A: Any, B: Any, names: tuple[str, str] = ("A", "B")) -> tuple[np.ndarray, ...]:
+    a = check_finite(names[0], as_array(names[0], A, ndim=2))
+    b = as_array(names[1], B)
+    if b.ndim == 1:  # a single-input column given flat
+        b = b.reshape(-1, 1)
+    check_finite(names[1], b)
+    if b.ndim != 2:
+        raise ShapeError(f"{names[1]} must be 2-dimensional, got shape {b.shape}")
+    if a.shape[0] != a.shape[1] or a.shape[0] == 0:
+        raise ShapeError(f"{names[0]} must be square and non-empty, got shape {a.shape}")
+    if b.shape[0] != a.shape[0] or b.shape[1] == 0:
+        raise ShapeError(
+            f"{names[1]} must have shape ({a.shape[0]}, nu) with nu >= 1 to match "
+            f"{names[0]} {a.shape}, got {b.shape}"
+        )
+    return a, b
+
+
+@dataclass(frozen=True, eq=False)
+class DiscreteSystem:
+    r"""Discrete-time linear system :math:`x_{k+1} = A x_k + B u_k + B_{next} u_{k+1}`.
+
+    Parameters
+    ----------
+    A : array_like, shape (nx, nx)
+        State transition matrix.
+    B : array_like, shape (nx, nu)
+        Input matrix of the control at the start of the step.
+    B_next : array_like, shape (nx, nu), optional
+        Input matrix of the control at the end of the step (first-order hold / trapezoidal
+        transcription).  ``None`` (default) means zero: a zero-order-hold type system.
+    dt : float, optional
+        Sampling time the system was obtained with (informative; ``None`` if unknown).
+    method : str
+        How it was obtained (``"zoh"``, ``"trapezoidal"``, ``"euler"`` or ``"given"``).
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    B_next: np.ndarray | None = None
+    dt: float | None = None
+    method: str = "given"
+    nx: int = field(init=False)
+    nu: int = field(init=False)
+
+    def __post_init__(self) -> None:
+        a, b = _matrices(self.A, self.B)
+        object.__setattr__(self, "A", _frozen(a))
+        object.__setattr__(self, "B", _frozen(b))
+        if self.B_next is not None:
+            bn = check_finite("B_next", as_array("B_next", self.B_next))
+            if bn.ndim == 1:
+                bn = bn.reshape(-1, 1)
+            if bn.shape != b.shape:
+                raise ShapeError(f"B_next must have the shape of B {b.shape}, got {bn.shape}")
+            object.__setattr__(self, "B_next", None if not np.any(bn) else _frozen(bn))
+        if self.dt is not None:
+            _check_dt(self.dt)
+        object.__setattr__(self, "nx", a.shape[0])
+        object.__setattr__(self, "nu", b.shape[1])
+
+    @property
+    def uses_next_control(self) -> bool:
+        """Whether the step depends on :math:`u_{k+1}` (first-order hold / trapezoidal)."""
+        return self.B_next is not None
+
+    def step(self, x: Any, u: Any, u_next: Any = None) -> np.ndarray:
+        """Advance one step from state ``x`` with control ``u`` (and ``u_next`` if needed)."""
+        x = np.asarray(x, dtype=float)
+        u = np.asarray(u, dtype=float).reshape(self.nu)
+        out = self.A @ x + self.B @ u
+        if self.B_next is not None:
+            if u_next is None:
+                raise ValidationError(
+                    f"this {self.method} system depends on the next control: pass u_next"
+                )
+            out = out + self.B_next @ np.asarray(u_next, dtype=float).reshape(self.nu)
+        return out
+
+
+def _check_dt(dt: Any) -> float:
+    if isinstance(dt, bool) or not np.isscalar(dt) or not np.isfinite(dt) or dt <= 0:
+        raise ValidationError(f"dt must be a finite number > 0, got {dt!r}")
+    return float(dt)
+
+
+@dataclass(frozen=True, eq=False)
+class LinearSystem:
+    r"""Continuous-time linear system :math:`\dot x = A x + B u`.
+
+    Parameters
+    ----------
+    A : array_like, shape (nx, nx)
+    B : array_like, shape (nx, nu)
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+
+    def __post_init__(self) -> None:
+        a, b = _matrices(self.A, self.B)
+        object.__setattr__(self, "A", _frozen(a))
+        object.__setattr__(self, "B", _frozen(b))
+
+    @property
+    def nx(self) -> int:
+        """Number of states."""
+        return self.A.shape[0]
+
+    @property
+    def nu(self) -> int:
+        """Number of inputs."""
+        return self.B.shape[1]
+
+    def discretize(self, dt: float, method: str = "zoh") -> DiscreteSystem:
+        r"""Discretise with step ``dt``.
+
+        Parameters
+        ----------
+        dt : float
+            Step size, > 0.
+        method : {"zoh", "trapezoidal", "foh", "euler"}
+            * ``"zoh"`` — exact for piecewise-constant input:
+              :math:`\exp\!\left(\begin{smallmatrix}A & B\\ 0 & 0\end{smallmatrix} dt\right)
+              = \left(\begin{smallmatrix}A_d & B_d\\ 0 & I\end{smallmatrix}\right)`.
+            * ``"trapezoidal"`` (alias ``"foh"``) — the DTQP "TR" defect
+              :math:`x_{k+1}-x_k = \tfrac{h}{2}(A x_k + B u_k + A x_{k+1} + B u_{k+1})`,
+              solved for :math:`x_{k+1}`: with :math:`M = I - \tfrac h2 A`,
+              :math:`A_d = M^{-1}(I + \tfrac h2 A)`, :math:`B_d = B^+_d = M^{-1}\tfrac h2 B`.
+            * ``"euler"`` — :math:`A_d = I + hA`, :math:`B_d = hB`.
+
+        Returns
+        -------
+        DiscreteSystem
+        """
+        h = _check_dt(dt)
+        check_choice("method", method, DISCRETIZATION_METHODS)
+        nx, nu = self.nx, self.nu
+        if method == "zoh":
+            aug = np.zeros((nx + nu, nx + nu))
+            aug[:nx, :nx] = self.A * h
+            aug[:nx, nx:] = self.B * h
+            phi = scipy.linalg.expm(aug)
+            return DiscreteSystem(phi[:nx, :nx], phi[:nx, nx:], dt=h, method="zoh")
+        if method == "euler":
+            return DiscreteSystem(np.eye(nx) + h * self.A, h * self.B, dt=h, method="euler")
+        m = np.eye(nx) - 0.5 * h * self.A
+        if np.linalg.cond(m) > 1e12:
+            raise ValidationError(
+                f"trapezoidal discretisation is singular for dt={h}: I - dt/2 A is not invertible"
+            )
+        a_d = np.linalg.solve(m, np.eye(nx) + 0.5 * h * self.A)
+        b_d = np.linalg.solve(m, 0.5 * h * self.B)
+        return DiscreteSystem(a_d, b_d, B_next=b_d, dt=h, method="trapezoidal")

@@ -1,0 +1,252 @@
+r"""Polytopic uncertainty sets: axis-aligned boxes and general H-polytopes.
+
+Robust multi-stage MPC for a linear system whose parameters lie in a polytope
+:math:`\mathcal P` only needs the vertices of :math:`\mathcal P` as scenarios (for
+parameters entering the dynamics affinely this is exact; otherwise it is the usual
+vertex approximation).  Both sets here enumerate their vertices, test membership and draw
+seeded uniform samples.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import scipy.optimize
+import scipy.spatial
+
+from ._validation import as_array, check_finite, positive_int
+from .errors import ShapeError, ValidationError
+
+__all__ = ["Box", "Polytope"]
+
+
+def _frozen(arr: np.ndarray) -> np.ndarray:
+    arr = np.array(arr, dtype=float)
+    arr.setflags(write=False)
+    return arr
+
+
+def _points(name: str, points: Any, dim: int) -> tuple[np.ndarray, bool]:
+    pts = check_finite(name, as_array(name, points))
+    single = pts.ndim == 1
+    pts = np.atleast_2d(pts)
+    if pts.ndim != 2 or pts.shape[1] != dim:
+        raise ShapeError(f"{name} must have shape ({dim},) or (n, {dim}), got {pts.shape}")
+    return pts, single
+
+
+@dataclass(frozen=True, eq=False)
+class Box:
+    r"""Axis-aligned box :math:`\{q : \ell \le q \le u\}`.
+
+    Parameters
+    ----------
+    lower, upper : array_like, shape (d,)
+        Finite bounds with ``lower <= upper`` element-wise (equal bounds give a degenerate,
+        lower-dimensional box).
+    """
+
+    lower: np.ndarray
+    upper: np.ndarray
+
+    def __post_init__(self) -> None:
+        lo = check_finite("lower", as_array("lower", self.lower, ndim=1))
+        up = check_finite("upper", as_array("upper", self.upper, ndim=1))
+        if lo.shape != up.shape or lo.size == 0:
+            raise ShapeError(
+                f"lower and upper must be non-empty and of equal shape, got {lo.shape} "
+                f"and {up.shape}"
+            )
+        bad = np.flatnonzero(lo > up)
+        if bad.size:
+            raise ValidationError(
+                f"empty Box: lower > upper in dimension(s) {bad.tolist()} "
+                f"(lower={lo[bad].tolist()}, upper={up[bad].tolist()})"
+            )
+        object.__setattr__(self, "lower", _frozen(lo))
+        object.__setattr__(self, "upper", _frozen(up))
+
+    @classmethod
+    def from_std(cls, mean: Any, std: Any, k_s: float = 3.0) -> Box:
+        r"""Crisp set :math:`\mu \pm k_s \sigma` of a vector of Gaussian quantities.
+
+        Parameters
+        ----------
+        mean, std : array_like, shape (d,)
+            Means and standard deviations (std >= 0).
+        k_s : float
+            Constraint shift index (half-width in standard deviations), >= 0.
+        """
+        mu = check_finite("mean", as_array("mean", mean, ndim=1))
+        sigma = check_finite("std", as_array("std", std, ndim=1))
+        if sigma.shape != mu.shape:
+            raise ShapeError(f"std must have the shape of mean {mu.shape}, got {sigma.shape}")
+        if np.any(sigma < 0):
+            raise ValidationError(f"std must be >= 0, got {sigma.tolist()}")
+        if not np.isfinite(k_s) or k_s < 0:
+            raise ValidationError(f"k_s must be a finite number >= 0, got {k_s!r}")
+        return cls(lower=mu - k_s * sigma, upper=mu + k_s * sigma)
+
+    @property
+    def dim(self) -> int:
+        """Dimension d of the parameter space."""
+        return self.lower.size
+
+    @property
+    def center(self) -> np.ndarray:
+        r"""Centre :math:`(\ell + u)/2`."""
+        return 0.5 * (self.lower + self.upper)
+
+    def vertices(self) -> np.ndarray:
+        """Vertices in lexicographic order (first dimension slowest, lower before upper).
+
+        Dimensions with ``lower == upper`` contribute one value, so a box with ``m``
+        non-degenerate dimensions has ``2**m`` vertices.
+
+        Returns
+        -------
+        ndarray, shape (2**m, d)
+        """
+        axes = [
+            (lo,) if lo == up else (lo, up)
+            for lo, up in zip(self.lower.tolist(), self.upper.tolist(), strict=True)
+        ]
+        return np.array(list(itertools.product(*axes)), dtype=float)
+
+    def contains(self, points: Any, tol: float = 0.0) -> np.ndarray | bool:
+        """Whether each point lies in the box (within ``tol``)."""
+        pts, single = _points("points", points, self.dim)
+        inside = np.all((pts >= self.lower - tol) & (pts <= self.upper + tol), axis=1)
+        return bool(inside[0]) if single else inside
+
+    def sample(self, n: int, seed: int | np.random.Generator | None = None) -> np.ndarray:
+        """``n`` independent uniform samples, reproducible for a given ``seed``."""
+        n = positive_int("n", n)
+        rng = np.random.default_rng(seed)
+        return self.lower + (self.upper - self.lower) * rng.random((n, self.dim))
+
+    def to_polytope(self) -> Polytope:
+        r"""Return the set in half-space form :math:`[I; -I] q \le [u; -\ell]`."""
+        eye = np.eye(self.dim)
+        return Polytope(H=np.vstack([eye, -eye]), h=np.concatenate([self.upper, -self.lower]))
+
+
+@dataclass(frozen=True, eq=False)
+class Polytope:
+    r"""Bounded polytope in half-space form :math:`\{q : H q \le h\}`.
+
+    Parameters
+    ----------
+    H : array_like, shape (m, d)
+    h : array_like, shape (m,)
+
+    The set must be bounded and have a non-empty interior; both are checked at construction
+    (a Chebyshev-centre linear program), so an empty or unbounded set raises
+    :class:`~msmpc.errors.ValidationError` at once.
+    """
+
+    H: np.ndarray
+    h: np.ndarray
+
+    def __post_init__(self) -> None:
+        H = check_finite("H", as_array("H", self.H, ndim=2))
+        h = check_finite("h", as_array("h", self.h, ndim=1))
+        if H.shape[0] != h.shape[0] or H.shape[0] == 0 or H.shape[1] == 0:
+            raise ShapeError(
+                f"H must have shape (m, d) and h shape (m,), got {H.shape} and {h.shape}"
+            )
+        object.__setattr__(self, "H", _frozen(H))
+        object.__setattr__(self, "h", _frozen(h))
+        self._chebyshev()  # raises on empty / unbounded sets
+
+    @property
+    def dim(self) -> int:
+        """Dimension d of the parameter space."""
+        return self.H.shape[1]
+
+    def _chebyshev(self) -> tuple[np.ndarray, float]:
+        """Chebyshev centre and radius; raises if the set is empty, flat or unbounded."""
+        norms = np.linalg.norm(self.H, axis=1)
+        c = np.zeros(self.dim + 1)
+        c[-1] = -1.0
+        res = scipy.optimize.linprog(
+            c,
+            A_ub=np.column_stack([self.H, norms]),
+            b_ub=self.h,
+            bounds=[(None, None)] * self.dim + [(0, None)],
+            method="highs",
+        )
+        if res.status == 3:
+            raise ValidationError("Polytope is unbounded: H q <= h must describe a bounded set")
+        if res.status != 0:
+            raise ValidationError(f"Polytope is empty: H q <= h has no solution ({res.message})")
+        radius = float(res.x[-1])
+        if radius <= 1e-12:
+            raise ValidationError("Polytope is empty or has no interior (Chebyshev radius 0)")
+        self._bounds_lp()  # raises if some direction is unbounded
+        return res.x[:-1], radius
+
+    def _bounds_lp(self) -> tuple[np.ndarray, np.ndarray]:
+        lo = np.empty(self.dim)
+        up = np.empty(self.dim)
+        for i in range(self.dim):
+            for sign, out in ((1.0, lo), (-1.0, up)):
+                c = np.zeros(self.dim)
+                c[i] = sign
+                res = scipy.optimize.linprog(
+                    c, A_ub=self.H, b_ub=self.h, bounds=[(None, None)] * self.dim, method="highs"
+                )
+                if res.status == 3:
+                    raise ValidationError(
+                        f"Polytope is unbounded along dimension {i}: H q <= h must be bounded"
+                    )
+                out[i] = res.x[i]
+        return lo, up
+
+    def bounding_box(self) -> Box:
+        """Smallest axis-aligned box containing the polytope (2·d linear programs)."""
+        lo, up = self._bounds_lp()
+        return Box(lower=lo, upper=up)
+
+    def vertices(self) -> np.ndarray:
+        """Vertices by :class:`scipy.spatial.HalfspaceIntersection` (rows sorted lexicographically).
+
+        Returns
+        -------
+        ndarray, shape (n_vertices, d)
+        """
+        centre, _ = self._chebyshev()
+        if self.dim == 1:
+            box = self.bounding_box()
+            return np.unique(np.array([box.lower, box.upper]), axis=0)
+        halfspaces = np.column_stack([self.H, -self.h])
+        hs = scipy.spatial.HalfspaceIntersection(halfspaces, centre)
+        pts = hs.intersections
+        scale = max(1.0, float(np.max(np.abs(pts))))
+        keys = np.round(pts / scale, 9)
+        _, idx = np.unique(keys, axis=0, return_index=True)  # drop repeated intersections
+        order = np.lexsort(keys[idx].T[::-1])  # first column is the primary key
+        return pts[idx][order]
+
+    def contains(self, points: Any, tol: float = 1e-12) -> np.ndarray | bool:
+        r"""Whether each point satisfies :math:`H q \le h + tol`."""
+        pts, single = _points("points", points, self.dim)
+        inside = np.all(pts @ self.H.T <= self.h + tol, axis=1)
+        return bool(inside[0]) if single else inside
+
+    def sample(self, n: int, seed: int | np.random.Generator | None = None) -> np.ndarray:
+        """``n`` uniform samples by rejection from the bounding box, reproducible per seed."""
+        n = positive_int("n", n)
+        rng = np.random.default_rng(seed)
+        box = self.bounding_box()
+        out: list[np.ndarray] = []
+        count = 0
+        while count < n:
+            cand = box.lower + (box.upper - box.lower) * rng.random((max(2 * n, 64), self.dim))
+            keep = cand[self.contains(cand)]
+            out.append(keep)
+            count += keep.shape[0]
+        return np.concatenate(out)[:n]

@@ -1,0 +1,51 @@
+"""The benchmark scripts keep working (tiny settings; timings are not asserted)."""
+
+import json
+import pathlib
+import subprocess
+import sys
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+
+def test_tree_qp_benchmark_tiny(tmp_path):
+    out = tmp_path / "tree_qp.json"
+    run = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "benchmarks" / "tree_qp.py"),
+            "--tiny",
+            "--repeat",
+            "1",
+            "--json",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert run.returncode == 0, run.stderr[-2000:]
+    data = json.loads(out.read_text())
+    assert data["rows"][0]["variables"] == 128 and "machine" in data
+
+
+def test_closed_loop_benchmark_short(tmp_path):
+    out = tmp_path / "cl.json"
+    run = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "benchmarks" / "sasa_closed_loop.py"),
+            "--repeat",
+            "1",
+            "--horizon",
+            "20",
+            "--json",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert run.returncode == 0, run.stderr[-2000:]
+    data = json.loads(out.read_text())
+    assert data["result"]["max_state_diff_vs_naive"] < 1e-6

@@ -1,0 +1,45 @@
+"""The README quick start and every example script run as written."""
+
+import os
+import pathlib
+import re
+import runpy
+import subprocess
+import sys
+
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+
+def test_readme_quick_start_runs():
+    text = (ROOT / "README.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
+    assert blocks, "README has no python block"
+    runpy.run_path(str(_write(blocks[0])), run_name="__main__")
+
+
+def _write(code):
+    import tempfile
+
+    f = tempfile.NamedTemporaryFile("w", suffix=".py", delete=False)
+    f.write(code)
+    f.close()
+    return f.name
+
+
+EXAMPLES = sorted((ROOT / "examples").glob("*.py"))
+
+
+@pytest.mark.parametrize("path", EXAMPLES, ids=[p.name for p in EXAMPLES])
+def test_example_runs_fast(path, tmp_path):
+    env = dict(os.environ, MSMPC_FAST="1", MPLBACKEND="Agg")
+    out = subprocess.run(
+        [sys.executable, str(path), "--fast", "--out", str(tmp_path)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip()

@@ -1,0 +1,128 @@
+import numpy as np
+import pytest
+from conftest import sasa_systems
+
+import msmpc
+
+
+def nominal(k=3.0, dt=1 / 99):
+    return msmpc.LinearSystem(A=[[0, 1], [-k, 0]], B=[[0], [1.0]]).discretize(dt=dt, method="zoh")
+
+
+def test_shrinking_closed_loop_snippet(sasa_problem):
+    problem = sasa_problem(robust_horizon=1, horizon=99)
+    ctrl = msmpc.MPC(problem, mode="shrinking")
+    res = msmpc.closed_loop(nominal(), ctrl, x0=[0.0, 0.0], steps=99)
+    assert res.x.shape == (100, 2) and res.u.shape == (99, 1)
+    assert all(s == "optimal" for s in res.status) and res.n_fallbacks == 0
+    assert np.all(np.abs(res.u) <= 1 + 1e-8)
+    # true plant k = 3 lies inside the box: every vertex bound 1/k_v <= 1/2.4, and the last
+    # step's prediction must be the true plant's final state
+    assert 0.2 < res.x[-1, 0] < 1 / 2.4
+    x, u = res  # unpacks like a tuple
+    assert x is res.x and u is res.u
+    # second run reuses structure: no new PIQP setup
+    setups = sum(ws.n_setups for ws in ctrl.workspaces.values())
+    res2 = msmpc.closed_loop(nominal(), ctrl, x0=[0.0, 0.0], steps=99)
+    assert sum(ws.n_setups for ws in ctrl.workspaces.values()) == setups
+    np.testing.assert_allclose(res2.x, res.x, atol=1e-10)
+
+
+def test_first_step_applies_shared_control(sasa_problem):
+    problem = sasa_problem(robust_horizon=1, horizon=30)
+    ctrl = msmpc.MPC(problem, mode="shrinking")
+    u0 = ctrl.step(np.array([0.0, 0.0]))
+    plan = msmpc.solve(problem, [0.0, 0.0])
+    np.testing.assert_allclose(u0, plan.u[0, 0], atol=1e-7)
+    assert ctrl.last_plan.is_optimal(1e-6)
+
+
+def test_one_scenario_closed_loop_on_exact_model_follows_open_loop_plan():
+    """Bellman: shrinking MPC on the exact model reproduces the open-loop optimum."""
+    sys = nominal(3.0, dt=0.05)
+    prob = msmpc.MultiStageProblem(
+        systems=[sys],
+        horizon=20,
+        stage_cost=msmpc.QuadraticCost(Q=np.eye(2), R=np.eye(1) * 0.1),
+        terminal_cost=msmpc.QuadraticCost(Q=np.eye(2) * 10),
+        u_min=-1.0,
+        u_max=1.0,
+    )
+    x0 = [1.0, 0.0]
+    plan = msmpc.solve(prob, x0)
+    res = msmpc.closed_loop(sys, msmpc.MPC(prob, mode="shrinking"), x0, steps=20)
+    np.testing.assert_allclose(res.u, plan.u[0], atol=1e-6)
+    np.testing.assert_allclose(res.x, plan.x[0], atol=1e-6)
+
+
+def test_receding_mode_regulates(sasa_vertices):
+    systems = sasa_systems(sasa_vertices, dt=0.05)
+    prob = msmpc.MultiStageProblem(
+        systems=systems,
+        horizon=20,
+        robust_horizon=1,
+        stage_cost=msmpc.QuadraticCost(Q=np.diag([10.0, 1.0]), R=np.eye(1) * 0.01),
+        terminal_cost=msmpc.QuadraticCost(Q=np.diag([10.0, 1.0])),
+        u_min=-1.0,
+        u_max=1.0,
+    )
+    res = msmpc.closed_loop(
+        nominal(3.0, dt=0.05), msmpc.MPC(prob, mode="receding"), [0.3, 0.0], steps=80
+    )
+    assert np.linalg.norm(res.x[-1]) < 1e-2
+    assert len(res.status) == 80
+
+
+def test_infeasible_step_raises_with_status(sasa_problem):
+    prob = sasa_problem(robust_horizon=1, horizon=20, terminal_x_max=[-1.0, np.inf])
+    ctrl = msmpc.MPC(prob, mode="shrinking")
+    with pytest.raises(msmpc.InfeasibleError, match="MPC step 0") as info:
+        msmpc.closed_loop(nominal(dt=1 / 20), ctrl, [0.0, 0.0], steps=20)
+    assert info.value.status == "PIQP_PRIMAL_INFEASIBLE"
+
+
+def test_soften_fallback_is_recorded(sasa_problem):
+    prob = sasa_problem(robust_horizon=1, horizon=20, terminal_x_max=[-1.0, np.inf])
+    ctrl = msmpc.MPC(prob, mode="shrinking", on_infeasible="soften")
+    res = msmpc.closed_loop(nominal(dt=1 / 20), ctrl, [0.0, 0.0], steps=20)
+    assert res.n_fallbacks == 20 and res.fallback.all()
+    assert all(r.max_slack > 0 for r in ctrl.records)
+
+
+def test_shared_workspaces_between_controllers(sasa_problem):
+    a = msmpc.MPC(sasa_problem(robust_horizon=1, horizon=30), mode="shrinking")
+    msmpc.closed_loop(nominal(dt=1 / 30), a, [0.0, 0.0], steps=30)
+    setups = sum(ws.n_setups for ws in a.workspaces.values())
+    b = msmpc.MPC(
+        sasa_problem(robust_horizon=1, horizon=30, u_max=0.9),
+        mode="shrinking",
+        workspaces=a.workspaces,
+    )
+    res = msmpc.closed_loop(nominal(dt=1 / 30), b, [0.0, 0.0], steps=30)
+    assert sum(ws.n_setups for ws in b.workspaces.values()) == setups
+    assert np.max(res.u) <= 0.9 + 1e-8
+    fresh = msmpc.closed_loop(
+        nominal(dt=1 / 30),
+        msmpc.MPC(sasa_problem(robust_horizon=1, horizon=30, u_max=0.9), mode="shrinking"),
+        [0.0, 0.0],
+        steps=30,
+    )
+    np.testing.assert_allclose(res.x, fresh.x, atol=1e-9)
+
+
+def test_other_backend_in_closed_loop(sasa_problem):
+    prob = sasa_problem(robust_horizon=1, horizon=15)
+    a = msmpc.closed_loop(nominal(dt=1 / 15), msmpc.MPC(prob, mode="shrinking"), [0, 0], 15)
+    b = msmpc.closed_loop(
+        nominal(dt=1 / 15), msmpc.MPC(prob, mode="shrinking", solver="clarabel"), [0, 0], 15
+    )
+    np.testing.assert_allclose(a.x[-1], b.x[-1], atol=1e-5)
+
+
+def test_callable_plant():
+    sys = nominal(dt=0.05)
+    prob = msmpc.MultiStageProblem(
+        systems=[sys], horizon=10, stage_cost=msmpc.QuadraticCost(Q=np.eye(2), R=np.eye(1))
+    )
+    res = msmpc.closed_loop(lambda x, u, k: sys.A @ x + sys.B @ u, msmpc.MPC(prob), [1.0, 0.0], 5)
+    assert res.x.shape == (6, 2) and res.dt is None

@@ -1,0 +1,137 @@
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from conftest import random_problem
+
+import msmpc
+
+
+def test_dimensions_and_index_map(sasa_problem):
+    prob = sasa_problem(robust_horizon=3, horizon=20)
+    qp = msmpc.assemble(prob)
+    S, N, nx, nu = 4, 20, 2, 1
+    assert qp.n_variables == S * ((N + 1) * nx + N * nu)
+    assert qp.n_equalities == S * nx + S * N * nx + 3 * 3 * nu  # init + dynamics + NA pairs
+    assert qp.n_inequalities == 0  # bounds go to lb/ub
+    idx = qp.index
+    assert idx.x.shape == (S, N + 1, nx) and idx.u.shape == (S, N, nu)
+    allidx = np.concatenate([idx.x.ravel(), idx.u.ravel()])
+    assert np.unique(allidx).size == allidx.size == qp.n_variables
+    assert sp.isspmatrix_csc(qp.P) or sp.issparse(qp.P)
+    assert abs(qp.P - qp.P.T).max() == 0
+    # non-anticipativity rows: exactly the pairs the tree implies
+    np.testing.assert_array_equal(idx.nonanticipativity_pairs, prob.tree.nonanticipativity_pairs())
+
+
+def test_nonanticipativity_rows_state_u_s_minus_u_s0():
+    prob, _ = random_problem(0, robust_horizon=2)
+    qp = msmpc.assemble(prob)
+    idx = qp.index
+    for (k, s, s0), rows in zip(idx.nonanticipativity_pairs, idx.nonanticipativity_rows):
+        block = qp.A[rows].toarray()
+        expected = np.zeros_like(block)
+        expected[np.arange(prob.nu), idx.u[s, k]] = 1.0
+        expected[np.arange(prob.nu), idx.u[s0, k]] = -1.0
+        np.testing.assert_array_equal(block, expected)
+
+
+def test_dynamics_rows_hold_at_solution(sasa_problem):
+    prob = sasa_problem(robust_horizon=1, horizon=30)
+    plan = msmpc.solve(prob, [0.0, 0.03])
+    for s in range(4):
+        pred = np.einsum("kij,kj->ki", prob.A[s], plan.x[s, :-1]) + np.einsum(
+            "kij,kj->ki", prob.B[s], plan.u[s]
+        )
+        np.testing.assert_allclose(plan.x[s, 1:], pred, atol=1e-10)
+        np.testing.assert_allclose(plan.x[s, 0], [0.0, 0.03], atol=1e-12)
+
+
+def test_sparsity_pattern_independent_of_values(sasa_problem):
+    """Same structure, other parameter values -> identical CSC patterns (enables update())."""
+    a = msmpc.assemble(sasa_problem(robust_horizon=1, horizon=15))
+    v = msmpc.Box(lower=[2.0, 0.8], upper=[4.0, 1.2]).vertices()
+    systems = [
+        msmpc.LinearSystem([[0, 1], [-k / J, 0]], [[0], [1 / J]]).discretize(1 / 15) for k, J in v
+    ]
+    b = msmpc.assemble(
+        msmpc.MultiStageProblem(
+            systems=systems,
+            horizon=15,
+            robust_horizon=1,
+            terminal_cost=msmpc.QuadraticCost(Q=np.diag([0.0, 200.0]), q=[-1.0, 0.0]),
+            u_min=-1.0,
+            u_max=1.0,
+            terminal_x_max=np.column_stack([1.0 / v[:, 0], np.full(4, np.inf)]),
+        )
+    )
+    for name in ("P", "A", "G"):
+        ma, mb = getattr(a, name), getattr(b, name)
+        np.testing.assert_array_equal(ma.indptr, mb.indptr)
+        np.testing.assert_array_equal(ma.indices, mb.indices)
+
+
+def test_workspace_updates_instead_of_setup(sasa_problem):
+    prob = sasa_problem(robust_horizon=1, horizon=15)
+    qp = msmpc.assemble(prob)
+    ws = msmpc.PIQPWorkspace()
+    s1 = ws.solve(qp, qp.with_initial_state([0.0, 0.0]))
+    s2 = ws.solve(qp, qp.with_initial_state([0.0, 0.05]))
+    assert (ws.n_setups, ws.n_updates) == (1, 1)
+    fresh = msmpc.solve(prob, [0.0, 0.05])
+    assert qp.objective(s2.z) == pytest.approx(fresh.objective, rel=1e-9)
+    assert s1.status == s2.status == "optimal"
+    # another design with the same structure: still an update, not a setup
+    other = msmpc.assemble(sasa_problem(robust_horizon=1, horizon=15, u_max=0.8))
+    s3 = ws.solve(other, other.with_initial_state([0.0, 0.0]))
+    assert ws.n_setups == 1 and ws.n_updates == 2 and s3.status == "optimal"
+    # a different structure triggers a new setup
+    ws.solve(
+        msmpc.assemble(sasa_problem(robust_horizon=2, horizon=15)),
+        np.zeros(0) + 0 if False else msmpc.assemble(sasa_problem(robust_horizon=2, horizon=15)).b,
+    )
+    assert ws.n_setups == 2
+
+
+def test_soft_constraints_record_slack(sasa_problem):
+    # terminal bound xi1(N) <= -1 is unreachable hard; soft it is feasible and the slack says by how much
+    hard = sasa_problem(robust_horizon=1, horizon=20, terminal_x_max=[-1.0, np.inf])
+    with pytest.raises(msmpc.InfeasibleError) as info:
+        msmpc.solve(hard, [0.0, 0.0])
+    assert "INFEASIBLE" in info.value.status
+    soft = hard.with_options(soft_terminal=True, soft_penalty=100.0)
+    plan = msmpc.solve(soft, [0.0, 0.0])
+    assert plan.soft_constraints_active()
+    viol = plan.x[:, -1, 0] - (-1.0)
+    owners = plan.slack_owner
+    for s in range(4):
+        row = np.flatnonzero((owners[:, 0] == s) & (owners[:, 2] == 0) & (owners[:, 3] == 1))
+        assert plan.slack[row[0]] == pytest.approx(max(viol[s], 0.0), abs=1e-7)
+
+
+def test_soft_state_bounds_exact_penalty(sasa_problem):
+    """A large enough L1 penalty recovers the hard solution exactly (exact penalty)."""
+    hard = sasa_problem(robust_horizon=1, horizon=20, x_max=[0.2, np.inf])
+    soft = hard.with_options(soft_state=True, soft_penalty=1e3)
+    p_hard, p_soft = msmpc.solve(hard, [0, 0]), msmpc.solve(soft, [0, 0])
+    assert p_soft.max_slack < 1e-7
+    assert p_soft.objective == pytest.approx(p_hard.objective, rel=1e-6)
+
+
+def test_time_varying_systems():
+    N = 8
+    seq = [msmpc.DiscreteSystem([[1.0, 0.1], [0, 1.0]], [[0], [0.1 * (1 + k)]]) for k in range(N)]
+    prob = msmpc.MultiStageProblem(
+        systems=[seq, seq[::-1]],
+        horizon=N,
+        robust_horizon=1,
+        stage_cost=msmpc.QuadraticCost(Q=np.eye(2), R=np.eye(1)),
+    )
+    plan = msmpc.solve(prob, [1.0, 0.0])
+    for s, sq in enumerate([seq, seq[::-1]]):
+        for k in range(N):
+            np.testing.assert_allclose(
+                plan.x[s, k + 1], sq[k].step(plan.x[s, k], plan.u[s, k]), atol=1e-10
+            )
+    tail = prob.shrink(3)
+    assert tail.horizon == 5 and tail.A.shape[1] == 5
+    np.testing.assert_allclose(tail.B[0, 0], seq[3].B)

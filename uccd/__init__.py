@@ -1,0 +1,3 @@
+"""uccd — uncertain control co-design of the simple strain-actuated solar array on msmpc."""
+
+__all__: list[str] = []
