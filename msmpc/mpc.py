@@ -93,8 +93,6 @@ class MPC:
                 "MPC applies one control to the plant: with several scenarios the robust "
                 f"horizon must be >= 1 stage, got robust_horizon={problem.robust_horizon!r}"
             )
-        if mode == "shrinking" and problem.branching != "delayed":
-            raise ValidationError("mode='shrinking' needs branching='delayed'")
         self.problem = problem
         self.mode = mode
         self.solver = solver

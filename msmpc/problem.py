@@ -353,8 +353,10 @@ class MultiStageProblem:
     def shrink(self, start: int) -> MultiStageProblem:
         """Return the tail problem over stages ``start..N-1`` (shrinking-horizon MPC).
 
-        The robust horizon becomes ``min(r, N - start)`` (``"full"`` and ``None`` are kept).
-        Scenario systems, weights and bounds stay attached to their scenarios.
+        The robust horizon becomes ``min(r, N - start)`` (``"full"`` and ``None`` are kept);
+        time-varying systems are sliced, everything else is passed on unchanged, so a
+        stagewise tree re-branches from the current stage (with fewer scenarios once
+        ``N - start < r``; per-scenario arguments must then fit the smaller tree).
         """
         N = self.horizon
         if (
@@ -368,25 +370,8 @@ class MultiStageProblem:
         rh = self.robust_horizon
         if isinstance(rh, (int, np.integer)) and not isinstance(rh, bool):
             rh = min(int(rh), N - start)
-        if self.branching == "stagewise":
-            # Re-rooting a stagewise tree changes its scenario set; keep it stage-indexed.
-            raise ValidationError(
-                "shrink() is defined for branching='delayed'; use mode='receding' for stagewise"
-            )
         systems = [
             item if isinstance(item, DiscreteSystem) else list(item)[start:]
             for item in self.systems
         ]
-        x_lo, x_up = self.state_bounds
-        t_lo, t_up = self.terminal_bounds
-        return replace(
-            self,
-            systems=systems,
-            horizon=N - start,
-            robust_horizon=rh,
-            x_min=x_lo,
-            x_max=x_up,
-            terminal_x_min=t_lo,
-            terminal_x_max=t_up,
-            weights=self.tree.weights,
-        )
+        return replace(self, systems=systems, horizon=N - start, robust_horizon=rh)

@@ -358,8 +358,9 @@ def solve(
     ----------
     problem : MultiStageProblem
         The tree problem.
-    x0 : array_like, shape (nx,)
-        Initial state shared by all scenarios.
+    x0 : array_like, shape (nx,) or (S, nx)
+        Initial state shared by all scenarios, or one per scenario (an uncertain initial
+        condition in open-loop robust design).
     solver : str
         ``"piqp"`` (native, default) or any name in :func:`available_solvers`.
     solver_options : dict, optional
@@ -376,8 +377,11 @@ def solve(
     if decompose not in ("auto", True, False):
         raise UnknownOptionError(f"decompose must be 'auto', True or False, got {decompose!r}")
     x0 = check_finite("x0", as_array("x0", x0))
-    if x0.shape != (problem.nx,):
-        raise ShapeError(f"x0 must have shape ({problem.nx},), got {x0.shape}")
+    if x0.shape not in ((problem.nx,), (problem.n_scenarios, problem.nx)):
+        raise ShapeError(
+            f"x0 must have shape ({problem.nx},) or, per scenario, "
+            f"({problem.n_scenarios}, {problem.nx}); got {x0.shape}"
+        )
     if solver != "piqp" and solver not in available_solvers():
         raise SolverNotFoundError(
             f"solver {solver!r} is not available; available solvers: {available_solvers()}"

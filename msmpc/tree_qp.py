@@ -99,7 +99,7 @@ class TreeQP:
         return self.h.size
 
     def with_initial_state(self, x0: np.ndarray) -> np.ndarray:
-        """Return the right-hand side ``b`` for initial state ``x0`` (a new array)."""
+        """Return the right-hand side ``b`` for ``x0`` of shape (nx,) or per scenario (S, nx)."""
         b = self.b.copy()
         b[self.index.initial_rows] = x0
         return b

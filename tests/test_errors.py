@@ -208,7 +208,7 @@ CASES = [
         "x0 shape",
         lambda: msmpc.solve(problem(), [0.0]),
         msmpc.ShapeError,
-        r"x0 must have shape \(2,\), got \(1,\)",
+        r"x0 must have shape \(2,\) or, per scenario, \(2, 2\); got \(1,\)",
     ),
     (
         "x0 nan",

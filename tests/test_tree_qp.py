@@ -135,3 +135,31 @@ def test_time_varying_systems():
     tail = prob.shrink(3)
     assert tail.horizon == 5 and tail.A.shape[1] == 5
     np.testing.assert_allclose(tail.B[0, 0], seq[3].B)
+
+
+def test_per_scenario_initial_states(sasa_problem):
+    prob = sasa_problem(robust_horizon="full", horizon=20, terminal_x_max=None)
+    x0 = np.array([[0.0, 0.05], [0.0, -0.05], [0.0, 0.0], [0.0, 0.02]])
+    plan = msmpc.solve(prob, x0)
+    np.testing.assert_allclose(plan.x[:, 0], x0, atol=1e-12)
+    assert np.max(np.abs(plan.u - plan.u[:1])) < 1e-7
+
+
+def test_stagewise_shrink_rebranches():
+    v = msmpc.Box(lower=[2.4, 0.55], upper=[3.6, 1.45]).vertices()
+    systems = [
+        msmpc.LinearSystem([[0, 1], [-k / J, 0]], [[0], [1 / J]]).discretize(0.1) for k, J in v
+    ]
+    prob = msmpc.MultiStageProblem(
+        systems=systems,
+        horizon=10,
+        robust_horizon=2,
+        branching="stagewise",
+        u_min=-1,
+        u_max=1,
+        terminal_x_max=np.column_stack([1 / v[:, 0], np.full(4, np.inf)]),
+    )
+    assert prob.shrink(5).n_scenarios == 16
+    last = prob.shrink(9)
+    assert last.n_scenarios == 4 and last.tree.shared_stages == 1
+    np.testing.assert_allclose(last.terminal_bounds[1][:, 0], 1 / v[:, 0])
