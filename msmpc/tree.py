@@ -20,6 +20,7 @@ Two branchings are provided.
 
 from __future__ import annotations
 
+import functools
 import itertools
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -96,7 +97,6 @@ class ScenarioTree:
     robust_horizon: RobustHorizon = None
     branching: str = "delayed"
     weights: np.ndarray | None = None
-    graph: nx.DiGraph = field(init=False, repr=False)
     realization: np.ndarray = field(init=False, repr=False)
     n_realizations: int = field(init=False)
     shared_stages: int = field(init=False)
@@ -120,10 +120,8 @@ class ScenarioTree:
         if self.branching == "delayed":
             b = S
             realization = np.repeat(np.arange(S)[:, None], N, axis=1)
-            groups = [
-                [tuple(range(S))] if (k < r or r == N) else [(s,) for s in range(S)]
-                for k in range(N + 1)
-            ]
+            shared, alone = (tuple(range(S)),), tuple((s,) for s in range(S))
+            groups = [shared if (k < r or r == N) else alone for k in range(N + 1)]
         else:
             if r < 1:
                 raise ValidationError(
@@ -150,7 +148,7 @@ class ScenarioTree:
                         keys.setdefault(key, []).append(s)
                     groups.append([tuple(v) for v in keys.values()])
                 else:
-                    groups.append([(s,) for s in range(S)])
+                    groups.append(tuple((s,) for s in range(S)))
         realization.setflags(write=False)
         object.__setattr__(self, "n_scenarios", S)
         object.__setattr__(self, "horizon", N)
@@ -158,8 +156,12 @@ class ScenarioTree:
         object.__setattr__(self, "realization", realization)
         object.__setattr__(self, "n_realizations", b)
         object.__setattr__(self, "shared_stages", r)
-        object.__setattr__(self, "graph", self._build_graph(groups, w))
         object.__setattr__(self, "_groups", tuple(tuple(g) for g in groups))
+
+    @functools.cached_property
+    def graph(self) -> nx.DiGraph:
+        """The tree as a :class:`networkx.DiGraph` (built on first access)."""
+        return self._build_graph(self._groups, self.weights)  # type: ignore[attr-defined]
 
     @classmethod
     def stagewise(
@@ -171,7 +173,7 @@ class ScenarioTree:
         return cls(b**r, horizon, robust_horizon=r, branching="stagewise", weights=weights)
 
     @staticmethod
-    def _build_graph(groups: list[list[tuple[int, ...]]], w: np.ndarray) -> nx.DiGraph:
+    def _build_graph(groups: Any, w: np.ndarray) -> nx.DiGraph:
         g = nx.DiGraph()
         owner: dict[int, tuple[int, int]] = {}
         for k, stage_groups in enumerate(groups):
@@ -220,5 +222,5 @@ class ScenarioTree:
         """One-line summary: branching, S, N, robust horizon, node count."""
         return (
             f"ScenarioTree({self.branching}, S={self.n_scenarios}, N={self.horizon}, "
-            f"robust_horizon={self.shared_stages}, nodes={self.graph.number_of_nodes()})"
+            f"robust_horizon={self.shared_stages})"
         )

@@ -1,0 +1,93 @@
+"""The uccd command end to end on fast settings (JSON contract, figures, bad arguments)."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from uccd.cli import main
+
+COMMON = {"study", "objective", "mu_k", "time_s", "settings", "paper"}
+
+
+def run_cli(*args):
+    return subprocess.run(
+        [sys.executable, "-m", "uccd.cli", *args], capture_output=True, text=True, timeout=600
+    )
+
+
+@pytest.mark.parametrize(
+    "study, extra_keys",
+    [
+        ("ccd", {"t_switch", "continuous", "mesh_convergence"}),
+        ("olmc-wcr", {"per_vertex", "max_min"}),
+        ("msc-wcr", {"x_final"}),
+        ("olsc-wcr", {"terminal_velocity_bound"}),
+        ("robust-horizon", {"rows"}),
+        ("uncertainty-scale", {"s_f", "k_s"}),
+    ],
+)
+def test_reproduce_json_contract(study, extra_keys, tmp_path):
+    out = tmp_path / f"{study}.json"
+    assert (
+        main(
+            [
+                "reproduce",
+                study,
+                "--fast",
+                "--quiet",
+                "--json",
+                str(out),
+                "--plots",
+                str(tmp_path / "fig"),
+            ]
+        )
+        == 0
+    )
+    data = json.loads(out.read_text())
+    assert COMMON | extra_keys <= set(data)
+    assert data["study"] == study
+    assert {"nt", "discretisation", "solver", "tolerances", "seed"} <= set(data["settings"])
+    assert data["objective"] > 0
+    assert data["figures"] and all(
+        (tmp_path / "fig").joinpath(p.split("/")[-1]).exists() for p in data["figures"]
+    )
+    if study == "olmc-wcr":
+        assert len(data["per_vertex"]) == 8
+        assert {"vertex", "mu_k", "objective"} <= set(data["per_vertex"][0])
+        assert {"mu_k", "objective"} <= set(data["max_min"])
+    if study == "msc-wcr":
+        assert len(data["x_final"]) == 2
+    if study == "robust-horizon":
+        assert {"robust_horizon", "branching", "objective", "mu_k", "time_s"} <= set(
+            data["rows"][0]
+        )
+        assert {r["branching"] for r in data["rows"]} == {"delayed", "stagewise"}
+        assert data["open_loop_monotone"] is True
+
+
+def test_fixed_design_and_readable_table():
+    run = run_cli("reproduce", "ccd", "--mu-k", "3.0", "--quiet")
+    assert run.returncode == 0, run.stderr
+    assert "paper" in run.stdout and "| objective |" in run.stdout
+    assert "| mu_k | 3 |" in run.stdout or "| mu_k | 3.0 |" in run.stdout
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["reproduce", "nonsense"], "invalid choice"),
+        (["reproduce", "ccd", "--mu-k", "-1"], "--mu-k must be a finite number > 0"),
+        (["reproduce", "ccd", "--mu-k", "abc"], "--mu-k must be a number"),
+        (["reproduce", "msc-wcr", "--mu-k", "0.5"], "plant bound"),
+        (["reproduce", "ccd", "--workers", "0"], "--workers must be >= 1"),
+        (["reproduce", "ccd", "--bogus"], "unrecognized arguments"),
+        ([], "required"),
+    ],
+)
+def test_bad_arguments_one_line_exit_2(args, message):
+    run = run_cli(*args)
+    assert run.returncode == 2
+    lines = [ln for ln in run.stderr.strip().splitlines() if ln]
+    assert len(lines) == 1 and message in lines[0], run.stderr

@@ -1,0 +1,115 @@
+r"""Thin outer loops: maximise a scalar design objective :math:`f(\mu_k)` on an interval.
+
+:func:`maximize_scalar` scans a grid first (so a cliff, an infeasible region or a second
+local maximum cannot trap it), then refines the best grid cell with bounded Brent
+(:func:`scipy.optimize.minimize_scalar`).  Infeasible evaluations return ``-inf`` and are
+counted, never dropped.  Every evaluation is recorded in the result.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.optimize
+
+import msmpc
+
+__all__ = ["OuterResult", "maximize_scalar"]
+
+
+@dataclass(frozen=True, eq=False)
+class OuterResult:
+    """Maximiser, maximum and every evaluation of an outer loop."""
+
+    x: float
+    f: float
+    n_evaluations: int
+    n_infeasible: int
+    scan_x: np.ndarray
+    scan_f: np.ndarray
+    history: tuple[tuple[float, float], ...]
+    time_s: float
+
+
+def maximize_scalar(
+    f: Callable[[float], float],
+    lower: float,
+    upper: float,
+    *,
+    n_scan: int = 25,
+    xatol: float = 1e-6,
+    label: str = "",
+    progress: bool = False,
+) -> OuterResult:
+    """Maximise ``f`` on ``[lower, upper]``: grid scan, then Brent in the best cell.
+
+    Parameters
+    ----------
+    f : callable
+        Objective; may return ``-inf`` (or raise :class:`msmpc.SolverError`, treated the
+        same) where the design is infeasible.
+    lower, upper : float
+        Search interval, ``lower < upper``.
+    n_scan : int
+        Grid points of the scan (>= 3).
+    xatol : float
+        Absolute tolerance of the refinement.
+    label, progress
+        Log one line per evaluation to stderr when ``progress`` is true.
+    """
+    if not (np.isfinite(lower) and np.isfinite(upper)) or lower >= upper:
+        raise msmpc.ValidationError(f"need finite lower < upper, got [{lower!r}, {upper!r}]")
+    if n_scan < 3:
+        raise msmpc.ValidationError(f"n_scan must be >= 3, got {n_scan}")
+    t0 = time.perf_counter()
+    history: list[tuple[float, float]] = []
+
+    def evaluate(x: float) -> float:
+        try:
+            val = float(f(x))
+        except msmpc.SolverError:
+            val = -math.inf
+        if math.isnan(val):
+            val = -math.inf
+        history.append((float(x), val))
+        if progress:
+            print(
+                f"[{label}] eval {len(history):3d}: mu_k = {x:.6f}  f = {val:.6f}",
+                file=sys.stderr,
+                flush=True,
+            )
+        return val
+
+    grid = np.linspace(lower, upper, n_scan)
+    vals = np.array([evaluate(x) for x in grid])
+    if not np.any(np.isfinite(vals)):
+        raise msmpc.SolverError(
+            f"{label or 'outer loop'}: every scanned design is infeasible on [{lower}, {upper}]",
+            status="all_infeasible",
+            solver="outer",
+        )
+    i = int(np.argmax(vals))
+    a, b = grid[max(i - 1, 0)], grid[min(i + 1, n_scan - 1)]
+    res = scipy.optimize.minimize_scalar(
+        lambda x: -evaluate(x) if True else 0.0,
+        bounds=(a, b),
+        method="bounded",
+        options={"xatol": xatol},
+    )
+    cands = [(grid[i], vals[i]), (float(res.x), -float(res.fun))]
+    x_best, f_best = max(cands, key=lambda c: c[1])
+    return OuterResult(
+        x=float(x_best),
+        f=float(f_best),
+        n_evaluations=len(history),
+        n_infeasible=sum(1 for _, v in history if not math.isfinite(v)),
+        scan_x=grid,
+        scan_f=vals,
+        history=tuple(history),
+        time_s=time.perf_counter() - t0,
+    )

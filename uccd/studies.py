@@ -1,0 +1,405 @@
+"""The reproducible studies behind ``uccd reproduce STUDY``.
+
+Each ``study_*`` function computes its results and returns a :class:`StudyResult`: a
+JSON-ready ``data`` dict (keys ``study``, ``objective``, ``mu_k``, ``time_s``, ``settings``,
+``paper`` and study-specific ones) plus the in-memory artefacts the figures are drawn from.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+import msmpc
+
+from .executors import make_executor, ordered_map
+from .formulations import (
+    MSCEvaluator,
+    continuous_ccd_optimum,
+    deterministic_ccd,
+    msc_wcr,
+    msc_wcr_problem,
+    olmc_wcr,
+    olsc_wcr,
+)
+from .inner import InnerLP
+from .outer import maximize_scalar
+from .paper import PAPER
+from .sasa import SASAUncertainty
+
+__all__ = ["STUDIES", "StudyResult", "run_study"]
+
+PIQP_TOLERANCES = {"eps_abs": 1e-8, "eps_rel": 1e-9}
+
+
+@dataclass(frozen=True, eq=False)
+class StudyResult:
+    """JSON data of a study and the objects its figures are drawn from."""
+
+    data: dict[str, Any]
+    artefacts: dict[str, Any] = field(default_factory=dict)
+
+
+def _log(progress: bool, msg: str) -> None:
+    if progress:
+        print(msg, file=sys.stderr, flush=True)
+
+
+def _settings(nt: int, discretisation: str, **extra: Any) -> dict[str, Any]:
+    return {
+        "nt": nt,
+        "discretisation": discretisation,
+        "solver": "piqp",
+        "tolerances": {"piqp": PIQP_TOLERANCES, **extra.pop("tolerances", {})},
+        "seed": None,  # these studies draw no random numbers
+        **extra,
+    }
+
+
+def study_ccd(
+    *, mu_k: float | None = None, fast: bool = False, progress: bool = False, **_: Any
+) -> StudyResult:
+    """Deterministic CCD (TR, nt = 100), its continuous-time optimum and mesh convergence."""
+    nt = 100
+    t0 = time.perf_counter()
+    res = deterministic_ccd(nt, "trapezoidal", mu_k=mu_k)
+    elapsed = time.perf_counter() - t0
+    cont = continuous_ccd_optimum()
+    _log(progress, f"[ccd] nt=100: {res.objective:.6f} at mu_k={res.mu_k:.5f} ({elapsed:.3f} s)")
+    meshes = [25, 50, 100, 200] if fast else [25, 50, 100, 200, 400, 800]
+    conv = []
+    t1 = time.perf_counter()
+    for n in meshes:
+        r = res if n == nt else deterministic_ccd(n, "trapezoidal", mu_k=mu_k)
+        conv.append(
+            {
+                "nt": n,
+                "objective": r.objective,
+                "mu_k": r.mu_k,
+                "t_switch": r.t_switch,
+                "objective_error": r.objective - cont["objective"],
+                "mu_k_error": r.mu_k - cont["mu_k"],
+            }
+        )
+        _log(progress, f"[ccd] mesh nt={n}: {r.objective:.7f} at mu_k={r.mu_k:.6f}")
+    data = {
+        "study": "ccd",
+        "objective": res.objective,
+        "mu_k": res.mu_k,
+        "time_s": elapsed,
+        "t_switch": res.t_switch,
+        "t_switch_grid": res.t_switch_grid,
+        "continuous": cont,
+        "mesh_convergence": conv,
+        "mesh_convergence_time_s": time.perf_counter() - t1,
+        "settings": _settings(nt, "trapezoidal", tolerances={"outer_xatol": 1e-8}, mu_k_fixed=mu_k),
+        "paper": PAPER["ccd"],
+    }
+    return StudyResult(data, {"ccd": res})
+
+
+def study_olmc_wcr(
+    *,
+    mu_k: float | None = None,
+    fast: bool = False,
+    progress: bool = False,
+    uncertainty: SASAUncertainty | None = None,
+    **_: Any,
+) -> StudyResult:
+    """OLMC-WCR: per-vertex nested CCDs (paper) and the true max-min design."""
+    nt = 100
+    unc = uncertainty or SASAUncertainty()
+    t0 = time.perf_counter()
+    res = olmc_wcr(unc, nt, mu_k=mu_k, progress=progress)
+    elapsed = time.perf_counter() - t0
+    w = res.worst
+    data = {
+        "study": "olmc-wcr",
+        "objective": w["objective"],
+        "mu_k": w["mu_k"],
+        "k": w["k"],
+        "t_switch": w["t_switch"],
+        "worst_vertex": w["vertex"],
+        "time_s": elapsed,
+        "per_vertex": [
+            {
+                "vertex": r["vertex"],
+                "mu_k": r["mu_k"],
+                "k": r["k"],
+                "objective": r["objective"],
+                "t_switch": r["t_switch"],
+            }
+            for r in res.per_vertex
+        ],
+        "max_min": res.max_min,
+        "settings": _settings(
+            nt, "trapezoidal", tolerances={"outer_xatol": 1e-7}, k_s=unc.k_s, mu_k_fixed=mu_k
+        ),
+        "paper": PAPER["olmc-wcr"],
+    }
+    return StudyResult(data, {"olmc_wcr": res, "uncertainty": unc})
+
+
+def study_msc_wcr(
+    *, mu_k: float | None = None, fast: bool = False, progress: bool = False, **_: Any
+) -> StudyResult:
+    """MSC-WCR: shrinking-horizon tree MPC, outer loop over the closed loop."""
+    nt = 30 if fast else 100
+    t0 = time.perf_counter()
+    ev = MSCEvaluator(nt=nt)
+    res = msc_wcr(nt=nt, mu_k=mu_k, evaluator=ev, progress=progress)
+    elapsed = time.perf_counter() - t0
+    scan = [
+        {"mu_k": float(x), "objective": float(f), "fallback_steps": int(fb)}
+        for x, f, fb in zip(res.outer.scan_x, res.outer.scan_f, res.scan_fallbacks, strict=True)
+    ]
+    data = {
+        "study": "msc-wcr",
+        "objective": res.objective,
+        "mu_k": res.mu_k,
+        "x_final": res.x_final.tolist(),
+        "xi1_final": float(res.x_final[0]),
+        "fallback_steps": res.n_fallbacks,
+        "time_s": elapsed,
+        "evaluations": res.outer.n_evaluations,
+        "scan": scan,
+        "settings": _settings(
+            nt,
+            "zoh",
+            tolerances={"outer_xatol": 1e-4},
+            robust_horizon=1,
+            mode="shrinking",
+            terminal_penalty=100.0,
+            on_infeasible="soften (L1 penalty 1e4)",
+            mu_k_fixed=mu_k,
+        ),
+        "paper": PAPER["msc-wcr"],
+    }
+    return StudyResult(data, {"msc_wcr": res})
+
+
+def study_olsc_wcr(
+    *, mu_k: float | None = None, fast: bool = False, progress: bool = False, **_: Any
+) -> StudyResult:
+    """OLSC-WCR: one control for all 2³ vertices, |ξ2(tf)| <= 0.3 (conservative limit)."""
+    nt = 30 if fast else 100
+    t0 = time.perf_counter()
+    res = olsc_wcr(nt=nt, mu_k=mu_k, progress=progress)
+    elapsed = time.perf_counter() - t0
+    xN = res.plan.x[:, -1]
+    data = {
+        "study": "olsc-wcr",
+        "objective": res.objective,
+        "mu_k": res.mu_k,
+        "time_s": elapsed,
+        "terminal_velocity_bound": res.terminal_velocity_bound,
+        "max_abs_terminal_velocity": float(np.max(np.abs(xN[:, 1]))),
+        "per_vertex_xi1_final": xN[:, 0].tolist(),
+        "relaxation": "|xi2(tf)| <= 0.3 for every vertex (the paper's code); worst-case objective",
+        "settings": _settings(
+            nt,
+            "trapezoidal",
+            tolerances={"outer_xatol": 1e-6},
+            robust_horizon="full",
+            mu_k_fixed=mu_k,
+        ),
+        "paper": {"note": "no OLSC row in the paper's table"},
+    }
+    return StudyResult(data, {"olsc_wcr": res})
+
+
+def _open_loop_tree(mu_k: float, nt: int, robust_horizon: Any, branching: str) -> msmpc.Plan:
+    prob = msc_wcr_problem(mu_k, nt=nt, robust_horizon=robust_horizon, branching=branching)
+    return msmpc.solve(prob, [0.0, 0.0])
+
+
+def _robust_horizon_row(args: tuple[Any, str, int, bool]) -> dict[str, Any]:
+    r, branching, nt, closed = args
+    t0 = time.perf_counter()
+
+    def f(m: float) -> float:
+        return -_open_loop_tree(m, nt, r, branching).objective
+
+    out = maximize_scalar(f, 0.6 + 1e-9, 8.0, n_scan=25, xatol=1e-5)
+    plan = _open_loop_tree(out.x, nt, r, branching)
+    prob = msc_wcr_problem(out.x, nt=nt, robust_horizon=r, branching=branching)
+    qp = msmpc.assemble(prob)
+    row: dict[str, Any] = {
+        "robust_horizon": "OLMC" if r is None else r,
+        "branching": branching,
+        "scenarios": prob.n_scenarios,
+        "objective": out.f,
+        "mu_k": out.x,
+        "worst_terminal_velocity": float(np.max(np.abs(plan.x[:, -1, 1]))),
+        "qp_variables": qp.n_variables,
+        "qp_constraints": qp.n_equalities + qp.n_inequalities,
+        "time_s": time.perf_counter() - t0,
+    }
+    if closed:
+        t1 = time.perf_counter()
+        res = msc_wcr(nt=nt, robust_horizon=r, branching=branching, n_scan=12, xatol=2e-4)
+        row.update(
+            {
+                "closed_loop_objective": res.objective,
+                "closed_loop_mu_k": res.mu_k,
+                "closed_loop_fallback_steps": res.n_fallbacks,
+                "closed_loop_time_s": time.perf_counter() - t1,
+            }
+        )
+    else:
+        row.update(
+            {
+                "closed_loop_objective": None,
+                "closed_loop_mu_k": None,
+                "closed_loop_fallback_steps": None,
+                "closed_loop_time_s": None,
+            }
+        )
+    return row
+
+
+def study_robust_horizon(
+    *,
+    mu_k: float | None = None,
+    fast: bool = False,
+    progress: bool = False,
+    workers: int | None = None,
+    **_: Any,
+) -> StudyResult:
+    r"""Open-loop tree and MSC closed loop for robust horizons OLMC, 0, 1, ..., full.
+
+    Objective: the MSC-WCR one, :math:`-\mathbb E_v[-\xi_1(t_f) + 100\xi_2(t_f)^2]` for the
+    open loop (maximised over μk) and :math:`\xi_1(t_f) - 100\xi_2(t_f)^2` of the true plant
+    for the closed loop.  Closed loops need a shared first control (r >= 1).
+    """
+    nt = 30 if fast else 100
+    N = nt - 1
+    rs: list[Any] = [None, 0, 1, 2, 5, 10, 25, 50, 75, 90, "full"]
+    rs = [r for r in rs if r is None or r == "full" or r <= N]
+    cases = [(r, "delayed", nt, r not in (None, 0)) for r in rs]
+    cases += [(1, "stagewise", nt, True), (2, "stagewise", nt, not fast)]
+    t0 = time.perf_counter()
+    executor = make_executor(workers)
+    try:
+        if executor is None:
+            rows = []
+            for i, case in enumerate(cases):
+                rows.append(_robust_horizon_row(case))
+                _log(
+                    progress,
+                    f"[robust-horizon] {i + 1}/{len(cases)} r={case[0]} {case[1]}: "
+                    f"open loop {rows[-1]['objective']:.5f}, closed "
+                    f"loop {rows[-1]['closed_loop_objective']}",
+                )
+        else:
+            rows = ordered_map(_robust_horizon_row, cases, executor)
+    finally:
+        if executor is not None:
+            executor.shutdown()
+    delayed = [row for row in rows if row["branching"] == "delayed"]
+    open_objs = [row["objective"] for row in delayed]
+    monotone = all(b <= a + 1e-6 for a, b in itertools.pairwise(open_objs))
+    best = max(rows, key=lambda row: row["closed_loop_objective"] or -math.inf)
+    data = {
+        "study": "robust-horizon",
+        "objective": best["closed_loop_objective"],
+        "mu_k": best["closed_loop_mu_k"],
+        "best_closed_loop": {
+            "robust_horizon": best["robust_horizon"],
+            "branching": best["branching"],
+        },
+        "open_loop_monotone": monotone,
+        "time_s": time.perf_counter() - t0,
+        "rows": rows,
+        "settings": _settings(nt, "zoh", terminal_penalty=100.0, mode="shrinking"),
+        "paper": {"msc-wcr (r = 1)": PAPER["msc-wcr"]},
+    }
+    return StudyResult(data, {"rows": rows})
+
+
+def _olmc_wcr_point(args: tuple[str, float]) -> dict[str, Any]:
+    kind, value = args
+    unc = SASAUncertainty().scaled(value) if kind == "s_f" else SASAUncertainty(k_s=value)
+    res = olmc_wcr(unc, 100, lp=InnerLP(100))
+    w = res.worst
+    return {
+        kind: value,
+        "objective": w["objective"],
+        "mu_k": w["mu_k"],
+        "k": w["k"],
+        "max_min_objective": res.max_min["objective"],
+        "max_min_mu_k": res.max_min["mu_k"],
+    }
+
+
+def study_uncertainty_scale(
+    *,
+    mu_k: float | None = None,
+    fast: bool = False,
+    progress: bool = False,
+    workers: int | None = None,
+    **_: Any,
+) -> StudyResult:
+    """OLMC-WCR versus the size factor s_f (σ scaled) and the set size k_s (paper Fig. 7)."""
+    n = 5 if fast else 21
+    s_f = np.linspace(0.0, 2.0, n)
+    k_s = np.linspace(0.1, 5.0, n if fast else 25)
+    cases = [("s_f", float(v)) for v in s_f] + [("k_s", float(v)) for v in k_s]
+    t0 = time.perf_counter()
+    executor = make_executor(workers)
+    try:
+        if executor is None:
+            rows = []
+            for i, c in enumerate(cases):
+                rows.append(_olmc_wcr_point(c))
+                _log(
+                    progress,
+                    f"[uncertainty-scale] {i + 1}/{len(cases)} {c[0]}={c[1]:.3f}: "
+                    f"{rows[-1]['objective']:.5f} at mu_k={rows[-1]['mu_k']:.4f}",
+                )
+        else:
+            rows = ordered_map(_olmc_wcr_point, cases, executor)
+    finally:
+        if executor is not None:
+            executor.shutdown()
+    sf_rows = [r for r in rows if "s_f" in r]
+    ks_rows = [r for r in rows if "k_s" in r]
+    nominal = next((r for r in sf_rows if abs(r["s_f"] - 1.0) < 1e-12), sf_rows[len(sf_rows) // 2])
+    data = {
+        "study": "uncertainty-scale",
+        "objective": nominal["objective"],
+        "mu_k": nominal["mu_k"],
+        "time_s": time.perf_counter() - t0,
+        "s_f": sf_rows,
+        "k_s": ks_rows,
+        "settings": _settings(100, "trapezoidal", tolerances={"outer_xatol": 1e-7}),
+        "paper": {"olmc-wcr (s_f = 1, k_s = 3)": PAPER["olmc-wcr"]},
+    }
+    return StudyResult(data, {"s_f": sf_rows, "k_s": ks_rows})
+
+
+STUDIES = {
+    "ccd": study_ccd,
+    "olmc-wcr": study_olmc_wcr,
+    "msc-wcr": study_msc_wcr,
+    "olsc-wcr": study_olsc_wcr,
+    "robust-horizon": study_robust_horizon,
+    "uncertainty-scale": study_uncertainty_scale,
+}
+
+
+def run_study(name: str, **options: Any) -> StudyResult:
+    """Run study ``name`` (a key of :data:`STUDIES`) with keyword options."""
+    if name not in STUDIES:
+        raise msmpc.ValidationError(f"unknown study {name!r}; choose from {sorted(STUDIES)}")
+    known = {"mu_k", "fast", "progress", "workers"}
+    unknown = set(options) - known
+    if unknown:
+        raise msmpc.UnknownOptionError(f"run_study got unknown option(s) {sorted(unknown)}")
+    return STUDIES[name](**options)
