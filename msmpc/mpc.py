@@ -125,7 +125,9 @@ class MPC:
                 prob = prob.shrink(prob.horizon - remaining)
             if soft:
                 prob = prob.with_options(soft_state=True, soft_terminal=True)
-            self._qps[key] = (prob, assemble(prob))
+            ws = self.workspaces.get(key)
+            like = ws.last_qp if ws is not None else None
+            self._qps[key] = (prob, assemble(prob, like=like))
         return self._qps[key]
 
     def _solve(self, remaining: int, soft: bool, x: np.ndarray) -> tuple[Any, ...]:

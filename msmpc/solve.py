@@ -137,6 +137,11 @@ class PIQPWorkspace:
         self.n_setups = 0
         self.n_updates = 0
 
+    @property
+    def last_qp(self) -> TreeQP | None:
+        """The QP this workspace solved last (a template for :func:`assemble` ``like=``)."""
+        return self._qp
+
     @staticmethod
     def _pattern(mat: sp.csc_matrix) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
         return mat.indptr, mat.indices, mat.shape
@@ -165,6 +170,8 @@ class PIQPWorkspace:
             if (a is None) != (b is None):
                 return False
             if a is None:
+                continue
+            if a.indices is b.indices and a.indptr is b.indptr:
                 continue
             pa, pb = self._pattern(a), self._pattern(b)
             if pa[2] != pb[2] or not (

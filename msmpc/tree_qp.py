@@ -82,6 +82,7 @@ class TreeQP:
     lb: np.ndarray
     ub: np.ndarray
     index: QPIndex
+    csc_maps: dict[str, _CSCMap | None] | None = None
 
     @property
     def n_variables(self) -> int:
@@ -109,9 +110,42 @@ class TreeQP:
         return float(0.5 * z @ (self.P @ z) + self.q @ z)
 
 
-def _coo(rows, cols, data, shape) -> sp.csc_matrix:
-    rows, cols, data = np.broadcast_arrays(rows, cols, data)
-    return sp.csc_matrix((data.ravel().astype(float), (rows.ravel(), cols.ravel())), shape=shape)
+@dataclass(frozen=True, eq=False)
+class _CSCMap:
+    """How the COO triplets of one matrix map to its CSC arrays (reused across assemblies)."""
+
+    rows: np.ndarray
+    cols: np.ndarray
+    order: np.ndarray
+    indices: np.ndarray
+    indptr: np.ndarray
+    shape: tuple[int, int]
+
+
+def _csc(rows, cols, data, shape, previous: _CSCMap | None = None):
+    """CSC matrix from COO triplets (summing duplicates); reuses ``previous`` when it fits.
+
+    Returns the matrix and its :class:`_CSCMap` (``None`` if the triplets had duplicates).
+    """
+    rows, cols, data = (np.ravel(a) for a in np.broadcast_arrays(rows, cols, data))
+    m = previous
+    if not (
+        m is not None
+        and m.shape == shape
+        and m.rows.size == rows.size
+        and np.array_equal(m.rows, rows)
+        and np.array_equal(m.cols, cols)
+    ):
+        order = np.lexsort((rows, cols))  # column-major, rows ascending within a column
+        r_sorted, c_sorted = rows[order], cols[order]
+        dup = np.any((r_sorted[1:] == r_sorted[:-1]) & (c_sorted[1:] == c_sorted[:-1]))
+        if dup:
+            return sp.csc_matrix((data.astype(float), (rows, cols)), shape=shape), None
+        indptr = np.zeros(shape[1] + 1, dtype=np.int32)
+        np.cumsum(np.bincount(cols, minlength=shape[1]), out=indptr[1:])
+        m = _CSCMap(rows.copy(), cols.copy(), order, r_sorted.astype(np.int32), indptr, shape)
+    mat = sp.csc_matrix((data[m.order].astype(float), m.indices, m.indptr), shape=shape)
+    return mat, m
 
 
 def _block_entries(idx_a: np.ndarray, idx_b: np.ndarray, mat: np.ndarray, weight: np.ndarray):
@@ -122,10 +156,13 @@ def _block_entries(idx_a: np.ndarray, idx_b: np.ndarray, mat: np.ndarray, weight
     return np.broadcast_arrays(rows, cols, data)
 
 
-def assemble(problem: MultiStageProblem) -> TreeQP:
+def assemble(problem: MultiStageProblem, like: TreeQP | None = None) -> TreeQP:
     """Assemble the tree QP of ``problem`` (vectorised; the initial state is set to 0).
 
-    Use :meth:`TreeQP.with_initial_state` to obtain ``b`` for a given :math:`x_0`.
+    Use :meth:`TreeQP.with_initial_state` to obtain ``b`` for a given :math:`x_0`.  Given
+    ``like`` — a QP assembled before from a problem of the same structure (for instance at
+    another design parameter) — its CSC orderings are reused and only values are written;
+    the structure is compared first, so a different one is assembled from scratch.
 
     Returns
     -------
@@ -226,9 +263,15 @@ def assemble(problem: MultiStageProblem) -> TreeQP:
     q[slack_idx] = problem.soft_penalty
     if worst:
         q[epi] = 1.0
+    prev = like.csc_maps if like is not None and like.csc_maps is not None else {}
+    maps: dict[str, _CSCMap | None] = {}
     if p_rows:
-        P = _coo(
-            np.concatenate(p_rows), np.concatenate(p_cols), np.concatenate(p_data), (n_var, n_var)
+        P, maps["P"] = _csc(
+            np.concatenate(p_rows),
+            np.concatenate(p_cols),
+            np.concatenate(p_data),
+            (n_var, n_var),
+            prev.get("P"),
         )
     else:
         P = sp.csc_matrix((n_var, n_var))
@@ -256,11 +299,12 @@ def assemble(problem: MultiStageProblem) -> TreeQP:
         k, s, s0 = pairs.T
         trip.append(np.broadcast_arrays(na_rows, u_idx[s, k], ones))
         trip.append(np.broadcast_arrays(na_rows, u_idx[s0, k], -ones))
-    A = _coo(
+    A, maps["A"] = _csc(
         np.concatenate([t[0].ravel() for t in trip]),
         np.concatenate([t[1].ravel() for t in trip]),
         np.concatenate([t[2].ravel() for t in trip]),
         (n_eq, n_var),
+        prev.get("A"),
     )
     b = np.zeros(n_eq)
 
@@ -286,7 +330,13 @@ def assemble(problem: MultiStageProblem) -> TreeQP:
         h_parts.append(np.zeros(S))
         n_ineq += S
     if g_r:
-        G = _coo(np.concatenate(g_r), np.concatenate(g_c), np.concatenate(g_d), (n_ineq, n_var))
+        G, maps["G"] = _csc(
+            np.concatenate(g_r),
+            np.concatenate(g_c),
+            np.concatenate(g_d),
+            (n_ineq, n_var),
+            prev.get("G"),
+        )
     else:
         G = sp.csc_matrix((0, n_var))
     h = np.concatenate(h_parts) if h_parts else np.zeros(0)
@@ -304,4 +354,4 @@ def assemble(problem: MultiStageProblem) -> TreeQP:
         nonanticipativity_rows=na_rows,
         nonanticipativity_pairs=pairs,
     )
-    return TreeQP(P=P, q=q, A=A, b=b, G=G, h=h, lb=lb, ub=ub, index=index)
+    return TreeQP(P=P, q=q, A=A, b=b, G=G, h=h, lb=lb, ub=ub, index=index, csc_maps=maps)

@@ -163,3 +163,25 @@ def test_stagewise_shrink_rebranches():
     last = prob.shrink(9)
     assert last.n_scenarios == 4 and last.tree.shared_stages == 1
     np.testing.assert_allclose(last.terminal_bounds[1][:, 0], 1 / v[:, 0])
+
+
+def test_assemble_like_reuses_structure_and_equals_fresh(sasa_problem):
+    first = msmpc.assemble(sasa_problem(robust_horizon=1, horizon=12))
+    prob = sasa_problem(robust_horizon=1, horizon=12, u_max=0.7)
+    fresh = msmpc.assemble(prob)
+    reused = msmpc.assemble(prob, like=first)
+    assert reused.csc_maps["A"] is first.csc_maps["A"]  # structure shared, values new
+    for name in ("P", "A", "G"):
+        assert (getattr(reused, name) != getattr(fresh, name)).nnz == 0
+    np.testing.assert_array_equal(reused.ub, fresh.ub)
+    # a different structure is detected and assembled from scratch
+    other = msmpc.assemble(sasa_problem(robust_horizon=3, horizon=12), like=first)
+    assert other.csc_maps["A"] is not first.csc_maps["A"]
+    assert abs(other.A - msmpc.assemble(sasa_problem(robust_horizon=3, horizon=12)).A).max() == 0
+
+
+def test_duplicate_triplets_are_summed():
+    from msmpc.tree_qp import _csc
+
+    mat, cmap = _csc(np.array([0, 0, 1]), np.array([1, 1, 0]), np.array([1.0, 2.0, 5.0]), (2, 2))
+    assert cmap is None and mat[0, 1] == 3.0 and mat[1, 0] == 5.0
