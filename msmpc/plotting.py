@@ -122,7 +122,7 @@ def plot_tree(tree: Any, *, max_stage: int | None = None, path: Any = None):
         pos[n] = (d["stage"], -(min(scen) + max(scen)) / 2.0)
     sizes = [60 + 240 * len(d["scenarios"]) / S for _, d in sub.nodes(data=True)]
     shared = ["C3" if len(d["scenarios"]) > 1 else "C0" for _, d in sub.nodes(data=True)]
-    fig, axes = _figure(1, 1, figsize=(min(2 + 0.6 * last, 12), min(1.5 + 0.35 * S, 8)))
+    fig, axes = _figure(1, 1, figsize=(max(5.0, min(2 + 0.6 * last, 12)), min(1.8 + 0.35 * S, 8)))
     ax = axes[0, 0]
     nx.draw_networkx(
         sub,
@@ -139,7 +139,9 @@ def plot_tree(tree: Any, *, max_stage: int | None = None, path: Any = None):
     ax.set_yticklabels([f"s={s}" for s in range(S)])
     ax.tick_params(left=True, bottom=True, labelleft=True, labelbottom=True)
     ax.set_title(
-        f"{tree.branching} tree, S={S}, robust horizon {tree.shared_stages} (red: shared control)"
+        f"{tree.branching} tree, S={S}, robust horizon {tree.shared_stages}\n"
+        "red: nodes whose scenarios share the control",
+        fontsize=10,
     )
     _save(fig, path)
     return fig

@@ -43,3 +43,12 @@ def test_example_runs_fast(path, tmp_path):
     )
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.strip()
+
+
+def test_user_guide_code_runs(tmp_path, monkeypatch):
+    text = (ROOT / "docs" / "msmpc_guide.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
+    assert blocks
+    monkeypatch.chdir(tmp_path)
+    runpy.run_path(str(_write(blocks[0])), run_name="__main__")
+    assert (tmp_path / "plan.png").exists() and (tmp_path / "loop.png").exists()

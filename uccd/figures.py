@@ -224,7 +224,7 @@ def fig_uncertainty_scale(result: Any, out: Path) -> list[str]:
         ax2.set_ylabel(r"$\mu_k$", color="C1")
         h1, l1 = ax.get_legend_handles_labels()
         h2, l2 = ax2.get_legend_handles_labels()
-        ax.legend(h1 + h2, l1 + l2, fontsize=8, loc="upper right")
+        ax.legend(h1 + h2, l1 + l2, fontsize=8, loc="center left")
     return _save(fig, out, "olmc_wcr_uncertainty_scale")
 
 

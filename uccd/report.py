@@ -47,6 +47,8 @@ def format_study(data: dict[str, Any]) -> str:
         )
         lines.append("")
     study = data["study"]
+    if not comp and "objective" in data:
+        lines.append(f"objective {_fmt(data['objective'])} at mu_k = {_fmt(data['mu_k'])}")
     if study == "ccd":
         c = data["continuous"]
         lines.append(
@@ -93,6 +95,11 @@ def format_study(data: dict[str, Any]) -> str:
             f"xi2 = {data['x_final'][1]:.3e}; "
             f"fallback steps: {data['fallback_steps']}; "
             f"closed-loop evaluations: {data['evaluations']}"
+        )
+        lines.append(
+            f"our closed loop at the paper's mu_k: {_fmt(data['objective_at_paper_mu_k'])}; "
+            "stiffest-vertex bound 1/(mu_k + 0.6) at the optimum: "
+            f"{_fmt(data['stiffest_vertex_bound_at_optimum'])}"
         )
     elif study == "olsc-wcr":
         lines.append(

@@ -155,6 +155,9 @@ def study_msc_wcr(
     ev = MSCEvaluator(nt=nt)
     res = msc_wcr(nt=nt, mu_k=mu_k, evaluator=ev, progress=progress)
     elapsed = time.perf_counter() - t0
+    at_paper = ev.evaluate(float(PAPER["msc-wcr"]["mu_k"]))
+    unc = SASAUncertainty()
+    stiffest_bound = 1.0 / (res.mu_k + unc.k_s * unc.sigma_k)
     scan = [
         {"mu_k": float(x), "objective": float(f), "fallback_steps": int(fb)}
         for x, f, fb in zip(res.outer.scan_x, res.outer.scan_f, res.scan_fallbacks, strict=True)
@@ -168,6 +171,8 @@ def study_msc_wcr(
         "fallback_steps": res.n_fallbacks,
         "time_s": elapsed,
         "evaluations": res.outer.n_evaluations,
+        "objective_at_paper_mu_k": at_paper.objective,
+        "stiffest_vertex_bound_at_optimum": stiffest_bound,
         "scan": scan,
         "settings": _settings(
             nt,
@@ -243,11 +248,15 @@ def _robust_horizon_row(args: tuple[Any, str, int, bool]) -> dict[str, Any]:
     }
     if closed:
         t1 = time.perf_counter()
-        res = msc_wcr(nt=nt, robust_horizon=r, branching=branching, n_scan=12, xatol=2e-4)
+        bounds = (0.6 + 1e-9, 8.0)
+        res = msc_wcr(
+            nt=nt, robust_horizon=r, branching=branching, n_scan=12, xatol=2e-4, mu_k_bounds=bounds
+        )
         row.update(
             {
                 "closed_loop_objective": res.objective,
                 "closed_loop_mu_k": res.mu_k,
+                "closed_loop_mu_k_at_search_bound": bool(abs(res.mu_k - bounds[1]) < 1e-2),
                 "closed_loop_fallback_steps": res.n_fallbacks,
                 "closed_loop_time_s": time.perf_counter() - t1,
             }
@@ -257,6 +266,7 @@ def _robust_horizon_row(args: tuple[Any, str, int, bool]) -> dict[str, Any]:
             {
                 "closed_loop_objective": None,
                 "closed_loop_mu_k": None,
+                "closed_loop_mu_k_at_search_bound": None,
                 "closed_loop_fallback_steps": None,
                 "closed_loop_time_s": None,
             }
