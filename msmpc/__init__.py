@@ -7,6 +7,8 @@ Data flow: :class:`LinearSystem` → :meth:`~LinearSystem.discretize` → per-sc
 Plotting lives in :mod:`msmpc.plotting` and is not imported here.
 """
 
+from .condense import prediction_matrices as prediction_matrices
+from .condense import terminal_map as terminal_map
 from .errors import InfeasibleError as InfeasibleError
 from .errors import MSMPCError as MSMPCError
 from .errors import ShapeError as ShapeError
@@ -62,6 +64,8 @@ __all__ = [
     "assemble",
     "available_solvers",
     "closed_loop",
+    "prediction_matrices",
     "solve",
     "solve_qp",
+    "terminal_map",
 ]

@@ -98,34 +98,50 @@ def _stack_systems(systems: Any, horizon: int) -> tuple[np.ndarray, ...]:
         systems = [systems]
     if not isinstance(systems, Sequence) or len(systems) == 0:
         raise ValidationError("systems must be a non-empty sequence of DiscreteSystem")
-    per_sys = []
+    first = systems[0] if isinstance(systems[0], DiscreteSystem) else None
+    if first is None and isinstance(systems[0], Sequence) and len(systems[0]):
+        first = systems[0][0]
+    if not isinstance(first, DiscreteSystem):
+        if isinstance(systems[0], LinearSystem):
+            raise ValidationError(
+                "systems[0] is continuous-time: call .discretize(dt, method) first"
+            )
+        raise ValidationError(
+            "systems must contain DiscreteSystem objects (or per-stage sequences)"
+        )
+    nx, nu = first.nx, first.nu
+    zeros = np.zeros((nx, nu))
+    A = np.empty((len(systems), horizon, nx, nx))
+    B = np.empty((len(systems), horizon, nx, nu))
+    Bn = np.empty((len(systems), horizon, nx, nu))
     for i, item in enumerate(systems):
-        seq = [item] * horizon if isinstance(item, DiscreteSystem) else item
         if isinstance(item, LinearSystem):
             raise ValidationError(
                 f"systems[{i}] is continuous-time: call .discretize(dt, method) first"
             )
+        seq = [item] if isinstance(item, DiscreteSystem) else item
         if (
             not isinstance(seq, Sequence)
-            or len(seq) != horizon
+            or len(seq) not in ((1, horizon) if isinstance(item, DiscreteSystem) else (horizon,))
             or not all(isinstance(d, DiscreteSystem) for d in seq)
         ):
             raise ValidationError(
                 f"systems[{i}] must be a DiscreteSystem or a sequence of horizon={horizon} "
                 "DiscreteSystem (time-varying)"
             )
-        per_sys.append(seq)
-    nx, nu = per_sys[0][0].nx, per_sys[0][0].nu
-    for i, seq in enumerate(per_sys):
         for d in seq:
             if (d.nx, d.nu) != (nx, nu):
                 raise ShapeError(
                     f"systems[{i}] has (nx, nu) = {(d.nx, d.nu)}, systems[0] has {(nx, nu)}"
                 )
-    A = np.array([[d.A for d in seq] for seq in per_sys])
-    B = np.array([[d.B for d in seq] for seq in per_sys])
-    zeros = np.zeros((nx, nu))
-    Bn = np.array([[zeros if d.B_next is None else d.B_next for d in seq] for seq in per_sys])
+        # a time-invariant entry fills every stage by broadcasting (no per-stage loop)
+        A[i] = [d.A for d in seq] if len(seq) > 1 else seq[0].A
+        B[i] = [d.B for d in seq] if len(seq) > 1 else seq[0].B
+        Bn[i] = (
+            [zeros if d.B_next is None else d.B_next for d in seq]
+            if len(seq) > 1
+            else (zeros if seq[0].B_next is None else seq[0].B_next)
+        )
     return A, B, Bn
 
 

@@ -185,3 +185,29 @@ def test_duplicate_triplets_are_summed():
 
     mat, cmap = _csc(np.array([0, 0, 1]), np.array([1, 1, 0]), np.array([1.0, 2.0, 5.0]), (2, 2))
     assert cmap is None and mat[0, 1] == 3.0 and mat[1, 0] == 5.0
+
+
+@pytest.mark.parametrize("method", ["zoh", "trapezoidal"])
+def test_condensing_reproduces_the_sparse_solution(method):
+    v = msmpc.Box(lower=[2.4, 0.55], upper=[3.6, 1.45]).vertices()
+    systems = [
+        msmpc.LinearSystem([[0, 1], [-k / J, 0]], [[0], [1 / J]]).discretize(0.05, method)
+        for k, J in v
+    ]
+    prob = msmpc.MultiStageProblem(
+        systems=systems,
+        horizon=20,
+        robust_horizon=2,
+        stage_cost=msmpc.QuadraticCost(Q=np.eye(2), R=np.eye(1) * 0.1),
+        u_min=-1,
+        u_max=1,
+    )
+    x0 = np.array([[0.1, 0.0], [0.0, 0.2], [0.0, 0.0], [-0.1, 0.1]])
+    plan = msmpc.solve(prob, x0)
+    Sx, Su = msmpc.prediction_matrices(prob)
+    pred = np.einsum("skij,sj->ski", Sx, x0) + np.einsum("skicm,scm->ski", Su, plan.u)
+    np.testing.assert_allclose(pred, plan.x, atol=1e-9)
+    Phi, Gamma = msmpc.terminal_map(prob)
+    np.testing.assert_allclose(Phi @ x0[..., None], Sx[:, -1] @ x0[..., None], atol=1e-12)
+    xN = np.einsum("sij,sj->si", Phi, x0) + np.einsum("sic,sc->si", Gamma, plan.u.reshape(4, -1))
+    np.testing.assert_allclose(xN, plan.x[:, -1], atol=1e-9)

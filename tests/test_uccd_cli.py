@@ -26,6 +26,11 @@ def run_cli(*args):
         ("olsc-wcr", {"terminal_velocity_bound"}),
         ("robust-horizon", {"rows"}),
         ("uncertainty-scale", {"s_f", "k_s"}),
+        (
+            "olmc-se-mcs",
+            {"std", "t_switch", "n_samples", "sampling", "seed", "paper_correlated", "convergence"},
+        ),
+        ("olmc-se-gpc", {"std", "t_switch", "grid", "sampling", "seed", "grid_refinement"}),
     ],
 )
 def test_reproduce_json_contract(study, extra_keys, tmp_path):

@@ -1,6 +1,7 @@
 """The ``uccd`` command.
 
-``uccd reproduce STUDY [--json PATH] [--plots DIR] [--mu-k VALUE] [--workers N] [--fast]``
+``uccd reproduce STUDY [--json PATH] [--plots DIR] [--mu-k VALUE] [--workers N]
+[--scheduler ADDRESS] [--fast]``
 
 Without ``--json`` it prints a readable table with the paper's numbers beside ours; progress
 lines go to stderr.  Bad arguments give a one-line error and exit code 2; Ctrl-C stops a run
@@ -73,6 +74,7 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument(
         "--workers", type=_workers, default=1, help="local worker processes (default 1)"
     )
+    rep.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler for the inner solves")
     rep.add_argument("--fast", action="store_true", help="reduced settings (quick check)")
     rep.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     return parser
@@ -112,13 +114,11 @@ def main(argv: list[str] | None = None) -> int:
         )
         return 2
     try:
-        result = run_study(
-            args.study,
-            mu_k=args.mu_k,
-            fast=args.fast,
-            progress=not args.quiet,
-            workers=args.workers,
-        )
+        options = {"mu_k": args.mu_k, "fast": args.fast, "progress": not args.quiet}
+        options["workers"] = args.workers
+        if args.scheduler is not None:
+            options["scheduler"] = args.scheduler
+        result = run_study(args.study, **options)
     except KeyboardInterrupt:
         print("uccd: interrupted", file=sys.stderr)
         return 130

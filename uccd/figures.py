@@ -253,6 +253,45 @@ def fig_olsc_wcr(result: Any, out: Path) -> list[str]:
     return _save(fig, out, "olsc_wcr")
 
 
+def _fig_se(result: Any, out: Path, name: str, label: str) -> list[str]:
+    from .formulations import deterministic_ccd
+
+    plt = _plt()
+    bands = result.artefacts["bands"]
+    det = deterministic_ccd(100).solution
+    t, mean, std = bands["t"], bands["mean"], bands["std"]
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.4), layout="constrained")
+    det_y = [det.x[:, 0], det.x[:, 1], det.u[:, 0]]
+    for j, (ax, key) in enumerate(zip(axes, ["x1", "x2", "u"], strict=True)):
+        ax.fill_between(
+            t,
+            mean[:, j] - std[:, j],
+            mean[:, j] + std[:, j],
+            color="C0",
+            alpha=0.25,
+            label=r"mean $\pm\sigma$",
+        )
+        ax.plot(t, mean[:, j], color="C0", lw=2, label=f"{label} mean")
+        ax.plot(det.t, det_y[j], color="k", ls="--", lw=1.2, label="deterministic CCD")
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel(LABELS[key])
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8, loc="upper left")
+    d = result.data
+    fig.suptitle(
+        f"OLMC-SE ({label}): E[$\\xi_1(t_f)$] = {d['objective']:.4f} at $\\mu_k$ = {d['mu_k']:.3f}"
+    )
+    return _save(fig, out, name)
+
+
+def fig_olmc_se_mcs(result: Any, out: Path) -> list[str]:
+    return _fig_se(result, out, "olmc_se_mcs_bands", f"MCS, {result.data['n_samples']} samples")
+
+
+def fig_olmc_se_gpc(result: Any, out: Path) -> list[str]:
+    return _fig_se(result, out, "olmc_se_gpc_bands", f"gPC, {result.data['n_nodes']} nodes")
+
+
 FIGURES = {
     "ccd": fig_ccd,
     "olmc-wcr": fig_olmc_wcr,
@@ -260,6 +299,8 @@ FIGURES = {
     "olsc-wcr": fig_olsc_wcr,
     "robust-horizon": fig_robust_horizon,
     "uncertainty-scale": fig_uncertainty_scale,
+    "olmc-se-mcs": fig_olmc_se_mcs,
+    "olmc-se-gpc": fig_olmc_se_gpc,
 }
 
 

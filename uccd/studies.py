@@ -18,7 +18,7 @@ import numpy as np
 
 import msmpc
 
-from .executors import make_executor, ordered_map
+from .executors import ordered_map
 from .formulations import (
     MSCEvaluator,
     continuous_ccd_optimum,
@@ -219,6 +219,20 @@ def study_olsc_wcr(
     return StudyResult(data, {"olsc_wcr": res})
 
 
+def _run_cases(fn, cases, workers, scheduler, progress, describe) -> list[dict[str, Any]]:
+    """Run independent study cases serially (with progress lines) or on an executor."""
+    from .executors import executor_for
+
+    with executor_for(workers, scheduler) as ex:
+        if ex is not None:
+            return ordered_map(fn, cases, ex)
+        rows = []
+        for i, case in enumerate(cases):
+            rows.append(fn(case))
+            _log(progress, f"({i + 1}/{len(cases)}) " + describe(case, rows[-1]))
+        return rows
+
+
 def _open_loop_tree(mu_k: float, nt: int, robust_horizon: Any, branching: str) -> msmpc.Plan:
     prob = msc_wcr_problem(mu_k, nt=nt, robust_horizon=robust_horizon, branching=branching)
     return msmpc.solve(prob, [0.0, 0.0])
@@ -280,6 +294,7 @@ def study_robust_horizon(
     fast: bool = False,
     progress: bool = False,
     workers: int | None = None,
+    scheduler: str | None = None,
     **_: Any,
 ) -> StudyResult:
     r"""Open-loop tree and MSC closed loop for robust horizons OLMC, 0, 1, ..., full.
@@ -295,23 +310,17 @@ def study_robust_horizon(
     cases = [(r, "delayed", nt, r not in (None, 0)) for r in rs]
     cases += [(1, "stagewise", nt, True), (2, "stagewise", nt, not fast)]
     t0 = time.perf_counter()
-    executor = make_executor(workers)
-    try:
-        if executor is None:
-            rows = []
-            for i, case in enumerate(cases):
-                rows.append(_robust_horizon_row(case))
-                _log(
-                    progress,
-                    f"[robust-horizon] {i + 1}/{len(cases)} r={case[0]} {case[1]}: "
-                    f"open loop {rows[-1]['objective']:.5f}, closed "
-                    f"loop {rows[-1]['closed_loop_objective']}",
-                )
-        else:
-            rows = ordered_map(_robust_horizon_row, cases, executor)
-    finally:
-        if executor is not None:
-            executor.shutdown()
+    rows = _run_cases(
+        _robust_horizon_row,
+        cases,
+        workers,
+        scheduler,
+        progress,
+        lambda c, r: (
+            f"[robust-horizon] r={c[0]} {c[1]}: open loop {r['objective']:.5f}, "
+            f"closed loop {r['closed_loop_objective']}"
+        ),
+    )
     delayed = [row for row in rows if row["branching"] == "delayed"]
     open_objs = [row["objective"] for row in delayed]
     monotone = all(b <= a + 1e-6 for a, b in itertools.pairwise(open_objs))
@@ -354,6 +363,7 @@ def study_uncertainty_scale(
     fast: bool = False,
     progress: bool = False,
     workers: int | None = None,
+    scheduler: str | None = None,
     **_: Any,
 ) -> StudyResult:
     """OLMC-WCR versus the size factor s_f (σ scaled) and the set size k_s (paper Fig. 7)."""
@@ -362,22 +372,16 @@ def study_uncertainty_scale(
     k_s = np.linspace(0.1, 5.0, n if fast else 25)
     cases = [("s_f", float(v)) for v in s_f] + [("k_s", float(v)) for v in k_s]
     t0 = time.perf_counter()
-    executor = make_executor(workers)
-    try:
-        if executor is None:
-            rows = []
-            for i, c in enumerate(cases):
-                rows.append(_olmc_wcr_point(c))
-                _log(
-                    progress,
-                    f"[uncertainty-scale] {i + 1}/{len(cases)} {c[0]}={c[1]:.3f}: "
-                    f"{rows[-1]['objective']:.5f} at mu_k={rows[-1]['mu_k']:.4f}",
-                )
-        else:
-            rows = ordered_map(_olmc_wcr_point, cases, executor)
-    finally:
-        if executor is not None:
-            executor.shutdown()
+    rows = _run_cases(
+        _olmc_wcr_point,
+        cases,
+        workers,
+        scheduler,
+        progress,
+        lambda c, r: (
+            f"[uncertainty-scale] {c[0]}={c[1]:.3f}: {r['objective']:.5f} at mu_k={r['mu_k']:.4f}"
+        ),
+    )
     sf_rows = [r for r in rows if "s_f" in r]
     ks_rows = [r for r in rows if "k_s" in r]
     nominal = next((r for r in sf_rows if abs(r["s_f"] - 1.0) < 1e-12), sf_rows[len(sf_rows) // 2])
@@ -394,6 +398,191 @@ def study_uncertainty_scale(
     return StudyResult(data, {"s_f": sf_rows, "k_s": ks_rows})
 
 
+def _se_row(res: Any) -> dict[str, Any]:
+    ev = res.evaluation
+    return {
+        "method": res.method,
+        "sampling": res.settings["sampling"],
+        "n_nodes": res.n_nodes,
+        "seed": res.settings["seed"],
+        "objective": ev.mean,
+        "std": ev.std,
+        "mean_se": ev.mean_se,
+        "mu_k": res.mu_k,
+        "t_switch": ev.t_switch_mean,
+        "failed_samples": ev.n_failed,
+        "evaluations": res.outer.n_evaluations,
+        "time_s": res.settings["time_s"],
+    }
+
+
+def _bands(res: Any, weights: np.ndarray | None) -> dict[str, Any]:
+    """Mean and ±σ of ξ1, ξ2, u over samples/nodes at the optimum (same propagation)."""
+    from .propagation import IndependentInputs, Normal, PolynomialChaos, mc_estimate
+    from .stochastic import se_nodes
+
+    sol = res.evaluation.solutions
+    traj = np.concatenate([sol.x, sol.u[:, :, None]], axis=2)  # (n, nt, 3)
+    if weights is None:
+        est = mc_estimate(traj)
+        mean, std = est.mean, est.std
+    else:
+        z, _ = se_nodes("gpc", q=res.settings["q"])
+        pce = PolynomialChaos(IndependentInputs((Normal(0.0, 1.0),) * 3), res.settings["degree"])
+        pce.fit(z, weights, traj)
+        mean, std = pce.mean, np.sqrt(pce.var)
+    return {"t": np.linspace(0, 1, traj.shape[1]), "mean": mean, "std": std}
+
+
+def study_olmc_se_mcs(
+    *,
+    mu_k: float | None = None,
+    fast: bool = False,
+    progress: bool = False,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    seed: int = 0,
+    **_: Any,
+) -> StudyResult:
+    """OLMC-SE-UCCD with Monte Carlo: independent (default) and paper-correlated sampling."""
+    from .executors import executor_for
+    from .stochastic import olmc_se
+
+    n = 1000 if fast else 10_000
+    t0 = time.perf_counter()
+    with executor_for(workers, scheduler) as ex:
+        main = olmc_se(
+            "mcs",
+            n_samples=n,
+            sampling="independent",
+            seed=seed,
+            mu_k=mu_k,
+            executor=ex,
+            xatol=2e-4,
+            progress=progress,
+        )
+        elapsed = time.perf_counter() - t0
+        corr = olmc_se(
+            "mcs",
+            n_samples=n,
+            sampling="paper-correlated",
+            seed=seed,
+            mu_k=mu_k,
+            executor=ex,
+            xatol=2e-4,
+            progress=progress,
+        )
+        conv = []
+        sizes = [250, 500] if fast else [1000, 3000]
+        for m in sizes:
+            conv.append(
+                _se_row(olmc_se("mcs", n_samples=m, seed=seed, mu_k=mu_k, executor=ex, xatol=2e-4))
+            )
+        conv.append(_se_row(main))
+        sob = olmc_se(
+            "mcs",
+            n_samples=2**9 if fast else 2**14,
+            sampling="sobol",
+            seed=seed,
+            mu_k=mu_k,
+            executor=ex,
+            xatol=2e-4,
+            progress=progress,
+        )
+        conv.append(_se_row(sob))
+    ev = main.evaluation
+    data = {
+        "study": "olmc-se-mcs",
+        "objective": ev.mean,
+        "std": ev.std,
+        "mean_se": ev.mean_se,
+        "mu_k": main.mu_k,
+        "t_switch": ev.t_switch_mean,
+        "n_samples": n,
+        "sampling": "independent",
+        "seed": seed,
+        "failed_samples": ev.n_failed,
+        "time_s": elapsed,
+        "paper_correlated": _se_row(corr),
+        "convergence": conv,
+        "total_time_s": time.perf_counter() - t0,
+        "settings": _settings(
+            100,
+            "trapezoidal",
+            tolerances={"outer_xatol": 2e-4},
+            seed=seed,
+            inner_backend=main.settings["backend"],
+            batch_size=main.settings["batch_size"],
+            workers=workers,
+            scheduler=scheduler,
+            mu_k_fixed=mu_k,
+            t_switch_definition="mean over samples of the interpolated first +/- crossing",
+        ),
+        "paper": PAPER["olmc-se-mcs"],
+    }
+    return StudyResult(data, {"main": main, "corr": corr, "bands": _bands(main, None)})
+
+
+def study_olmc_se_gpc(
+    *,
+    mu_k: float | None = None,
+    fast: bool = False,
+    progress: bool = False,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    **_: Any,
+) -> StudyResult:
+    """OLMC-SE-UCCD with gPC (10³ Gauss-Hermite nodes, degree 8) and grid refinement."""
+    from .executors import executor_for
+    from .stochastic import olmc_se
+
+    q = 6 if fast else 10
+    t0 = time.perf_counter()
+    with executor_for(workers, scheduler) as ex:
+        main = olmc_se("gpc", q=q, degree=min(8, q - 1), mu_k=mu_k, executor=ex, progress=progress)
+        elapsed = time.perf_counter() - t0
+        refine = []
+        for qq in [4, 6] if fast else [4, 6, 8, 10, 12, 14]:
+            r = (
+                main
+                if qq == q
+                else olmc_se("gpc", q=qq, degree=min(8, qq - 1), mu_k=mu_k, executor=ex)
+            )
+            refine.append(_se_row(r) | {"q": qq})
+    ev = main.evaluation
+    data = {
+        "study": "olmc-se-gpc",
+        "objective": ev.mean,
+        "std": ev.std,
+        "mu_k": main.mu_k,
+        "t_switch": ev.t_switch_mean,
+        "grid": [q, q, q],
+        "n_nodes": q**3,
+        "degree": min(8, q - 1),
+        "truncation": "tensor",
+        "sampling": "gauss-hermite tensor grid",
+        "seed": None,
+        "failed_samples": ev.n_failed,
+        "time_s": elapsed,
+        "grid_refinement": refine,
+        "total_time_s": time.perf_counter() - t0,
+        "settings": _settings(
+            100,
+            "trapezoidal",
+            tolerances={"outer_xatol": 1e-4},
+            inner_backend=main.settings["backend"],
+            workers=workers,
+            scheduler=scheduler,
+            mu_k_fixed=mu_k,
+        ),
+        "paper": PAPER["olmc-se-gpc"],
+    }
+    from .stochastic import se_nodes
+
+    _, w = se_nodes("gpc", q=q)
+    return StudyResult(data, {"main": main, "bands": _bands(main, w)})
+
+
 STUDIES = {
     "ccd": study_ccd,
     "olmc-wcr": study_olmc_wcr,
@@ -401,6 +590,8 @@ STUDIES = {
     "olsc-wcr": study_olsc_wcr,
     "robust-horizon": study_robust_horizon,
     "uncertainty-scale": study_uncertainty_scale,
+    "olmc-se-mcs": study_olmc_se_mcs,
+    "olmc-se-gpc": study_olmc_se_gpc,
 }
 
 
@@ -408,7 +599,7 @@ def run_study(name: str, **options: Any) -> StudyResult:
     """Run study ``name`` (a key of :data:`STUDIES`) with keyword options."""
     if name not in STUDIES:
         raise msmpc.ValidationError(f"unknown study {name!r}; choose from {sorted(STUDIES)}")
-    known = {"mu_k", "fast", "progress", "workers"}
+    known = {"mu_k", "fast", "progress", "workers", "scheduler"}
     unknown = set(options) - known
     if unknown:
         raise msmpc.UnknownOptionError(f"run_study got unknown option(s) {sorted(unknown)}")
