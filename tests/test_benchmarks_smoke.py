@@ -49,3 +49,45 @@ def test_closed_loop_benchmark_short(tmp_path):
     assert run.returncode == 0, run.stderr[-2000:]
     data = json.loads(out.read_text())
     assert data["result"]["max_state_diff_vs_naive"] < 1e-6
+
+
+def test_se_scaling_benchmark_tiny(tmp_path):
+    out = tmp_path / "se.json"
+    run = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "benchmarks" / "se_scaling.py"),
+            "--samples",
+            "200",
+            "--repeat",
+            "1",
+            "--json",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert run.returncode == 0, run.stderr[-2000:]
+    rows = json.loads(out.read_text())["rows"]
+    assert {r["executor"] for r in rows} >= {"in-process", "local processes"}
+
+
+def test_uccd_studies_benchmark_fast(tmp_path):
+    out = tmp_path / "u.json"
+    run = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "benchmarks" / "uccd_studies.py"),
+            "--fast",
+            "--repeat",
+            "1",
+            "--json",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert len(json.loads(out.read_text())["rows"]) == 4
