@@ -190,18 +190,4 @@ class MPC:
         if self._last is None:
             return None
         prob, qp, b, sol = self._last
-        return Plan.from_qp(
-            prob,
-            qp,
-            b,
-            sol.z,
-            sol.y,
-            sol.lam,
-            sol.mu,
-            status=sol.status,
-            solver=self.solver,
-            solver_status=sol.solver_status,
-            solve_time=sol.solve_time,
-            setup_time=sol.setup_time,
-            iterations=sol.iterations,
-        )
+        return Plan.from_solution(prob, qp, b, sol, self.solver)

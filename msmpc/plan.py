@@ -135,6 +135,27 @@ class Plan:
         return plot_plan(self, path=path, **kwargs)
 
     @classmethod
+    def from_solution(
+        cls, problem: MultiStageProblem, qp: TreeQP, b: np.ndarray, sol: Any, solver: str
+    ) -> Plan:
+        """Build from a :class:`~msmpc.solve.QPSolution` (raw solver output)."""
+        return cls.from_qp(
+            problem,
+            qp,
+            b,
+            sol.z,
+            sol.y,
+            sol.lam,
+            sol.mu,
+            status=sol.status,
+            solver=solver,
+            solver_status=sol.solver_status,
+            solve_time=sol.solve_time,
+            setup_time=sol.setup_time,
+            iterations=sol.iterations,
+        )
+
+    @classmethod
     def from_qp(
         cls,
         problem: MultiStageProblem,

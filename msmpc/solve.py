@@ -428,18 +428,4 @@ def solve(
         )
     if raise_on_failure:
         _raise_for(sol, solver)
-    return Plan.from_qp(
-        problem,
-        qp,
-        b,
-        sol.z,
-        sol.y,
-        sol.lam,
-        sol.mu,
-        status=sol.status,
-        solver=solver,
-        solver_status=sol.solver_status,
-        solve_time=sol.solve_time,
-        setup_time=sol.setup_time,
-        iterations=sol.iterations,
-    )
+    return Plan.from_solution(problem, qp, b, sol, solver)

@@ -16,7 +16,6 @@ r"""The paper's formulations of the SASA co-design problem, on msmpc.
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -26,7 +25,7 @@ import scipy.optimize
 import msmpc
 
 from .inner import InnerLP, InnerSolution
-from .outer import OuterResult, maximize_scalar
+from .outer import OuterResult, evaluate_fixed, maximize_scalar
 from .sasa import SASAPlant, SASAUncertainty, sasa_system
 
 __all__ = [
@@ -95,19 +94,7 @@ def deterministic_ccd(
     return CCDResult(sol.objective, float(mu_k), sol.t_switch, _grid_switch(sol), sol, outer)
 
 
-def _fixed(f, x: float) -> OuterResult:
-    t0 = time.perf_counter()
-    val = float(f(x))
-    return OuterResult(
-        x,
-        val,
-        1,
-        int(not math.isfinite(val)),
-        np.array([x]),
-        np.array([val]),
-        ((x, val),),
-        time.perf_counter() - t0,
-    )
+_fixed = evaluate_fixed
 
 
 def continuous_ccd_optimum(J: float = 1.0, tf: float = 1.0, u_max: float = 1.0) -> dict[str, float]:

@@ -19,7 +19,7 @@ import scipy.optimize
 
 import msmpc
 
-__all__ = ["OuterResult", "maximize_scalar"]
+__all__ = ["OuterResult", "evaluate_fixed", "maximize_scalar"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -112,4 +112,23 @@ def maximize_scalar(
         scan_f=vals,
         history=tuple(history),
         time_s=time.perf_counter() - t0,
+    )
+
+
+def evaluate_fixed(f: Callable[[float], float], x: float) -> OuterResult:
+    """Evaluate ``f`` at one fixed design ``x`` (``--mu-k``), as an :class:`OuterResult`."""
+    t0 = time.perf_counter()
+    try:
+        val = float(f(x))
+    except msmpc.SolverError:
+        val = -math.inf
+    return OuterResult(
+        float(x),
+        val,
+        1,
+        int(not math.isfinite(val)),
+        np.array([x]),
+        np.array([val]),
+        ((float(x), val),),
+        time.perf_counter() - t0,
     )

@@ -32,7 +32,7 @@ import numpy as np
 import msmpc
 
 from .executors import ordered_map
-from .outer import OuterResult, maximize_scalar
+from .outer import OuterResult, evaluate_fixed, maximize_scalar
 from .propagation import (
     IndependentInputs,
     Normal,
@@ -433,17 +433,7 @@ def olmc_se(
         best = outer.x
     else:
         best = float(mu_k)
-        val = obj(best)
-        outer = OuterResult(
-            best,
-            val,
-            1,
-            int(not math.isfinite(val)),
-            np.array([best]),
-            np.array([val]),
-            ((best, val),),
-            time.perf_counter() - t0,
-        )
+        outer = evaluate_fixed(obj, best)
     ev = obj.evaluate(best, keep=True)
     if method == "gpc" and ev.solutions is not None and ev.n_failed == 0:
         pce = PolynomialChaos(IndependentInputs((Normal(0.0, 1.0),) * 3), degree, "tensor")
