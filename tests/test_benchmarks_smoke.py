@@ -91,3 +91,16 @@ def test_uccd_studies_benchmark_fast(tmp_path):
     )
     assert run.returncode == 0, run.stderr[-2000:]
     assert len(json.loads(out.read_text())["rows"]) == 4
+
+
+def test_scaling_benchmark_tiny(tmp_path):
+    out = tmp_path / "scaling.json"
+    run = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "scaling.py"), "--tiny", "--json", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert run.returncode == 0, run.stderr[-2000:]
+    rows = json.loads(out.read_text())["rows"]
+    assert [r["S"] for r in rows] == [4, 16] and all(r["peak_rss_mb"] > 0 for r in rows)

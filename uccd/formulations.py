@@ -89,12 +89,9 @@ def deterministic_ccd(
         )
         mu_k = outer.x
     else:
-        outer = _fixed(lambda m: lp.solve(m).objective, mu_k)
+        outer = evaluate_fixed(lambda m: lp.solve(m).objective, mu_k)
     sol = lp.solve(mu_k)
     return CCDResult(sol.objective, float(mu_k), sol.t_switch, _grid_switch(sol), sol, outer)
-
-
-_fixed = evaluate_fixed
 
 
 def continuous_ccd_optimum(J: float = 1.0, tf: float = 1.0, u_max: float = 1.0) -> dict[str, float]:
@@ -191,7 +188,7 @@ def olmc_wcr(
                 f, lo, upper, n_scan=60, xatol=xatol, label="olmc-wcr vertex", progress=progress
             )
         else:
-            out = _fixed(f, mu_k)
+            out = evaluate_fixed(f, mu_k)
         sol = lp.solve(out.x + dk, J, xi20)
         rows.append(
             {
@@ -220,7 +217,7 @@ def olmc_wcr(
             g, lo, upper, n_scan=60, xatol=xatol, label="olmc-wcr max-min", progress=progress
         )
     else:
-        mm = _fixed(g, mu_k)
+        mm = evaluate_fixed(g, mu_k)
     mm_sols = tuple(lp.solve(mm.x + v[0], v[1], v[2]) for v in verts)
     which = int(np.argmin([s.objective for s in mm_sols]))
     max_min = {"mu_k": mm.x, "objective": mm.f, "active_vertex": rows[which]["vertex"]}
@@ -386,7 +383,7 @@ def msc_wcr(
             f, bounds[0], bounds[1], n_scan=n_scan, xatol=xatol, label="msc-wcr", progress=progress
         )
     else:
-        outer = _fixed(f, mu_k)
+        outer = evaluate_fixed(f, mu_k)
     best = ev.evaluate(outer.x, keep_plan=True)
     return MSCWCRResult(
         best.objective,
@@ -475,7 +472,7 @@ def olsc_wcr(
     outer = (
         maximize_scalar(f, lo, 12.0, n_scan=25, xatol=xatol, label="olsc-wcr", progress=progress)
         if mu_k is None
-        else _fixed(f, mu_k)
+        else evaluate_fixed(f, mu_k)
     )
     plan = solve_at(outer.x)
     return OLSCWCRResult(-plan.objective, outer.x, plan, outer, velocity_bound)
