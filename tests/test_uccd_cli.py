@@ -31,6 +31,7 @@ def run_cli(*args):
             {"std", "t_switch", "n_samples", "sampling", "seed", "paper_correlated", "convergence"},
         ),
         ("olmc-se-gpc", {"std", "t_switch", "grid", "sampling", "seed", "grid_refinement"}),
+        ("closed-loop", {"rows", "samples", "seed"}),
     ],
 )
 def test_reproduce_json_contract(study, extra_keys, tmp_path):
@@ -64,6 +65,16 @@ def test_reproduce_json_contract(study, extra_keys, tmp_path):
         assert {"mu_k", "objective"} <= set(data["max_min"])
     if study == "msc-wcr":
         assert len(data["x_final"]) == 2
+    if study == "closed-loop":
+        assert {"system", "samples", "mean", "std", "t_settle"} <= set(data["rows"][0])
+        assert {r["system"] for r in data["rows"]} == {
+            "DET-SYS",
+            "SE-SYS-10",
+            "SE-SYS-50",
+            "SE-SYS-90",
+            "SE-SYS-100",
+            "WCR-SYS",
+        }
     if study == "robust-horizon":
         assert {"robust_horizon", "branching", "objective", "mu_k", "time_s"} <= set(
             data["rows"][0]
@@ -96,3 +107,20 @@ def test_bad_arguments_one_line_exit_2(args, message):
     assert run.returncode == 2
     lines = [ln for ln in run.stderr.strip().splitlines() if ln]
     assert len(lines) == 1 and message in lines[0], run.stderr
+
+
+def test_reproduce_all_fast_writes_report(tmp_path):
+    out = tmp_path / "repro"
+    assert main(["reproduce", "all", "--fast", "--quiet", "--out", str(out)]) == 0
+    report = (out / "REPORT.md").read_text()
+    for needle in (
+        "Summary table",
+        "Closed-loop table",
+        "OLMC-SE-gPC",
+        "MSC-WCR",
+        "explanation",
+        "Fast settings",
+    ):
+        assert needle in report
+    assert (out / "json" / "closed-loop.json").exists()
+    assert len(list((out / "figures").glob("*.png"))) == 13

@@ -62,7 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rep.add_argument(
         "study",
-        choices=sorted(STUDIES),
+        choices=[*sorted(STUDIES), "all"],
         metavar="STUDY",
         help=f"one of {', '.join(sorted(STUDIES))}",
     )
@@ -75,6 +75,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--workers", type=_workers, default=1, help="local worker processes (default 1)"
     )
     rep.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler for the inner solves")
+    rep.add_argument(
+        "--out",
+        type=Path,
+        default=Path("results/reproduction"),
+        help="output directory of 'all' (REPORT.md, json/, figures/)",
+    )
     rep.add_argument("--fast", action="store_true", help="reduced settings (quick check)")
     rep.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     return parser
@@ -113,6 +119,11 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 2
+    if args.study == "all":
+        if args.mu_k is not None:
+            print("uccd: error: --mu-k applies to one study, not to 'all'", file=sys.stderr)
+            return 2
+        return _run_all(args)
     try:
         options = {"mu_k": args.mu_k, "fast": args.fast, "progress": not args.quiet}
         options["workers"] = args.workers
@@ -140,6 +151,46 @@ def main(argv: list[str] | None = None) -> int:
         from .report import format_study
 
         print(format_study(data))
+    return 0
+
+
+def _run_all(args: argparse.Namespace) -> int:
+    """``uccd reproduce all``: every study, JSON + figures + REPORT.md under ``--out``."""
+    import time
+
+    from .figures import make_figures
+    from .report import write_report
+    from .studies import run_all
+
+    t0 = time.perf_counter()
+    try:
+        results = run_all(
+            fast=args.fast, progress=not args.quiet, workers=args.workers, scheduler=args.scheduler
+        )
+    except KeyboardInterrupt:
+        print("uccd: interrupted", file=sys.stderr)
+        return 130
+    except msmpc.MSMPCError as exc:
+        print(f"uccd: error: {exc}", file=sys.stderr)
+        return 1
+    out = args.out
+    datas = {}
+    for name, result in results.items():
+        data = _jsonable(result.data)
+        data["settings"]["fast"] = args.fast
+        data["settings"]["workers"] = args.workers
+        data["figures"] = make_figures(name, result, args.plots or out / "figures")
+        (out / "json").mkdir(parents=True, exist_ok=True)
+        (out / "json" / f"{name}.json").write_text(json.dumps(data, indent=2))
+        datas[name] = data
+    total = time.perf_counter() - t0
+    report = write_report(datas, out, total)
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(
+            json.dumps({"study": "all", "time_s": total, "studies": datas}, indent=2)
+        )
+    print(f"wrote {report} ({total:.1f} s)")
     return 0
 
 

@@ -146,6 +146,7 @@ def fig_msc_wcr(result: Any, out: Path) -> list[str]:
         f"$\\mu_k$ = {d['mu_k']:.4f}"
     )
     paths = _save(fig, out, "msc_wcr_closed_loop")
+    paths += _fig_msc_coarse(d["mu_k"], out)
     fig, ax = plt.subplots(figsize=(6, 3.5), layout="constrained")
     hist = np.array(sorted(res.outer.history))
     ax.plot(hist[:, 0], hist[:, 1], ".-", color="C0", label="closed-loop objective")
@@ -155,6 +156,41 @@ def fig_msc_wcr(result: Any, out: Path) -> list[str]:
     ax.grid(alpha=0.3)
     ax.legend()
     return paths + _save(fig, out, "msc_wcr_outer_scan")
+
+
+def _fig_msc_coarse(mu_k: float, out: Path) -> list[str]:
+    """MSC at nt = 10 (the paper's coarse case) with each plant's prediction per step."""
+    from .formulations import MSCEvaluator
+
+    plt = _plt()
+    ev = MSCEvaluator(nt=10).evaluate(mu_k, keep_plan=True)
+    cl, plan = ev.result, ev.first_plan
+    N = cl.u.shape[0]
+    t = np.linspace(0.0, 1.0, N + 1)
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.4), layout="constrained")
+    for s in range(plan.n_scenarios):
+        axes[0].plot(
+            t,
+            plan.x[s, :, 0],
+            ":",
+            color=f"C{s}",
+            marker=".",
+            label=f"plant {s + 1} prediction (t=0)",
+        )
+        axes[1].plot(t, plan.x[s, :, 1], ":", color=f"C{s}", marker=".")
+        axes[2].step(t[:-1], plan.u[s, :, 0], ":", where="post", color=f"C{s}")
+    axes[0].plot(t, cl.x[:, 0], "k-o", ms=3, label="closed loop, true plant")
+    axes[1].plot(t, cl.x[:, 1], "k-o", ms=3)
+    axes[2].step(t[:-1], cl.u[:, 0], "k", where="post", lw=2)
+    for ax, key in zip(axes, ["x1", "x2", "u"], strict=True):
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel(LABELS[key])
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7, loc="upper left")
+    fig.suptitle(
+        f"MSC-WCR with nt = 10 at $\\mu_k$ = {mu_k:.3f}: closed-loop objective {ev.objective:.4f}"
+    )
+    return _save(fig, out, "msc_wcr_closed_loop_nt10")
 
 
 def fig_robust_horizon(result: Any, out: Path) -> list[str]:
@@ -292,6 +328,41 @@ def fig_olmc_se_gpc(result: Any, out: Path) -> list[str]:
     return _fig_se(result, out, "olmc_se_gpc_bands", f"gPC, {result.data['n_nodes']} nodes")
 
 
+def fig_closed_loop(result: Any, out: Path) -> list[str]:
+    plt = _plt()
+    paths = []
+    stats, tasks = result.artefacts["stats"], result.artefacts["tasks"]
+    for sampling in ("independent", "paper-correlated"):
+        sel = [(t, s) for t, s in zip(tasks, stats, strict=True) if t[2] == sampling]
+        fig, axes = plt.subplots(
+            len(sel), 2, figsize=(10, 2.1 * len(sel)), layout="constrained", squeeze=False
+        )
+        for row, (task, st) in enumerate(sel):
+            ax = axes[row, 0]
+            p10, p50, p90 = st.percentiles_x1
+            ax.fill_between(
+                st.percentiles_t, p10, p90, color="C0", alpha=0.3, label="10–90th percentile"
+            )
+            ax.plot(st.percentiles_t, p50, color="C0", lw=1.5, label="50th percentile")
+            ax.set_ylabel(r"$\xi_1$ [rad]")
+            ax.set_title(f"{task[0]} ({task[1]} samples)", fontsize=9, loc="left")
+            ax.grid(alpha=0.3)
+            ax = axes[row, 1]
+            w = np.full(st.final.size, 1.0 / st.final.size)
+            ax.hist(st.final, bins=40, weights=w, color="C1")
+            ax.set_ylabel("probability")
+            ax.set_title(
+                rf"$\xi_1(5)$: μ = {st.mean:.4f}, σ = {st.std:.4f}", fontsize=9, loc="left"
+            )
+            ax.grid(alpha=0.3)
+        axes[0, 0].legend(fontsize=7, loc="lower right")
+        axes[-1, 0].set_xlabel("time [s]")
+        axes[-1, 1].set_xlabel(r"$\xi_1(t = 5\,s)$ [rad]")
+        fig.suptitle(f"Closed-loop tracking systems, {sel[0][1].n} samples, sampling: {sampling}")
+        paths += _save(fig, out, f"closed_loop_{sampling.replace('-', '_')}")
+    return paths
+
+
 FIGURES = {
     "ccd": fig_ccd,
     "olmc-wcr": fig_olmc_wcr,
@@ -301,6 +372,7 @@ FIGURES = {
     "uncertainty-scale": fig_uncertainty_scale,
     "olmc-se-mcs": fig_olmc_se_mcs,
     "olmc-se-gpc": fig_olmc_se_gpc,
+    "closed-loop": fig_closed_loop,
 }
 
 

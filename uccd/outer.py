@@ -21,6 +21,9 @@ import msmpc
 
 __all__ = ["OuterResult", "evaluate_fixed", "maximize_scalar"]
 
+#: Finite stand-in for an infeasible design inside Brent's parabolic steps (never reported).
+INFEASIBLE_PENALTY = 1e12
+
 
 @dataclass(frozen=True, eq=False)
 class OuterResult:
@@ -95,13 +98,19 @@ def maximize_scalar(
         )
     i = int(np.argmax(vals))
     a, b = grid[max(i - 1, 0)], grid[min(i + 1, n_scan - 1)]
+
+    def brent_objective(x: float) -> float:
+        val = evaluate(x)  # recorded as is (-inf stays -inf in the history)
+        return -val if math.isfinite(val) else INFEASIBLE_PENALTY
+
     res = scipy.optimize.minimize_scalar(
-        lambda x: -evaluate(x) if True else 0.0,
+        brent_objective,
         bounds=(a, b),
         method="bounded",
         options={"xatol": xatol},
     )
-    cands = [(grid[i], vals[i]), (float(res.x), -float(res.fun))]
+    refined = -float(res.fun) if res.fun < INFEASIBLE_PENALTY else -math.inf
+    cands = [(grid[i], vals[i]), (float(res.x), refined)]
     x_best, f_best = max(cands, key=lambda c: c[1])
     return OuterResult(
         x=float(x_best),

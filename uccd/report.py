@@ -4,7 +4,9 @@ from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["comparison_rows", "format_study"]
+from .paper import PAPER
+
+__all__ = ["comparison_rows", "format_study", "write_report"]
 
 
 def _fmt(v: Any) -> str:
@@ -141,6 +143,42 @@ def format_study(data: dict[str, Any]) -> str:
             )
         )
         lines.append(f"\nopen-loop objective monotone OLMC → OLSC: {data['open_loop_monotone']}")
+    elif study == "closed-loop":
+        paper = {(r["system"], r["samples"]): r for r in data["paper"]["rows"]}
+        table_rows = []
+        for r in data["rows"]:
+            p = paper.get((r["system"], r["samples"]), {})
+            table_rows.append(
+                [
+                    r["system"],
+                    r["samples"],
+                    r["sampling"],
+                    r["mean"],
+                    p.get("mean"),
+                    r["std"],
+                    p.get("std"),
+                    r["t_settle"],
+                    r["t_settle_band_0.02pct"],
+                    p.get("t_settle"),
+                ]
+            )
+        lines.append(
+            _markdown(
+                [
+                    "system",
+                    "samples",
+                    "sampling",
+                    "mean ξ1(5)",
+                    "paper",
+                    "σ",
+                    "paper σ",
+                    "t_settle (2 %)",
+                    "t_settle (0.02 %)",
+                    "paper t_settle",
+                ],
+                table_rows,
+            )
+        )
     elif study == "uncertainty-scale":
         for key in ("s_f", "k_s"):
             lines.append(
@@ -161,3 +199,250 @@ def format_study(data: dict[str, Any]) -> str:
             )
             lines.append("")
     return "\n".join(lines)
+
+
+def _diff(ours: Any, ref: Any) -> tuple[str, str]:
+    if ours is None or ref is None:
+        return "—", "—"
+    d = abs(ours - ref)
+    return f"{d:.3g}", (f"{100 * d / abs(ref):.2f} %" if ref else "—")
+
+
+def _explain_summary(name: str, d: dict[str, Any]) -> str:
+    """One line of explanation per summary row, from the computed values."""
+    if name == "ccd":
+        c = d["continuous"]
+        return (
+            f"agrees to the paper's 3 printed digits; TR nt=100 vs continuous optimum "
+            f"{c['objective']:.6f} at {c['mu_k']:.5f} (mesh "
+            f"error {d['objective'] - c['objective']:.1e}); "
+            f"paper t_switch is the first grid point with u <= 0 ({d['t_switch_grid']:.4f})"
+        )
+    if name == "olmc-se-mcs":
+        pc = d["paper_correlated"]
+        return (
+            "default independent sampling gives μk "
+            f"{d['mu_k']:.3f}; the paper's row is reproduced with "
+            "its one-stream sampling (`paper-correlated`): "
+            f"{pc['objective']:.5f} at {pc['mu_k']:.4f}"
+        )
+    if name == "olmc-se-mcs (paper-correlated)":
+        return "same sampling as the paper's code; differences are Monte Carlo/outer-loop tolerance"
+    if name == "olmc-se-gpc":
+        ref = d["grid_refinement"][-1]
+        same_grid = d["grid"] == [10, 10, 10]
+        head = (
+            "reproduced on the paper's 10^3 grid" if same_grid else f"grid {d['grid']} (paper 10^3)"
+        )
+        return (
+            f"{head}; E is flat in μk, so μk* moves with the grid (q={ref['q']}: "
+            f"{ref['objective']:.5f} at {ref['mu_k']:.3f}); "
+            "the paper's t_switch definition is unknown"
+        )
+    if name == "msc-wcr":
+        return (
+            "exact QP solves vs the paper's inexact MPC (our loop "
+            f"at its μk: {d['objective_at_paper_mu_k']:.4f}); "
+            f"our outer loop reaches the cliff where ξ1(tf) meets the stiffest vertex bound "
+            f"{d['stiffest_vertex_bound_at_optimum']:.5f}"
+        )
+    if name == "olmc-wcr":
+        mm = d["max_min"]
+        return (
+            f"per-vertex worst case as in the paper (paper rounds); one design for all vertices "
+            f"(max-min) gives {mm['objective']:.5f} at μk {mm['mu_k']:.4f}"
+        )
+    return ""
+
+
+def write_report(results: dict[str, dict[str, Any]], out_dir: Any, total_time_s: float) -> Any:
+    """Write ``REPORT.md``: every paper table row beside ours, timings and explanations."""
+    from pathlib import Path
+
+    out = Path(out_dir)
+    lines = [
+        "# Reproduction report — Azad & Herber, SASA UCCD",
+        "",
+        f"Computed by `uccd reproduce all` in {total_time_s:.1f} s on this machine "
+        f"(paper: {PAPER['machine']}).",
+        "Each row: our value, the paper's, absolute and relative difference, and why they differ.",
+        "",
+    ]
+    if any(d.get("settings", {}).get("fast") for d in results.values()):
+        lines += [
+            "**Fast settings** (`--fast`): fewer samples, coarser grids and nt = 30 for the MSC "
+            "studies — a smoke test, not the reproduction.",
+            "",
+        ]
+    summary = [
+        ("ccd", "CCD"),
+        ("olmc-se-mcs", "OLMC-SE-MCS (independent, default)"),
+        ("olmc-se-mcs (paper-correlated)", "OLMC-SE-MCS (paper-correlated)"),
+        ("olmc-se-gpc", "OLMC-SE-gPC"),
+        ("msc-wcr", "MSC-WCR"),
+        ("olmc-wcr", "OLMC-WCR"),
+    ]
+    rows = []
+    for key, label in summary:
+        base = key.split(" ")[0]
+        if base not in results:
+            continue
+        d = results[base]
+        paper = d["paper"]
+        if key.endswith("(paper-correlated)"):
+            pc = d["paper_correlated"]
+            vals = {
+                "objective": pc["objective"],
+                "mu_k": pc["mu_k"],
+                "time_s": pc["time_s"],
+                "t_switch": pc["t_switch"],
+            }
+        else:
+            vals = {
+                "objective": d["objective"],
+                "mu_k": d["mu_k"],
+                "time_s": d["time_s"],
+                "t_switch": d.get("t_switch"),
+            }
+        do, ro = _diff(vals["objective"], paper.get("objective"))
+        dm, rm = _diff(vals["mu_k"], paper.get("mu_k"))
+        rows.append(
+            [
+                label,
+                vals["objective"],
+                paper.get("objective"),
+                do,
+                ro,
+                vals["mu_k"],
+                paper.get("mu_k"),
+                dm,
+                rm,
+                vals["time_s"],
+                paper.get("time_s"),
+                vals["t_switch"],
+                paper.get("t_switch"),
+                _explain_summary(key if "correlated" in key else base, d),
+            ]
+        )
+    lines += [
+        "## Summary table (paper Table 3)",
+        "",
+        _markdown(
+            [
+                "formulation",
+                "õ ours",
+                "õ paper",
+                "|Δõ|",
+                "rel",
+                "μk ours",
+                "μk paper",
+                "|Δμk|",
+                "rel",
+                "time here [s]",
+                "paper [s]",
+                "t_switch ours",
+                "paper",
+                "explanation",
+            ],
+            rows,
+        ),
+        "",
+    ]
+    if "olmc-wcr" in results:
+        mm = results["olmc-wcr"]["max_min"]
+        lines += [
+            "True worst-case (max–min) OLMC-WCR design: õ = "
+            f"{mm['objective']:.6f} at μk = {mm['mu_k']:.6f} "
+            "(not in the paper).",
+            "",
+        ]
+    if "closed-loop" in results:
+        d = results["closed-loop"]
+        paper = {(r["system"], r["samples"]): r for r in d["paper"]["rows"]}
+        crow = []
+        for r in d["rows"]:
+            p = paper.get((r["system"], r["samples"]))
+            if p is None:
+                continue
+            dm, rm = _diff(r["mean"], p["mean"])
+            ds, rs = _diff(r["std"], p["std"])
+            note = (
+                "paper's one-stream sampling"
+                if r["sampling"] == "paper-correlated"
+                else "independent sampling (default): a different, wider distribution"
+            )
+            crow.append(
+                [
+                    r["system"],
+                    r["samples"],
+                    r["sampling"],
+                    r["mean"],
+                    p["mean"],
+                    dm,
+                    rm,
+                    r["std"],
+                    p["std"],
+                    ds,
+                    rs,
+                    r["t_settle"],
+                    r["t_settle_band_0.02pct"],
+                    p["t_settle"],
+                    note,
+                ]
+            )
+        lines += [
+            "## Closed-loop table (paper Table 4)",
+            "",
+            f"{d['samples']} samples per system, seed {d['seed']}, simulated to t = 5 s "
+            f"({d['time_s']:.1f} s for all systems here).  "
+            "Settling: last time |ξ2| exceeds the band times "
+            "its maximum; the paper's text says ±0.02 %, its "
+            "code 2 % — both shown; neither reproduces the "
+            "paper's settling times exactly because its "
+            "definition of 'relative velocity' is not given.",
+            "",
+            _markdown(
+                [
+                    "system",
+                    "samples",
+                    "sampling",
+                    "μ ours",
+                    "μ paper",
+                    "|Δμ|",
+                    "rel",
+                    "σ ours",
+                    "σ paper",
+                    "|Δσ|",
+                    "rel",
+                    "t_settle 2 %",
+                    "t_settle 0.02 %",
+                    "paper",
+                    "note",
+                ],
+                crow,
+            ),
+            "",
+        ]
+    lines += [
+        "## Timings",
+        "",
+        _markdown(
+            ["study", "time here [s]", "paper [s]"],
+            [
+                [
+                    k,
+                    v.get("total_time_s", v["time_s"]),
+                    v.get("paper", {}).get("time_s") if isinstance(v.get("paper"), dict) else None,
+                ]
+                for k, v in results.items()
+            ],
+        ),
+        "",
+    ]
+    lines += ["## Every study", ""]
+    for d in results.values():
+        lines += [format_study(d), ""]
+    path = out / "REPORT.md"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(lines))
+    return path

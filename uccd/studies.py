@@ -33,7 +33,7 @@ from .outer import maximize_scalar
 from .paper import PAPER
 from .sasa import SASAUncertainty
 
-__all__ = ["STUDIES", "StudyResult", "run_study"]
+__all__ = ["ALL_ORDER", "STUDIES", "StudyResult", "run_all", "run_study"]
 
 PIQP_TOLERANCES = {"eps_abs": 1e-8, "eps_rel": 1e-9}
 
@@ -583,6 +583,131 @@ def study_olmc_se_gpc(
     return StudyResult(data, {"main": main, "bands": _bands(main, w)})
 
 
+def closed_loop_designs(
+    *,
+    fast: bool = False,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    progress: bool = False,
+) -> dict[str, Any]:
+    """Compute the open-loop designs the closed-loop systems are synthesised from."""
+    from .executors import executor_for
+    from .stochastic import olmc_se
+
+    n = 1000 if fast else 10_000
+    designs: dict[str, Any] = {
+        "ccd": deterministic_ccd(100),
+        "olmc_wcr": olmc_wcr(SASAUncertainty(), 100),
+    }
+    with executor_for(workers, scheduler) as ex:
+        for sampling in ("independent", "paper-correlated"):
+            designs[f"mcs_{sampling}"] = olmc_se(
+                "mcs", n_samples=n, sampling=sampling, executor=ex, xatol=2e-4, progress=progress
+            )
+    return designs
+
+
+def _se_reference(se_result: Any, p: float) -> Any:
+    """Pointwise p-th percentile of the OLMC-SE optimal control and velocity trajectories."""
+    from .closed_loop import Reference
+    from .stochastic import SEObjective, se_nodes
+
+    settings = se_result.settings
+    z, w = se_nodes(
+        "mcs", n_samples=settings["n_nodes"], sampling=settings["sampling"], seed=settings["seed"]
+    )
+    sol = SEObjective(z, w).solve(se_result.mu_k, trajectories=True)
+    t = np.linspace(0.0, 1.0, sol.u.shape[1])
+    return Reference(t, np.percentile(sol.u, p, axis=0), np.percentile(sol.x[:, :, 1], p, axis=0))
+
+
+def study_closed_loop(
+    *,
+    mu_k: float | None = None,
+    fast: bool = False,
+    progress: bool = False,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    seed: int = 1,
+    designs: dict[str, Any] | None = None,
+    **_: Any,
+) -> StudyResult:
+    """Closed-loop investigations (paper Table 4): DET-SYS, SE-SYS-p, WCR-SYS on 10⁴ samples."""
+    from .closed_loop import Reference, run_system
+    from .executors import executor_for
+
+    t0 = time.perf_counter()
+    if designs is None:
+        designs = closed_loop_designs(
+            fast=fast, workers=workers, scheduler=scheduler, progress=progress
+        )
+    t_design = time.perf_counter() - t0
+    unc = SASAUncertainty()
+    n = 1000 if fast else 10_000
+    dt = 2e-4 if fast else 1e-4
+    ccd = designs["ccd"]
+    det_ref = Reference(ccd.solution.t, ccd.solution.u[:, 0], ccd.solution.x[:, 1])
+    wcr = designs["olmc_wcr"]
+    iw = next(
+        i
+        for i, r in enumerate(wcr.per_vertex)
+        if r["vertex"] == wcr.worst["vertex"] and r["mu_k"] == wcr.worst["mu_k"]
+    )
+    ws = wcr.solutions[iw]
+    wcr_ref = Reference(ws.t, ws.u[:, 0], ws.x[:, 1])
+    tasks = []
+    for sampling in ("independent", "paper-correlated"):
+        se = designs[f"mcs_{sampling}"]
+        tasks += [
+            ("DET-SYS", "stochastic", sampling, det_ref, ccd.mu_k, n, seed, unc, dt),
+            ("DET-SYS", "crisp", sampling, det_ref, ccd.mu_k, n, seed, unc, dt),
+        ]
+        tasks += [
+            (f"SE-SYS-{p}", "stochastic", sampling, _se_reference(se, p), se.mu_k, n, seed, unc, dt)
+            for p in (10, 50, 90, 100)
+        ]
+        tasks.append(("WCR-SYS", "crisp", sampling, wcr_ref, wcr.worst["mu_k"], n, seed, unc, dt))
+    t1 = time.perf_counter()
+    with executor_for(workers, scheduler) as ex:
+        stats = ordered_map(run_system, tasks, ex)
+    t_sim = time.perf_counter() - t1
+    rows = []
+    for task, st in zip(tasks, stats, strict=True):
+        row = st.as_row() | {"sampling": task[2], "mu_k": float(task[4])}
+        rows.append(row)
+        _log(
+            progress,
+            f"[closed-loop] {row['system']} {row['samples']} ({row['sampling']}): "
+            f"{row['mean']:.4f} ± {row['std']:.4f}, t_settle {row['t_settle']:.3f} s",
+        )
+    main = next(r for r in rows if r["system"] == "DET-SYS" and r["samples"] == "stochastic")
+    data = {
+        "study": "closed-loop",
+        "objective": main["mean"],
+        "mu_k": main["mu_k"],
+        "time_s": t_sim,
+        "design_time_s": t_design,
+        "rows": rows,
+        "samples": n,
+        "seed": seed,
+        "settings": _settings(
+            100,
+            "trapezoidal (references), BDF2 exact-saturation integrator (plant)",
+            seed=seed,
+            samples=n,
+            integrator_dt=dt,
+            k_d=1e6,
+            k_p=0.0,
+            t_end=5.0,
+            settling="last time |xi2| > band * max|xi2|; t_settle: band 2 %, "
+            "t_settle_band_0.02pct: band 0.02 %",
+            hold_law="u = sat(k xi1 - K_d xi2) for t > 1 with the plant's own k",
+        ),
+        "paper": {"rows": PAPER["closed-loop"]},
+    }
+    return StudyResult(data, {"stats": stats, "tasks": tasks})
+
+
 STUDIES = {
     "ccd": study_ccd,
     "olmc-wcr": study_olmc_wcr,
@@ -592,7 +717,48 @@ STUDIES = {
     "uncertainty-scale": study_uncertainty_scale,
     "olmc-se-mcs": study_olmc_se_mcs,
     "olmc-se-gpc": study_olmc_se_gpc,
+    "closed-loop": study_closed_loop,
 }
+
+
+ALL_ORDER = (
+    "ccd",
+    "olmc-wcr",
+    "msc-wcr",
+    "olsc-wcr",
+    "robust-horizon",
+    "uncertainty-scale",
+    "olmc-se-mcs",
+    "olmc-se-gpc",
+)
+
+
+def run_all(
+    *,
+    fast: bool = False,
+    progress: bool = False,
+    workers: int | None = None,
+    scheduler: str | None = None,
+) -> dict[str, StudyResult]:
+    """Run every study; the closed-loop study reuses the CCD, WCR and MCS designs computed here."""
+    results: dict[str, StudyResult] = {}
+    options = {"fast": fast, "progress": progress, "workers": workers, "scheduler": scheduler}
+    for name in ALL_ORDER:
+        t0 = time.perf_counter()
+        _log(progress, f"[all] {name} ...")
+        results[name] = STUDIES[name](**options)
+        _log(progress, f"[all] {name} done in {time.perf_counter() - t0:.1f} s")
+    mcs = results["olmc-se-mcs"].artefacts
+    designs = {
+        "ccd": results["ccd"].artefacts["ccd"],
+        "olmc_wcr": results["olmc-wcr"].artefacts["olmc_wcr"],
+        "mcs_independent": mcs["main"],
+        "mcs_paper-correlated": mcs["corr"],
+    }
+    t0 = time.perf_counter()
+    results["closed-loop"] = study_closed_loop(designs=designs, **options)
+    _log(progress, f"[all] closed-loop done in {time.perf_counter() - t0:.1f} s")
+    return results
 
 
 def run_study(name: str, **options: Any) -> StudyResult:

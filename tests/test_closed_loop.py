@@ -1,0 +1,93 @@
+"""Closed-loop tracking investigations: integrator against solve_ivp, sampling, statistics."""
+
+import numpy as np
+import pytest
+import scipy.integrate
+
+import msmpc
+from uccd.closed_loop import (
+    Reference,
+    closed_loop_stats,
+    plant_samples,
+    settling_time,
+    simulate_tracking,
+)
+from uccd.formulations import deterministic_ccd
+from uccd.sasa import SASAUncertainty
+
+
+@pytest.fixture(scope="module")
+def det_ref():
+    sol = deterministic_ccd(40).solution
+    return Reference(sol.t, sol.u[:, 0], sol.x[:, 1])
+
+
+def _radau(ref, k, J, xi20, t_end):
+    def rhs(t, y):
+        if t <= 1.0:
+            ur, vr = ref.at(t)
+            u = np.clip(ur + 1e6 * (vr - y[1]), -1, 1)
+        else:
+            u = np.clip(k * y[0] - 1e6 * y[1], -1, 1)
+        return [y[1], (-k * y[0] + u) / J]
+
+    sol = scipy.integrate.solve_ivp(
+        rhs, (0, t_end), [0.0, xi20], method="Radau", rtol=1e-10, atol=1e-12, max_step=2e-3
+    )
+    assert sol.status == 0
+    return sol.y[:, -1]
+
+
+@pytest.mark.parametrize("k, J, xi20", [(3.0, 0.9, 0.02), (3.6, 1.2, -0.03)])
+def test_bdf2_exact_saturation_matches_radau(det_ref, k, J, xi20):
+    t, x = simulate_tracking(det_ref, [k], [J], [xi20], t_end=1.5, dt=1e-4)
+    ref = _radau(det_ref, k, J, xi20, 1.5)
+    np.testing.assert_allclose(x[-1, 0], ref, atol=2e-4)
+    assert t[-1] == pytest.approx(1.5)
+
+
+def test_second_order_convergence_in_smooth_phase(det_ref):
+    x1 = [
+        simulate_tracking(det_ref, [3.0], [1.0], [0.0], t_end=0.9, dt=dt)[1][-1, 0, 0]
+        for dt in (4e-4, 2e-4, 1e-4)
+    ]
+    assert abs(x1[1] - x1[2]) < abs(x1[0] - x1[1])
+
+
+def test_settling_time_definition():
+    t = np.linspace(0, 2, 201)
+    v = np.where(t < 1.0, 1.0, 0.0)[:, None] * np.ones((1, 2))
+    np.testing.assert_allclose(settling_time(t, v, 0.02), 1.0, atol=0.011)
+
+
+def test_plant_samples_seeded_and_correlated():
+    unc = SASAUncertainty()
+    a = plant_samples(3.0, "stochastic", "independent", 500, 3, unc)
+    b = plant_samples(3.0, "stochastic", "independent", 500, 3, unc)
+    np.testing.assert_array_equal(a[0], b[0])
+    c = plant_samples(3.0, "crisp", "paper-correlated", 500, 3, unc)
+    np.testing.assert_allclose((c[0] - 3.0) / 0.2, (c[1] - 1.0) / 0.15)
+    assert np.all(np.abs(c[0] - 3.0) <= 0.6 + 1e-12)
+    with pytest.raises(msmpc.ValidationError, match="unknown samples"):
+        plant_samples(3.0, "gaussian", "independent", 5, 0, unc)
+
+
+def test_stats_and_bad_input(det_ref):
+    st = closed_loop_stats(
+        "DET",
+        "stochastic",
+        det_ref,
+        [3.3, 3.2, 3.4],
+        [1.0, 1.1, 0.9],
+        [0.0, 0.01, -0.01],
+        t_end=2.0,
+        dt=2e-4,
+    )
+    assert st.n == 3 and 0.25 < st.mean < 0.32 and st.std > 0
+    assert {"system", "samples", "mean", "std", "t_settle"} <= set(st.as_row())
+    with pytest.raises(msmpc.ValidationError, match="J > 0"):
+        simulate_tracking(det_ref, [3.0], [0.0], [0.0])
+    with pytest.raises(msmpc.ShapeError):
+        simulate_tracking(det_ref, [3.0, 2.0], [1.0], [0.0])
+    with pytest.raises(msmpc.ValidationError, match="dt"):
+        simulate_tracking(det_ref, [3.0], [1.0], [0.0], dt=0.0)

@@ -1,0 +1,226 @@
+r"""Closed-loop investigations: tracking controllers built from the open-loop designs.
+
+The law of the paper (section 5.4), with :math:`K_p = 0`, :math:`K_d = 10^6`:
+
+.. math::
+    u = \operatorname{sat}_{[-1,1]}\big(u_{ref}(t) + K_d(\xi_{2,ref}(t) - \xi_2)\big),\ t \le 1;
+    \qquad u = \operatorname{sat}\big(k\,\xi_1 - K_d\,\xi_2\big),\ t > 1 \ (\text{hold } \xi_1),
+
+on the SASA plant of every sample, simulated to :math:`t = 5` s.  The loop is very stiff
+(closed-loop rate :math:`K_d/J \approx 10^6\,s^{-1}`), so :func:`simulate_tracking` integrates
+all samples at once with BDF2 (L-stable, second order) whose implicit step is solved
+*exactly*: the saturated law is piecewise linear and monotone in the new state, so each step
+has one consistent regime among "unsaturated", :math:`u = +1`, :math:`u = -1`.  The tests
+compare it with :func:`scipy.integrate.solve_ivp` (Radau, tight tolerances) on single samples.
+The hold law uses each plant's own stiffness k (perfect knowledge, as in the paper's code).
+
+Settling time: the last time at which :math:`|\xi_2(t)|` exceeds ``band`` times its maximum
+over the run; the paper's text says a ±0.02 % band, its code 2 % — both are reported.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+import msmpc
+
+__all__ = [
+    "CLOSED_LOOP_SAMPLINGS",
+    "ClosedLoopStats",
+    "Reference",
+    "closed_loop_stats",
+    "plant_samples",
+    "run_system",
+    "settling_time",
+    "simulate_tracking",
+]
+
+K_D = 1e6
+
+
+@dataclass(frozen=True, eq=False)
+class Reference:
+    """Reference trajectories on a time grid (linearly interpolated between points)."""
+
+    t: np.ndarray
+    u: np.ndarray
+    xi2: np.ndarray
+
+    def at(self, t: float) -> tuple[float, float]:
+        r""":math:`(u_{ref}(t), \xi_{2,ref}(t))`; zero after the last grid point."""
+        if t > self.t[-1]:
+            return 0.0, 0.0
+        return float(np.interp(t, self.t, self.u)), float(np.interp(t, self.t, self.xi2))
+
+
+def simulate_tracking(
+    ref: Reference,
+    k: Any,
+    J: Any,
+    xi20: Any,
+    *,
+    t_end: float = 5.0,
+    dt: float = 2e-4,
+    k_d: float = K_D,
+    u_max: float = 1.0,
+    t_hold: float = 1.0,
+    record_every: int = 50,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Simulate the tracking loop for many samples at once (BDF2, exact implicit step).
+
+    Parameters
+    ----------
+    ref : Reference
+        Control and velocity references for t <= t_hold.
+    k, J, xi20 : array_like, shape (n,)
+        Plant stiffness, inertia ratio and initial velocity of every sample (J > 0).
+    t_end, dt : float
+        Final time and step (> 0).
+    k_d, u_max, t_hold : float
+        Derivative gain, control bound, and the time after which the hold law acts.
+    record_every : int
+        Store every ``record_every``-th step.
+
+    Returns
+    -------
+    t : ndarray, shape (m,)
+    x : ndarray, shape (m, n, 2)
+    """
+    k, J, xi20 = (np.atleast_1d(np.asarray(a, dtype=float)) for a in (k, J, xi20))
+    if not (k.shape == J.shape == xi20.shape) or k.ndim != 1:
+        raise msmpc.ShapeError(
+            f"k, J, xi20 must be 1-D of one length, got {k.shape}, {J.shape}, {xi20.shape}"
+        )
+    if np.any(J <= 0) or not np.all(np.isfinite(np.concatenate([k, J, xi20]))):
+        raise msmpc.ValidationError("samples need finite k, xi20 and J > 0")
+    if not (dt > 0 and t_end > 0):
+        raise msmpc.ValidationError(f"dt and t_end must be > 0, got dt={dt}, t_end={t_end}")
+    n_steps = round(t_end / dt)
+    x1, x2 = np.zeros_like(k), xi20.copy()
+    p1, p2 = x1.copy(), x2.copy()  # previous step for BDF2
+    out_t, out_x = [0.0], [np.stack([x1, x2], axis=-1)]
+    for step in range(1, n_steps + 1):
+        t = step * dt
+        if step == 1:  # implicit Euler start: y+ = y + c f(y+), c = dt
+            a1, a2, c = x1, x2, dt
+        else:  # BDF2: y+ = 4/3 y - 1/3 y- + c f(y+), c = 2/3 dt
+            a1, a2, c = (4 * x1 - p1) / 3, (4 * x2 - p2) / 3, 2 * dt / 3
+        # x1+ = a1 + c x2+ ;  x2+ = a2 + c (-k x1+ + u) / J
+        # unsaturated law: u = g0 + g1 x1+ + g2 x2+
+        if t <= t_hold:
+            ur, vr = ref.at(t)
+            g0, g1, g2 = ur + k_d * vr, 0.0, -k_d
+        else:
+            g0, g1, g2 = 0.0, k, -k_d
+        # substitute x1+ : x2+ (1 + c^2 k/J - c g1 c/J - c g2/J) = a2 + c(-k a1 + g0 + g1 a1)/J
+        den_free = 1 + c * c * k / J - c * c * np.asarray(g1) / J - c * g2 / J
+        x2_free = (a2 + c * (-k * a1 + g0 + np.asarray(g1) * a1) / J) / den_free
+        x1_free = a1 + c * x2_free
+        u_free = g0 + np.asarray(g1) * x1_free + g2 * x2_free
+        den_sat = 1 + c * c * k / J
+        x2_up = (a2 + c * (-k * a1 + u_max) / J) / den_sat
+        x2_lo = (a2 + c * (-k * a1 - u_max) / J) / den_sat
+        x2_new = np.where(u_free > u_max, x2_up, np.where(u_free < -u_max, x2_lo, x2_free))
+        x1_new = a1 + c * x2_new
+        p1, p2, x1, x2 = x1, x2, x1_new, x2_new
+        if step % record_every == 0 or step == n_steps:
+            out_t.append(t)
+            out_x.append(np.stack([x1, x2], axis=-1))
+    return np.array(out_t), np.array(out_x)
+
+
+def settling_time(t: np.ndarray, velocity: np.ndarray, band: float) -> np.ndarray:
+    r"""Last time with :math:`|\xi_2| > \text{band} \cdot \max_t|\xi_2|`, per sample (t, n)."""
+    v = np.abs(velocity)
+    outside = v > band * v.max(axis=0, keepdims=True)
+    last = outside.shape[0] - 1 - np.argmax(outside[::-1], axis=0)
+    return np.where(outside.any(axis=0), t[np.minimum(last + 1, len(t) - 1)], t[0])
+
+
+@dataclass(frozen=True, eq=False)
+class ClosedLoopStats:
+    """Statistics of one closed-loop system over its samples."""
+
+    system: str
+    samples: str
+    n: int
+    mean: float
+    std: float
+    t_settle: float
+    t_settle_paper_band: float
+    percentiles_t: np.ndarray
+    percentiles_x1: np.ndarray
+    final: np.ndarray
+
+    def as_row(self) -> dict[str, Any]:
+        """JSON row of the closed-loop table."""
+        return {
+            "system": self.system,
+            "samples": self.samples,
+            "n": self.n,
+            "mean": self.mean,
+            "std": self.std,
+            "t_settle": self.t_settle,
+            "t_settle_band_0.02pct": self.t_settle_paper_band,
+        }
+
+
+def closed_loop_stats(
+    system: str, samples: str, ref: Reference, k, J, xi20, **sim: Any
+) -> ClosedLoopStats:
+    """Simulate ``ref``'s tracking loop on the samples and summarise ξ1(5) and settling."""
+    t, x = simulate_tracking(ref, k, J, xi20, **sim)
+    final = x[-1, :, 0]
+    ts2 = settling_time(t, x[:, :, 1], 0.02)
+    ts_paper = settling_time(t, x[:, :, 1], 0.0002)
+    pct = np.percentile(x[:, :, 0], [10, 50, 90], axis=1)
+    return ClosedLoopStats(
+        system,
+        samples,
+        final.size,
+        float(final.mean()),
+        float(final.std(ddof=1)),
+        float(np.mean(ts2)),
+        float(np.mean(ts_paper)),
+        t,
+        pct,
+        final,
+    )
+
+
+CLOSED_LOOP_SAMPLINGS = ("independent", "paper-correlated")
+
+
+def plant_samples(
+    mu_k: float, kind: str, sampling: str, n: int, seed: int, unc: Any
+) -> tuple[np.ndarray, ...]:
+    """(k, J, ξ2,0) samples: ``kind`` "stochastic" (Gaussian) or "crisp" (uniform in μ ± k_s σ).
+
+    ``sampling="paper-correlated"`` drives the three inputs with one stream (as the paper's
+    code does); ``"independent"`` (default) draws them independently.  Seeded.
+    """
+    if kind not in ("stochastic", "crisp") or sampling not in CLOSED_LOOP_SAMPLINGS:
+        raise msmpc.ValidationError(f"unknown samples {kind!r} / sampling {sampling!r}")
+    rng = np.random.default_rng(seed)
+    shape = (n, 1) if sampling == "paper-correlated" else (n, 3)
+    draw = (
+        rng.standard_normal(shape)
+        if kind == "stochastic"
+        else unc.k_s * (2 * rng.random(shape) - 1)
+    )
+    z = np.broadcast_to(draw, (n, 3))
+    return (
+        mu_k + unc.sigma_k * z[:, 0],
+        unc.mu_J + unc.sigma_J * z[:, 1],
+        unc.mu_xi20 + unc.sigma_xi20 * z[:, 2],
+    )
+
+
+def run_system(task: tuple[Any, ...]) -> ClosedLoopStats:
+    """One closed-loop system (picklable task for executors)."""
+    system, kind, sampling, ref, mu_k, n, seed, unc, dt = task
+    k, J, xi = plant_samples(mu_k, kind, sampling, n, seed, unc)
+    return closed_loop_stats(system, kind, ref, k, J, xi, dt=dt)
