@@ -2,8 +2,10 @@ r"""Thin outer loops: maximise a scalar design objective :math:`f(\mu_k)` on an 
 
 :func:`maximize_scalar` scans a grid first (so a cliff, an infeasible region or a second
 local maximum cannot trap it), then refines the best grid cell with bounded Brent
-(:func:`scipy.optimize.minimize_scalar`).  Infeasible evaluations return ``-inf`` and are
-counted, never dropped.  Every evaluation is recorded in the result.
+(:func:`scipy.optimize.minimize_scalar`); the result is the best of *all* evaluated points
+(scan and refinement), which matters for rugged objectives with several local maxima.
+Infeasible evaluations return ``-inf`` and are counted, never dropped.  Every evaluation is
+recorded in the result.
 """
 
 from __future__ import annotations
@@ -109,9 +111,8 @@ def maximize_scalar(
         method="bounded",
         options={"xatol": xatol},
     )
-    refined = -float(res.fun) if res.fun < INFEASIBLE_PENALTY else -math.inf
-    cands = [(grid[i], vals[i]), (float(res.x), refined)]
-    x_best, f_best = max(cands, key=lambda c: c[1])
+    del res  # every point Brent evaluated is in the history; report the best of all of them
+    x_best, f_best = max(history, key=lambda c: c[1])
     return OuterResult(
         x=float(x_best),
         f=float(f_best),
