@@ -264,7 +264,7 @@ def _robust_horizon_row(args: tuple[Any, str, int, bool]) -> dict[str, Any]:
         t1 = time.perf_counter()
         bounds = (0.6 + 1e-9, 8.0)
         res = msc_wcr(
-            nt=nt, robust_horizon=r, branching=branching, n_scan=12, xatol=2e-4, mu_k_bounds=bounds
+            nt=nt, robust_horizon=r, branching=branching, n_scan=24, xatol=2e-4, mu_k_bounds=bounds
         )
         row.update(
             {
