@@ -49,6 +49,16 @@ def machine() -> dict[str, Any]:
     }
 
 
+def median_time(fn, repeat: int) -> tuple[float, Any]:
+    """Median wall time of ``repeat`` calls of ``fn`` and the last result."""
+    times, out = [], None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times)), out
+
+
 def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 

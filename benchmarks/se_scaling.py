@@ -12,26 +12,18 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import limit_blas_threads, machine, table, write_json
+from _common import limit_blas_threads, machine, median_time, table, write_json
 
 from uccd.inner import InnerLP
 from uccd.stochastic import SEObjective, se_nodes, solve_samples
 
 
-def median(fn, repeat):
-    ts = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    return float(np.median(ts))
+def seconds(fn, repeat: int) -> float:
+    return median_time(fn, repeat)[0]
 
 
 def main() -> None:
@@ -47,7 +39,7 @@ def main() -> None:
     m = min(500, args.samples)
     lp = InnerLP(100)
     rows_lp = []
-    t_sparse = median(
+    t_sparse = seconds(
         lambda: [lp.solve(k[i], J[i], xi[i], k_stationary=2.5) for i in range(m // 5)], 1
     ) / (m // 5)
     rows_lp.append(
@@ -55,7 +47,7 @@ def main() -> None:
     )
     for backend in ("piqp-dense", "highs"):
         t = (
-            median(
+            seconds(
                 lambda b=backend: solve_samples((2.5, k[:m], J[:m], xi[:m], 100, 1.0, b, False)),
                 args.repeat,
             )
@@ -67,13 +59,13 @@ def main() -> None:
     print(table(rows_lp, [("inner LP", "inner LP", ""), ("ms_per_lp", "ms per LP", ".3f")]))
 
     rows = []
-    base = median(lambda: obj.solve(2.5), args.repeat)
+    base = seconds(lambda: obj.solve(2.5), args.repeat)
     rows.append({"executor": "in-process", "workers": 1, "time_s": base, "speedup": 1.0})
     for w in (1, 2):
         with ProcessPoolExecutor(w) as ex:
             o = SEObjective(z, None, executor=ex)
             o.solve(2.5)  # start the workers
-            t = median(lambda o=o: o.solve(2.5), args.repeat)
+            t = seconds(lambda o=o: o.solve(2.5), args.repeat)
         rows.append({"executor": "local processes", "workers": w, "time_s": t, "speedup": base / t})
     try:
         import distributed
@@ -84,7 +76,7 @@ def main() -> None:
             with distributed.Client(cl) as client:
                 o = SEObjective(z, None, executor=client.get_executor())
                 o.solve(2.5)
-                t = median(lambda: o.solve(2.5), args.repeat)
+                t = seconds(lambda: o.solve(2.5), args.repeat)
         rows.append(
             {"executor": "Dask LocalCluster", "workers": 2, "time_s": t, "speedup": base / t}
         )

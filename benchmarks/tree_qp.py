@@ -12,13 +12,12 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import limit_blas_threads, machine, table, write_json
+from _common import limit_blas_threads, machine, median_time, table, write_json
 
 import msmpc
 
@@ -42,15 +41,6 @@ def sasa_tree_problem(n_scenarios: int, horizon: int, robust_horizon=1) -> msmpc
         u_max=1.0,
         terminal_x_max=np.column_stack([1.0 / params[:, 0], np.full(len(params), np.inf)]),
     )
-
-
-def median_time(fn, repeat: int) -> tuple[float, object]:
-    times, out = [], None
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times)), out
 
 
 def run_case(S: int, N: int, repeat: int) -> dict:

@@ -11,13 +11,10 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import limit_blas_threads, machine, table, write_json
+from _common import limit_blas_threads, machine, median_time, table, write_json
 
 from uccd import formulations as F
 from uccd.paper import PAPER
@@ -29,15 +26,6 @@ class _NoReuse(F.MSCEvaluator):
     def evaluate(self, mu_k, keep_plan=False):
         self.workspaces = {}
         return super().evaluate(mu_k, keep_plan)
-
-
-def timed(fn, repeat):
-    times, out = [], None
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times)), out
 
 
 def main() -> None:
@@ -60,7 +48,7 @@ def main() -> None:
     ]
     rows = []
     for name, target, fn in cases:
-        t, out = timed(fn, args.repeat)
+        t, out = median_time(fn, args.repeat)
         key = name.split(" ")[0]
         paper_t = PAPER.get(key, {}).get("time_s")
         rows.append(

@@ -608,15 +608,13 @@ def closed_loop_designs(
 
 
 def _se_reference(se_result: Any, p: float) -> Any:
-    """Pointwise p-th percentile of the OLMC-SE optimal control and velocity trajectories."""
-    from .closed_loop import Reference
-    from .stochastic import SEObjective, se_nodes
+    """Pointwise p-th percentile of the OLMC-SE optimal control and velocity trajectories.
 
-    settings = se_result.settings
-    z, w = se_nodes(
-        "mcs", n_samples=settings["n_nodes"], sampling=settings["sampling"], seed=settings["seed"]
-    )
-    sol = SEObjective(z, w).solve(se_result.mu_k, trajectories=True)
+    Uses the trajectories :func:`~uccd.stochastic.olmc_se` kept at its optimum (no re-solve).
+    """
+    from .closed_loop import Reference
+
+    sol = se_result.evaluation.solutions
     t = np.linspace(0.0, 1.0, sol.u.shape[1])
     return Reference(t, np.percentile(sol.u, p, axis=0), np.percentile(sol.x[:, :, 1], p, axis=0))
 
