@@ -14,11 +14,13 @@ from .errors import MSMPCError as MSMPCError
 from .errors import ShapeError as ShapeError
 from .errors import SolverError as SolverError
 from .errors import SolverNotFoundError as SolverNotFoundError
+from .errors import UnboundedError as UnboundedError
 from .errors import UnknownOptionError as UnknownOptionError
 from .errors import ValidationError as ValidationError
 from .mpc import MPC as MPC
 from .mpc import StepRecord as StepRecord
 from .plan import Plan as Plan
+from .problem import LinearConstraint as LinearConstraint
 from .problem import MultiStageProblem as MultiStageProblem
 from .problem import QuadraticCost as QuadraticCost
 from .simulate import ClosedLoopResult as ClosedLoopResult
@@ -31,8 +33,11 @@ from .systems import DiscreteSystem as DiscreteSystem
 from .systems import LinearSystem as LinearSystem
 from .tree import ScenarioTree as ScenarioTree
 from .tree_qp import QPIndex as QPIndex
+from .tree_qp import StepData as StepData
 from .tree_qp import TreeQP as TreeQP
 from .tree_qp import assemble as assemble
+from .tree_qp import step_data as step_data
+from .tree_qp import step_qp as step_qp
 from .uncertainty import Box as Box
 from .uncertainty import Polytope as Polytope
 
@@ -44,6 +49,7 @@ __all__ = [
     "ClosedLoopResult",
     "DiscreteSystem",
     "InfeasibleError",
+    "LinearConstraint",
     "LinearSystem",
     "MSMPCError",
     "MultiStageProblem",
@@ -54,10 +60,12 @@ __all__ = [
     "QuadraticCost",
     "ScenarioTree",
     "ShapeError",
+    "StepData",
     "SolverError",
     "SolverNotFoundError",
     "StepRecord",
     "TreeQP",
+    "UnboundedError",
     "UnknownOptionError",
     "ValidationError",
     "__version__",
@@ -67,5 +75,7 @@ __all__ = [
     "prediction_matrices",
     "solve",
     "solve_qp",
+    "step_data",
+    "step_qp",
     "terminal_map",
 ]

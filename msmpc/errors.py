@@ -12,6 +12,7 @@ __all__ = [
     "InfeasibleError",
     "MSMPCError",
     "ShapeError",
+    "UnboundedError",
     "SolverError",
     "SolverNotFoundError",
     "UnknownOptionError",
@@ -58,3 +59,7 @@ class SolverError(MSMPCError):
 
 class InfeasibleError(SolverError):
     """The solver reported the QP (primal) infeasible."""
+
+
+class UnboundedError(SolverError):
+    """The solver reported the QP unbounded (dual infeasible): the cost can decrease forever."""

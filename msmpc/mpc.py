@@ -23,11 +23,25 @@ from typing import Any
 import numpy as np
 
 from ._validation import as_array, check_choice, check_finite
-from .errors import ShapeError, SolverError, SolverNotFoundError, ValidationError
+from .errors import (
+    InfeasibleError,
+    MSMPCError,
+    ShapeError,
+    SolverError,
+    SolverNotFoundError,
+    ValidationError,
+)
 from .plan import Plan
 from .problem import MultiStageProblem
-from .solve import PIQPWorkspace, QPSolution, _raise_for, available_solvers, solve_qp
-from .tree_qp import TreeQP, assemble
+from .solve import (
+    FEASIBILITY_TOL,
+    PIQPWorkspace,
+    _certify,
+    _raise_for,
+    available_solvers,
+    solve_qp,
+)
+from .tree_qp import TreeQP, assemble, step_data, step_qp
 
 __all__ = ["MODES", "MPC", "StepRecord"]
 
@@ -81,7 +95,9 @@ class MPC:
         workspaces: dict[Any, PIQPWorkspace] | None = None,
     ) -> None:
         if not isinstance(problem, MultiStageProblem):
-            raise TypeError(f"problem must be a MultiStageProblem, got {type(problem).__name__}")
+            raise ValidationError(
+                f"problem must be a MultiStageProblem, got {type(problem).__name__}"
+            )
         check_choice("mode", mode, MODES)
         check_choice("on_infeasible", on_infeasible, ON_INFEASIBLE)
         if solver != "piqp" and solver not in available_solvers():
@@ -103,8 +119,13 @@ class MPC:
         self.workspaces: dict[Any, PIQPWorkspace] = {} if workspaces is None else workspaces
         self._qps: dict[tuple[int, bool], tuple[MultiStageProblem, TreeQP]] = {}
         self._stage = 0
-        self._last: tuple[MultiStageProblem, TreeQP, np.ndarray, QPSolution] | None = None
+        self._last: tuple[Any, ...] | None = None
+        self._u_applied: np.ndarray | None = None
         self.records: list[StepRecord] = []
+        self.feasibility_tol = FEASIBILITY_TOL
+        sc = problem.stage_cost
+        # problems whose QP data depend on u_prev go through step_qp at every step
+        self._needs_data = problem.has_rate_bounds or (sc is not None and sc.R_delta is not None)
 
     @property
     def stage(self) -> int:
@@ -115,6 +136,7 @@ class MPC:
         """Start again at stage 0 (assembled QPs and solver workspaces are kept)."""
         self._stage = 0
         self._last = None
+        self._u_applied = None
         self.records = []
 
     def _qp_for(self, remaining: int, soft: bool) -> tuple[MultiStageProblem, TreeQP]:
@@ -130,9 +152,15 @@ class MPC:
             self._qps[key] = (prob, assemble(prob, like=like))
         return self._qps[key]
 
-    def _solve(self, remaining: int, soft: bool, x: np.ndarray) -> tuple[Any, ...]:
+    def _solve(self, remaining: int, soft: bool, x: np.ndarray, online: dict) -> tuple[Any, ...]:
         prob, qp = self._qp_for(remaining, soft)
-        b = qp.with_initial_state(x)
+        if online or self._needs_data:
+            data = step_data(prob, x, **online)
+            qp = step_qp(qp, data)
+            b = qp.b
+        else:
+            data = None
+            b = qp.with_initial_state(x)
         ws = None
         if self.solver == "piqp":
             key = (remaining, soft)
@@ -140,10 +168,66 @@ class MPC:
                 self.workspaces[key] = PIQPWorkspace(**self.solver_options)
             ws = self.workspaces[key]
         sol = solve_qp(qp, b, solver=self.solver, solver_options=self.solver_options, workspace=ws)
-        return prob, qp, b, sol
+        sol = _certify(qp, b, sol, self.solver, self.feasibility_tol)
+        return prob, qp, b, sol, data
 
-    def step(self, x: Any) -> np.ndarray:
-        """Solve from measured state ``x`` and return the first control, shape (nu,)."""
+    def _online(self, remaining: int, u_prev, x_ref, u_ref, bounds, disturbance_bounds) -> dict:
+        """Keyword data of this step; references are sliced to the remaining horizon."""
+        online: dict[str, Any] = {}
+        if u_prev is None:
+            u_prev = self._u_applied
+        if u_prev is not None:
+            online["u_prev"] = u_prev
+        start = self.problem.horizon - remaining
+        for name, val, rows in (("x_ref", x_ref, remaining + 1), ("u_ref", u_ref, remaining)):
+            if val is None:
+                continue
+            arr = np.asarray(val, dtype=float) if not isinstance(val, str) else val
+            if (
+                self.mode == "shrinking"
+                and start
+                and isinstance(arr, np.ndarray)
+                and arr.ndim == 2
+                and arr.shape[0] == rows + start
+            ):
+                arr = arr[start:]  # a whole-horizon reference, sliced to the tail
+            online[name] = arr
+        if bounds is not None:
+            online["bounds"] = _slice_bounds(bounds, start) if self.mode == "shrinking" else bounds
+        if disturbance_bounds is not None:
+            online["disturbance_bounds"] = disturbance_bounds
+        return online
+
+    def step(
+        self,
+        x: Any,
+        *,
+        u_prev: Any = None,
+        x_ref: Any = None,
+        u_ref: Any = None,
+        bounds: dict[str, Any] | None = None,
+        disturbance_bounds: Any = None,
+    ) -> np.ndarray:
+        """Solve from measured state ``x`` and return the first control, shape (nu,).
+
+        Parameters
+        ----------
+        x : array_like, shape (nx,)
+            Measured (or estimated) state.
+        u_prev : array_like, shape (nu,), optional
+            Previously applied input :math:`u_{-1}`; default: the input this controller
+            returned at its last step (none at the first step, so no k = 0 rate term).
+        x_ref, u_ref : array_like, optional
+            References, (nx,) or (N+1, nx) and (nu,) or (N, nu) for the current horizon;
+            in shrinking mode a whole-horizon reference is sliced to the remaining stages.
+        bounds : dict, optional
+            New ``u_min``, ``u_max``, ``x_min``, ``x_max`` values (same finiteness).
+        disturbance_bounds : (lower, upper), optional
+            New bounds of a Box disturbance set.
+
+        All of these are written into the cached QP's vectors (no re-assembly).  The
+        returned input always lies within the stage-0 input bounds.
+        """
         x = check_finite("x", as_array("x", x))
         if x.shape != (self.problem.nx,):
             raise ShapeError(f"x must have shape ({self.problem.nx},), got {x.shape}")
@@ -156,18 +240,27 @@ class MPC:
             remaining = N - self._stage
         else:
             remaining = N
-        prob, qp, b, sol = self._solve(remaining, False, x)
-        fallback = False
-        if sol.status != "optimal" and self.on_infeasible == "soften" and not prob.is_soft:
-            prob, qp, b, sol = self._solve(remaining, True, x)
-            fallback = True
+        online = self._online(remaining, u_prev, x_ref, u_ref, bounds, disturbance_bounds)
         try:
+            try:
+                prob, qp, b, sol, data = self._solve(remaining, False, x, online)
+                failed = sol.status != "optimal"
+            except InfeasibleError:  # e.g. bounds empty by intersection, caught before PIQP
+                if self.on_infeasible != "soften":
+                    raise
+                failed = True
+            fallback = False
+            if failed and self.on_infeasible == "soften":
+                prob, qp, b, sol, data = self._solve(remaining, True, x, online)
+                fallback = True
             _raise_for(sol, self.solver)
         except SolverError as exc:
             raise type(exc)(
                 f"MPC step {self._stage}: {exc}", status=exc.status, solver=exc.solver
             ) from exc
-        self._last = (prob, qp, b, sol)
+        except MSMPCError as exc:
+            raise type(exc)(f"MPC step {self._stage}: {exc}") from exc
+        self._last = (prob, qp, b, sol, data)
         max_slack = float(np.max(sol.z[qp.index.slack], initial=0.0))
         self.records.append(
             StepRecord(
@@ -182,12 +275,28 @@ class MPC:
             )
         )
         self._stage += 1
-        return sol.z[qp.index.u[0, 0]]
+        lo, up = (bnd[0] for bnd in prob.input_bounds)
+        if data is not None:
+            lo, up = data.u_min[0], data.u_max[0]
+        u = np.clip(sol.z[qp.index.u[0, 0]], lo, up)  # certified within tol: clip rounding
+        self._u_applied = u
+        return u
 
     @property
     def last_plan(self) -> Plan | None:
         """The certified :class:`Plan` of the last step (built on demand), or ``None``."""
         if self._last is None:
             return None
-        prob, qp, b, sol = self._last
-        return Plan.from_solution(prob, qp, b, sol, self.solver)
+        prob, qp, b, sol, data = self._last
+        return Plan.from_solution(prob, qp, b, sol, self.solver, data=data)
+
+
+def _slice_bounds(bounds: Any, start: int) -> Any:
+    """Per-stage bound arrays of the whole horizon, sliced to the tail from ``start``."""
+    if not isinstance(bounds, dict) or not start:
+        return bounds
+    out = {}
+    for key, val in bounds.items():
+        arr = np.asarray(val, dtype=float)
+        out[key] = arr[start:] if arr.ndim == 2 and key.startswith("u") else val
+    return out

@@ -97,6 +97,7 @@ class Plan:
     slack_owner: np.ndarray
     weights: np.ndarray
     z: np.ndarray
+    gradient_scale: float = 1.0
 
     @property
     def n_scenarios(self) -> int:
@@ -122,8 +123,11 @@ class Plan:
         return self.status == "optimal" and self.primal_residual <= tol
 
     def is_optimal(self, tol: float = 1e-6) -> bool:
-        """All KKT residuals at most ``tol``, scaled by the size of the objective."""
-        scale = max(1.0, abs(self.objective))
+        r"""Primal residual at most ``tol`` (absolute) and dual / complementarity residuals at
+        most ``tol`` relative to the size of the gradient terms at the point
+        (:math:`\max(1, \|q\|_\infty, \|Pz\|_\infty)`), never to the objective's size —
+        so a point of an unbounded QP with a huge objective is not passed."""
+        scale = max(1.0, self.gradient_scale)
         return (
             self.is_feasible(tol) and max(self.dual_residual, self.complementarity) <= tol * scale
         )
@@ -136,7 +140,13 @@ class Plan:
 
     @classmethod
     def from_solution(
-        cls, problem: MultiStageProblem, qp: TreeQP, b: np.ndarray, sol: Any, solver: str
+        cls,
+        problem: MultiStageProblem,
+        qp: TreeQP,
+        b: np.ndarray,
+        sol: Any,
+        solver: str,
+        data: Any = None,
     ) -> Plan:
         """Build from a :class:`~msmpc.solve.QPSolution` (raw solver output)."""
         return cls.from_qp(
@@ -153,6 +163,7 @@ class Plan:
             solve_time=sol.solve_time,
             setup_time=sol.setup_time,
             iterations=sol.iterations,
+            data=data,
         )
 
     @classmethod
@@ -172,17 +183,24 @@ class Plan:
         solve_time: float,
         setup_time: float,
         iterations: int,
+        data: Any = None,
     ) -> Plan:
         """Map a QP point back to scenario trajectories and certify it."""
         idx = qp.index
         x = z[idx.x]
         u = z[idx.u]
         primal, dual, comp = kkt_residuals(qp, b, z, y, lam, mu)
+        finite_z = np.all(np.isfinite(z))
         return cls(
             x=x,
             u=u,
             objective=qp.objective(z),
-            scenario_costs=scenario_costs(problem, x, u),
+            gradient_scale=float(
+                max(np.max(np.abs(qp.q), initial=0.0), np.max(np.abs(qp.P @ z), initial=0.0))
+            )
+            if finite_z
+            else np.inf,
+            scenario_costs=scenario_costs(problem, x, u, data),
             status=status,
             solver=solver,
             solver_status=solver_status,
@@ -199,25 +217,41 @@ class Plan:
         )
 
 
-def scenario_costs(problem: MultiStageProblem, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-    r""":math:`J_s = \sum_k \ell(x^s_k, u^s_k) + \ell_N(x^s_N)` for every scenario."""
+def scenario_costs(
+    problem: MultiStageProblem, x: np.ndarray, u: np.ndarray, data: Any = None
+) -> np.ndarray:
+    r""":math:`J_s`: the stated stage and terminal costs of every scenario (no penalties).
+
+    Evaluated directly from the cost definition (references, cross term and input-change
+    term included, the k = 0 change against ``data.u_prev`` when known), not from the QP.
+    """
     N = problem.horizon
     J = np.zeros(x.shape[0])
     sc, tc = problem.stage_cost, problem.terminal_cost
-    xs, us = x[:, :N], u[:, :N]
+    xr = np.zeros((N + 1, problem.nx)) if data is None else data.x_ref
+    ur = np.zeros((N, problem.nu)) if data is None else data.u_ref
+    dx, du = x[:, :N] - xr[:N], u[:, :N] - ur
     if sc is not None:
         if sc.Q is not None:
-            J += 0.5 * np.einsum("ski,ij,skj->s", xs, sc.Q, xs)
+            J += 0.5 * np.einsum("ski,ij,skj->s", dx, sc.Q, dx)
         if sc.R is not None:
-            J += 0.5 * np.einsum("ski,ij,skj->s", us, sc.R, us)
+            J += 0.5 * np.einsum("ski,ij,skj->s", du, sc.R, du)
+        if sc.S is not None:
+            J += np.einsum("ski,ij,skj->s", dx, sc.S, du)
         if sc.q is not None:
-            J += np.einsum("ski,i->s", xs, sc.q)
+            J += np.einsum("ski,i->s", x[:, :N], sc.q)
         if sc.r is not None:
-            J += np.einsum("ski,i->s", us, sc.r)
+            J += np.einsum("ski,i->s", u[:, :N], sc.r)
+        if sc.R_delta is not None:
+            prev = None if data is None else data.u_prev
+            steps = np.diff(u[:, :N], axis=1)
+            if prev is not None:
+                steps = np.concatenate([(u[:, 0] - prev)[:, None], steps], axis=1)
+            J += 0.5 * np.einsum("ski,ij,skj->s", steps, sc.R_delta, steps)
     if tc is not None:
-        xn = x[:, N]
+        xn = x[:, N] - xr[N]
         if tc.Q is not None:
             J += 0.5 * np.einsum("si,ij,sj->s", xn, tc.Q, xn)
         if tc.q is not None:
-            J += xn @ tc.q
+            J += x[:, N] @ tc.q
     return J

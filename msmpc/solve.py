@@ -12,25 +12,33 @@ through :func:`qpsolvers.solve_problem`.  Either way the result is a certified
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
 
-from ._validation import as_array, check_finite
 from .errors import (
+    ValidationError,
     InfeasibleError,
     ShapeError,
+    UnboundedError,
     SolverError,
     SolverNotFoundError,
     UnknownOptionError,
 )
 from .plan import Plan
 from .problem import MultiStageProblem
-from .tree_qp import TreeQP, assemble
+from .tree_qp import TreeQP, assemble, step_data, step_qp
 
-__all__ = ["PIQPWorkspace", "QPSolution", "available_solvers", "solve", "solve_qp"]
+__all__ = [
+    "FEASIBILITY_TOL",
+    "PIQPWorkspace",
+    "QPSolution",
+    "available_solvers",
+    "solve",
+    "solve_qp",
+]
 
 
 def available_solvers() -> list[str]:
@@ -146,16 +154,41 @@ class PIQPWorkspace:
     def _pattern(mat: sp.csc_matrix) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
         return mat.indptr, mat.indices, mat.shape
 
+    def _upper(self, P: sp.csc_matrix) -> sp.csc_matrix:
+        """Upper triangle of ``P``; a P of the cached pattern only has its values sliced."""
+        cache = getattr(self, "_triu", None)
+        if cache is not None and cache[0] is P:
+            return cache[1]
+        if cache is not None and cache[2] is P.indices and cache[3] is P.indptr:
+            up = cache[1]
+            P_up = sp.csc_matrix((P.data[cache[4]], up.indices, up.indptr), shape=P.shape)
+        else:
+            col = np.repeat(np.arange(P.shape[1]), np.diff(P.indptr))
+            mask = np.flatnonzero(P.indices <= col)
+            P_up = sp.csc_matrix(
+                (P.data[mask], P.indices[mask], np.searchsorted(mask, P.indptr).astype(np.int32)),
+                shape=P.shape,
+            )
+            cache = (None, None, P.indices, P.indptr, mask)
+        self._triu = (P, P_up, cache[2], cache[3], cache[4])
+        return P_up
+
     def _new_data(self, qp: TreeQP, b: np.ndarray) -> dict[str, Any]:
         m = qp.n_inequalities
-        P_up = sp.triu(qp.P, format="csc")
+        P_up = self._upper(qp.P)
         return {
             "P": P_up,
             "c": qp.q,
             "A": qp.A,
             "b": b,
             "G": qp.G if m else None,
-            "h_l": np.full(m, -np.inf) if m else None,
+            "h_l": (
+                self._data.get("h_l")
+                if self._data.get("h_l") is not None and self._data["h_l"].shape == (m,)
+                else np.full(m, -np.inf)
+            )
+            if m
+            else None,
             "h_u": qp.h if m else None,
             "x_l": qp.lb,
             "x_u": qp.ub,
@@ -209,7 +242,7 @@ class PIQPWorkspace:
             changed = {}
             for key, val in new.items():
                 old = self._data[key]
-                if val is None:
+                if val is None or val is old:
                     continue
                 if sp.issparse(val):
                     if not np.array_equal(val.data, old.data):
@@ -217,7 +250,8 @@ class PIQPWorkspace:
                 elif not np.array_equal(val, old):
                     changed[key] = val
             if "h_u" in changed:
-                changed["h_l"] = new["h_l"]
+                changed["h_l"] = self._data["h_l"]
+                new["h_l"] = self._data["h_l"]
             if changed:
                 self._solver.update(**changed)
                 self.n_updates += 1
@@ -316,11 +350,12 @@ def _split_scenarios(qp: TreeQP) -> list[tuple[np.ndarray, np.ndarray, np.ndarra
     S = idx.x.shape[0]
     n_per = (qp.n_variables - idx.slack.size) // S
     owners = idx.slack_owner[:, 0] if idx.slack.size else np.zeros(0, dtype=int)
+    row_owner = idx.row_owner[:, 0]
     out = []
     for s in range(S):
         var = np.concatenate([np.arange(s * n_per, (s + 1) * n_per), idx.slack[owners == s]])
-        eq = np.concatenate([idx.initial_rows[s], idx.dynamics_rows[s].ravel()])
-        ineq = np.flatnonzero(owners == s)  # G row i belongs to slack i
+        eq = np.flatnonzero(idx.equality_owner == s)
+        ineq = np.flatnonzero(row_owner == s)
         out.append((var, eq, ineq))
     return out
 
@@ -339,25 +374,66 @@ def _sub_qp(qp: TreeQP, var: np.ndarray, eq: np.ndarray, ineq: np.ndarray) -> Tr
     )
 
 
+def _certify(qp: TreeQP, b: np.ndarray, sol: QPSolution, solver: str, tol: float) -> QPSolution:
+    r"""Demote an "optimal" answer that violates a hard bound or row beyond ``tol``.
+
+    Bounds are judged in absolute terms; equality and inequality rows relative to the size
+    of their right-hand side, :math:`\mathrm{tol}\,(1 + \max|rhs|)`.  A demoted answer
+    gets status ``"inaccurate"`` (raised as :class:`SolverError`): a plan called optimal
+    satisfies every hard bound.
+    """
+    if sol.status != "optimal":
+        return sol
+    z = sol.z
+    with np.errstate(invalid="ignore"):
+        bound_viol = float(np.max(np.maximum(qp.lb - z, z - qp.ub), initial=0.0))
+    eq_viol = float(np.max(np.abs(qp.A @ z - b), initial=0.0)) if b.size else 0.0
+    in_viol = float(np.max(qp.G @ z - qp.h, initial=0.0)) if qp.h.size else 0.0
+    rhs = max(np.max(np.abs(b), initial=0.0), np.max(np.abs(qp.h), initial=0.0))
+    finite = np.all(np.isfinite(z))
+    if finite and bound_viol <= tol and max(eq_viol, in_viol) <= tol * (1.0 + rhs):
+        return sol
+    detail = (
+        f"bound violation {bound_viol:.3g}, row violation {max(eq_viol, in_viol):.3g} "
+        f"(tolerance {tol:g})"
+    )
+    return replace(sol, status="inaccurate", solver_status=f"{sol.solver_status}; {detail}")
+
+
 def _raise_for(sol: QPSolution, solver: str) -> None:
     if sol.status == "optimal":
         return
-    cls = InfeasibleError if sol.status == "infeasible" else SolverError
+    cls = {"infeasible": InfeasibleError, "unbounded": UnboundedError}.get(sol.status, SolverError)
+    hint = (
+        "; the constraints cannot all hold — try on_infeasible='soften' or soft constraints"
+        if sol.status == "infeasible"
+        else ""
+    )
     raise cls(
-        f"{solver} did not solve the tree QP: status {sol.status} ({sol.solver_status})",
+        f"{solver} did not solve the tree QP: status {sol.status} ({sol.solver_status}){hint}",
         status=sol.solver_status,
         solver=solver,
     )
+
+
+#: Absolute feasibility tolerance of the certificate applied to every "optimal" answer.
+FEASIBILITY_TOL = 1e-6
 
 
 def solve(
     problem: MultiStageProblem,
     x0: Any,
     *,
+    u_prev: Any = None,
+    x_ref: Any = None,
+    u_ref: Any = None,
+    bounds: dict[str, Any] | None = None,
+    disturbance_bounds: Any = None,
     solver: str = "piqp",
     solver_options: dict[str, Any] | None = None,
     decompose: bool | str = "auto",
     raise_on_failure: bool = True,
+    feasibility_tol: float = FEASIBILITY_TOL,
 ) -> Plan:
     """Solve ``problem`` from initial state ``x0`` and return a certified :class:`Plan`.
 
@@ -368,6 +444,18 @@ def solve(
     x0 : array_like, shape (nx,) or (S, nx)
         Initial state shared by all scenarios, or one per scenario (an uncertain initial
         condition in open-loop robust design).
+    u_prev : array_like, shape (nu,), optional
+        The previously applied input :math:`u_{-1}`: enables the k = 0 input-change
+        penalty and rate limits (without it neither applies at k = 0).
+    x_ref : array_like, shape (nx,) or (N+1, nx), optional
+        State reference over stages 0..N (default 0).
+    u_ref : array_like, shape (nu,) or (N, nu), optional
+        Input reference over stages 0..N-1 (default 0).
+    bounds : dict, optional
+        Replacement values for ``u_min``, ``u_max``, ``x_min``, ``x_max`` (see
+        :func:`~msmpc.tree_qp.step_data`).
+    disturbance_bounds : (lower, upper), optional
+        Replacement bounds of a Box disturbance set.
     solver : str
         ``"piqp"`` (native, default) or any name in :func:`available_solvers`.
     solver_options : dict, optional
@@ -378,23 +466,30 @@ def solve(
     raise_on_failure : bool
         Raise :class:`~msmpc.errors.SolverError` on a non-optimal status (default).  With
         ``False`` the plan is returned with its status and residuals for inspection.
+    feasibility_tol : float
+        An answer the solver calls optimal is demoted to ``"inaccurate"`` when a hard
+        bound is violated by more than this (absolute), or a row by more than this
+        relative to its right-hand side.
     """
     if not isinstance(problem, MultiStageProblem):
-        raise TypeError(f"problem must be a MultiStageProblem, got {type(problem).__name__}")
+        raise ValidationError(f"problem must be a MultiStageProblem, got {type(problem).__name__}")
     if decompose not in ("auto", True, False):
         raise UnknownOptionError(f"decompose must be 'auto', True or False, got {decompose!r}")
-    x0 = check_finite("x0", as_array("x0", x0))
-    if x0.shape not in ((problem.nx,), (problem.n_scenarios, problem.nx)):
-        raise ShapeError(
-            f"x0 must have shape ({problem.nx},) or, per scenario, "
-            f"({problem.n_scenarios}, {problem.nx}); got {x0.shape}"
-        )
+    data = step_data(
+        problem,
+        x0,
+        u_prev=u_prev,
+        x_ref=x_ref,
+        u_ref=u_ref,
+        bounds=bounds,
+        disturbance_bounds=disturbance_bounds,
+    )
     if solver != "piqp" and solver not in available_solvers():
         raise SolverNotFoundError(
             f"solver {solver!r} is not available; available solvers: {available_solvers()}"
         )
-    qp = assemble(problem)
-    b = qp.with_initial_state(x0)
+    qp = step_qp(assemble(problem), data)
+    b = qp.b
     can_split = problem.tree.is_decoupled and problem.objective == "expected"
     if decompose is True and not can_split:
         raise UnknownOptionError(
@@ -404,28 +499,34 @@ def solve(
     if not split:
         sol = solve_qp(qp, b, solver=solver, solver_options=solver_options)
     else:
-        n = qp.n_variables
-        z, mu = np.zeros(n), np.zeros(n)
-        y, lam = np.zeros(qp.n_equalities), np.zeros(qp.n_inequalities)
-        subs = []
-        for var, eq, ineq in _split_scenarios(qp):
-            sub = _sub_qp(qp, var, eq, ineq)
-            s_sol = solve_qp(sub, b[eq], solver=solver, solver_options=solver_options)
-            z[var], mu[var], y[eq] = s_sol.z, s_sol.mu, s_sol.y
-            lam[ineq] = s_sol.lam
-            subs.append(s_sol)
-        worst = next((s for s in subs if s.status != "optimal"), subs[0])
-        sol = QPSolution(
-            z=z,
-            y=y,
-            lam=lam,
-            mu=mu,
-            status=worst.status,
-            solver_status=worst.solver_status,
-            solve_time=sum(s.solve_time for s in subs),
-            setup_time=sum(s.setup_time for s in subs),
-            iterations=max(s.iterations for s in subs),
-        )
+        sol = _solve_split(qp, b, solver, solver_options)
+    sol = _certify(qp, b, sol, solver, feasibility_tol)
     if raise_on_failure:
         _raise_for(sol, solver)
-    return Plan.from_solution(problem, qp, b, sol, solver)
+    return Plan.from_solution(problem, qp, b, sol, solver, data=data)
+
+
+def _solve_split(qp: TreeQP, b: np.ndarray, solver: str, solver_options: Any) -> QPSolution:
+    """Solve a decoupled tree QP as independent scenario QPs and join the answers."""
+    n = qp.n_variables
+    z, mu = np.zeros(n), np.zeros(n)
+    y, lam = np.zeros(qp.n_equalities), np.zeros(qp.n_inequalities)
+    subs = []
+    for var, eq, ineq in _split_scenarios(qp):
+        sub = _sub_qp(qp, var, eq, ineq)
+        s_sol = solve_qp(sub, b[eq], solver=solver, solver_options=solver_options)
+        z[var], mu[var], y[eq] = s_sol.z, s_sol.mu, s_sol.y
+        lam[ineq] = s_sol.lam
+        subs.append(s_sol)
+    worst = next((s for s in subs if s.status != "optimal"), subs[0])
+    return QPSolution(
+        z=z,
+        y=y,
+        lam=lam,
+        mu=mu,
+        status=worst.status,
+        solver_status=worst.solver_status,
+        solve_time=sum(s.solve_time for s in subs),
+        setup_time=sum(s.setup_time for s in subs),
+        iterations=max(s.iterations for s in subs),
+    )

@@ -1,10 +1,12 @@
 r"""Linear systems: continuous time, and their discretisations.
 
-A :class:`LinearSystem` is :math:`\dot x = A x + B u`.  :meth:`LinearSystem.discretize`
-returns a :class:`DiscreteSystem` in the general one-step form
+A :class:`LinearSystem` is :math:`\dot x = A x + B u + c + E w` (affine term :math:`c`,
+additive disturbance :math:`w`).  :meth:`LinearSystem.discretize` returns a
+:class:`DiscreteSystem` in the general one-step form
 
-.. math::  x_{k+1} = A_d\,x_k + B_d\,u_k + B^{+}_d\,u_{k+1},
+.. math::  x_{k+1} = A_d\,x_k + B_d\,u_k + B^{+}_d\,u_{k+1} + c_d + E_d\,w_k,
 
+with :math:`w` held constant over the step,
 which covers zero-order hold and forward Euler (:math:`B^{+}_d = 0`) as well as the
 trapezoidal / first-order-hold "TR" defects of direct transcription, whose controls live on
 the :math:`N+1` grid points.
@@ -12,7 +14,7 @@ the :math:`N+1` grid points.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import KW_ONLY, dataclass, field
 from typing import Any
 
 import numpy as np
@@ -30,6 +32,22 @@ DISCRETIZATION_METHODS = ("zoh", "trapezoidal", "foh", "euler")
 def _frozen(arr: np.ndarray) -> np.ndarray:
     arr = np.array(arr, dtype=float)
     arr.setflags(write=False)
+    return arr
+
+
+def _optional_matrix(name: str, value: Any, rows: int, vector: bool) -> np.ndarray | None:
+    """Validate an optional affine vector ``c`` (rows,) or matrix ``E`` (rows, nw)."""
+    if value is None:
+        return None
+    arr = check_finite(name, as_array(name, value))
+    if vector:
+        if arr.shape != (rows,):
+            raise ShapeError(f"{name} must have shape ({rows},), got {arr.shape}")
+        return arr
+    if arr.ndim == 1:
+        arr = arr.reshape(-1, 1)
+    if arr.ndim != 2 or arr.shape[0] != rows or arr.shape[1] == 0:
+        raise ShapeError(f"{name} must have shape ({rows}, nw) with nw >= 1, got {arr.shape}")
     return arr
 
 
@@ -53,7 +71,7 @@ def _matrices(A: Any, B: Any, names: tuple[str, str] = ("A", "B")) -> tuple[np.n
 
 @dataclass(frozen=True, eq=False)
 class DiscreteSystem:
-    r"""Discrete-time linear system :math:`x_{k+1} = A x_k + B u_k + B_{next} u_{k+1}`.
+    r"""Discrete-time system :math:`x_{k+1} = A x_k + B u_k + B_{next} u_{k+1} + c + E w_k`.
 
     Parameters
     ----------
@@ -64,6 +82,12 @@ class DiscreteSystem:
     B_next : array_like, shape (nx, nu), optional
         Input matrix of the control at the end of the step (first-order hold / trapezoidal
         transcription).  ``None`` (default) means zero: a zero-order-hold type system.
+    c : array_like, shape (nx,), optional
+        Affine term (keyword only; ``None`` = zero), e.g. gravity or a linearisation offset.
+    E : array_like, shape (nx, nw), optional
+        Disturbance input matrix (keyword only; ``None`` = no disturbance input).  The
+        disturbance values come from the problem's ``disturbance`` set (or are passed to
+        :meth:`step`).
     dt : float, optional
         Sampling time the system was obtained with (informative; ``None`` if unknown).
     method : str
@@ -73,6 +97,9 @@ class DiscreteSystem:
     A: np.ndarray
     B: np.ndarray
     B_next: np.ndarray | None = None
+    _: KW_ONLY
+    c: np.ndarray | None = None
+    E: np.ndarray | None = None
     dt: float | None = None
     method: str = "given"
     nx: int = field(init=False)
@@ -80,6 +107,10 @@ class DiscreteSystem:
 
     def __post_init__(self) -> None:
         a, b = _matrices(self.A, self.B)
+        c = _optional_matrix("c", self.c, a.shape[0], vector=True)
+        e = _optional_matrix("E", self.E, a.shape[0], vector=False)
+        object.__setattr__(self, "c", None if c is None or not np.any(c) else _frozen(c))
+        object.__setattr__(self, "E", None if e is None else _frozen(e))
         object.__setattr__(self, "A", _frozen(a))
         object.__setattr__(self, "B", _frozen(b))
         if self.B_next is not None:
@@ -95,15 +126,26 @@ class DiscreteSystem:
         object.__setattr__(self, "nu", b.shape[1])
 
     @property
+    def nw(self) -> int:
+        """Number of disturbance inputs (0 without ``E``)."""
+        return 0 if self.E is None else self.E.shape[1]
+
+    @property
     def uses_next_control(self) -> bool:
         """Whether the step depends on :math:`u_{k+1}` (first-order hold / trapezoidal)."""
         return self.B_next is not None
 
-    def step(self, x: Any, u: Any, u_next: Any = None) -> np.ndarray:
-        """Advance one step from state ``x`` with control ``u`` (and ``u_next`` if needed)."""
+    def step(self, x: Any, u: Any, u_next: Any = None, w: Any = None) -> np.ndarray:
+        """Advance one step from ``x`` with control ``u`` (``u_next`` if needed, disturbance ``w``)."""
         x = np.asarray(x, dtype=float)
         u = np.asarray(u, dtype=float).reshape(self.nu)
         out = self.A @ x + self.B @ u
+        if self.c is not None:
+            out = out + self.c
+        if w is not None:
+            if self.E is None:
+                raise ValidationError("a disturbance w was given but this system has no E")
+            out = out + self.E @ np.asarray(w, dtype=float).reshape(self.nw)
         if self.B_next is not None:
             if u_next is None:
                 raise ValidationError(
@@ -114,28 +156,44 @@ class DiscreteSystem:
 
 
 def _check_dt(dt: Any) -> float:
-    if isinstance(dt, bool) or not np.isscalar(dt) or not np.isfinite(dt) or dt <= 0:
+    if (
+        isinstance(dt, bool)
+        or not isinstance(dt, (int, float, np.integer, np.floating))
+        or not np.isfinite(float(dt))
+        or dt <= 0
+    ):
         raise ValidationError(f"dt must be a finite number > 0, got {dt!r}")
     return float(dt)
 
 
 @dataclass(frozen=True, eq=False)
 class LinearSystem:
-    r"""Continuous-time linear system :math:`\dot x = A x + B u`.
+    r"""Continuous-time affine system :math:`\dot x = A x + B u + c + E w`.
 
     Parameters
     ----------
     A : array_like, shape (nx, nx)
     B : array_like, shape (nx, nu)
+    c : array_like, shape (nx,), optional
+        Constant affine term (keyword only).
+    E : array_like, shape (nx, nw), optional
+        Disturbance input matrix (keyword only).
     """
 
     A: np.ndarray
     B: np.ndarray
+    _: KW_ONLY
+    c: np.ndarray | None = None
+    E: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         a, b = _matrices(self.A, self.B)
         object.__setattr__(self, "A", _frozen(a))
         object.__setattr__(self, "B", _frozen(b))
+        c = _optional_matrix("c", self.c, a.shape[0], vector=True)
+        e = _optional_matrix("E", self.E, a.shape[0], vector=False)
+        object.__setattr__(self, "c", None if c is None else _frozen(c))
+        object.__setattr__(self, "E", None if e is None else _frozen(e))
 
     @property
     def nx(self) -> int:
@@ -157,12 +215,16 @@ class LinearSystem:
         method : {"zoh", "trapezoidal", "foh", "euler"}
             * ``"zoh"`` — exact for piecewise-constant input:
               :math:`\exp\!\left(\begin{smallmatrix}A & B\\ 0 & 0\end{smallmatrix} dt\right)
-              = \left(\begin{smallmatrix}A_d & B_d\\ 0 & I\end{smallmatrix}\right)`.
+              = \left(\begin{smallmatrix}A_d & B_d\\ 0 & I\end{smallmatrix}\right)`,
+              with :math:`B` augmented by the columns :math:`c` and :math:`E` (affine term and
+              disturbance held constant over the step) to give :math:`c_d, E_d`.
             * ``"trapezoidal"`` (alias ``"foh"``) — the DTQP "TR" defect
               :math:`x_{k+1}-x_k = \tfrac{h}{2}(A x_k + B u_k + A x_{k+1} + B u_{k+1})`,
               solved for :math:`x_{k+1}`: with :math:`M = I - \tfrac h2 A`,
-              :math:`A_d = M^{-1}(I + \tfrac h2 A)`, :math:`B_d = B^+_d = M^{-1}\tfrac h2 B`.
-            * ``"euler"`` — :math:`A_d = I + hA`, :math:`B_d = hB`.
+              :math:`A_d = M^{-1}(I + \tfrac h2 A)`, :math:`B_d = B^+_d = M^{-1}\tfrac h2 B`,
+              :math:`c_d = M^{-1} h c`, :math:`E_d = M^{-1} h E` (c, w constant over the step).
+            * ``"euler"`` — :math:`A_d = I + hA`, :math:`B_d = hB`, :math:`c_d = hc`,
+              :math:`E_d = hE`.
 
         Returns
         -------
@@ -170,20 +232,48 @@ class LinearSystem:
         """
         h = _check_dt(dt)
         check_choice("method", method, DISCRETIZATION_METHODS)
-        nx, nu = self.nx, self.nu
+        nx = self.nx
+        # inputs held constant over the step: [u; 1; w] (only the parts that exist)
+        parts = [self.B] + ([self.c[:, None]] if self.c is not None else [])
+        extra = np.column_stack(parts + ([self.E] if self.E is not None else []))
         if method == "zoh":
-            aug = np.zeros((nx + nu, nx + nu))
+            n_in = extra.shape[1]
+            aug = np.zeros((nx + n_in, nx + n_in))
             aug[:nx, :nx] = self.A * h
-            aug[:nx, nx:] = self.B * h
-            phi = scipy.linalg.expm(aug)
-            return DiscreteSystem(phi[:nx, :nx], phi[:nx, nx:], dt=h, method="zoh")
-        if method == "euler":
-            return DiscreteSystem(np.eye(nx) + h * self.A, h * self.B, dt=h, method="euler")
-        m = np.eye(nx) - 0.5 * h * self.A
-        if np.linalg.cond(m) > 1e12:
-            raise ValidationError(
-                f"trapezoidal discretisation is singular for dt={h}: I - dt/2 A is not invertible"
+            aug[:nx, nx:] = extra * h
+            with np.errstate(all="ignore"):
+                phi = scipy.linalg.expm(aug)
+            if not np.all(np.isfinite(phi)):
+                raise ValidationError(
+                    f"zoh discretisation overflows for dt={h}: exp(A dt) is not finite; "
+                    "use a smaller dt"
+                )
+            a_d, b_all = phi[:nx, :nx], phi[:nx, nx:]
+            b_next = None
+        elif method == "euler":
+            a_d, b_all, b_next = np.eye(nx) + h * self.A, h * extra, None
+        else:
+            m = np.eye(nx) - 0.5 * h * self.A
+            if np.linalg.cond(m) > 1e12:
+                raise ValidationError(
+                    f"trapezoidal discretisation is singular for dt={h}: I - dt/2 A is not "
+                    "invertible"
+                )
+            a_d = np.linalg.solve(m, np.eye(nx) + 0.5 * h * self.A)
+            scale = np.concatenate(
+                [np.full(self.nu, 0.5 * h), np.full(extra.shape[1] - self.nu, h)]
             )
-        a_d = np.linalg.solve(m, np.eye(nx) + 0.5 * h * self.A)
-        b_d = np.linalg.solve(m, 0.5 * h * self.B)
-        return DiscreteSystem(a_d, b_d, B_next=b_d, dt=h, method="trapezoidal")
+            b_all = np.linalg.solve(m, extra * scale)
+            b_next = b_all[:, : self.nu]
+            method = "trapezoidal"
+        nu = self.nu
+        n_c = 0 if self.c is None else 1
+        return DiscreteSystem(
+            a_d,
+            b_all[:, :nu],
+            B_next=b_next,
+            c=None if self.c is None else b_all[:, nu],
+            E=None if self.E is None else b_all[:, nu + n_c :],
+            dt=h,
+            method=method,
+        )

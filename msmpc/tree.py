@@ -121,7 +121,9 @@ class ScenarioTree:
             b = S
             realization = np.repeat(np.arange(S)[:, None], N, axis=1)
             shared, alone = (tuple(range(S)),), tuple((s,) for s in range(S))
-            groups = [shared if (k < r or r == N) else alone for k in range(N + 1)]
+            full = self.robust_horizon == "full"
+            # r counts the shared controls u_0..u_{r-1}; only "full" also ties u_N
+            groups = [shared if (k < r or full) else alone for k in range(N + 1)]
         else:
             if r < 1:
                 raise ValidationError(
@@ -141,7 +143,7 @@ class ScenarioTree:
             )[:, :N]
             groups = []
             for k in range(N + 1):
-                if k < r or (r == N):
+                if k < r or self.robust_horizon == "full":
                     prefix = digits[:, : min(k, r)]
                     keys: dict[tuple[int, ...], list[int]] = {}
                     for s, key in enumerate(map(tuple, prefix)):

@@ -1,34 +1,48 @@
-r"""Assembly of the sparse tree QP and its inverse map.
+r"""Assembly of the sparse tree QP, its inverse map, and its per-step data.
 
 The problem of :mod:`msmpc.problem` becomes
 
 .. math::
-    \min_z \tfrac12 z^\top P z + q^\top z \quad\text{s.t.}\quad A z = b,\;
+    \min_z \tfrac12 z^\top P z + q^\top z + c_0 \quad\text{s.t.}\quad A z = b,\;
     G z \le h,\; lb \le z \le ub,
 
 with the variables of scenario :math:`s` stored stage-interleaved,
 :math:`(x^s_0, u^s_0, x^s_1, u^s_1, \dots, x^s_N[, u^s_N])`, followed by the slacks of soft
 constraints and, for ``objective="worst"``, the epigraph variable :math:`t`.
-Equality rows are, in order: initial states :math:`x^s_0 = x_0`; dynamics
-:math:`x^s_{k+1} - A^s_k x^s_k - B^s_k u^s_k - B^{+,s}_k u^s_{k+1} = 0`; and one
-non-anticipativity block :math:`u^{s}_k - u^{s_0}_k = 0` per pair the tree implies.  Simple
-bounds go to ``lb``/``ub``; only soft constraints and the epigraph produce rows of ``G``.
 
-Every block is written with its full dense pattern (explicit zeros kept), so two problems
-with the same dimensions, tree and cost/constraint *structure* produce matrices with the same
-sparsity pattern — the condition for updating a factorised solver in place.
+Equality rows, in order: initial states :math:`x^s_0 = x_0`; dynamics
+:math:`x^s_{k+1} - A^s_k x^s_k - B^s_k u^s_k - B^{+,s}_k u^s_{k+1} = c^s_k` (affine term and
+disturbance vertex); non-anticipativity :math:`u^{s}_k - u^{s_0}_k = 0` per pair the tree
+implies; move blocking :math:`u^s_k - u^s_{k-1} = 0` at held stages (only for the scenario
+that represents its tree node, the others follow by non-anticipativity).  Inequality rows:
+soft bounds, general constraints :math:`F x + G u`, terminal polytopes, input rates
+:math:`u_k - u_{k-1}` and the epigraph.  Simple bounds go to ``lb``/``ub``.
+
+Structure and data are separate.  :func:`assemble` fixes the sparsity pattern (every block
+with its full dense pattern, explicit zeros kept); :func:`step_qp` writes the data of one
+solve — initial state, previous input, references, bounds, disturbance vertices — into the
+vectors ``q, b, h, lb, ub`` (and the values, never the pattern, of the two entries that
+depend on whether a previous input is known).  A fresh assembly and an updated one with the
+same data are therefore identical, and a factorised solver can be updated in place.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
 
+from ._validation import as_array, check_finite
+from .errors import ShapeError, ValidationError
 from .problem import MultiStageProblem
 
-__all__ = ["QPIndex", "TreeQP", "assemble"]
+__all__ = ["QPIndex", "StepData", "TreeQP", "assemble", "step_data", "step_qp"]
+
+#: Values of ``h`` for rows that are switched off (coefficients set to zero): finite, since
+#: PIQP permanently drops rows whose bounds are both infinite at set-up.
+_INACTIVE_RHS = 1.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -42,9 +56,12 @@ class QPIndex:
     u : ndarray of int, shape (S, n_controls, nu)
         Variable index of :math:`u^s_k[i]`.
     slack : ndarray of int, shape (n_slack,)
-        Variable indices of the slacks.
+        Variable indices of the slacks (slack i belongs to inequality row i).
     slack_owner : ndarray of int, shape (n_slack, 4)
-        For each slack: scenario, stage, state component and side (+1 upper, -1 lower).
+        For each slack: scenario, stage, component (state index or constraint row) and side
+        (+1 upper, -1 lower).
+    slack_family : ndarray of str, shape (n_slack,)
+        ``"state"``, ``"terminal"``, ``"terminal_set"`` or the constraint's name.
     epigraph : int or None
         Index of the epigraph variable for ``objective="worst"``.
     initial_rows : ndarray of int, shape (S, nx)
@@ -53,6 +70,12 @@ class QPIndex:
     nonanticipativity_rows : ndarray of int, shape (n_pairs, nu)
     nonanticipativity_pairs : ndarray of int, shape (n_pairs, 3)
         ``(stage, s, s0)`` for each block of rows.
+    row_family : ndarray of str, shape (n_ineq,)
+        Family of each inequality row (as ``slack_family``, plus ``"rate"``, ``"epigraph"``).
+    row_owner : ndarray of int, shape (n_ineq, 2)
+        Scenario and stage of each inequality row (-1 for the epigraph's stage).
+    equality_owner : ndarray of int, shape (n_eq,)
+        Scenario of each equality row (-1 for non-anticipativity rows, which couple).
     """
 
     x: np.ndarray
@@ -64,13 +87,19 @@ class QPIndex:
     dynamics_rows: np.ndarray
     nonanticipativity_rows: np.ndarray
     nonanticipativity_pairs: np.ndarray
+    slack_family: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=str))
+    row_family: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=str))
+    row_owner: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), dtype=int))
+    equality_owner: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
 
 
 @dataclass(frozen=True, eq=False)
 class TreeQP:
-    r"""Sparse QP :math:`\min \tfrac12 z^\top P z + q^\top z`, :math:`Az=b`, :math:`Gz\le h`, box.
+    r"""Sparse QP :math:`\min \tfrac12 z^\top P z + q^\top z + c_0`, :math:`Az=b`, :math:`Gz\le h`, box.
 
-    ``P`` is the full symmetric matrix (CSC); ``G`` may have zero rows.
+    ``P`` is the full symmetric matrix (CSC); ``G`` may have zero rows; ``offset`` is the
+    constant :math:`c_0` of the stated cost (reference terms), so :meth:`objective` is the
+    value of the problem's own cost.
     """
 
     P: sp.csc_matrix
@@ -83,6 +112,8 @@ class TreeQP:
     ub: np.ndarray
     index: QPIndex
     csc_maps: dict[str, _CSCMap | None] | None = None
+    offset: float = 0.0
+    template: _Template | None = field(default=None, repr=False)
 
     @property
     def n_variables(self) -> int:
@@ -106,8 +137,8 @@ class TreeQP:
         return b
 
     def objective(self, z: np.ndarray) -> float:
-        r"""Evaluate :math:`\tfrac12 z^\top P z + q^\top z`."""
-        return float(0.5 * z @ (self.P @ z) + self.q @ z)
+        r"""Evaluate :math:`\tfrac12 z^\top P z + q^\top z + c_0`."""
+        return float(0.5 * z @ (self.P @ z) + self.q @ z + self.offset)
 
 
 @dataclass(frozen=True, eq=False)
@@ -156,202 +187,686 @@ def _block_entries(idx_a: np.ndarray, idx_b: np.ndarray, mat: np.ndarray, weight
     return np.broadcast_arrays(rows, cols, data)
 
 
-def assemble(problem: MultiStageProblem, like: TreeQP | None = None) -> TreeQP:
-    """Assemble the tree QP of ``problem`` (vectorised; the initial state is set to 0).
+class _Triplets:
+    """Accumulates COO triplets of one matrix."""
 
-    Use :meth:`TreeQP.with_initial_state` to obtain ``b`` for a given :math:`x_0`.  Given
-    ``like`` — a QP assembled before from a problem of the same structure (for instance at
-    another design parameter) — its CSC orderings are reused and only values are written;
-    the structure is compared first, so a different one is assembled from scratch.
+    def __init__(self) -> None:
+        self.rows: list[np.ndarray] = []
+        self.cols: list[np.ndarray] = []
+        self.data: list[np.ndarray] = []
+
+    def add(self, rows, cols, data) -> None:
+        r, c, d = np.broadcast_arrays(rows, cols, data)
+        self.rows.append(r.ravel())
+        self.cols.append(c.ravel())
+        self.data.append(d.ravel().astype(float))
+
+    def build(self, shape, previous):
+        if not self.rows:
+            return sp.csc_matrix(shape), None
+        cat = np.concatenate
+        return _csc(cat(self.rows), cat(self.cols), cat(self.data), shape, previous)
+
+
+# --------------------------------------------------------------------------------------
+# Step data: everything that may change between solves
+# --------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class StepData:
+    """The data of one solve, validated and broadcast to full shapes (see :func:`step_data`).
+
+    Attributes
+    ----------
+    x0 : ndarray, shape (S, nx)
+    u_prev : ndarray (nu,) or None
+        The previously applied input :math:`u_{-1}`.
+    x_ref : ndarray, shape (N+1, nx)
+    u_ref : ndarray, shape (N, nu)
+    u_min, u_max : ndarray, shape (n_controls, nu)
+    x_min, x_max : ndarray, shape (S, N, nx)
+    c : ndarray, shape (S, N, nx)
+        Dynamics offsets (affine term plus disturbance vertex).
+    """
+
+    x0: np.ndarray
+    u_prev: np.ndarray | None
+    x_ref: np.ndarray
+    u_ref: np.ndarray
+    u_min: np.ndarray
+    u_max: np.ndarray
+    x_min: np.ndarray
+    x_max: np.ndarray
+    c: np.ndarray
+
+
+BOUND_KEYS = ("u_min", "u_max", "x_min", "x_max")
+
+
+def _reference(name: str, value: Any, rows: int, n: int) -> np.ndarray:
+    if value is None:
+        return np.zeros((rows, n))
+    arr = check_finite(name, as_array(name, value))
+    if arr.shape == (n,):
+        return np.broadcast_to(arr, (rows, n))
+    if arr.shape == (rows, n):
+        return arr
+    raise ShapeError(f"{name} must have shape ({n},) or ({rows}, {n}), got {arr.shape}")
+
+
+def _online_bounds(problem: MultiStageProblem, bounds: Any) -> dict[str, np.ndarray]:
+    """Resolve ``bounds`` overrides; a bound may not change between finite and infinite."""
+    from .problem import _time_varying
+
+    out = dict(zip(BOUND_KEYS, (*problem.input_bounds, *problem.state_bounds), strict=True))
+    if bounds is None:
+        return out
+    if not isinstance(bounds, dict):
+        raise ValidationError(f"bounds must be a dict with keys {BOUND_KEYS}, got {bounds!r}")
+    unknown = sorted(set(bounds) - set(BOUND_KEYS))
+    if unknown:
+        raise ValidationError(f"bounds has unknown key(s) {unknown}; known keys: {BOUND_KEYS}")
+    S, N, nx, nu, nc = (
+        problem.n_scenarios,
+        problem.horizon,
+        problem.nx,
+        problem.nu,
+        problem.n_controls,
+    )
+    for key, val in bounds.items():
+        fill = -np.inf if key.endswith("min") else np.inf
+        if key.startswith("u"):
+            new = _time_varying(key, val, fill, nc, nu, 1, N)[0]
+        else:
+            new = _time_varying(key, val, fill, N, nx, S, N)
+        if not np.array_equal(np.isfinite(new), np.isfinite(out[key])):
+            raise ValidationError(
+                f"bounds[{key!r}] changes which entries are finite; the QP structure fixes "
+                "that: state the bound (finite) in the problem and update its value"
+            )
+        out[key] = new
+    if np.any(out["u_min"] > out["u_max"]) or np.any(out["x_min"] > out["x_max"]):
+        raise ValidationError("bounds: a lower bound exceeds its upper bound")
+    return out
+
+
+def step_data(
+    problem: MultiStageProblem,
+    x0: Any,
+    *,
+    u_prev: Any = None,
+    x_ref: Any = None,
+    u_ref: Any = None,
+    bounds: dict[str, Any] | None = None,
+    disturbance_bounds: Any = None,
+) -> StepData:
+    """Validate the data of one solve and broadcast it to full shapes.
+
+    Parameters
+    ----------
+    problem : MultiStageProblem
+    x0 : array_like, shape (nx,) or (S, nx)
+    u_prev : array_like, shape (nu,), optional
+        Previously applied input :math:`u_{-1}` (enables the k = 0 rate term and limits).
+    x_ref : array_like, shape (nx,) or (N+1, nx), optional
+    u_ref : array_like, shape (nu,) or (N, nu), optional
+    bounds : dict, optional
+        New values of ``u_min``, ``u_max`` (shapes as in the problem), ``x_min``,
+        ``x_max``; which entries are finite must not change.
+    disturbance_bounds : tuple (lower, upper), optional
+        New bounds of a :class:`~msmpc.uncertainty.Box` disturbance set.
+    """
+    S, N, nx, nu = problem.n_scenarios, problem.horizon, problem.nx, problem.nu
+    x0 = check_finite("x0", as_array("x0", x0))
+    if x0.shape not in ((nx,), (S, nx)):
+        raise ShapeError(
+            f"x0 must have shape ({nx},) or, per scenario, ({S}, {nx}); got {x0.shape}"
+        )
+    if u_prev is not None:
+        u_prev = check_finite("u_prev", as_array("u_prev", u_prev)).reshape(-1)
+        if u_prev.shape != (nu,):
+            raise ShapeError(f"u_prev must have shape ({nu},), got {np.shape(u_prev)}")
+    xr = _reference("x_ref", x_ref, N + 1, nx)
+    ur = _reference("u_ref", u_ref, N, nu)
+    b = _online_bounds(problem, bounds)
+    return StepData(
+        x0=np.broadcast_to(x0, (S, nx)),
+        u_prev=u_prev,
+        x_ref=xr,
+        u_ref=ur,
+        c=problem.affine_terms(_disturbance_vertices(problem, disturbance_bounds)),
+        **b,
+    )
+
+
+def _disturbance_vertices(problem: MultiStageProblem, bounds: Any) -> np.ndarray | None:
+    if bounds is None:
+        return None
+    from .uncertainty import Box
+
+    if not isinstance(problem.disturbance, Box):
+        raise ValidationError("disturbance_bounds needs a problem whose disturbance is a Box")
+    try:
+        lower, upper = bounds
+    except (TypeError, ValueError) as exc:
+        raise ValidationError("disturbance_bounds must be a pair (lower, upper)") from exc
+    box = Box(lower=lower, upper=upper)
+    if box.vertices().shape != problem.disturbance.vertices().shape:
+        raise ValidationError(
+            "disturbance_bounds changes the number of disturbance vertices (a degenerate "
+            "dimension appeared or vanished); the tree's size is fixed"
+        )
+    return box.vertices()
+
+
+# --------------------------------------------------------------------------------------
+# Layout and the template of data-dependent entries
+# --------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class _Template:
+    """What :func:`step_qp` needs to write one solve's data into the vectors."""
+
+    q_base: np.ndarray
+    h_base: np.ndarray
+    lb_base: np.ndarray
+    ub_base: np.ndarray
+    soft_rows: tuple  # (rows, sign, key, flat positions) of soft state/terminal bounds
+    rate0: dict  # k = 0 rate rows: rows, comp, sign, bound and G.data positions "g_pos"
+    g_data: np.ndarray  # G.data with the k = 0 rate coefficients at zero
+    p_data: np.ndarray  # P.data without the k = 0 rate term
+    p_pos: np.ndarray  # positions in P.data of the u_0 R_delta blocks
+    p_val: np.ndarray  # the values added there when u_prev is known
+    x_idx: np.ndarray
+    u_idx: np.ndarray
+    n_main: int
+    weights: np.ndarray
+    problem: MultiStageProblem
+
+
+def _layout(problem: MultiStageProblem):
+    S, N, nx, nu = problem.n_scenarios, problem.horizon, problem.nx, problem.nu
+    n_ctrl = problem.n_controls
+    stage_w = nx + nu
+    n_per = N * stage_w + nx + (nu if n_ctrl == N + 1 else 0)
+    base = (np.arange(S) * n_per)[:, None, None]
+    x_idx = base + (np.arange(N + 1) * stage_w)[None, :, None] + np.arange(nx)[None, None, :]
+    u_idx = base + (np.arange(n_ctrl) * stage_w + nx)[None, :, None] + np.arange(nu)[None, None, :]
+    return x_idx, u_idx, S * n_per
+
+
+def _representatives(problem: MultiStageProblem) -> np.ndarray:
+    """Boolean (n_controls, S): scenario s represents its tree node at stage k.
+
+    A non-representative's rows at stage k follow from its representative's rows and the
+    non-anticipativity equalities (tree nodes nest), so only representatives get rate and
+    blocking rows — no linearly dependent equalities reach the solver.
+    """
+    tree, S = problem.tree, problem.n_scenarios
+    rep = np.zeros((problem.n_controls, S), dtype=bool)
+    for k in range(problem.n_controls):
+        for grp in tree.groups(k):
+            rep[k, grp[0]] = True
+    return rep
+
+
+class _Ineq:
+    """Inequality rows ``G z <= h`` with their owners, plus soft slacks."""
+
+    def __init__(self, first_slack: int) -> None:
+        self.g = _Triplets()
+        self.h: list[np.ndarray] = []
+        self.family: list[np.ndarray] = []
+        self.owner: list[np.ndarray] = []
+        self.n = 0
+        self.slack_rows: list[np.ndarray] = []
+        self.slack_owner: list[np.ndarray] = []
+        self.slack_family: list[np.ndarray] = []
+        self.first_slack = first_slack
+
+    def add_rows(self, n_rows, family, owner, h) -> np.ndarray:
+        rows = self.n + np.arange(n_rows)
+        self.n += n_rows
+        self.h.append(np.broadcast_to(np.asarray(h, dtype=float), (n_rows,)).copy())
+        self.family.append(np.full(n_rows, family, dtype=object))
+        self.owner.append(np.asarray(owner, dtype=int).reshape(n_rows, 2))
+        return rows
+
+    def soften(self, rows, owner4, family) -> None:
+        self.slack_rows.append(rows)
+        self.slack_owner.append(np.asarray(owner4, dtype=int).reshape(-1, 4))
+        self.slack_family.append(np.full(rows.size, family, dtype=object))
+
+
+def _variable_rows(ineq, var, sign, bound, owner3, family, soft):
+    """Rows ``sign * z[var] <= sign * bound`` for finite bounds (soft ones get slacks)."""
+    var, bound = var.ravel(), bound.ravel()
+    finite = np.isfinite(bound)
+    owner3 = owner3.reshape(-1, 3)[finite]
+    rows = ineq.add_rows(finite.sum(), family, owner3[:, :2], sign * bound[finite])
+    ineq.g.add(rows, var[finite], sign)
+    if soft:
+        ineq.soften(rows, np.column_stack([owner3, np.full(rows.size, int(sign))]), family)
+    return rows, np.flatnonzero(finite)
+
+
+def _soft_bound_rows(problem, x_idx, ineq) -> tuple:
+    """Rows of soft state / terminal bounds (their right-hand sides are written per solve)."""
+    S, N, nx = problem.n_scenarios, problem.horizon, problem.nx
+    x_lo, x_up = problem.state_bounds
+    t_lo, t_up = problem.terminal_bounds
+    own = np.stack(
+        np.broadcast_arrays(
+            np.arange(S)[:, None, None], np.arange(1, N + 1)[None, :, None], np.arange(nx)
+        ),
+        axis=-1,
+    )
+    soft_rows = []
+    for key, var, lo, up, owner, soft, family in (
+        ("x", x_idx[:, 1:], x_lo, x_up, own, problem.soft_state, "state"),
+        ("t", x_idx[:, N], t_lo, t_up, own[:, -1], problem.soft_terminal, "terminal"),
+    ):
+        if not soft:
+            continue
+        for side, bound, sign in (("max", up, 1.0), ("min", lo, -1.0)):
+            rows, pos = _variable_rows(ineq, var, sign, bound, owner, family, True)
+            soft_rows.append((rows, sign, key + side, pos))
+    return tuple(soft_rows)
+
+
+def _simple_bounds(problem, x_idx, u_idx, n_var, data: StepData):
+    """``lb, ub``: input bounds, and hard state / terminal bounds (intersected at N)."""
+    N = problem.horizon
+    lb, ub = np.full(n_var, -np.inf), np.full(n_var, np.inf)
+    lb[u_idx], ub[u_idx] = data.u_min, data.u_max
+    if not problem.soft_state:
+        lb[x_idx[:, 1:]], ub[x_idx[:, 1:]] = data.x_min, data.x_max
+    if not problem.soft_terminal:
+        t_lo, t_up = problem.terminal_bounds
+        lb[x_idx[:, N]] = np.maximum(lb[x_idx[:, N]], t_lo)
+        ub[x_idx[:, N]] = np.minimum(ub[x_idx[:, N]], t_up)
+    n_main = x_idx.size + u_idx.size
+    lb[n_main:], ub[n_main:] = -np.inf, np.inf
+    return lb, ub
+
+
+def _constraint_blocks(problem, x_idx, u_idx, ineq) -> None:
+    """Rows of the general constraints and the terminal polytopes."""
+    S, N, nx, nu = problem.n_scenarios, problem.horizon, problem.nx, problem.nu
+    for con in problem.linear_constraints:
+        F, G, stages, scen = con.resolve(nx, nu, S, N)
+        ss, kk = (a.ravel() for a in np.meshgrid(scen, stages, indexing="ij"))
+        for bound, sign in ((con.upper, 1.0), (con.lower, -1.0)):
+            fin = np.flatnonzero(np.isfinite(bound))
+            if not fin.size:
+                continue
+            n_rows = ss.size * fin.size
+            owner = np.column_stack([np.repeat(ss, fin.size), np.repeat(kk, fin.size)])
+            rows = ineq.add_rows(n_rows, con.name, owner, np.tile(sign * bound[fin], ss.size))
+            rows2 = rows.reshape(ss.size, fin.size)
+            ineq.g.add(rows2[:, :, None], x_idx[ss, kk][:, None, :], sign * F[fin][None])
+            if con.has_input:
+                ineq.g.add(rows2[:, :, None], u_idx[ss, kk][:, None, :], sign * G[fin][None])
+            if con.soft:
+                comp = np.tile(fin, ss.size)
+                ineq.soften(
+                    rows, np.column_stack([owner, comp, np.full(n_rows, int(sign))]), con.name
+                )
+    for s, poly in enumerate(problem.terminal_sets):
+        m = poly.H.shape[0]
+        rows = ineq.add_rows(m, "terminal_set", np.tile([s, N], (m, 1)), poly.h)
+        ineq.g.add(rows[:, None], x_idx[s, N][None, :], poly.H)
+        if problem.soft_terminal:
+            owner = np.column_stack([np.tile([s, N], (m, 1)), np.arange(m), np.ones(m, int)])
+            ineq.soften(rows, owner, "terminal_set")
+
+
+def _rate_blocks(problem, u_idx, rep, ineq):
+    """Rows of the input-rate limits; returns the k = 0 rows (written per solve)."""
+    lo, up = problem.rate_bounds
+    hold = problem.held_controls
+    ks, ss = np.nonzero(rep & ~hold[:, None])
+    first = ks == 0
+    ks1, ss1, s0 = ks[~first], ss[~first], ss[first]
+    out: dict[str, list[np.ndarray]] = {"rows": [], "cols": [], "sign": [], "bound": [], "comp": []}
+    for bound, sign in ((up, 1.0), (lo, -1.0)):
+        for j in np.flatnonzero(np.isfinite(bound)):
+            rows = ineq.add_rows(ks1.size, "rate", np.column_stack([ss1, ks1]), sign * bound[j])
+            ineq.g.add(rows, u_idx[ss1, ks1, j], sign)
+            ineq.g.add(rows, u_idx[ss1, ks1 - 1, j], -sign)
+            rows0 = ineq.add_rows(s0.size, "rate", np.column_stack([s0, 0 * s0]), _INACTIVE_RHS)
+            ineq.g.add(rows0, u_idx[s0, 0, j], 0.0)  # coefficient written per solve
+            for key, val in (
+                ("rows", rows0),
+                ("cols", u_idx[s0, 0, j]),
+                ("sign", np.full(s0.size, sign)),
+                ("bound", np.full(s0.size, bound[j])),
+                ("comp", np.full(s0.size, j)),
+            ):
+                out[key].append(val)
+    return {k: np.concatenate(v) if v else np.zeros(0) for k, v in out.items()}
+
+
+def _equality_blocks(problem, x_idx, u_idx, rep, n_var):
+    """Equality triplets and row indices: initial, dynamics, coupling, blocking."""
+    S, N, nx, nu = problem.n_scenarios, problem.horizon, problem.nx, problem.nu
+    n_ctrl = problem.n_controls
+    eq = _Triplets()
+    init_rows = np.arange(S * nx).reshape(S, nx)
+    dyn_rows = S * nx + np.arange(S * N * nx).reshape(S, N, nx)
+    pairs = problem.tree.nonanticipativity_pairs()
+    pairs = pairs[pairs[:, 0] < n_ctrl]
+    n0 = S * nx + S * N * nx
+    na_rows = n0 + np.arange(pairs.shape[0] * nu).reshape(-1, nu)
+    ks, ss = np.nonzero(rep & problem.held_controls[:, None])
+    hold_rows = n0 + na_rows.size + np.arange(ks.size * nu).reshape(-1, nu)
+    unit = np.ones(S)
+    eq.add(init_rows, x_idx[:, 0], 1.0)
+    eq.add(dyn_rows, x_idx[:, 1:], 1.0)
+    eq.add(*_block_entries(dyn_rows, x_idx[:, :N], -problem.A, unit))
+    eq.add(*_block_entries(dyn_rows, u_idx[:, :N], -problem.B, unit))
+    if n_ctrl == N + 1:
+        eq.add(*_block_entries(dyn_rows, u_idx[:, 1 : N + 1], -problem.B_next, unit))
+    if pairs.shape[0]:
+        k, s, s0 = pairs.T
+        eq.add(na_rows, u_idx[s, k], 1.0)
+        eq.add(na_rows, u_idx[s0, k], -1.0)
+    if ks.size:
+        eq.add(hold_rows, u_idx[ss, ks], 1.0)
+        eq.add(hold_rows, u_idx[ss, ks - 1], -1.0)
+    n_eq = n0 + na_rows.size + hold_rows.size
+    owner = np.full(n_eq, -1)
+    owner[init_rows] = np.arange(S)[:, None]
+    owner[dyn_rows] = np.arange(S)[:, None, None]
+    owner[hold_rows] = ss[:, None]
+    return eq, n_eq, init_rows, dyn_rows, na_rows, pairs, owner
+
+
+def _cost_blocks(problem, x_idx, u_idx, weights, n_var):
+    """Hessian triplets and the constant linear term; the k = 0 rate positions."""
+    N = problem.horizon
+    sc, tc = problem.stage_cost, problem.terminal_cost
+    p = _Triplets()
+    q = np.zeros(n_var)
+    xs, us = x_idx[:, :N], u_idx[:, :N]
+    if sc is not None:
+        if sc.Q is not None:
+            p.add(*_block_entries(xs, xs, sc.Q, weights))
+        rd = sc.R_delta
+        if sc.R is not None or rd is not None:
+            nu = problem.nu
+            R = np.zeros((nu, nu)) if sc.R is None else sc.R
+            # R_delta once per rate term (u_k - u_{k-1}), k = 1..N-1, touching u_j; the
+            # k = 0 term against u_prev is added per solve (values only, same pattern)
+            j = np.arange(N)
+            count = (j >= 1).astype(float) + (j <= N - 2)
+            diag = R[None] + (0.0 if rd is None else count[:, None, None] * rd[None])
+            r_, c_, d_ = _block_entries(us, us, diag, weights)
+            p.add(r_, c_, d_)
+            if rd is not None and N > 1:
+                p.add(*_block_entries(us[:, 1:], us[:, :-1], -rd, weights))
+                p.add(*_block_entries(us[:, :-1], us[:, 1:], -rd, weights))
+        if sc.S is not None:
+            p.add(*_block_entries(xs, us, sc.S, weights))
+            p.add(*_block_entries(us, xs, sc.S.T, weights))
+        if sc.q is not None:
+            q[xs] += weights[:, None, None] * sc.q
+        if sc.r is not None:
+            q[us] += weights[:, None, None] * sc.r
+    if tc is not None:
+        if tc.Q is not None:
+            p.add(*_block_entries(x_idx[:, N], x_idx[:, N], tc.Q, weights))
+        if tc.q is not None:
+            q[x_idx[:, N]] += weights[:, None] * tc.q
+    return p, q
+
+
+def assemble(problem: MultiStageProblem, like: TreeQP | None = None) -> TreeQP:
+    """Assemble the tree QP of ``problem`` with default data (x0 = 0, no u_prev, zero refs).
+
+    Use :func:`step_qp` (or :meth:`TreeQP.with_initial_state` for ``b`` alone) to write a
+    solve's data.  Given ``like`` — a QP assembled before from a problem of the same
+    structure (for instance at another design parameter) — its CSC orderings are reused and
+    only values are written; the structure is compared first.
 
     Returns
     -------
     TreeQP
         With its :class:`QPIndex`, from which :class:`~msmpc.plan.Plan` is built.
     """
-    S, N, nx, nu = problem.n_scenarios, problem.horizon, problem.nx, problem.nu
-    n_ctrl = problem.n_controls
-    trapezoidal = n_ctrl == N + 1
-    stage_w = nx + nu
-    n_per = N * stage_w + nx + (nu if trapezoidal else 0)
-    base = (np.arange(S) * n_per)[:, None, None]
-    x_idx = base + (np.arange(N + 1) * stage_w)[None, :, None] + np.arange(nx)[None, None, :]
-    u_idx = base + (np.arange(n_ctrl) * stage_w + nx)[None, :, None] + np.arange(nu)[None, None, :]
-    n_main = S * n_per
-
-    # --- simple bounds and soft constraints ---------------------------------------------
-    lb_main = np.full(n_main, -np.inf)
-    ub_main = np.full(n_main, np.inf)
-    u_lo, u_up = problem.input_bounds
-    lb_main[u_idx] = u_lo
-    ub_main[u_idx] = u_up
-    x_lo, x_up = problem.state_bounds
-    t_lo, t_up = problem.terminal_bounds
-    soft: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
-    stages = np.broadcast_to(np.arange(1, N + 1)[None, :, None], (S, N, nx))
-    scen = np.broadcast_to(np.arange(S)[:, None, None], (S, N, nx))
-    comp = np.broadcast_to(np.arange(nx)[None, None, :], (S, N, nx))
-    st_lo = np.broadcast_to(x_lo[:, None, :], (S, N, nx))
-    st_up = np.broadcast_to(x_up[:, None, :], (S, N, nx))
-    owners_state = np.stack([scen, stages, comp], axis=-1)
-    if problem.soft_state:
-        soft.append((x_idx[:, 1:], st_lo, st_up, owners_state))
-    else:
-        lb_main[x_idx[:, 1:]] = np.maximum(lb_main[x_idx[:, 1:]], st_lo)
-        ub_main[x_idx[:, 1:]] = np.minimum(ub_main[x_idx[:, 1:]], st_up)
-    if problem.soft_terminal:
-        soft.append((x_idx[:, N], t_lo, t_up, owners_state[:, -1]))
-    else:
-        lb_main[x_idx[:, N]] = np.maximum(lb_main[x_idx[:, N]], t_lo)
-        ub_main[x_idx[:, N]] = np.minimum(ub_main[x_idx[:, N]], t_up)
-
-    g_var, g_sign, g_rhs, g_owner = [], [], [], []
-    for idx, lo, up, owner in soft:
-        idx, lo, up = idx.ravel(), lo.ravel(), up.ravel()
-        owner = owner.reshape(-1, 3)
-        for bound, sign in ((up, 1.0), (lo, -1.0)):
-            finite = np.isfinite(bound)
-            g_var.append(idx[finite])
-            g_sign.append(np.full(finite.sum(), sign))
-            g_rhs.append(sign * bound[finite])
-            g_owner.append(np.column_stack([owner[finite], np.full(finite.sum(), int(sign))]))
-    g_var_a = np.concatenate(g_var) if g_var else np.zeros(0, dtype=int)
-    n_slack = g_var_a.size
-    slack_idx = n_main + np.arange(n_slack)
+    S = problem.n_scenarios
+    x_idx, u_idx, n_main = _layout(problem)
+    rep = _representatives(problem)
     worst = problem.objective == "worst"
+    # inequality rows first: they decide the number of slacks
+    ineq = _Ineq(n_main)
+    soft_rows = _soft_bound_rows(problem, x_idx, ineq)
+    _constraint_blocks(problem, x_idx, u_idx, ineq)
+    rate0 = _rate_blocks(problem, u_idx, rep, ineq)
+    slack_rows = np.concatenate(ineq.slack_rows) if ineq.slack_rows else np.zeros(0, int)
+    n_slack = slack_rows.size
+    slack_idx = n_main + np.arange(n_slack)
     epi = n_main + n_slack if worst else None
     n_var = n_main + n_slack + (1 if worst else 0)
-
-    # --- cost --------------------------------------------------------------------------
+    if n_slack:
+        ineq.g.add(slack_rows, slack_idx, -1.0)
     weights = problem.tree.weights if not worst else np.ones(S)
-    p_rows, p_cols, p_data = [], [], []
-    q = np.zeros(n_var)
-    sc, tc = problem.stage_cost, problem.terminal_cost
-    lin_rows, lin_cols, lin_data = [], [], []  # epigraph rows for "worst"
-
-    def add_quad(mat, idx):
-        if mat is None:
-            return
-        r_, c_, d_ = _block_entries(idx, idx, mat, weights)
-        p_rows.append(r_.ravel())
-        p_cols.append(c_.ravel())
-        p_data.append(d_.ravel())
-
-    def add_lin(vec, idx):
-        if vec is None:
-            return
-        wv = weights.reshape((-1,) + (1,) * (idx.ndim - 1)) * vec
-        if worst:
-            lin_rows.append(
-                np.broadcast_to(
-                    np.arange(S).reshape((-1,) + (1,) * (idx.ndim - 1)), idx.shape
-                ).ravel()
-            )
-            lin_cols.append(idx.ravel())
-            lin_data.append(np.broadcast_to(vec, idx.shape).ravel())
-        else:
-            np.add.at(q, idx.ravel(), np.broadcast_to(wv, idx.shape).ravel())
-
-    if sc is not None:
-        add_quad(sc.Q, x_idx[:, :N])
-        add_quad(sc.R, u_idx[:, :N])
-        add_lin(sc.q, x_idx[:, :N])
-        add_lin(sc.r, u_idx[:, :N])
-    if tc is not None:
-        add_quad(tc.Q, x_idx[:, N])
-        add_lin(tc.q, x_idx[:, N])
+    p_trip, q = _cost_blocks(problem, x_idx, u_idx, weights, n_var)
+    if worst:
+        q[:] = 0.0  # linear costs live in the epigraph rows J_s - t <= 0
     q[slack_idx] = problem.soft_penalty
     if worst:
-        q[epi] = 1.0
+        _epigraph_rows(problem, x_idx, u_idx, ineq, q, epi)
     prev = like.csc_maps if like is not None and like.csc_maps is not None else {}
     maps: dict[str, _CSCMap | None] = {}
-    if p_rows:
-        P, maps["P"] = _csc(
-            np.concatenate(p_rows),
-            np.concatenate(p_cols),
-            np.concatenate(p_data),
-            (n_var, n_var),
-            prev.get("P"),
-        )
-    else:
-        P = sp.csc_matrix((n_var, n_var))
-
-    # --- equality constraints ------------------------------------------------------------
-    init_rows = np.arange(S * nx).reshape(S, nx)
-    dyn_rows = S * nx + np.arange(S * N * nx).reshape(S, N, nx)
-    pairs = problem.tree.nonanticipativity_pairs()
-    pairs = pairs[pairs[:, 0] < n_ctrl]
-    n_pairs = pairs.shape[0]
-    na_rows = S * nx + S * N * nx + np.arange(n_pairs * nu).reshape(n_pairs, nu)
-    n_eq = S * nx + S * N * nx + n_pairs * nu
-    ones = np.ones(1)
-    a_parts = [
-        (init_rows, x_idx[:, 0], ones),
-        (dyn_rows, x_idx[:, 1:], ones),
-    ]
-    trip = [np.broadcast_arrays(r, c, d) for r, c, d in a_parts]
-    unit = np.ones(S)
-    trip.append(_block_entries(dyn_rows, x_idx[:, :N], -problem.A, unit))
-    trip.append(_block_entries(dyn_rows, u_idx[:, :N], -problem.B, unit))
-    if trapezoidal:
-        trip.append(_block_entries(dyn_rows, u_idx[:, 1 : N + 1], -problem.B_next, unit))
-    if n_pairs:
-        k, s, s0 = pairs.T
-        trip.append(np.broadcast_arrays(na_rows, u_idx[s, k], ones))
-        trip.append(np.broadcast_arrays(na_rows, u_idx[s0, k], -ones))
-    A, maps["A"] = _csc(
-        np.concatenate([t[0].ravel() for t in trip]),
-        np.concatenate([t[1].ravel() for t in trip]),
-        np.concatenate([t[2].ravel() for t in trip]),
-        (n_eq, n_var),
-        prev.get("A"),
+    P, maps["P"] = p_trip.build((n_var, n_var), prev.get("P"))
+    eq, n_eq, init_rows, dyn_rows, na_rows, pairs, eq_owner = _equality_blocks(
+        problem, x_idx, u_idx, rep, n_var
     )
-    b = np.zeros(n_eq)
-
-    # --- inequality rows (soft constraints, epigraph) --------------------------------------
-    g_r, g_c, g_d = [], [], []
-    h_parts = []
-    if n_slack:
-        rows = np.arange(n_slack)
-        g_r += [rows, rows]
-        g_c += [g_var_a, slack_idx]
-        g_d += [np.concatenate(g_sign), -np.ones(n_slack)]
-        h_parts.append(np.concatenate(g_rhs))
-    n_ineq = n_slack
-    if worst:
-        rows0 = n_ineq
-        if lin_rows:
-            g_r.append(rows0 + np.concatenate(lin_rows))
-            g_c.append(np.concatenate(lin_cols))
-            g_d.append(np.concatenate(lin_data))
-        g_r.append(rows0 + np.arange(S))
-        g_c.append(np.full(S, epi))
-        g_d.append(-np.ones(S))
-        h_parts.append(np.zeros(S))
-        n_ineq += S
-    if g_r:
-        G, maps["G"] = _csc(
-            np.concatenate(g_r),
-            np.concatenate(g_c),
-            np.concatenate(g_d),
-            (n_ineq, n_var),
-            prev.get("G"),
-        )
-    else:
-        G = sp.csc_matrix((0, n_var))
-    h = np.concatenate(h_parts) if h_parts else np.zeros(0)
-
-    lb = np.concatenate([lb_main, np.zeros(n_slack), [-np.inf] if worst else []])
-    ub = np.concatenate([ub_main, np.full(n_slack, np.inf), [np.inf] if worst else []])
+    A, maps["A"] = eq.build((n_eq, n_var), prev.get("A"))
+    G, maps["G"] = ineq.g.build((ineq.n, n_var), prev.get("G"))
+    h = np.concatenate(ineq.h) if ineq.h else np.zeros(0)
+    lb, ub = _simple_bounds(problem, x_idx, u_idx, n_var, step_data(problem, np.zeros(problem.nx)))
+    lb[n_main : n_main + n_slack] = 0.0  # slacks are non-negative
     index = QPIndex(
         x=x_idx,
         u=u_idx,
         slack=slack_idx,
-        slack_owner=(np.concatenate(g_owner).astype(int) if g_owner else np.zeros((0, 4), int)),
+        slack_owner=(
+            np.concatenate(ineq.slack_owner) if ineq.slack_owner else np.zeros((0, 4), int)
+        ),
         epigraph=epi,
         initial_rows=init_rows,
         dynamics_rows=dyn_rows,
         nonanticipativity_rows=na_rows,
         nonanticipativity_pairs=pairs,
+        slack_family=(
+            np.concatenate(ineq.slack_family).astype(str) if ineq.slack_family else np.zeros(0, str)
+        ),
+        row_family=np.concatenate(ineq.family).astype(str) if ineq.family else np.zeros(0, str),
+        row_owner=np.concatenate(ineq.owner) if ineq.owner else np.zeros((0, 2), int),
+        equality_owner=eq_owner,
     )
-    return TreeQP(P=P, q=q, A=A, b=b, G=G, h=h, lb=lb, ub=ub, index=index, csc_maps=maps)
+    rate0["g_pos"] = _csc_positions(G, rate0["rows"], rate0["cols"])
+    p_pos, p_val = _rate0_hessian(problem, P, u_idx, weights)
+    template = _Template(
+        q_base=q,
+        h_base=h,
+        lb_base=lb,
+        ub_base=ub,
+        soft_rows=soft_rows,
+        rate0=rate0,
+        g_data=G.data.copy(),
+        p_data=P.data.copy(),
+        p_pos=p_pos,
+        p_val=p_val,
+        x_idx=x_idx,
+        u_idx=u_idx,
+        n_main=n_main,
+        weights=weights,
+        problem=problem,
+    )
+    qp = TreeQP(
+        P=P,
+        q=q,
+        A=A,
+        b=np.zeros(n_eq),
+        G=G,
+        h=h,
+        lb=lb,
+        ub=ub,
+        index=index,
+        csc_maps=maps,
+        template=template,
+    )
+    return step_qp(qp, step_data(problem, np.zeros(problem.nx)))
+
+
+def _csc_positions(mat: sp.csc_matrix, rows: Any, cols: Any) -> np.ndarray:
+    """Positions in ``mat.data`` of the stored entries (rows[i], cols[i])."""
+    rows = np.asarray(rows, dtype=np.int64).ravel()
+    cols = np.asarray(cols, dtype=np.int64).ravel()
+    if not rows.size:
+        return np.zeros(0, dtype=np.int64)
+    if not mat.has_sorted_indices:
+        mat.sort_indices()
+    n_rows = mat.shape[0]
+    col_of = np.repeat(np.arange(mat.shape[1], dtype=np.int64), np.diff(mat.indptr))
+    keys = col_of * n_rows + mat.indices
+    pos = np.searchsorted(keys, cols * n_rows + rows)
+    if np.any(pos >= keys.size) or np.any(
+        keys[np.minimum(pos, keys.size - 1)] != cols * n_rows + rows
+    ):
+        raise AssertionError("internal: entry not in the sparsity pattern")  # pragma: no cover
+    return pos
+
+
+def _rate0_hessian(problem, P, u_idx, weights):
+    r"""Positions and values of :math:`\tfrac12 (u_0 - u_{-1})^\top R_\Delta (u_0 - u_{-1})`."""
+    sc = problem.stage_cost
+    if sc is None or sc.R_delta is None:
+        return np.zeros(0, dtype=np.int64), np.zeros(0)
+    r_, c_, d_ = _block_entries(u_idx[:, 0], u_idx[:, 0], sc.R_delta, weights)
+    return _csc_positions(P, r_, c_), d_.ravel()
+
+
+def _epigraph_rows(problem, x_idx, u_idx, ineq, q, epi) -> None:
+    r"""Rows :math:`J_s(z) - t \le 0` of the worst-case objective (linear costs only)."""
+    S, N = problem.n_scenarios, problem.horizon
+    rows = ineq.add_rows(S, "epigraph", np.column_stack([np.arange(S), np.full(S, -1)]), 0.0)
+    sc, tc = problem.stage_cost, problem.terminal_cost
+    for cost, idx in (
+        (sc.q if sc else None, x_idx[:, :N]),
+        (sc.r if sc else None, u_idx[:, :N]),
+        (tc.q if tc else None, x_idx[:, N]),
+    ):
+        if cost is None:
+            continue
+        r_ = np.broadcast_to(rows.reshape((-1,) + (1,) * (idx.ndim - 1)), idx.shape)
+        ineq.g.add(r_, idx, np.broadcast_to(cost, idx.shape))
+    ineq.g.add(rows, np.full(S, epi), -1.0)
+    q[epi] = 1.0
+
+
+def step_qp(qp: TreeQP, data: StepData) -> TreeQP:
+    """Return ``qp`` with the vectors (and data-dependent values) of one solve's ``data``.
+
+    Writes: ``b`` (initial state, dynamics offsets), ``q`` and ``offset`` (references and
+    the k = 0 input-change term), ``h`` (soft-bound right-hand sides, k = 0 rate limits),
+    ``lb``/``ub`` (bounds) and the values — not the pattern — of ``P``/``G`` entries that
+    depend on whether ``u_prev`` is known.  Unchanged arrays are passed on as the same
+    objects, so a workspace sees at once what did not change.
+    """
+    t = qp.template
+    if t is None:
+        raise ValidationError("step_qp needs a QP built by msmpc.assemble")
+    prob = t.problem
+    idx = qp.index
+    b = qp.b.copy()
+    b[idx.initial_rows] = data.x0
+    b[idx.dynamics_rows] = data.c
+    q, offset = _linear_term(t, data)
+    P, G = qp.P, qp.G
+    if t.p_pos.size:
+        p_data = t.p_data.copy()
+        if data.u_prev is not None:
+            p_data[t.p_pos] += t.p_val
+        if not np.array_equal(p_data, P.data):
+            P = sp.csc_matrix((p_data, P.indices, P.indptr), shape=P.shape)
+    h = t.h_base
+    if t.soft_rows or t.rate0["rows"].size:
+        h = t.h_base.copy()
+        _soft_rhs(prob, t.soft_rows, data, h)
+        G = _rate0_rows(t, data, h, G)
+    lb, ub = t.lb_base, t.ub_base
+    own = zip(BOUND_KEYS, (*prob.input_bounds, *prob.state_bounds), strict=True)
+    if not all(getattr(data, k) is v for k, v in own):
+        lb, ub = _simple_bounds(prob, t.x_idx, t.u_idx, qp.n_variables, data)
+        lb[t.n_main :], ub[t.n_main :] = t.lb_base[t.n_main :], t.ub_base[t.n_main :]
+    return replace(qp, P=P, q=q, b=b, G=G, h=h, lb=lb, ub=ub, offset=offset)
+
+
+def _linear_term(t: _Template, data: StepData) -> tuple[np.ndarray, float]:
+    r"""Linear term and constant of the tracking and k = 0 rate terms.
+
+    :math:`\tfrac12 (x - r)^\top Q (x - r) = \tfrac12 x^\top Q x - r^\top Q x + \tfrac12 r^\top Q r`,
+    and likewise for R, the cross term S and :math:`R_\Delta` against :math:`u_{-1}`.
+    """
+    prob = t.problem
+    N = prob.horizon
+    sc, tc = prob.stage_cost, prob.terminal_cost
+    xr, ur = data.x_ref, data.u_ref
+    has_ref = bool(np.any(xr)) or bool(np.any(ur))
+    has_rate = sc is not None and sc.R_delta is not None and data.u_prev is not None
+    if not (has_ref or has_rate):
+        return t.q_base, 0.0
+    gx = np.zeros((N + 1, prob.nx))
+    gu = np.zeros((N, prob.nu))
+    const = 0.0
+    if sc is not None and has_ref:
+        if sc.Q is not None:
+            gx[:N] -= xr[:N] @ sc.Q
+            const += 0.5 * float(np.einsum("ki,ij,kj->", xr[:N], sc.Q, xr[:N]))
+        if sc.R is not None:
+            gu -= ur @ sc.R
+            const += 0.5 * float(np.einsum("ki,ij,kj->", ur, sc.R, ur))
+        if sc.S is not None:
+            gx[:N] -= ur @ sc.S.T
+            gu -= xr[:N] @ sc.S
+            const += float(np.einsum("ki,ij,kj->", xr[:N], sc.S, ur))
+    if tc is not None and tc.Q is not None and has_ref:
+        gx[N] -= tc.Q @ xr[N]
+        const += 0.5 * float(xr[N] @ tc.Q @ xr[N])
+    if has_rate:
+        gu[0] -= sc.R_delta @ data.u_prev
+        const += 0.5 * float(data.u_prev @ sc.R_delta @ data.u_prev)
+    q = t.q_base.copy()
+    w = t.weights
+    q[t.x_idx] += w[:, None, None] * gx
+    q[t.u_idx[:, :N]] += w[:, None, None] * gu
+    return q, const * float(w.sum())
+
+
+def _soft_rhs(prob: MultiStageProblem, soft_rows: tuple, data: StepData, h: np.ndarray) -> None:
+    """Right-hand sides of soft state / terminal bound rows from the solve's bounds."""
+    t_lo, t_up = prob.terminal_bounds
+    source = {"xmax": data.x_max, "xmin": data.x_min, "tmax": t_up, "tmin": t_lo}
+    for rows, sign, key, pos in soft_rows:
+        h[rows] = sign * source[key].ravel()[pos]
+
+
+def _rate0_rows(t: _Template, data: StepData, h: np.ndarray, G: sp.csc_matrix):
+    """Write the k = 0 rate rows: active against u_prev, switched off (zero row, h = 1) without it."""
+    r0 = t.rate0
+    if not r0["rows"].size:
+        return G
+    rows = r0["rows"].astype(int)
+    if data.u_prev is None:
+        h[rows] = _INACTIVE_RHS
+        coef = np.zeros(rows.size)
+    else:
+        h[rows] = r0["sign"] * (r0["bound"] + data.u_prev[r0["comp"].astype(int)])
+        coef = r0["sign"]
+    g_data = t.g_data.copy()
+    g_data[r0["g_pos"]] = coef
+    if np.array_equal(g_data, G.data):
+        return G
+    return sp.csc_matrix((g_data, G.indices, G.indptr), shape=G.shape)

@@ -134,7 +134,7 @@ CASES = [
         "u bounds shape",
         lambda: problem(u_min=[-1, -1]),
         msmpc.ShapeError,
-        r"u_min must be a scalar or have shape \(1,\), got \(2,\)",
+        r"u_min must be a scalar or have shape \(1,\) or \(5, 1\) per stage, got \(2,\)",
     ),
     (
         "u bounds empty",
