@@ -9,6 +9,12 @@ Cases (true plant k = mu_k = 3, J = 1, x0 = 0, 99 steps of h = 1/99):
   so its terminal state is the state at t = 1.
 * ``receding20`` — the same scenarios and costs with a receding 20-step horizon.
 * ``grid16`` — 16 scenarios (4 × 4 grid of k and J), shrinking horizon as above.
+* ``oscillating`` — do-mpc's own linear example (``examples/oscillating_masses_discrete``:
+  4 states, N = 7, |u| ≤ 0.5, |x| ≤ (4, 10, 4, 10), lterm = mterm = Σx², rterm 1e-4) with an
+  uncertain input gain p ∈ {1.0, 0.8, 1.2} and n_robust = 1; 50 receding steps on the nominal
+  plant from do-mpc's random start.  Mapping: Q = Q_N = 2I (no ½ in do-mpc), R_Δ = 2·1e-4
+  with do-mpc's u_prev = 0 at the first step (``MPC(initial_input=0)``).  msmpc's problem
+  is :func:`examples.oscillating_masses.build_problem`.
 
 How do-mpc is set up (do-mpc 5): a ``discrete`` model whose right-hand side is the closed-form
 ZOH of the oscillator, ``A_d = [[cos ωh, sin ωh/ω], [−ω sin ωh, cos ωh]]``,
@@ -38,7 +44,11 @@ from _common import limit_blas_threads, machine, table, write_json
 
 import msmpc
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
+import oscillating_masses as om
+
 H_STEPS = 99
+OM_STEPS = 50
 DT = 1.0 / H_STEPS
 
 
@@ -207,6 +217,84 @@ def run_dompc(case: str, repeat: int):
     return setup, runs
 
 
+def run_msmpc_oscillating(repeat: int):
+    t0 = time.process_time(), time.perf_counter()
+    ctrl = msmpc.MPC(om.build_problem(), initial_input=np.zeros(1))
+    first = msmpc.closed_loop(msmpc.DiscreteSystem(om.A, om.B), ctrl, om.initial_state(), OM_STEPS)
+    setup = (time.process_time() - t0[0], time.perf_counter() - t0[1])
+    runs = []
+    for _ in range(repeat):
+        ctrl.reset()
+        runs.append(_timed_loop(ctrl.step, om.initial_state(), OM_STEPS))
+    assert np.allclose(runs[0][2], first.x, atol=1e-10)
+    return setup, runs
+
+
+def _timed_loop(step, x0, steps):
+    """Run ``step`` on the nominal oscillating masses; CPU and wall time per step."""
+    cpu, wall, x = [], [], np.asarray(x0, dtype=float)
+    xs = [x]
+    for _k in range(steps):
+        c0, w0 = time.process_time(), time.perf_counter()
+        u = np.asarray(step(x)).ravel()
+        cpu.append(time.process_time() - c0)
+        wall.append(time.perf_counter() - w0)
+        x = om.A @ x + om.B @ u
+        xs.append(x)
+    return np.array(cpu), np.array(wall), np.array(xs)
+
+
+def build_dompc_oscillating():
+    import casadi as ca
+    import do_mpc
+
+    model = do_mpc.model.Model("discrete")
+    x = model.set_variable("_x", "x", shape=(4, 1))
+    u = model.set_variable("_u", "u", shape=(1, 1))
+    gain = model.set_variable("_p", "gain")
+    model.set_rhs("x", om.A @ x + gain * (om.B @ u))
+    model.setup()
+    mpc = do_mpc.controller.MPC(model)
+    mpc.settings.n_horizon = om.HORIZON
+    mpc.settings.n_robust = 1
+    mpc.settings.t_step = 0.5
+    mpc.settings.store_full_solution = False
+    mpc.settings.nlpsol_opts = {
+        "ipopt.print_level": 0,
+        "print_time": 0,
+        "ipopt.sb": "yes",
+        "ipopt.tol": 1e-12,
+    }
+    cost = ca.sum1(x**2)
+    mpc.set_objective(mterm=cost, lterm=cost)
+    mpc.set_rterm(u=om.RTERM)
+    mpc.bounds["lower", "_x", "x"] = -om.X_MAX
+    mpc.bounds["upper", "_x", "x"] = om.X_MAX
+    mpc.bounds["lower", "_u", "u"] = -0.5
+    mpc.bounds["upper", "_u", "u"] = 0.5
+    mpc.set_uncertainty_values(gain=np.array(om.GAINS))
+    mpc.setup()
+    return mpc
+
+
+def run_dompc_oscillating(repeat: int):
+    warnings.filterwarnings("ignore")
+    t0 = time.process_time(), time.perf_counter()
+    mpc = build_dompc_oscillating()
+    setup = (time.process_time() - t0[0], time.perf_counter() - t0[1])
+    runs = []
+    for _ in range(repeat):
+        mpc.reset_history()
+        mpc.t0 = 0.0
+        mpc.x0 = om.initial_state().reshape(-1, 1)
+        mpc.u0 = np.zeros((1, 1))
+        mpc.set_initial_guess()
+        runs.append(
+            _timed_loop(lambda x: mpc.make_step(x.reshape(-1, 1)), om.initial_state(), OM_STEPS)
+        )
+    return setup, runs
+
+
 def summarise(tool, case, setup, runs):
     cpu = np.concatenate([r[0] for r in runs])
     wall = np.concatenate([r[1] for r in runs])
@@ -224,15 +312,34 @@ def summarise(tool, case, setup, runs):
     }
 
 
+def oscillating_rows(repeat: int) -> list[dict]:
+    """Run the oscillating-masses case: same closed loop to 1e-5 first, then per-step times."""
+    ms_setup, ms_runs = run_msmpc_oscillating(repeat)
+    dm_setup, dm_runs = run_dompc_oscillating(repeat)
+    diff = float(np.max(np.abs(ms_runs[0][2] - dm_runs[0][2])))
+    print(f"[oscillating] max |x_msmpc - x_dompc| over the loop = {diff:.2e}", flush=True)
+    if diff > 1e-5:
+        raise SystemExit(f"oscillating: the tools disagree ({diff:.2e}): not timing")
+    r_ms = summarise("msmpc", "oscillating", ms_setup, ms_runs)
+    r_dm = summarise("do-mpc (IPOPT)", "oscillating", dm_setup, dm_runs)
+    for r in (r_ms, r_dm):
+        r["dompc_over_tool_cpu"] = r_dm["cpu_median_ms"] / r["cpu_median_ms"]
+        r["max_state_diff_vs_msmpc"] = diff if r is r_dm else 0.0
+    return [r_ms, r_dm]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=5)
-    parser.add_argument("--cases", default="shrinking,receding20,grid16")
+    parser.add_argument("--cases", default="shrinking,receding20,grid16,oscillating")
     parser.add_argument("--json", type=Path, default=Path("results/benchmarks/vs_dompc.json"))
     args = parser.parse_args()
     blas = limit_blas_threads()
     rows = []
     for case in args.cases.split(","):
+        if case == "oscillating":
+            rows += oscillating_rows(args.repeat)
+            continue
         ms_setup, ms_runs = run_msmpc(case, args.repeat)
         dm_setup, dm_runs = run_dompc(case, args.repeat)
         nv_runs = run_naive(case, args.repeat)
@@ -263,7 +370,7 @@ def main() -> None:
         ("cpu_max_ms", "CPU/step max [ms]", ".3f"),
         ("wall_median_ms", "wall/step median [ms]", ".3f"),
         ("wall_max_ms", "wall/step max [ms]", ".3f"),
-        ("loop_s", "99-step loop [s]", ".4f"),
+        ("loop_s", "loop [s]", ".4f"),
         ("dompc_over_tool_cpu", "do-mpc/tool (CPU)", ".1f"),
     ]
     print(table(rows, cols))

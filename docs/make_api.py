@@ -30,7 +30,7 @@ MODULES = [
     "uccd.propagation",
     "uccd.stochastic",
     "uccd.closed_loop",
-    "uccd.executors",
+    "msmpc.executors",
     "uccd.studies",
     "uccd.report",
     "uccd.figures",

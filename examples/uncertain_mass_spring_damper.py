@@ -2,8 +2,10 @@
 
     m x'' + c x' + k x = u,   m in [0.8, 1.5],   k in [1.5, 2.5],   |u| <= 2,   |x'| <= 1.5
 
-Robust multi-stage MPC with one branching stage (robust horizon 1) drives the position to 1
-for every plant of the uncertainty box; the true plant is a sample inside the box.
+Robust multi-stage MPC with one branching stage (robust horizon 1) drives the position to the
+setpoint 0.75, which every plant of the box can hold within |u| <= 2 (it needs u = 0.75 k <=
+1.875; a setpoint of 1 could not be held by plants with k > 2).  The true plant is a sample
+inside the box; tracking uses the references x_ref, u_ref of the cost.
 
     python examples/uncertain_mass_spring_damper.py [--fast] [--out DIR]
 """
@@ -31,15 +33,15 @@ def main() -> None:
     dt, horizon = 0.1, 30
     box = msmpc.Box(lower=[0.8, 1.5], upper=[1.5, 2.5])  # (mass, stiffness)
     systems = [msd(m, k).discretize(dt, "zoh") for m, k in box.vertices()]
-    target = np.array([1.0, 0.0])
-    # tracking cost ½(x - x_ref)ᵀQ(x - x_ref) = ½xᵀQx - x_refᵀQ x + const
+    target = np.array([0.75, 0.0])
+    # tracking cost ½(x - x_ref)ᵀQ(x - x_ref) + ½(u - u_ref)ᵀR(u - u_ref), references as data
     Q, R = np.diag([20.0, 1.0]), np.array([[0.1]])
     problem = msmpc.MultiStageProblem(
         systems=systems,
         horizon=horizon,
         robust_horizon=1,
-        stage_cost=msmpc.QuadraticCost(Q=Q, R=R, q=-Q @ target),
-        terminal_cost=msmpc.QuadraticCost(Q=10 * Q, q=-10 * Q @ target),
+        stage_cost=msmpc.QuadraticCost(Q=Q, R=R),
+        terminal_cost=msmpc.QuadraticCost(Q=10 * Q),
         u_min=-2.0,
         u_max=2.0,
         x_min=[-np.inf, -1.5],
@@ -49,7 +51,10 @@ def main() -> None:
     plant = msd(true_m, true_k).discretize(dt, "zoh")
     controller = msmpc.MPC(problem, mode="receding")
     steps = 40 if args.fast else 100
-    result = msmpc.closed_loop(plant, controller, x0=[0.0, 0.0], steps=steps)
+    u_ss = 0.75 * box.center[1]  # steady input of the nominal stiffness
+    result = msmpc.closed_loop(
+        plant, controller, [0.0, 0.0], steps, reference=target, input_reference=[u_ss]
+    )
 
     print(f"true plant: m = {true_m:.3f}, k = {true_k:.3f}; {problem.n_scenarios} scenarios")
     print(f"final state {result.x[-1].round(4)}, max |velocity| {np.abs(result.x[:, 1]).max():.3f}")

@@ -11,6 +11,7 @@ from .condense import prediction_matrices as prediction_matrices
 from .condense import terminal_map as terminal_map
 from .errors import InfeasibleError as InfeasibleError
 from .errors import MSMPCError as MSMPCError
+from .errors import OutputError as OutputError
 from .errors import ShapeError as ShapeError
 from .errors import SolverError as SolverError
 from .errors import SolverNotFoundError as SolverNotFoundError
@@ -53,6 +54,7 @@ __all__ = [
     "LinearSystem",
     "MSMPCError",
     "MultiStageProblem",
+    "OutputError",
     "PIQPWorkspace",
     "Plan",
     "Polytope",
@@ -60,9 +62,9 @@ __all__ = [
     "QuadraticCost",
     "ScenarioTree",
     "ShapeError",
-    "StepData",
     "SolverError",
     "SolverNotFoundError",
+    "StepData",
     "StepRecord",
     "TreeQP",
     "UnboundedError",

@@ -20,10 +20,32 @@ __all__ = [
 
 
 def as_array(name: str, value: Any, ndim: int | None = None) -> np.ndarray:
-    """Convert ``value`` to a float array, naming ``name`` in any error."""
+    """Convert ``value`` to a float array, naming ``name`` in any error.
+
+    ``None``, strings, complex numbers and numbers too large for a float are refused with a
+    message that says what was given (instead of NaN, a dropped imaginary part or a
+    builtin error).
+    """
+    if value is None:
+        raise ValidationError(f"{name} must be a numeric array, got None")
+    if isinstance(value, (str, bytes)):
+        raise ValidationError(f"{name} must be numeric, got the string {value!r}")
     try:
-        arr = np.array(value, dtype=float)
+        raw = np.asarray(value)
+        if raw.dtype.kind == "c" or np.iscomplexobj(raw):
+            raise ValidationError(f"{name} must be real, got complex values (shape {raw.shape})")
+        if (
+            raw.dtype.kind in "USO"
+            and raw.size
+            and any(isinstance(v, (str, bytes)) or v is None for v in raw.ravel().tolist())
+        ):
+            raise ValidationError(f"{name} must be numeric, got {value!r}")
+        arr = np.array(raw, dtype=float)
+    except OverflowError as exc:
+        raise ValidationError(f"{name} has a number too large for a float: {value!r}") from exc
     except (TypeError, ValueError) as exc:
+        if isinstance(exc, ValidationError):
+            raise
         raise ValidationError(f"{name} must be numeric array-like, got {value!r}") from exc
     if ndim is not None and arr.ndim != ndim:
         raise ShapeError(f"{name} must be {ndim}-dimensional, got shape {arr.shape}")

@@ -11,10 +11,11 @@ from __future__ import annotations
 __all__ = [
     "InfeasibleError",
     "MSMPCError",
+    "OutputError",
     "ShapeError",
-    "UnboundedError",
     "SolverError",
     "SolverNotFoundError",
+    "UnboundedError",
     "UnknownOptionError",
     "ValidationError",
 ]
@@ -38,6 +39,10 @@ class UnknownOptionError(MSMPCError, TypeError):
 
 class SolverNotFoundError(MSMPCError, ValueError):
     """The requested QP solver is unknown or not installed."""
+
+
+class OutputError(MSMPCError, OSError):
+    """A result or figure could not be written (path missing, not writable, disk full)."""
 
 
 class SolverError(MSMPCError):

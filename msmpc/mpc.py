@@ -82,6 +82,9 @@ class MPC:
         PIQP workspaces keyed by remaining horizon, shared with another controller whose
         problem has the same structure (e.g. the same tree for another design parameter):
         their factorisation structure is then reused and only the data are updated.
+    initial_input : array_like, shape (nu,), optional
+        The input assumed applied before the first step (``u_prev`` of step 0 after every
+        :meth:`reset`), e.g. 0 as in do-mpc.  Default: none (no k = 0 rate term at first).
     """
 
     def __init__(
@@ -93,6 +96,7 @@ class MPC:
         solver_options: dict[str, Any] | None = None,
         on_infeasible: str = "raise",
         workspaces: dict[Any, PIQPWorkspace] | None = None,
+        initial_input: Any = None,
     ) -> None:
         if not isinstance(problem, MultiStageProblem):
             raise ValidationError(
@@ -120,12 +124,25 @@ class MPC:
         self._qps: dict[tuple[int, bool], tuple[MultiStageProblem, TreeQP]] = {}
         self._stage = 0
         self._last: tuple[Any, ...] | None = None
-        self._u_applied: np.ndarray | None = None
         self.records: list[StepRecord] = []
         self.feasibility_tol = FEASIBILITY_TOL
+        if initial_input is not None:
+            initial_input = check_finite("initial_input", as_array("initial_input", initial_input))
+            if initial_input.shape != (problem.nu,):
+                raise ShapeError(
+                    f"initial_input must have shape ({problem.nu},), got {initial_input.shape}"
+                )
+        self.initial_input = initial_input
+        self._u_applied = initial_input
         sc = problem.stage_cost
         # problems whose QP data depend on u_prev go through step_qp at every step
         self._needs_data = problem.has_rate_bounds or (sc is not None and sc.R_delta is not None)
+
+    @property
+    def remaining_horizon(self) -> int:
+        """Stages of the next step's problem (N, or N - stage in shrinking mode)."""
+        N = self.problem.horizon
+        return N if self.mode == "receding" else max(N - self._stage, 0)
 
     @property
     def stage(self) -> int:
@@ -136,7 +153,7 @@ class MPC:
         """Start again at stage 0 (assembled QPs and solver workspaces are kept)."""
         self._stage = 0
         self._last = None
-        self._u_applied = None
+        self._u_applied = self.initial_input
         self.records = []
 
     def _qp_for(self, remaining: int, soft: bool) -> tuple[MultiStageProblem, TreeQP]:
@@ -253,7 +270,7 @@ class MPC:
             if failed and self.on_infeasible == "soften":
                 prob, qp, b, sol, data = self._solve(remaining, True, x, online)
                 fallback = True
-            _raise_for(sol, self.solver)
+            _raise_for(sol, self.solver, qp)
         except SolverError as exc:
             raise type(exc)(
                 f"MPC step {self._stage}: {exc}", status=exc.status, solver=exc.solver

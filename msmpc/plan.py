@@ -123,10 +123,13 @@ class Plan:
         return self.status == "optimal" and self.primal_residual <= tol
 
     def is_optimal(self, tol: float = 1e-6) -> bool:
-        r"""Primal residual at most ``tol`` (absolute) and dual / complementarity residuals at
-        most ``tol`` relative to the size of the gradient terms at the point
-        (:math:`\max(1, \|q\|_\infty, \|Pz\|_\infty)`), never to the objective's size —
-        so a point of an unbounded QP with a huge objective is not passed."""
+        r"""Check the KKT residuals: the certificate of optimality.
+
+        Primal residual at most ``tol`` (absolute); dual and complementarity residuals at
+        most ``tol`` relative to the size of the gradient terms at the point,
+        :math:`\max(1, \|q\|_\infty, \|Pz\|_\infty)` — never to the objective's size, so
+        a point of an unbounded QP with a huge objective is not passed.
+        """
         scale = max(1.0, self.gradient_scale)
         return (
             self.is_feasible(tol) and max(self.dual_residual, self.complementarity) <= tol * scale
@@ -228,8 +231,10 @@ def scenario_costs(
     N = problem.horizon
     J = np.zeros(x.shape[0])
     sc, tc = problem.stage_cost, problem.terminal_cost
-    xr = np.zeros((N + 1, problem.nx)) if data is None else data.x_ref
-    ur = np.zeros((N, problem.nu)) if data is None else data.u_ref
+    xr = None if data is None else data.x_ref
+    ur = None if data is None else data.u_ref
+    xr = np.zeros((N + 1, problem.nx)) if xr is None else xr
+    ur = np.zeros((N, problem.nu)) if ur is None else ur
     dx, du = x[:, :N] - xr[:N], u[:, :N] - ur
     if sc is not None:
         if sc.Q is not None:

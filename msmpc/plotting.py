@@ -23,9 +23,9 @@ def _figure(nrows: int, ncols: int = 1, **kwargs: Any):
 
 def _save(fig, path: Any) -> None:
     if path is not None:
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, dpi=150)
+        from .io import atomic_savefig
+
+        atomic_savefig(fig, Path(path), dpi=150)
 
 
 def plot_plan(
@@ -85,10 +85,22 @@ def plot_closed_loop(
     t = np.arange(steps + 1) * dt
     xlabel = "time [s]" if result.dt else "step k"
     fig, axes = _figure(nx + nu + 1, 1, figsize=(7, 1.8 * (nx + nu + 1)), sharex=True)
+    x_ref = getattr(result, "x_ref", None)
     for i in range(nx):
-        axes[i, 0].plot(t, result.x[:, i], color="C0")
+        axes[i, 0].plot(t, result.x[:, i], color="C0", label="state")
+        if x_ref is not None:
+            axes[i, 0].step(
+                t[:-1], x_ref[:, i], where="post", color="k", ls="--", lw=0.8, label="reference"
+            )
         axes[i, 0].set_ylabel(state_labels[i] if state_labels else f"$x_{{{i + 1}}}$")
         axes[i, 0].grid(alpha=0.3)
+    if x_ref is not None:
+        axes[0, 0].legend(fontsize="small", loc="best")
+    w = getattr(result, "disturbance", None)
+    if w is not None:
+        twin = axes[nx, 0].twinx()
+        twin.step(t[:-1], w[:, 0], where="post", color="C4", lw=0.8, alpha=0.7)
+        twin.set_ylabel("disturbance", color="C4")
     for j in range(nu):
         axes[nx + j, 0].step(t[:-1], result.u[:, j], where="post", color="C1")
         axes[nx + j, 0].set_ylabel(input_labels[j] if input_labels else f"$u_{{{j + 1}}}$")

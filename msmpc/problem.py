@@ -288,9 +288,27 @@ def _stage_sequences(systems: Any, horizon: int) -> list[list[DiscreteSystem]]:
     return out
 
 
-def _stack_systems(systems: Any, horizon: int) -> tuple[np.ndarray, ...]:
+#: Largest problem (bytes of its per-scenario, per-stage arrays) built without complaint.
+MAX_PROBLEM_BYTES = 8 * 2**30
+
+
+def _check_size(n_sys: int, S: int, N: int, nx: int, nu: int, nw: int) -> None:
+    """Refuse, before allocating, a problem whose arrays or QP cannot fit in memory."""
+    per_stage = nx * nx + 2 * nx * nu + nx * (nw + 2)
+    data_bytes = 8 * N * (n_sys + 2 * S) * per_stage
+    n_var = S * (N + 1) * (nx + nu)
+    qp_bytes = 8 * 6 * n_var * (nx + nu)  # dense per-stage blocks of P and A, roughly
+    if data_bytes + qp_bytes > MAX_PROBLEM_BYTES:
+        raise ValidationError(
+            f"the problem would need about {(data_bytes + qp_bytes) / 2**30:.1f} GiB "
+            f"(S={S} scenarios x N={N} stages x (nx={nx}, nu={nu}); {n_var} QP variables), "
+            f"more than msmpc.problem.MAX_PROBLEM_BYTES = {MAX_PROBLEM_BYTES / 2**30:.0f} GiB; "
+            "shorten the horizon, use fewer scenarios or raise the limit"
+        )
+
+
+def _stack_systems(seqs: list[list[DiscreteSystem]], horizon: int) -> tuple[np.ndarray, ...]:
     """Arrays A (n, N, nx, nx), B and B_next (n, N, nx, nu), c (n, N, nx), E (n, N, nx, nw)."""
-    seqs = _stage_sequences(systems, horizon)
     first = seqs[0][0]
     nx, nu = first.nx, first.nu
     nw = max(d.nw for seq in seqs for d in seq)
@@ -342,7 +360,7 @@ def _disturbance_vertices(disturbance: Any, nw: int) -> np.ndarray:
 
 
 def _count_scenarios(n_real: int, branching: str, r: int, max_scenarios: int) -> int:
-    """Number of scenarios of the tree, refused (before allocating) above ``max_scenarios``."""
+    """Count the tree's scenarios; refuse (before allocating) more than ``max_scenarios``."""
     count = n_real if branching == "delayed" else n_real ** max(r, 1)  # exact Python int
     if count > max_scenarios:
         raise ValidationError(
@@ -363,7 +381,7 @@ def _time_varying(name, value, fill, n_stages, nx, S, N):
     if arr.ndim == 2 and arr.shape == (N, nx) and arr.shape == (S, nx) and S != 1:
         raise ValidationError(
             f"{name} of shape {arr.shape} is ambiguous (S = N = {N}): pass shape "
-            f"({S}, {N}, {nx}) for per-scenario, per-stage bounds"
+            f"(1, {N}, {nx}) for per-stage bounds, or ({S}, {N}, {nx}) per scenario and stage"
         )
     if arr.ndim == 0 or arr.shape == (nx,):
         out = np.broadcast_to(arr, (S, n_stages, nx))
@@ -372,8 +390,9 @@ def _time_varying(name, value, fill, n_stages, nx, S, N):
     elif arr.shape in ((N, nx), (n_stages, nx)):
         full = arr if arr.shape[0] == n_stages else np.vstack([arr, arr[-1:]])
         out = np.broadcast_to(full[None], (S, n_stages, nx))
-    elif arr.shape in ((S, N, nx), (S, n_stages, nx)):
+    elif arr.shape in ((S, N, nx), (S, n_stages, nx), (1, N, nx), (1, n_stages, nx)):
         out = arr if arr.shape[1] == n_stages else np.concatenate([arr, arr[:, -1:]], axis=1)
+        out = np.broadcast_to(out, (S, n_stages, nx))
     elif S == 1 and name.startswith("u"):
         raise ShapeError(
             f"{name} must be a scalar or have shape ({nx},) or ({N}, {nx}) per stage, "
@@ -444,8 +463,9 @@ class MultiStageProblem:
     u_min, u_max : float or array_like (nu,) or (N, nu)
         Input bounds on every control (per stage 0..N-1 when (N, nu); a trapezoidal
         :math:`u_N` takes the last row).
-    x_min, x_max : float or array_like (nx,), (S, nx), (N, nx) or (S, N, nx)
-        State bounds on :math:`x_1, \dots, x_N` (per stage when (N, nx)).
+    x_min, x_max : float or array_like (nx,), (S, nx), (N, nx), (1, N, nx) or (S, N, nx)
+        State bounds on :math:`x_1, \dots, x_N` (per stage when (N, nx) or (1, N, nx); the
+        latter is unambiguous when S = N).
     terminal_x_min, terminal_x_max : float or array_like (nx,) or (S, nx)
         Per-scenario bounds on :math:`x_N` (for ``"stagewise"`` also
         ``(n_realizations, nx)``, indexed by each scenario's last realisation).
@@ -529,13 +549,16 @@ class MultiStageProblem:
         check_choice("objective", self.objective, OBJECTIVES)
         max_s = positive_int("max_scenarios", self.max_scenarios)
         r = normalize_robust_horizon(self.robust_horizon, N)
-        A_sys, B_sys, Bn_sys, c_sys, E_sys = _stack_systems(self.systems, N)
-        n_sys, nx, nu, nw = A_sys.shape[0], A_sys.shape[2], B_sys.shape[3], E_sys.shape[3]
+        seqs = _stage_sequences(self.systems, N)
+        n_sys, nx, nu = len(seqs), seqs[0][0].nx, seqs[0][0].nu
+        nw = max(d.nw for seq in seqs for d in seq)
         w_vert = _disturbance_vertices(self.disturbance, nw)
         n_real = n_sys * w_vert.shape[0]
         if self.branching == "stagewise" and r < 1:
             ScenarioTree(1, N, self.robust_horizon, "stagewise")  # raises the tree's message
         S = _count_scenarios(n_real, self.branching, r, max_s)
+        _check_size(n_sys, S, N, nx, nu, nw)
+        A_sys, B_sys, Bn_sys, c_sys, E_sys = _stack_systems(seqs, N)
         tree = ScenarioTree(S, N, self.robust_horizon, self.branching, self.weights)
         self._set("tree", tree)
         self._set("horizon", N)
@@ -845,7 +868,7 @@ class MultiStageProblem:
 
 
 def _shift_constraint(con: LinearConstraint, start: int, N: int) -> LinearConstraint | None:
-    """A constraint restricted to stages re-indexed for the tail problem (None if none left)."""
+    """Re-index a constraint's stages for the tail problem (None if none is left)."""
     if con.stages is None:
         return con
     stages = np.asarray(con.stages) - start

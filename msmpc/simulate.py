@@ -42,6 +42,11 @@ class ClosedLoopResult:
     iterations : ndarray of int, shape (steps,)
     dt : float or None
         Sampling time, if the plant knows it.
+    x_ref : ndarray, shape (steps, nx), or None
+        The state reference at each step (the first row of the window given to the
+        controller), when a reference drove the loop.
+    disturbance : ndarray, shape (steps, nw), or None
+        The disturbance applied to the plant at each step.
     """
 
     x: np.ndarray
@@ -53,6 +58,8 @@ class ClosedLoopResult:
     fallback: np.ndarray
     iterations: np.ndarray
     dt: float | None = None
+    x_ref: np.ndarray | None = None
+    disturbance: np.ndarray | None = None
 
     def __iter__(self):
         """Unpack as ``x, u = result``."""
@@ -70,11 +77,52 @@ class ClosedLoopResult:
         return plot_closed_loop(self, path=path, **kwargs)
 
 
+def _reference_window(reference: Any, k: int, rows: int | None) -> np.ndarray:
+    """Return the reference the controller gets at step ``k``: ``rows`` rows from k."""
+    if callable(reference):
+        return np.asarray(reference(k), dtype=float)
+    ref = reference
+    if rows is None:
+        return ref[min(k, ref.shape[0] - 1)]
+    idx = np.minimum(np.arange(k, k + rows), ref.shape[0] - 1)
+    return ref[idx]
+
+
+def _signal(name: str, value: Any, width: int | None) -> Any:
+    """Validate a reference signal: a callable or a (T, width) array ((width,) = constant)."""
+    if value is None or callable(value):
+        return value
+    arr = check_finite(name, as_array(name, value))
+    if arr.ndim == 1:
+        arr = arr[None, :]
+    if arr.ndim != 2 or (width is not None and arr.shape[1] != width):
+        raise ShapeError(
+            f"{name} must have shape ({width},) or (T, {width}), or be a callable; "
+            f"got {np.shape(value)}"
+        )
+    return arr
+
+
+def _disturbance_at(disturbance: Any, k: int) -> np.ndarray | None:
+    if disturbance is None:
+        return None
+    w = disturbance(k) if callable(disturbance) else disturbance[min(k, len(disturbance) - 1)]
+    w = np.asarray(w, dtype=float).ravel()
+    if not np.all(np.isfinite(w)):
+        raise ValidationError(f"disturbance at step {k} is not finite: {w}")
+    return w
+
+
 def closed_loop(
-    plant: DiscreteSystem | Callable[[np.ndarray, np.ndarray, int], Any],
+    plant: DiscreteSystem | Callable[..., Any],
     controller: Any,
     x0: Any,
     steps: int,
+    *,
+    reference: Any = None,
+    input_reference: Any = None,
+    disturbance: Any = None,
+    dt: float | None = None,
 ) -> ClosedLoopResult:
     """Run ``controller`` on ``plant`` for ``steps`` steps from ``x0``.
 
@@ -82,16 +130,75 @@ def closed_loop(
     ----------
     plant : DiscreteSystem or callable
         The true plant.  A ``DiscreteSystem`` must not use the next control (zoh/euler);
-        a callable gets ``(x, u, k)`` and returns the next state.
+        its affine term ``c`` and, with a disturbance, ``E w`` are applied.  A callable gets
+        ``(x, u, k)`` — or ``(x, u, k, w)`` when a disturbance is given — and returns the
+        next state.
     controller : object with ``step(x) -> u``
         Typically :class:`~msmpc.mpc.MPC`; its ``reset()`` is called first if it has one.
     x0 : array_like, shape (nx,)
         Initial state of the plant.
     steps : int
         Number of steps, >= 1 (at most the horizon for a shrinking-horizon MPC).
+    reference : array_like (nx,) or (T, nx), or callable, optional
+        State reference over time (``x_ref``).  A (T, nx) array gives the MPC at step k the
+        window of rows k..k+n (n its current horizon; the last row repeats past the end), a
+        (nx,) array a constant setpoint; a callable ``reference(k)`` returns what to pass as
+        ``x_ref`` directly.
+    input_reference : array_like (nu,) or (T, nu), or callable, optional
+        Input reference (``u_ref``), windowed the same way (rows k..k+n-1).
+    disturbance : array_like (steps, nw) or callable, optional
+        Disturbance applied to the plant, ``w_k`` (``disturbance(k)`` for a callable).
+    dt : float, optional
+        Sampling time to record (default: the plant's own, if it has one).
     """
     steps = positive_int("steps", steps)
     x0 = check_finite("x0", as_array("x0", x0))
+    advance, plant_dt = _plant_function(plant, x0, disturbance is not None)
+    if dt is not None:
+        from .systems import _check_dt
+
+        plant_dt = _check_dt(dt)
+    if not callable(getattr(controller, "step", None)):
+        raise ValidationError(
+            f"controller must have a step(x) method, got {type(controller).__name__}"
+        )
+    problem = getattr(controller, "problem", None)
+    if problem is not None:
+        _check_against_controller(problem, controller, x0, steps)
+    reference = _signal("reference", reference, x0.size)
+    input_reference = _signal("input_reference", input_reference, getattr(problem, "nu", None))
+    if disturbance is not None and not callable(disturbance):
+        disturbance = check_finite("disturbance", as_array("disturbance", disturbance))
+        disturbance = disturbance.reshape(disturbance.shape[0], -1)
+    if hasattr(controller, "reset"):
+        controller.reset()
+    xs, us, refs, ws = [x0], [], [], []
+    step_time = np.empty(steps)
+    x = x0
+    for k in range(steps):
+        kwargs = {}
+        rows = getattr(controller, "remaining_horizon", None)
+        if reference is not None:
+            window = _reference_window(reference, k, None if rows is None else rows + 1)
+            kwargs["x_ref"] = window
+            refs.append(window[0] if window.ndim == 2 else window)
+        if input_reference is not None:
+            kwargs["u_ref"] = _reference_window(input_reference, k, rows)
+        t0 = time.perf_counter()
+        u = np.asarray(controller.step(x, **kwargs), dtype=float).ravel()
+        step_time[k] = time.perf_counter() - t0
+        w = _disturbance_at(disturbance, k)
+        x_next = advance(x, u, k) if w is None else advance(x, u, k, w)
+        x = _checked_state(x_next, x0.shape, k)
+        us.append(u)
+        xs.append(x)
+        if w is not None:
+            ws.append(w)
+    return _result(controller, xs, us, step_time, steps, plant_dt, refs, ws)
+
+
+def _plant_function(plant: Any, x0: np.ndarray, with_w: bool):
+    """Return the plant as ``f(x, u, k[, w])`` and its sampling time."""
     if isinstance(plant, DiscreteSystem):
         if plant.uses_next_control:
             raise ValidationError(
@@ -100,43 +207,55 @@ def closed_loop(
             )
         if x0.shape != (plant.nx,):
             raise ShapeError(f"x0 must have shape ({plant.nx},) to match the plant, got {x0.shape}")
-        A, B = plant.A, plant.B
+        if with_w and plant.E is None:
+            raise ValidationError("a disturbance was given but the plant has no E matrix")
+        A, B, c = plant.A, plant.B, plant.c
+        nu = plant.nu
 
-        def advance(x: np.ndarray, u: np.ndarray, k: int) -> np.ndarray:
-            return A @ x + B @ u
+        def advance(x: np.ndarray, u: np.ndarray, k: int, w: Any = None) -> np.ndarray:
+            if u.shape != (nu,):
+                raise ShapeError(
+                    f"the controller returned u of shape {u.shape}, the plant takes ({nu},)"
+                )
+            out = A @ x + B @ u
+            if c is not None:
+                out = out + c
+            return out if w is None else out + plant.E @ w
 
-        dt = plant.dt
-    elif callable(plant):
-        advance, dt = plant, None
-    else:
-        raise ValidationError(
-            f"plant must be a DiscreteSystem or a callable, got {type(plant).__name__}"
+        return advance, plant.dt
+    if callable(plant):
+        return plant, None
+    raise ValidationError(
+        f"plant must be a DiscreteSystem or a callable, got {type(plant).__name__}"
+    )
+
+
+def _check_against_controller(problem: Any, controller: Any, x0: np.ndarray, steps: int) -> None:
+    if x0.shape != (problem.nx,):
+        raise ShapeError(
+            f"x0 must have shape ({problem.nx},) to match the controller, got {x0.shape}"
         )
-    problem = getattr(controller, "problem", None)
-    if problem is not None:
-        if x0.shape != (problem.nx,):
-            raise ShapeError(
-                f"x0 must have shape ({problem.nx},) to match the controller, got {x0.shape}"
-            )
-        if getattr(controller, "mode", None) == "shrinking" and steps > problem.horizon:
-            raise ValidationError(
-                f"steps={steps} exceeds the shrinking horizon {problem.horizon} of the controller"
-            )
-    if hasattr(controller, "reset"):
-        controller.reset()
-    xs = [x0]
-    us = []
-    step_time = np.empty(steps)
-    x = x0
-    for k in range(steps):
-        t0 = time.perf_counter()
-        u = np.asarray(controller.step(x), dtype=float).ravel()
-        step_time[k] = time.perf_counter() - t0
-        x = np.asarray(advance(x, u, k), dtype=float).reshape(x0.shape)
-        if not np.all(np.isfinite(x)):
-            raise ValidationError(f"plant state became non-finite at step {k}")
-        us.append(u)
-        xs.append(x)
+    if getattr(controller, "mode", None) == "shrinking" and steps > problem.horizon:
+        raise ValidationError(
+            f"steps={steps} exceeds the shrinking horizon {problem.horizon} of the controller"
+        )
+
+
+def _checked_state(x_next: Any, shape: tuple[int, ...], k: int) -> np.ndarray:
+    if x_next is None:
+        raise ValidationError(f"the plant returned None at step {k}; it must return the next state")
+    x = np.asarray(x_next, dtype=float)
+    if x.size != int(np.prod(shape)):
+        raise ShapeError(
+            f"the plant returned a state of shape {x.shape} at step {k}, expected {shape}"
+        )
+    x = x.reshape(shape)
+    if not np.all(np.isfinite(x)):
+        raise ValidationError(f"plant state became non-finite at step {k}")
+    return x
+
+
+def _result(controller, xs, us, step_time, steps, dt, refs, ws) -> ClosedLoopResult:
     records = list(getattr(controller, "records", []))
     if len(records) == steps:
         solve_time = np.array([r.solve_time for r in records])
@@ -160,4 +279,6 @@ def closed_loop(
         fallback=fallback,
         iterations=iterations,
         dt=dt,
+        x_ref=np.array(refs) if refs else None,
+        disturbance=np.array(ws) if ws else None,
     )

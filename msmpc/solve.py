@@ -19,13 +19,13 @@ import numpy as np
 import scipy.sparse as sp
 
 from .errors import (
-    ValidationError,
     InfeasibleError,
     ShapeError,
-    UnboundedError,
     SolverError,
     SolverNotFoundError,
+    UnboundedError,
     UnknownOptionError,
+    ValidationError,
 )
 from .plan import Plan
 from .problem import MultiStageProblem
@@ -103,7 +103,66 @@ def _check_qp_data(qp: TreeQP, b: np.ndarray) -> None:
     ):
         raise SolverError("QP bounds lb/ub are malformed", status="invalid_data", solver="piqp")
     if np.any(qp.lb > qp.ub):
-        raise InfeasibleError("QP bounds have lb > ub", status="invalid_bounds", solver="piqp")
+        _raise_empty_bounds(qp, "piqp")
+
+
+def _describe_variable(qp: TreeQP, i: int) -> str:
+    """Name QP variable ``i`` as ``x[s, k, j]``, ``u[s, k, j]``, a slack or the epigraph."""
+    idx = qp.index
+    for name, arr in (("x", idx.x), ("u", idx.u)):
+        hit = np.argwhere(arr == i)
+        if hit.size:
+            s, k, j = hit[0]
+            return f"{name}[scenario {s}, stage {k}, component {j}]"
+    return "a slack" if i in idx.slack else "the epigraph variable"
+
+
+def _raise_empty_bounds(qp: TreeQP, solver: str) -> None:
+    bad = np.flatnonzero(qp.lb > qp.ub)
+    where = ", ".join(_describe_variable(qp, int(i)) for i in bad[:3])
+    more = f" and {bad.size - 3} more" if bad.size > 3 else ""
+    raise InfeasibleError(
+        f"the bounds are empty by intersection (lower > upper) at {where}{more}: e.g. state "
+        "bounds and terminal bounds that exclude each other; relax them, or use "
+        "on_infeasible='soften' / soft constraints",
+        status="invalid_bounds",
+        solver=solver,
+    )
+
+
+def _infeasibility_hint(qp: TreeQP, sol: QPSolution) -> str:
+    """Name the constraints with the largest multipliers of an infeasibility certificate."""
+    idx = qp.index
+    parts = []
+    if sol.lam.size and np.all(np.isfinite(sol.lam)) and np.abs(sol.lam).max() > 0:
+        top = np.argsort(-np.abs(sol.lam))[:2]
+        for r in top:
+            if abs(sol.lam[r]) > 1e-3 * np.abs(sol.lam).max() and idx.row_family.size:
+                s, k = idx.row_owner[r]
+                parts.append(f"{idx.row_family[r]} row (scenario {s}, stage {k})")
+    if sol.mu.size and np.all(np.isfinite(sol.mu)) and np.abs(sol.mu).max() > 0:
+        for i in np.argsort(-np.abs(sol.mu))[:2]:
+            if abs(sol.mu[i]) > 1e-3 * np.abs(sol.mu).max():
+                parts.append(f"the bound of {_describe_variable(qp, int(i))}")
+    return f"; the certificate points at {', '.join(parts)}" if parts else ""
+
+
+def _shares_matrices(qp: TreeQP, old: TreeQP) -> bool:
+    return qp.P is old.P and qp.A is old.A and qp.G is old.G
+
+
+def _check_vectors(qp: TreeQP, b: np.ndarray, old: TreeQP, old_b: np.ndarray) -> None:
+    """Check only the vectors that are new objects (the cheap part of ``_check_qp_data``)."""
+    for name, new, prev in (("q", qp.q, old.q), ("b", b, old_b), ("h", qp.h, old.h)):
+        if new is not prev and not np.isfinite(new).all():
+            raise SolverError(
+                f"QP data {name} contains NaN or inf", status="invalid_data", solver="piqp"
+            )
+    if qp.lb is not old.lb or qp.ub is not old.ub:
+        if np.isnan(qp.lb).any() or np.isnan(qp.ub).any():
+            raise SolverError("QP bounds lb/ub are malformed", status="invalid_data", solver="piqp")
+        if (qp.lb > qp.ub).any():
+            _raise_empty_bounds(qp, "piqp")
 
 
 class PIQPWorkspace:
@@ -229,12 +288,20 @@ class PIQPWorkspace:
                 self._data["b"] = b
                 self.n_updates += 1
             return self._run(qp, t0)
-        _check_qp_data(qp, b)
+        if self._qp is None or not _shares_matrices(qp, self._qp):
+            _check_qp_data(qp, b)
+        else:
+            _check_vectors(qp, b, self._qp, self._data["b"])
         new = self._new_data(qp, b)
         if self._solver is None or not self._same_pattern(new):
             solver = self._piqp.SparseSolver()
             for key, val in self._settings.items():
-                setattr(solver.settings, key, val)
+                try:
+                    setattr(solver.settings, key, val)
+                except (TypeError, ValueError) as exc:
+                    raise UnknownOptionError(
+                        f"PIQP setting {key}={val!r} has the wrong type: {exc}"
+                    ) from exc
             solver.setup(**new)
             self._solver = solver
             self.n_setups += 1
@@ -280,9 +347,53 @@ class PIQPWorkspace:
         )
 
 
+#: Default wall-time limit (seconds) of every backend call; ``solver_options`` override it.
+TIME_LIMIT = 60.0
+
+#: Quiet, time-limited defaults of qpsolvers backends (option names are the backends').
+_BACKEND_DEFAULTS: dict[str, dict[str, Any]] = {
+    "highs": {"output_flag": False, "time_limit": TIME_LIMIT},
+    "clarabel": {"time_limit": TIME_LIMIT},
+    "osqp": {"time_limit": TIME_LIMIT},
+    "proxqp": {},
+    "daqp": {},
+}
+
+
+def _backend_status(sol: Any) -> str:
+    """Map a backend's own status (qpsolvers ``extras``) to msmpc's status words."""
+    extras = getattr(sol, "extras", {}) or {}
+    raw = extras.get("status")
+    if raw is None and "info" in extras:
+        raw = getattr(extras["info"], "status", None)
+    text = str(raw).lower().replace("_", " ") if raw is not None else ""
+    if "dual infeasible" in text or "dualinfeasible" in text or "unbounded" in text:
+        return "unbounded"
+    if "infeasible" in text:
+        return "infeasible"
+    if "time" in text or "max iter" in text or "maxiter" in text or "maxtime" in text:
+        return "max_iter"
+    return "failed"
+
+
+def _diagnose(qp: TreeQP, b: np.ndarray) -> str:
+    """Classify a failure the backend did not explain: infeasible, unbounded or failed."""
+    try:
+        probe = PIQPWorkspace(max_iter=500).solve(qp, b)
+    except SolverError as exc:
+        return "infeasible" if isinstance(exc, InfeasibleError) else "failed"
+    return probe.status if probe.status in ("infeasible", "unbounded") else "failed"
+
+
 def _solve_qpsolvers(qp: TreeQP, b: np.ndarray, solver: str, options: dict[str, Any]) -> QPSolution:
+    import warnings
+
     import qpsolvers
 
+    from .io import suppress_stdout
+
+    if np.any(qp.lb > qp.ub):
+        _raise_empty_bounds(qp, solver)
     t0 = time.perf_counter()
     problem = qpsolvers.Problem(
         qp.P,
@@ -295,22 +406,34 @@ def _solve_qpsolvers(qp: TreeQP, b: np.ndarray, solver: str, options: dict[str, 
         qp.ub,
     )
     t1 = time.perf_counter()
+    opts = {**_BACKEND_DEFAULTS.get(solver, {}), **options}
     try:
-        sol = qpsolvers.solve_problem(problem, solver=solver, **options)
+        with warnings.catch_warnings(), suppress_stdout():
+            warnings.simplefilter("ignore")  # the status is reported by msmpc, not as a warning
+            sol = qpsolvers.solve_problem(problem, solver=solver, **opts)
     except qpsolvers.exceptions.QPError as exc:
         raise SolverError(
             f"{solver} failed: {exc}", status=type(exc).__name__, solver=solver
         ) from exc
+    except (TypeError, ValueError, KeyError, AttributeError) as exc:
+        raise UnknownOptionError(
+            f"{solver} rejected its options {sorted(opts)}: {exc}; check the names and "
+            "types of solver_options against the backend's documentation"
+        ) from exc
     t2 = time.perf_counter()
     n = qp.n_variables
     found = bool(sol.found) and sol.x is not None
-    raw_status = str(getattr(sol, "extras", {}).get("status", "found" if found else "not found"))
+    extras = getattr(sol, "extras", {}) or {}
+    raw_status = str(extras.get("status", "found" if found else "not found"))
+    status = "optimal" if found else _backend_status(sol)
+    if status == "failed":
+        status = _diagnose(qp, b)
     return QPSolution(
         z=np.asarray(sol.x, dtype=float) if found else np.full(n, np.nan),
         y=np.asarray(sol.y, dtype=float) if sol.y is not None else np.zeros(qp.n_equalities),
         lam=np.asarray(sol.z, dtype=float) if sol.z is not None else np.zeros(qp.n_inequalities),
         mu=np.asarray(sol.z_box, dtype=float) if sol.z_box is not None else np.zeros(n),
-        status="optimal" if found else "failed",
+        status=status,
         solver_status=raw_status,
         solve_time=t2 - t1,
         setup_time=t1 - t0,
@@ -386,12 +509,11 @@ def _certify(qp: TreeQP, b: np.ndarray, sol: QPSolution, solver: str, tol: float
         return sol
     z = sol.z
     with np.errstate(invalid="ignore"):
-        bound_viol = float(np.max(np.maximum(qp.lb - z, z - qp.ub), initial=0.0))
-    eq_viol = float(np.max(np.abs(qp.A @ z - b), initial=0.0)) if b.size else 0.0
-    in_viol = float(np.max(qp.G @ z - qp.h, initial=0.0)) if qp.h.size else 0.0
-    rhs = max(np.max(np.abs(b), initial=0.0), np.max(np.abs(qp.h), initial=0.0))
-    finite = np.all(np.isfinite(z))
-    if finite and bound_viol <= tol and max(eq_viol, in_viol) <= tol * (1.0 + rhs):
+        bound_viol = max(float((qp.lb - z).max(initial=0.0)), float((z - qp.ub).max(initial=0.0)))
+    eq_viol = float(np.abs(qp.A @ z - b).max(initial=0.0))
+    in_viol = float((qp.G @ z - qp.h).max(initial=0.0))
+    rhs = max(float(np.abs(b).max(initial=0.0)), float(np.abs(qp.h).max(initial=0.0)))
+    if bound_viol <= tol and max(eq_viol, in_viol) <= tol * (1.0 + rhs):  # NaN fails here
         return sol
     detail = (
         f"bound violation {bound_viol:.3g}, row violation {max(eq_viol, in_viol):.3g} "
@@ -400,15 +522,17 @@ def _certify(qp: TreeQP, b: np.ndarray, sol: QPSolution, solver: str, tol: float
     return replace(sol, status="inaccurate", solver_status=f"{sol.solver_status}; {detail}")
 
 
-def _raise_for(sol: QPSolution, solver: str) -> None:
+def _raise_for(sol: QPSolution, solver: str, qp: TreeQP | None = None) -> None:
     if sol.status == "optimal":
         return
     cls = {"infeasible": InfeasibleError, "unbounded": UnboundedError}.get(sol.status, SolverError)
-    hint = (
-        "; the constraints cannot all hold — try on_infeasible='soften' or soft constraints"
-        if sol.status == "infeasible"
-        else ""
-    )
+    hint = ""
+    if sol.status == "infeasible":
+        where = _infeasibility_hint(qp, sol) if qp is not None else ""
+        hint = (
+            f"; the constraints cannot all hold{where} — try on_infeasible='soften' or "
+            "soft constraints"
+        )
     raise cls(
         f"{solver} did not solve the tree QP: status {sol.status} ({sol.solver_status}){hint}",
         status=sol.solver_status,
@@ -502,7 +626,7 @@ def solve(
         sol = _solve_split(qp, b, solver, solver_options)
     sol = _certify(qp, b, sol, solver, feasibility_tol)
     if raise_on_failure:
-        _raise_for(sol, solver)
+        _raise_for(sol, solver, qp)
     return Plan.from_solution(problem, qp, b, sol, solver, data=data)
 
 

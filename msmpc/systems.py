@@ -136,7 +136,7 @@ class DiscreteSystem:
         return self.B_next is not None
 
     def step(self, x: Any, u: Any, u_next: Any = None, w: Any = None) -> np.ndarray:
-        """Advance one step from ``x`` with control ``u`` (``u_next`` if needed, disturbance ``w``)."""
+        """Advance one step from ``x`` with ``u`` (``u_next`` if needed, disturbance ``w``)."""
         x = np.asarray(x, dtype=float)
         u = np.asarray(u, dtype=float).reshape(self.nu)
         out = self.A @ x + self.B @ u

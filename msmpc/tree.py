@@ -28,12 +28,14 @@ from typing import Any, Literal
 import networkx as nx
 import numpy as np
 
-from ._validation import check_choice, positive_int
+from ._validation import as_array, check_choice, positive_int
 from .errors import ValidationError
 
 __all__ = ["BRANCHINGS", "RobustHorizon", "ScenarioTree"]
 
 BRANCHINGS = ("delayed", "stagewise")
+#: Largest number of scenario-stages a tree may hold (guard against impossible sizes).
+MAX_TREE_ENTRIES = 500_000_000
 RobustHorizon = int | Literal["full"] | None
 
 
@@ -104,12 +106,17 @@ class ScenarioTree:
     def __post_init__(self) -> None:
         S = positive_int("n_scenarios", self.n_scenarios)
         N = positive_int("horizon", self.horizon)
+        if S * (N + 1) > MAX_TREE_ENTRIES:
+            raise ValidationError(
+                f"a tree of {S} scenarios x {N + 1} stages ({S * (N + 1)} scenario-stages) "
+                f"exceeds msmpc.tree.MAX_TREE_ENTRIES = {MAX_TREE_ENTRIES}; it cannot fit in memory"
+            )
         check_choice("branching", self.branching, BRANCHINGS)
         r = normalize_robust_horizon(self.robust_horizon, N)
         if self.weights is None:
             w = np.full(S, 1.0 / S)
         else:
-            w = np.array(self.weights, dtype=float).ravel()
+            w = as_array("weights", self.weights).ravel()
             if w.shape != (S,):
                 raise ValidationError(f"weights must have shape ({S},), got {w.shape}")
             if not np.all(np.isfinite(w)) or np.any(w < 0) or abs(w.sum() - 1.0) > 1e-9:

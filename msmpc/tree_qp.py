@@ -95,7 +95,7 @@ class QPIndex:
 
 @dataclass(frozen=True, eq=False)
 class TreeQP:
-    r"""Sparse QP :math:`\min \tfrac12 z^\top P z + q^\top z + c_0`, :math:`Az=b`, :math:`Gz\le h`, box.
+    r"""Sparse QP :math:`\min \tfrac12 z^\top P z + q^\top z + c_0`, :math:`Az=b`, :math:`Gz\le h`.
 
     ``P`` is the full symmetric matrix (CSC); ``G`` may have zero rows; ``offset`` is the
     constant :math:`c_0` of the stated cost (reference terms), so :meth:`objective` is the
@@ -220,8 +220,8 @@ class StepData:
     x0 : ndarray, shape (S, nx)
     u_prev : ndarray (nu,) or None
         The previously applied input :math:`u_{-1}`.
-    x_ref : ndarray, shape (N+1, nx)
-    u_ref : ndarray, shape (N, nu)
+    x_ref : ndarray, shape (N+1, nx), or None (zero)
+    u_ref : ndarray, shape (N, nu), or None (zero)
     u_min, u_max : ndarray, shape (n_controls, nu)
     x_min, x_max : ndarray, shape (S, N, nx)
     c : ndarray, shape (S, N, nx)
@@ -230,8 +230,8 @@ class StepData:
 
     x0: np.ndarray
     u_prev: np.ndarray | None
-    x_ref: np.ndarray
-    u_ref: np.ndarray
+    x_ref: np.ndarray | None
+    u_ref: np.ndarray | None
     u_min: np.ndarray
     u_max: np.ndarray
     x_min: np.ndarray
@@ -242,9 +242,9 @@ class StepData:
 BOUND_KEYS = ("u_min", "u_max", "x_min", "x_max")
 
 
-def _reference(name: str, value: Any, rows: int, n: int) -> np.ndarray:
+def _reference(name: str, value: Any, rows: int, n: int) -> np.ndarray | None:
     if value is None:
-        return np.zeros((rows, n))
+        return None
     arr = check_finite(name, as_array(name, value))
     if arr.shape == (n,):
         return np.broadcast_to(arr, (rows, n))
@@ -257,7 +257,8 @@ def _online_bounds(problem: MultiStageProblem, bounds: Any) -> dict[str, np.ndar
     """Resolve ``bounds`` overrides; a bound may not change between finite and infinite."""
     from .problem import _time_varying
 
-    out = dict(zip(BOUND_KEYS, (*problem.input_bounds, *problem.state_bounds), strict=True))
+    own = (*problem.input_bounds, *problem.state_bounds)
+    out = dict(zip(BOUND_KEYS, own, strict=True))
     if bounds is None:
         return out
     if not isinstance(bounds, dict):
@@ -273,20 +274,37 @@ def _online_bounds(problem: MultiStageProblem, bounds: Any) -> dict[str, np.ndar
         problem.n_controls,
     )
     for key, val in bounds.items():
-        fill = -np.inf if key.endswith("min") else np.inf
-        if key.startswith("u"):
-            new = _time_varying(key, val, fill, nc, nu, 1, N)[0]
-        else:
-            new = _time_varying(key, val, fill, N, nx, S, N)
-        if not np.array_equal(np.isfinite(new), np.isfinite(out[key])):
+        ref = out[key]
+        new = _fast_bound(val, ref.shape)
+        if new is None:  # any other accepted shape: the general (validating) path
+            fill = -np.inf if key.endswith("min") else np.inf
+            if key.startswith("u"):
+                new = _time_varying(key, val, fill, nc, nu, 1, N)[0]
+            else:
+                new = _time_varying(key, val, fill, N, nx, S, N)
+        if np.isnan(new).any():
+            raise ValidationError(f"bounds[{key!r}] contains NaN")
+        if not np.array_equal(np.isfinite(new), np.isfinite(ref)):
             raise ValidationError(
                 f"bounds[{key!r}] changes which entries are finite; the QP structure fixes "
                 "that: state the bound (finite) in the problem and update its value"
             )
         out[key] = new
-    if np.any(out["u_min"] > out["u_max"]) or np.any(out["x_min"] > out["x_max"]):
+    if (out["u_min"] > out["u_max"]).any() or (out["x_min"] > out["x_max"]).any():
         raise ValidationError("bounds: a lower bound exceeds its upper bound")
     return out
+
+
+def _fast_bound(value: Any, shape: tuple[int, ...]) -> np.ndarray | None:
+    """Return a scalar, trailing-dimension or full-shape bound as a view (else None)."""
+    if isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool):
+        return np.broadcast_to(float(value), shape)
+    if isinstance(value, np.ndarray) and value.dtype.kind == "f":
+        if value.shape == shape:
+            return value
+        if value.shape == shape[-1:]:
+            return np.broadcast_to(value, shape)
+    return None
 
 
 def step_data(
@@ -304,11 +322,15 @@ def step_data(
     Parameters
     ----------
     problem : MultiStageProblem
+        The problem whose structure the data must fit.
     x0 : array_like, shape (nx,) or (S, nx)
+        Measured state (or one per scenario).
     u_prev : array_like, shape (nu,), optional
         Previously applied input :math:`u_{-1}` (enables the k = 0 rate term and limits).
     x_ref : array_like, shape (nx,) or (N+1, nx), optional
+        State reference over stages 0..N.
     u_ref : array_like, shape (nu,) or (N, nu), optional
+        Input reference over stages 0..N-1.
     bounds : dict, optional
         New values of ``u_min``, ``u_max`` (shapes as in the problem), ``x_min``,
         ``x_max``; which entries are finite must not change.
@@ -380,6 +402,7 @@ class _Template:
     n_main: int
     weights: np.ndarray
     problem: MultiStageProblem
+    variants: dict = field(default_factory=dict)  # (P, G) with / without u_prev, built once
 
 
 def _layout(problem: MultiStageProblem):
@@ -784,37 +807,51 @@ def step_qp(qp: TreeQP, data: StepData) -> TreeQP:
     b[idx.initial_rows] = data.x0
     b[idx.dynamics_rows] = data.c
     q, offset = _linear_term(t, data)
-    P, G = qp.P, qp.G
-    if t.p_pos.size:
-        p_data = t.p_data.copy()
-        if data.u_prev is not None:
-            p_data[t.p_pos] += t.p_val
-        if not np.array_equal(p_data, P.data):
-            P = sp.csc_matrix((p_data, P.indices, P.indptr), shape=P.shape)
+    P, G = _matrices_for(t, qp, data.u_prev is not None)
     h = t.h_base
     if t.soft_rows or t.rate0["rows"].size:
         h = t.h_base.copy()
         _soft_rhs(prob, t.soft_rows, data, h)
-        G = _rate0_rows(t, data, h, G)
-    lb, ub = t.lb_base, t.ub_base
-    own = zip(BOUND_KEYS, (*prob.input_bounds, *prob.state_bounds), strict=True)
-    if not all(getattr(data, k) is v for k, v in own):
-        lb, ub = _simple_bounds(prob, t.x_idx, t.u_idx, qp.n_variables, data)
-        lb[t.n_main :], ub[t.n_main :] = t.lb_base[t.n_main :], t.ub_base[t.n_main :]
+        _rate0_rhs(t, data, h)
+    lb, ub = _bounds_for(t, prob, data)
     return replace(qp, P=P, q=q, b=b, G=G, h=h, lb=lb, ub=ub, offset=offset)
+
+
+def _bounds_for(t: _Template, prob: MultiStageProblem, data: StepData):
+    """``lb, ub`` of the solve: the template's, with only the changed bound families rewritten."""
+    u_lo, u_up = prob.input_bounds
+    x_lo, x_up = prob.state_bounds
+    u_new = data.u_min is not u_lo or data.u_max is not u_up
+    x_new = (data.x_min is not x_lo or data.x_max is not x_up) and not prob.soft_state
+    if not (u_new or x_new):
+        return t.lb_base, t.ub_base
+    lb, ub = t.lb_base.copy(), t.ub_base.copy()
+    if u_new:
+        lb[t.u_idx], ub[t.u_idx] = data.u_min, data.u_max
+    if x_new:
+        N = prob.horizon
+        lb[t.x_idx[:, 1:]], ub[t.x_idx[:, 1:]] = data.x_min, data.x_max
+        if not prob.soft_terminal:
+            t_lo, t_up = prob.terminal_bounds
+            lb[t.x_idx[:, N]] = np.maximum(lb[t.x_idx[:, N]], t_lo)
+            ub[t.x_idx[:, N]] = np.minimum(ub[t.x_idx[:, N]], t_up)
+    return lb, ub
 
 
 def _linear_term(t: _Template, data: StepData) -> tuple[np.ndarray, float]:
     r"""Linear term and constant of the tracking and k = 0 rate terms.
 
-    :math:`\tfrac12 (x - r)^\top Q (x - r) = \tfrac12 x^\top Q x - r^\top Q x + \tfrac12 r^\top Q r`,
+    :math:`\tfrac12 (x-r)^\top Q (x-r) = \tfrac12 x^\top Q x - r^\top Q x + \tfrac12 r^\top Q r`,
     and likewise for R, the cross term S and :math:`R_\Delta` against :math:`u_{-1}`.
     """
     prob = t.problem
     N = prob.horizon
     sc, tc = prob.stage_cost, prob.terminal_cost
-    xr, ur = data.x_ref, data.u_ref
-    has_ref = bool(np.any(xr)) or bool(np.any(ur))
+    xr = np.zeros((N + 1, prob.nx)) if data.x_ref is None else data.x_ref
+    ur = np.zeros((N, prob.nu)) if data.u_ref is None else data.u_ref
+    has_ref = (data.x_ref is not None and data.x_ref.any()) or (
+        data.u_ref is not None and data.u_ref.any()
+    )
     has_rate = sc is not None and sc.R_delta is not None and data.u_prev is not None
     if not (has_ref or has_rate):
         return t.q_base, 0.0
@@ -853,20 +890,31 @@ def _soft_rhs(prob: MultiStageProblem, soft_rows: tuple, data: StepData, h: np.n
         h[rows] = sign * source[key].ravel()[pos]
 
 
-def _rate0_rows(t: _Template, data: StepData, h: np.ndarray, G: sp.csc_matrix):
-    """Write the k = 0 rate rows: active against u_prev, switched off (zero row, h = 1) without it."""
+def _matrices_for(t: _Template, qp: TreeQP, known: bool):
+    """``(P, G)`` with the k = 0 rate terms on (``known``) or off — each built once."""
+    if known in t.variants:
+        return t.variants[known]
+    P, G = qp.P, qp.G
+    if t.p_pos.size:
+        p_data = t.p_data.copy()
+        if known:
+            p_data[t.p_pos] += t.p_val
+        P = sp.csc_matrix((p_data, P.indices, P.indptr), shape=P.shape)
+    if t.rate0["rows"].size:
+        g_data = t.g_data.copy()
+        g_data[t.rate0["g_pos"]] = t.rate0["sign"] if known else 0.0
+        G = sp.csc_matrix((g_data, G.indices, G.indptr), shape=G.shape)
+    t.variants[known] = (P, G)
+    return P, G
+
+
+def _rate0_rhs(t: _Template, data: StepData, h: np.ndarray) -> None:
+    """Right-hand sides of the k = 0 rate rows: against u_prev, or switched off (h = 1)."""
     r0 = t.rate0
     if not r0["rows"].size:
-        return G
+        return
     rows = r0["rows"].astype(int)
     if data.u_prev is None:
         h[rows] = _INACTIVE_RHS
-        coef = np.zeros(rows.size)
     else:
         h[rows] = r0["sign"] * (r0["bound"] + data.u_prev[r0["comp"].astype(int)])
-        coef = r0["sign"]
-    g_data = t.g_data.copy()
-    g_data[r0["g_pos"]] = coef
-    if np.array_equal(g_data, G.data):
-        return G
-    return sp.csc_matrix((g_data, G.indices, G.indptr), shape=G.shape)

@@ -29,6 +29,34 @@ def _frozen(arr: np.ndarray) -> np.ndarray:
     return arr
 
 
+#: Box.vertices refuses more than 2**MAX_VERTEX_DIMS vertices (before allocating).
+MAX_VERTEX_DIMS = 20
+#: Largest sample array (bytes) that sample() will allocate.
+MAX_SAMPLE_BYTES = 2**31
+
+
+def _sample_count(n: Any, dim: int) -> int:
+    n = positive_int("n", n)
+    size = n * dim * 8
+    if size > MAX_SAMPLE_BYTES:
+        raise ValidationError(
+            f"sample(n={n}) of dimension {dim} needs {size / 2**30:.1f} GiB, more than "
+            f"{MAX_SAMPLE_BYTES / 2**30:.0f} GiB; draw in batches with one Generator as seed"
+        )
+    return n
+
+
+def _sample_triangulation(verts: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """Exact uniform samples of conv(verts): volume-weighted simplices, Dirichlet points."""
+    tri = scipy.spatial.Delaunay(verts)
+    simplices = verts[tri.simplices]  # (m, d+1, d)
+    edges = simplices[:, 1:] - simplices[:, :1]
+    vol = np.abs(np.linalg.det(edges))
+    pick = rng.choice(len(vol), size=n, p=vol / vol.sum())
+    bary = rng.dirichlet(np.ones(verts.shape[1] + 1), size=n)
+    return np.einsum("nk,nkd->nd", bary, simplices[pick])
+
+
 def _points(name: str, points: Any, dim: int) -> tuple[np.ndarray, bool]:
     pts = check_finite(name, as_array(name, points))
     single = pts.ndim == 1
@@ -86,7 +114,12 @@ class Box:
             raise ShapeError(f"std must have the shape of mean {mu.shape}, got {sigma.shape}")
         if np.any(sigma < 0):
             raise ValidationError(f"std must be >= 0, got {sigma.tolist()}")
-        if not np.isfinite(k_s) or k_s < 0:
+        if (
+            isinstance(k_s, bool)
+            or not isinstance(k_s, (int, float, np.integer, np.floating))
+            or not np.isfinite(k_s)
+            or k_s < 0
+        ):
             raise ValidationError(f"k_s must be a finite number >= 0, got {k_s!r}")
         return cls(lower=mu - k_s * sigma, upper=mu + k_s * sigma)
 
@@ -110,6 +143,12 @@ class Box:
         -------
         ndarray, shape (2**m, d)
         """
+        m = int(np.sum(self.lower != self.upper))
+        if m > MAX_VERTEX_DIMS:
+            raise ValidationError(
+                f"Box.vertices: {m} non-degenerate dimensions give 2**{m} = {2**m} vertices, "
+                f"more than 2**{MAX_VERTEX_DIMS}; use samples (Box.sample) instead of vertices"
+            )
         axes = [
             (lo,) if lo == up else (lo, up)
             for lo, up in zip(self.lower.tolist(), self.upper.tolist(), strict=True)
@@ -124,7 +163,7 @@ class Box:
 
     def sample(self, n: int, seed: int | np.random.Generator | None = None) -> np.ndarray:
         """``n`` independent uniform samples, reproducible for a given ``seed``."""
-        n = positive_int("n", n)
+        n = _sample_count(n, self.dim)
         rng = np.random.default_rng(seed)
         return self.lower + (self.upper - self.lower) * rng.random((n, self.dim))
 
@@ -167,15 +206,29 @@ class Polytope:
         """Dimension d of the parameter space."""
         return self.H.shape[1]
 
+    def _scaled(self) -> tuple[np.ndarray, np.ndarray, float]:
+        """Rows normalised to unit length and ``h`` divided by its largest entry ``s``.
+
+        The linear programs below then see a set of size about one whatever the units, so
+        tiny and huge (but well-proportioned) polytopes are judged alike.
+        """
+        norms = np.linalg.norm(self.H, axis=1)
+        if np.any(norms == 0):
+            raise ValidationError("Polytope has a zero row in H (a constraint 0 <= h_i)")
+        hn = self.h / norms
+        scale = float(np.max(np.abs(hn)))
+        scale = scale if scale > 0 else 1.0
+        return self.H / norms[:, None], hn / scale, scale
+
     def _chebyshev(self) -> tuple[np.ndarray, float]:
         """Chebyshev centre and radius; raises if the set is empty, flat or unbounded."""
-        norms = np.linalg.norm(self.H, axis=1)
+        Hn, hn, scale = self._scaled()
         c = np.zeros(self.dim + 1)
         c[-1] = -1.0
         res = scipy.optimize.linprog(
             c,
-            A_ub=np.column_stack([self.H, norms]),
-            b_ub=self.h,
+            A_ub=np.column_stack([Hn, np.ones(len(hn))]),
+            b_ub=hn,
             bounds=[(None, None)] * self.dim + [(0, None)],
             method="highs",
         )
@@ -184,12 +237,17 @@ class Polytope:
         if res.status != 0:
             raise ValidationError(f"Polytope is empty: H q <= h has no solution ({res.message})")
         radius = float(res.x[-1])
-        if radius <= 1e-12:
-            raise ValidationError("Polytope is empty or has no interior (Chebyshev radius 0)")
+        if radius <= 1e-10:
+            raise ValidationError(
+                "Polytope is empty or has no interior (Chebyshev radius "
+                f"{radius * scale:.3g} at the set's scale {scale:.3g}); if it is a thin set far "
+                "from the origin, shift the coordinates"
+            )
         self._bounds_lp()  # raises if some direction is unbounded
-        return res.x[:-1], radius
+        return res.x[:-1] * scale, radius * scale
 
     def _bounds_lp(self) -> tuple[np.ndarray, np.ndarray]:
+        Hn, hn, scale = self._scaled()
         lo = np.empty(self.dim)
         up = np.empty(self.dim)
         for i in range(self.dim):
@@ -197,13 +255,13 @@ class Polytope:
                 c = np.zeros(self.dim)
                 c[i] = sign
                 res = scipy.optimize.linprog(
-                    c, A_ub=self.H, b_ub=self.h, bounds=[(None, None)] * self.dim, method="highs"
+                    c, A_ub=Hn, b_ub=hn, bounds=[(None, None)] * self.dim, method="highs"
                 )
                 if res.status == 3:
                     raise ValidationError(
                         f"Polytope is unbounded along dimension {i}: H q <= h must be bounded"
                     )
-                out[i] = res.x[i]
+                out[i] = res.x[i] * scale
         return lo, up
 
     def bounding_box(self) -> Box:
@@ -225,8 +283,9 @@ class Polytope:
         halfspaces = np.column_stack([self.H, -self.h])
         hs = scipy.spatial.HalfspaceIntersection(halfspaces, centre)
         pts = hs.intersections
-        scale = max(1.0, float(np.max(np.abs(pts))))
-        keys = np.round(pts / scale, 9)
+        span = float(np.max(np.ptp(pts, axis=0)))  # the set's own size, not 1 (scale-aware)
+        scale = span if span > 0 else 1.0
+        keys = np.round((pts - pts.min(axis=0)) / scale, 9)
         _, idx = np.unique(keys, axis=0, return_index=True)  # drop repeated intersections
         order = np.lexsort(keys[idx].T[::-1])  # first column is the primary key
         return pts[idx][order]
@@ -238,15 +297,33 @@ class Polytope:
         return bool(inside[0]) if single else inside
 
     def sample(self, n: int, seed: int | np.random.Generator | None = None) -> np.ndarray:
-        """``n`` uniform samples by rejection from the bounding box, reproducible per seed."""
-        n = positive_int("n", n)
+        """``n`` exact uniform samples, reproducible per seed.
+
+        Rejection from the bounding box where the polytope fills at least 5 % of it (a
+        bounded number of batches); otherwise — thin or high-dimensional sets such as a
+        12-D simplex, where rejection would practically never accept — a Delaunay
+        triangulation of the vertices, a simplex drawn with probability proportional to
+        its volume and a flat Dirichlet point inside it (exactly uniform).
+        """
+        n = _sample_count(n, self.dim)
         rng = np.random.default_rng(seed)
         box = self.bounding_box()
+        width = box.upper - box.lower
+        verts = self.vertices()
+        fill = (
+            scipy.spatial.ConvexHull(verts).volume / float(np.prod(width)) if self.dim > 1 else 1.0
+        )
+        if fill < 0.05:
+            return _sample_triangulation(verts, n, rng)
         out: list[np.ndarray] = []
         count = 0
-        while count < n:
-            cand = box.lower + (box.upper - box.lower) * rng.random((max(2 * n, 64), self.dim))
+        for _ in range(1000):
+            cand = box.lower + width * rng.random((max(2 * n, 64), self.dim))
             keep = cand[self.contains(cand)]
             out.append(keep)
             count += keep.shape[0]
-        return np.concatenate(out)[:n]
+            if count >= n:
+                return np.concatenate(out)[:n]
+        raise ValidationError(  # pragma: no cover - fill >= 5 % makes this vanishingly rare
+            f"Polytope.sample accepted only {count} of the requested {n} points"
+        )

@@ -45,10 +45,15 @@ def test_example_runs_fast(path, tmp_path):
     assert out.stdout.strip()
 
 
-def test_user_guide_code_runs(tmp_path, monkeypatch):
-    text = (ROOT / "docs" / "msmpc_guide.md").read_text()
-    blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
-    assert blocks
+GUIDE_BLOCKS = re.findall(
+    r"```python\n(.*?)```", (ROOT / "docs" / "msmpc_guide.md").read_text(), flags=re.S
+)
+
+
+@pytest.mark.parametrize("number", range(len(GUIDE_BLOCKS)))
+def test_user_guide_code_runs(number, tmp_path, monkeypatch):
+    assert len(GUIDE_BLOCKS) >= 6  # one per section
     monkeypatch.chdir(tmp_path)
-    runpy.run_path(str(_write(blocks[0])), run_name="__main__")
-    assert (tmp_path / "plan.png").exists() and (tmp_path / "loop.png").exists()
+    runpy.run_path(str(_write(GUIDE_BLOCKS[number])), run_name="__main__")
+    if number == 0:
+        assert (tmp_path / "plan.png").exists() and (tmp_path / "loop.png").exists()

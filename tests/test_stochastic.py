@@ -93,7 +93,7 @@ def test_dask_local_cluster_gives_identical_results():
     with distributed.LocalCluster(
         n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
     ) as cluster:
-        from uccd.executors import executor_for
+        from msmpc.executors import executor_for
 
         with executor_for(scheduler=cluster.scheduler_address) as ex:
             dist = SEObjective(z, None, nt=30, batch_size=50, executor=ex).solve(2.7)

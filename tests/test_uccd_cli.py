@@ -109,6 +109,7 @@ def test_bad_arguments_one_line_exit_2(args, message):
     assert len(lines) == 1 and message in lines[0], run.stderr
 
 
+@pytest.mark.slow
 def test_reproduce_all_fast_writes_report(tmp_path):
     out = tmp_path / "repro"
     assert main(["reproduce", "all", "--fast", "--quiet", "--out", str(out)]) == 0
@@ -124,3 +125,65 @@ def test_reproduce_all_fast_writes_report(tmp_path):
         assert needle in report
     assert (out / "json" / "closed-loop.json").exists()
     assert len(list((out / "figures").glob("*.png"))) == 13
+
+
+def test_reproduce_all_subset_writes_each_study_and_resumes(tmp_path):
+    """CI substitute of the slow full run: the same machinery on two studies."""
+    out = tmp_path / "repro"
+    args = ["reproduce", "all", "--fast", "--only", "ccd,msc-wcr", "--out", str(out)]
+    first = run_cli(*args)
+    assert first.returncode == 0, first.stderr
+    assert (out / "REPORT.md").exists()
+    for name in ("ccd", "msc-wcr"):
+        data = json.loads((out / "json" / f"{name}.json").read_text())
+        assert data["complete"] is True and data["study"] == name
+    assert not list(out.rglob(".*.json*")), "temporary files left behind"
+    second = run_cli(*args, "--resume")
+    assert second.returncode == 0, second.stderr
+    assert second.stderr.count("done earlier, skipped") == 2
+    assert "REPORT.md" in second.stdout
+    # a truncated JSON (an interrupted writer) is not taken as finished
+    (out / "json" / "ccd.json").write_text('{"study": "ccd", "settings": {"fast": true}')
+    third = run_cli(*args, "--resume", "--quiet")
+    assert third.returncode == 0 and json.loads((out / "json" / "ccd.json").read_text())["complete"]
+
+
+def test_help_lists_all():
+    run = run_cli("reproduce", "--help")
+    assert run.returncode == 0 and "all" in run.stdout and "--resume" in run.stdout
+
+
+@pytest.mark.parametrize(
+    "make_args, message",
+    [
+        (lambda p: ["reproduce", "ccd", "--json", str(p)], "is a directory"),
+        (lambda p: ["reproduce", "ccd", "--json", ""], "the path is empty"),
+        (lambda p: ["reproduce", "ccd", "--json", str(p / "f.txt" / "x.json")], "cannot create"),
+        (lambda p: ["reproduce", "ccd", "--plots", str(p / "f.txt")], "not a directory"),
+        (lambda p: ["reproduce", "ccd", "--json", "/dev/null"], "not a regular file"),
+        (lambda p: ["reproduce", "ccd", "--scheduler", "tcp://127.0.0.1:1"], "cannot reach"),
+        (lambda p: ["reproduce", "ccd", "--samples", "100"], "olmc-se-mcs only"),
+        (lambda p: ["reproduce", "olmc-se-mcs", "--samples", "5"], "--samples must lie"),
+        (lambda p: ["reproduce", "ccd", "--resume"], "apply to 'all' only"),
+        (lambda p: ["reproduce", "all", "--only", "ccd,bogus"], "--only takes study names"),
+    ],
+)
+def test_bad_paths_and_scheduler_one_line_exit_2(make_args, message, tmp_path):
+    (tmp_path / "f.txt").write_text("a file")
+    import time
+
+    t0 = time.perf_counter()
+    run = run_cli(*make_args(tmp_path))
+    assert run.returncode == 2, run.stderr
+    lines = [ln for ln in run.stderr.strip().splitlines() if ln]
+    assert len(lines) == 1 and message in lines[0], run.stderr
+    assert "Traceback" not in run.stderr
+    assert time.perf_counter() - t0 < 15  # an unreachable scheduler fails fast (5 s timeout)
+
+
+def test_no_solver_banner_on_stdout(tmp_path):
+    run = run_cli(
+        "reproduce", "olmc-se-gpc", "--fast", "--quiet", "--json", str(tmp_path / "g.json")
+    )
+    assert run.returncode == 0, run.stderr
+    assert run.stdout == "" and "HiGHS" not in run.stderr

@@ -1,11 +1,15 @@
 """The ``uccd`` command.
 
-``uccd reproduce STUDY [--json PATH] [--plots DIR] [--mu-k VALUE] [--workers N]
-[--scheduler ADDRESS] [--fast]``
+``uccd reproduce STUDY|all [--json PATH] [--plots DIR] [--out DIR] [--mu-k VALUE]
+[--workers N] [--scheduler ADDRESS] [--sampling S] [--samples N] [--convergence] [--resume]
+[--fast] [--quiet]``
 
 Without ``--json`` it prints a readable table with the paper's numbers beside ours; progress
-lines go to stderr.  Bad arguments give a one-line error and exit code 2; Ctrl-C stops a run
-with exit code 130.
+lines go to stderr (none with ``--quiet``).  Every file is written atomically (a temporary
+file renamed into place).  ``all`` writes each study's JSON and figures as soon as that study
+finishes; ``--resume`` skips studies whose JSON is already complete.  Errors are one line:
+exit code 2 for a bad argument (including an unusable output path or an unreachable
+scheduler, checked before the run), 1 for a failed run, 130 for Ctrl-C.
 """
 
 from __future__ import annotations
@@ -51,6 +55,32 @@ def _workers(text: str) -> int:
     return val
 
 
+def _path(text: str) -> Path:
+    if not text.strip():
+        raise argparse.ArgumentTypeError("the path is empty")
+    return Path(text)
+
+
+def _study_list(text: str) -> list[str]:
+    names = [t.strip() for t in text.split(",") if t.strip()]
+    bad = [n for n in names if n not in STUDIES]
+    if not names or bad:
+        raise argparse.ArgumentTypeError(
+            f"--only takes study names from {', '.join(sorted(STUDIES))}, got {text!r}"
+        )
+    return names
+
+
+def _samples(text: str) -> int:
+    try:
+        val = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--samples must be an integer, got {text!r}") from None
+    if not 10 <= val <= 10**7:
+        raise argparse.ArgumentTypeError(f"--samples must lie in [10, 10**7], got {val}")
+    return val
+
+
 def build_parser() -> argparse.ArgumentParser:
     """Build the argument parser of ``uccd``."""
     parser = _Parser(
@@ -64,10 +94,10 @@ def build_parser() -> argparse.ArgumentParser:
         "study",
         choices=[*sorted(STUDIES), "all"],
         metavar="STUDY",
-        help=f"one of {', '.join(sorted(STUDIES))}",
+        help=f"one of {', '.join(sorted(STUDIES))}, or all (every study + REPORT.md)",
     )
-    rep.add_argument("--json", type=Path, help="write the results as one JSON object to PATH")
-    rep.add_argument("--plots", type=Path, help="write the study's figures (PNG + PDF) into DIR")
+    rep.add_argument("--json", type=_path, help="write the results as one JSON object to PATH")
+    rep.add_argument("--plots", type=_path, help="write the study's figures (PNG + PDF) into DIR")
     rep.add_argument(
         "--mu-k", type=_positive_float, help="evaluate at this design instead of optimising"
     )
@@ -77,9 +107,27 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler for the inner solves")
     rep.add_argument(
         "--out",
-        type=Path,
+        type=_path,
         default=Path("results/reproduction"),
         help="output directory of 'all' (REPORT.md, json/, figures/)",
+    )
+    rep.add_argument(
+        "--sampling",
+        choices=["independent", "paper-correlated", "sobol"],
+        default="independent",
+        help="olmc-se-mcs: how the samples are drawn (default independent)",
+    )
+    rep.add_argument("--samples", type=_samples, help="olmc-se-mcs: number of samples")
+    rep.add_argument(
+        "--convergence",
+        action="store_true",
+        help="olmc-se-mcs / olmc-se-gpc: add the convergence and reference runs (on in 'all')",
+    )
+    rep.add_argument(
+        "--resume", action="store_true", help="all: skip studies whose JSON is complete"
+    )
+    rep.add_argument(
+        "--only", type=_study_list, help="all: run only these studies (comma-separated)"
     )
     rep.add_argument("--fast", action="store_true", help="reduced settings (quick check)")
     rep.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
@@ -101,51 +149,94 @@ def _jsonable(obj):
     return obj
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``uccd`` command; returns the exit code."""
-    args = build_parser().parse_args(argv)
+def _error(message: str, code: int) -> int:
+    print(f"uccd: error: {message}", file=sys.stderr)
+    return code
+
+
+def _check_arguments(args: argparse.Namespace) -> str | None:
+    """Every argument problem that can be found before the run, as one message (or None)."""
     from .formulations import MU_K_UPPER
 
     if args.mu_k is not None and args.study != "ccd" and args.mu_k <= 0.6:
-        print(
-            "uccd: error: --mu-k must exceed the plant bound "
-            f"k_s*sigma_k = 0.6 for {args.study}, got {args.mu_k}",
-            file=sys.stderr,
+        return (
+            "--mu-k must exceed the plant bound "
+            f"k_s*sigma_k = 0.6 for {args.study}, got {args.mu_k}"
         )
-        return 2
     if args.mu_k is not None and args.mu_k > 10 * MU_K_UPPER:
-        print(
-            f"uccd: error: --mu-k {args.mu_k} is outside the studied range (0, {10 * MU_K_UPPER}]",
-            file=sys.stderr,
-        )
-        return 2
-    if args.study == "all":
-        if args.mu_k is not None:
-            print("uccd: error: --mu-k applies to one study, not to 'all'", file=sys.stderr)
-            return 2
-        return _run_all(args)
+        return f"--mu-k {args.mu_k} is outside the studied range (0, {10 * MU_K_UPPER}]"
+    if args.study == "all" and args.mu_k is not None:
+        return "--mu-k applies to one study, not to 'all'"
+    mcs_only = args.samples is not None or args.sampling != "independent"
+    if mcs_only and args.study != "olmc-se-mcs":
+        return "--sampling and --samples apply to olmc-se-mcs only"
+    if (args.resume or args.only) and args.study != "all":
+        return "--resume and --only apply to 'all' only"
     try:
-        options = {"mu_k": args.mu_k, "fast": args.fast, "progress": not args.quiet}
-        options["workers"] = args.workers
+        if args.json is not None:
+            msmpc.io.check_writable(args.json, what="--json")
+        if args.plots is not None:
+            msmpc.io.check_writable(args.plots, directory=True, what="--plots")
+        if args.study == "all":
+            msmpc.io.check_writable(args.out, directory=True, what="--out")
         if args.scheduler is not None:
-            options["scheduler"] = args.scheduler
-        result = run_study(args.study, **options)
-    except KeyboardInterrupt:
-        print("uccd: interrupted", file=sys.stderr)
-        return 130
+            from msmpc.executors import connect
+
+            connect(args.scheduler).close()
     except msmpc.MSMPCError as exc:
-        print(f"uccd: error: {exc}", file=sys.stderr)
-        return 1
+        return str(exc)
+    return None
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``uccd`` command; returns the exit code."""
+    import msmpc.io
+
+    args = build_parser().parse_args(argv)
+    problem = _check_arguments(args)
+    if problem is not None:
+        return _error(problem, 2)
+    try:
+        return _run_all(args) if args.study == "all" else _run_one(args)
+    except KeyboardInterrupt:
+        print("uccd: interrupted (finished results were kept)", file=sys.stderr)
+        return 130
+    except msmpc.OutputError as exc:
+        return _error(str(exc), 1)
+    except OSError as exc:  # e.g. ENOSPC while a figure library writes
+        return _error(f"{exc.strerror or exc} ({getattr(exc, 'filename', '')})", 1)
+    except msmpc.MSMPCError as exc:
+        return _error(str(exc), 1)
+
+
+def _options(args: argparse.Namespace) -> dict:
+    options = {"mu_k": args.mu_k, "fast": args.fast, "progress": not args.quiet}
+    options["workers"] = args.workers
+    if args.scheduler is not None:
+        options["scheduler"] = args.scheduler
+    if args.study == "olmc-se-mcs":
+        options |= {"sampling": args.sampling, "samples": args.samples}
+    if args.study in ("olmc-se-mcs", "olmc-se-gpc"):
+        options["convergence"] = args.convergence
+    return options
+
+
+def _study_data(name: str, result, args: argparse.Namespace, plots) -> dict:
     data = _jsonable(result.data)
     data["settings"]["fast"] = args.fast
     data["settings"]["workers"] = args.workers
-    if args.plots is not None:
+    if plots is not None:
         from .figures import make_figures
 
-        data["figures"] = make_figures(args.study, result, args.plots)
+        data["figures"] = make_figures(name, result, plots)
+    return data
+
+
+def _run_one(args: argparse.Namespace) -> int:
+    result = run_study(args.study, **_options(args))
+    data = _study_data(args.study, result, args, args.plots)
     if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(data, indent=2))
+        msmpc.io.atomic_write_text(args.json, json.dumps(data, indent=2))
         print(f"wrote {args.json}", file=sys.stderr)
     else:
         from .report import format_study
@@ -154,41 +245,51 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _finished(path: Path, fast: bool) -> dict | None:
+    """Return a study JSON completed by an earlier run with the same settings, or None."""
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(data, dict) or data.get("settings", {}).get("fast") != fast:
+        return None
+    return data if data.get("complete") else None
+
+
 def _run_all(args: argparse.Namespace) -> int:
-    """``uccd reproduce all``: every study, JSON + figures + REPORT.md under ``--out``."""
+    """``uccd reproduce all``: each study's JSON + figures as it finishes, then REPORT.md."""
     import time
 
-    from .figures import make_figures
     from .report import write_report
-    from .studies import run_all
+    from .studies import ALL_ORDER, iter_all
 
     t0 = time.perf_counter()
-    try:
-        results = run_all(
-            fast=args.fast, progress=not args.quiet, workers=args.workers, scheduler=args.scheduler
-        )
-    except KeyboardInterrupt:
-        print("uccd: interrupted", file=sys.stderr)
-        return 130
-    except msmpc.MSMPCError as exc:
-        print(f"uccd: error: {exc}", file=sys.stderr)
-        return 1
     out = args.out
-    datas = {}
-    for name, result in results.items():
-        data = _jsonable(result.data)
-        data["settings"]["fast"] = args.fast
-        data["settings"]["workers"] = args.workers
-        data["figures"] = make_figures(name, result, args.plots or out / "figures")
-        (out / "json").mkdir(parents=True, exist_ok=True)
-        (out / "json" / f"{name}.json").write_text(json.dumps(data, indent=2))
+    datas: dict[str, dict] = {}
+    if args.resume:
+        for name in (*ALL_ORDER, "closed-loop"):
+            done = _finished(out / "json" / f"{name}.json", args.fast)
+            if done is not None:
+                datas[name] = done
+    runner = iter_all(
+        fast=args.fast,
+        progress=not args.quiet,
+        workers=args.workers,
+        scheduler=args.scheduler,
+        skip=set(datas),
+        only=args.only,
+    )
+    for name, result in runner:
+        data = _study_data(name, result, args, args.plots or out / "figures")
+        data["complete"] = True  # written last: a file without it is not a finished study
+        msmpc.io.atomic_write_text(out / "json" / f"{name}.json", json.dumps(data, indent=2))
         datas[name] = data
+    datas = {n: datas[n] for n in (*ALL_ORDER, "closed-loop") if n in datas}
     total = time.perf_counter() - t0
     report = write_report(datas, out, total)
     if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(
-            json.dumps({"study": "all", "time_s": total, "studies": datas}, indent=2)
+        msmpc.io.atomic_write_text(
+            args.json, json.dumps({"study": "all", "time_s": total, "studies": datas}, indent=2)
         )
     print(f"wrote {report} ({total:.1f} s)")
     return 0

@@ -30,11 +30,13 @@ def _plt():
 
 
 def _save(fig, out: Path, name: str) -> list[str]:
+    from msmpc.io import atomic_savefig
+
     out.mkdir(parents=True, exist_ok=True)
     paths = []
     for ext in ("png", "pdf"):
         p = out / f"{name}.{ext}"
-        fig.savefig(p, dpi=150)
+        atomic_savefig(fig, p, dpi=150)
         paths.append(str(p))
     _plt().close(fig)
     return paths

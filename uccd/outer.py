@@ -11,7 +11,6 @@ recorded in the result.
 from __future__ import annotations
 
 import math
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -65,14 +64,17 @@ def maximize_scalar(
     xatol : float
         Absolute tolerance of the refinement.
     label, progress
-        Log one line per evaluation to stderr when ``progress`` is true.
+        Progress lines on stderr (at most one every 2 s, and the last) when ``progress``.
     """
+    from msmpc.progress import Progress
+
     if not (np.isfinite(lower) and np.isfinite(upper)) or lower >= upper:
         raise msmpc.ValidationError(f"need finite lower < upper, got [{lower!r}, {upper!r}]")
     if n_scan < 3:
         raise msmpc.ValidationError(f"n_scan must be >= 3, got {n_scan}")
     t0 = time.perf_counter()
     history: list[tuple[float, float]] = []
+    bar = Progress(None, f"[{label}]", enabled=progress)
 
     def evaluate(x: float) -> float:
         try:
@@ -82,12 +84,7 @@ def maximize_scalar(
         if math.isnan(val):
             val = -math.inf
         history.append((float(x), val))
-        if progress:
-            print(
-                f"[{label}] eval {len(history):3d}: mu_k = {x:.6f}  f = {val:.6f}",
-                file=sys.stderr,
-                flush=True,
-            )
+        bar.update(message=f"evaluations, last mu_k = {x:.6f}, f = {val:.6f}")
         return val
 
     grid = np.linspace(lower, upper, n_scan)
@@ -113,6 +110,10 @@ def maximize_scalar(
     )
     del res  # every point Brent evaluated is in the history; report the best of all of them
     x_best, f_best = max(history, key=lambda c: c[1])
+    bar.finish(
+        f"done: {len(history)} evaluations in {time.perf_counter() - t0:.1f} s, "
+        f"best mu_k = {x_best:.6f}, f = {f_best:.6f}"
+    )
     return OuterResult(
         x=float(x_best),
         f=float(f_best),

@@ -33,15 +33,25 @@ def comparison_rows(data: dict[str, Any]) -> list[tuple[str, Any, Any, str, str]
     return rows
 
 
+def _cell(text: Any) -> str:
+    """A table cell: ``|`` inside it escaped so the row keeps its number of cells."""
+    return str(text).replace("|", "\\|").replace("\n", " ")
+
+
 def _markdown(headers: list[str], rows: list[list[Any]]) -> str:
-    out = ["| " + " | ".join(headers) + " |", "|" + "|".join("---" for _ in headers) + "|"]
-    out += ["| " + " | ".join(_fmt(c) for c in r) + " |" for r in rows]
+    out = ["| " + " | ".join(_cell(h) for h in headers) + " |"]
+    out.append("|" + "|".join("---" for _ in headers) + "|")
+    out += ["| " + " | ".join(_cell(_fmt(c)) for c in r) + " |" for r in rows]
     return "\n".join(out)
 
 
-def format_study(data: dict[str, Any]) -> str:
-    """Human-readable summary of one study's JSON data."""
-    lines = [f"## {data['study']}  ({data['time_s']:.2f} s here)", ""]
+def format_study(data: dict[str, Any], level: int = 2) -> str:
+    """Human-readable summary of one study's JSON data (heading at Markdown ``level``)."""
+    total = data.get("total_time_s", data["time_s"])
+    when = f"{data['time_s']:.2f} s here" + (
+        f", {total:.2f} s with its convergence runs" if total > data["time_s"] + 0.05 else ""
+    )
+    lines = [f"{'#' * level} {data['study']}  ({when})", ""]
     comp = comparison_rows(data)
     if comp:
         lines.append(
@@ -219,7 +229,9 @@ def _explain_summary(name: str, d: dict[str, Any]) -> str:
             f"paper t_switch is the first grid point with u <= 0 ({d['t_switch_grid']:.4f})"
         )
     if name == "olmc-se-mcs":
-        pc = d["paper_correlated"]
+        pc = d.get("paper_correlated")
+        if pc is None:
+            return f"{d['sampling']} sampling; run with --convergence for the paper-correlated row"
         return (
             "default independent sampling gives μk "
             f"{d['mu_k']:.3f}; the paper's row is reproduced with "
@@ -290,7 +302,9 @@ def write_report(results: dict[str, dict[str, Any]], out_dir: Any, total_time_s:
         d = results[base]
         paper = d["paper"]
         if key.endswith("(paper-correlated)"):
-            pc = d["paper_correlated"]
+            pc = d.get("paper_correlated")
+            if pc is None:
+                continue
             vals = {
                 "objective": pc["objective"],
                 "mu_k": pc["mu_k"],
@@ -426,11 +440,15 @@ def write_report(results: dict[str, dict[str, Any]], out_dir: Any, total_time_s:
     lines += [
         "## Timings",
         "",
+        "`main run` is the study's own result (the number compared with the paper's time); "
+        "`with convergence runs` adds the reference runs that `all` makes.",
+        "",
         _markdown(
-            ["study", "time here [s]", "paper [s]"],
+            ["study", "main run here [s]", "with convergence runs [s]", "paper [s]"],
             [
                 [
                     k,
+                    v["time_s"],
                     v.get("total_time_s", v["time_s"]),
                     v.get("paper", {}).get("time_s") if isinstance(v.get("paper"), dict) else None,
                 ]
@@ -441,8 +459,7 @@ def write_report(results: dict[str, dict[str, Any]], out_dir: Any, total_time_s:
     ]
     lines += ["## Every study", ""]
     for d in results.values():
-        lines += [format_study(d), ""]
-    path = out / "REPORT.md"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text("\n".join(lines))
-    return path
+        lines += [format_study(d, level=3), ""]
+    from msmpc.io import atomic_write_text
+
+    return atomic_write_text(out / "REPORT.md", "\n".join(lines))

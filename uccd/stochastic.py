@@ -30,8 +30,8 @@ from typing import Any
 import numpy as np
 
 import msmpc
+from msmpc.executors import ordered_map
 
-from .executors import ordered_map
 from .outer import OuterResult, evaluate_fixed, maximize_scalar
 from .propagation import (
     IndependentInputs,
@@ -67,19 +67,12 @@ def _has_highs() -> bool:
 
 def _new_highs():
     """Create a silent HiGHS instance (its one-off C++ banner goes to stderr, not stdout)."""
-    import os
-    import sys
-
     import highspy
 
-    sys.stdout.flush()
-    saved = os.dup(1)
-    try:
-        os.dup2(2, 1)
+    from msmpc.io import suppress_stdout
+
+    with suppress_stdout():  # the banner is printed by the constructor
         hs = highspy.Highs()
-    finally:
-        os.dup2(saved, 1)
-        os.close(saved)
     hs.silent()
     return hs
 

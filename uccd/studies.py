@@ -11,14 +11,15 @@ import itertools
 import math
 import sys
 import time
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 import msmpc
+from msmpc.executors import ordered_map
 
-from .executors import ordered_map
 from .formulations import (
     MSCEvaluator,
     continuous_ccd_optimum,
@@ -219,18 +220,15 @@ def study_olsc_wcr(
     return StudyResult(data, {"olsc_wcr": res})
 
 
-def _run_cases(fn, cases, workers, scheduler, progress, describe) -> list[dict[str, Any]]:
-    """Run independent study cases serially (with progress lines) or on an executor."""
-    from .executors import executor_for
+def _run_cases(fn, cases, workers, scheduler, progress, label) -> list[dict[str, Any]]:
+    """Run independent study cases serially or on an executor, with progress lines."""
+    from msmpc.executors import executor_for
+    from msmpc.progress import Progress
 
+    bar = Progress(len(cases), label, enabled=progress, every=5.0)
+    bar.start(f"{len(cases)} cases")
     with executor_for(workers, scheduler) as ex:
-        if ex is not None:
-            return ordered_map(fn, cases, ex)
-        rows = []
-        for i, case in enumerate(cases):
-            rows.append(fn(case))
-            _log(progress, f"({i + 1}/{len(cases)}) " + describe(case, rows[-1]))
-        return rows
+        return ordered_map(fn, cases, ex, progress=bar)
 
 
 def _open_loop_tree(mu_k: float, nt: int, robust_horizon: Any, branching: str) -> msmpc.Plan:
@@ -316,10 +314,7 @@ def study_robust_horizon(
         workers,
         scheduler,
         progress,
-        lambda c, r: (
-            f"[robust-horizon] r={c[0]} {c[1]}: open loop {r['objective']:.5f}, "
-            f"closed loop {r['closed_loop_objective']}"
-        ),
+        "[robust-horizon]",
     )
     delayed = [row for row in rows if row["branching"] == "delayed"]
     open_objs = [row["objective"] for row in delayed]
@@ -378,9 +373,7 @@ def study_uncertainty_scale(
         workers,
         scheduler,
         progress,
-        lambda c, r: (
-            f"[uncertainty-scale] {c[0]}={c[1]:.3f}: {r['objective']:.5f} at mu_k={r['mu_k']:.4f}"
-        ),
+        "[uncertainty-scale]",
     )
     sf_rows = [r for r in rows if "s_f" in r]
     ks_rows = [r for r in rows if "k_s" in r]
@@ -442,54 +435,50 @@ def study_olmc_se_mcs(
     workers: int | None = None,
     scheduler: str | None = None,
     seed: int = 0,
+    sampling: str = "independent",
+    samples: int | None = None,
+    convergence: bool = False,
     **_: Any,
 ) -> StudyResult:
-    """OLMC-SE-UCCD with Monte Carlo: independent (default) and paper-correlated sampling."""
-    from .executors import executor_for
+    """OLMC-SE-UCCD with Monte Carlo (``sampling``, ``samples``; seeded).
+
+    With ``convergence`` also the paper-correlated run (the paper's sampling), smaller and
+    Sobol reference runs; ``uccd reproduce all`` turns it on.
+    """
+    from msmpc.executors import executor_for
+
     from .stochastic import olmc_se
 
-    n = 1000 if fast else 10_000
+    n = samples if samples is not None else (1000 if fast else 10_000)
     t0 = time.perf_counter()
+
+    def run(m, how, show=False):
+        return olmc_se(
+            "mcs",
+            n_samples=m,
+            sampling=how,
+            seed=seed,
+            mu_k=mu_k,
+            executor=ex,
+            xatol=2e-4,
+            progress=progress and show,
+        )
+
+    corr, conv = None, []
     with executor_for(workers, scheduler) as ex:
-        main = olmc_se(
-            "mcs",
-            n_samples=n,
-            sampling="independent",
-            seed=seed,
-            mu_k=mu_k,
-            executor=ex,
-            xatol=2e-4,
-            progress=progress,
-        )
+        _log(progress, f"[olmc-se-mcs] {n} {sampling} samples ...")
+        main = run(n, sampling, show=True)
         elapsed = time.perf_counter() - t0
-        corr = olmc_se(
-            "mcs",
-            n_samples=n,
-            sampling="paper-correlated",
-            seed=seed,
-            mu_k=mu_k,
-            executor=ex,
-            xatol=2e-4,
-            progress=progress,
-        )
-        conv = []
-        sizes = [250, 500] if fast else [1000, 3000]
-        for m in sizes:
-            conv.append(
-                _se_row(olmc_se("mcs", n_samples=m, seed=seed, mu_k=mu_k, executor=ex, xatol=2e-4))
-            )
-        conv.append(_se_row(main))
-        sob = olmc_se(
-            "mcs",
-            n_samples=2**9 if fast else 2**14,
-            sampling="sobol",
-            seed=seed,
-            mu_k=mu_k,
-            executor=ex,
-            xatol=2e-4,
-            progress=progress,
-        )
-        conv.append(_se_row(sob))
+        if convergence:
+            _log(progress, "[olmc-se-mcs] convergence: paper-correlated, smaller and Sobol runs")
+            corr = main if sampling == "paper-correlated" else run(n, "paper-correlated")
+            for m in [250, 500] if fast else [1000, 3000]:
+                conv.append(_se_row(run(m, "independent")))
+                _log(progress, f"[olmc-se-mcs] convergence n={m} done")
+            if sampling == "independent":
+                conv.append(_se_row(main))
+            conv.append(_se_row(run(2**9 if fast else 2**14, "sobol")))
+            _log(progress, "[olmc-se-mcs] Sobol reference done")
     ev = main.evaluation
     data = {
         "study": "olmc-se-mcs",
@@ -499,11 +488,11 @@ def study_olmc_se_mcs(
         "mu_k": main.mu_k,
         "t_switch": ev.t_switch_mean,
         "n_samples": n,
-        "sampling": "independent",
+        "sampling": sampling,
         "seed": seed,
         "failed_samples": ev.n_failed,
         "time_s": elapsed,
-        "paper_correlated": _se_row(corr),
+        "paper_correlated": _se_row(corr) if corr is not None else None,
         "convergence": conv,
         "total_time_s": time.perf_counter() - t0,
         "settings": _settings(
@@ -511,6 +500,9 @@ def study_olmc_se_mcs(
             "trapezoidal",
             tolerances={"outer_xatol": 2e-4},
             seed=seed,
+            sampling=sampling,
+            samples=n,
+            convergence=convergence,
             inner_backend=main.settings["backend"],
             batch_size=main.settings["batch_size"],
             workers=workers,
@@ -530,10 +522,15 @@ def study_olmc_se_gpc(
     progress: bool = False,
     workers: int | None = None,
     scheduler: str | None = None,
+    convergence: bool = False,
     **_: Any,
 ) -> StudyResult:
-    """OLMC-SE-UCCD with gPC (10³ Gauss-Hermite nodes, degree 8) and grid refinement."""
-    from .executors import executor_for
+    """OLMC-SE-UCCD with gPC (10³ Gauss-Hermite nodes, degree 8).
+
+    With ``convergence`` also the grid refinement q = 4..14.
+    """
+    from msmpc.executors import executor_for
+
     from .stochastic import olmc_se
 
     q = 6 if fast else 10
@@ -542,7 +539,9 @@ def study_olmc_se_gpc(
         main = olmc_se("gpc", q=q, degree=min(8, q - 1), mu_k=mu_k, executor=ex, progress=progress)
         elapsed = time.perf_counter() - t0
         refine = []
-        for qq in [4, 6] if fast else [4, 6, 8, 10, 12, 14]:
+        grids = ([4, 6] if fast else [4, 6, 8, 10, 12, 14]) if convergence else [q]
+        _log(progress, f"[olmc-se-gpc] {q**3} nodes done; grids {grids}")
+        for qq in grids:
             r = (
                 main
                 if qq == q
@@ -591,7 +590,8 @@ def closed_loop_designs(
     progress: bool = False,
 ) -> dict[str, Any]:
     """Compute the open-loop designs the closed-loop systems are synthesised from."""
-    from .executors import executor_for
+    from msmpc.executors import executor_for
+
     from .stochastic import olmc_se
 
     n = 1000 if fast else 10_000
@@ -631,10 +631,17 @@ def study_closed_loop(
     **_: Any,
 ) -> StudyResult:
     """Closed-loop investigations (paper Table 4): DET-SYS, SE-SYS-p, WCR-SYS on 10⁴ samples."""
+    from msmpc.executors import executor_for
+
     from .closed_loop import Reference, run_system
-    from .executors import executor_for
 
     t0 = time.perf_counter()
+    _log(
+        progress,
+        "[closed-loop] designs (CCD, OLMC-WCR, MCS) ..."
+        if designs is None
+        else "[closed-loop] 14 closed-loop systems on the computed designs ...",
+    )
     if designs is None:
         designs = closed_loop_designs(
             fast=fast, workers=workers, scheduler=scheduler, progress=progress
@@ -666,8 +673,12 @@ def study_closed_loop(
         ]
         tasks.append(("WCR-SYS", "crisp", sampling, wcr_ref, wcr.worst["mu_k"], n, seed, unc, dt))
     t1 = time.perf_counter()
+    from msmpc.progress import Progress
+
+    bar = Progress(len(tasks), "[closed-loop]", enabled=progress, every=5.0)
+    bar.start(f"{len(tasks)} systems x {n} samples")
     with executor_for(workers, scheduler) as ex:
-        stats = ordered_map(run_system, tasks, ex)
+        stats = ordered_map(run_system, tasks, ex, progress=bar)
     t_sim = time.perf_counter() - t1
     rows = []
     for task, st in zip(tasks, stats, strict=True):
@@ -731,39 +742,74 @@ ALL_ORDER = (
 )
 
 
-def run_all(
+def iter_all(
     *,
     fast: bool = False,
     progress: bool = False,
     workers: int | None = None,
     scheduler: str | None = None,
-) -> dict[str, StudyResult]:
-    """Run every study; the closed-loop study reuses the CCD, WCR and MCS designs computed here."""
-    results: dict[str, StudyResult] = {}
+    skip: Iterable[str] = (),
+    only: Iterable[str] | None = None,
+) -> Iterator[tuple[str, StudyResult]]:
+    """Run every study in turn, yielding ``(name, result)`` as soon as each finishes.
+
+    Studies named in ``skip`` (already finished by an earlier run) are not run.  The
+    closed-loop study reuses the CCD, WCR and MCS designs computed here, or computes them
+    itself when those studies were skipped.  ``only`` restricts the run to those studies.
+    Convergence runs are on.
+    """
+    skip = set(skip)
+    chosen = set(only) if only is not None else {*ALL_ORDER, "closed-loop"}
     options = {"fast": fast, "progress": progress, "workers": workers, "scheduler": scheduler}
-    for name in ALL_ORDER:
+    results: dict[str, StudyResult] = {}
+    for i, name in enumerate(ALL_ORDER):
+        if name not in chosen:
+            continue
+        if name in skip:
+            _log(progress, f"[all {i + 1}/{len(ALL_ORDER) + 1}] {name}: done earlier, skipped")
+            continue
         t0 = time.perf_counter()
-        _log(progress, f"[all] {name} ...")
-        results[name] = STUDIES[name](**options)
+        _log(progress, f"[all {i + 1}/{len(ALL_ORDER) + 1}] {name} ...")
+        extra = {"convergence": True} if name in ("olmc-se-mcs", "olmc-se-gpc") else {}
+        results[name] = STUDIES[name](**options, **extra)
         _log(progress, f"[all] {name} done in {time.perf_counter() - t0:.1f} s")
-    mcs = results["olmc-se-mcs"].artefacts
-    designs = {
-        "ccd": results["ccd"].artefacts["ccd"],
-        "olmc_wcr": results["olmc-wcr"].artefacts["olmc_wcr"],
-        "mcs_independent": mcs["main"],
-        "mcs_paper-correlated": mcs["corr"],
-    }
+        yield name, results[name]
+    if "closed-loop" in skip or "closed-loop" not in chosen:
+        return
+    designs = None
+    if all(n in results for n in ("ccd", "olmc-wcr", "olmc-se-mcs")):
+        mcs = results["olmc-se-mcs"].artefacts
+        designs = {
+            "ccd": results["ccd"].artefacts["ccd"],
+            "olmc_wcr": results["olmc-wcr"].artefacts["olmc_wcr"],
+            "mcs_independent": mcs["main"],
+            "mcs_paper-correlated": mcs["corr"],
+        }
     t0 = time.perf_counter()
-    results["closed-loop"] = study_closed_loop(designs=designs, **options)
+    _log(progress, f"[all {len(ALL_ORDER) + 1}/{len(ALL_ORDER) + 1}] closed-loop ...")
+    yield "closed-loop", study_closed_loop(designs=designs, **options)
     _log(progress, f"[all] closed-loop done in {time.perf_counter() - t0:.1f} s")
-    return results
+
+
+def run_all(**options: Any) -> dict[str, StudyResult]:
+    """Run every study (see :func:`iter_all`) and return the results by name."""
+    return dict(iter_all(**options))
 
 
 def run_study(name: str, **options: Any) -> StudyResult:
     """Run study ``name`` (a key of :data:`STUDIES`) with keyword options."""
     if name not in STUDIES:
         raise msmpc.ValidationError(f"unknown study {name!r}; choose from {sorted(STUDIES)}")
-    known = {"mu_k", "fast", "progress", "workers", "scheduler"}
+    known = {
+        "mu_k",
+        "fast",
+        "progress",
+        "workers",
+        "scheduler",
+        "sampling",
+        "samples",
+        "convergence",
+    }
     unknown = set(options) - known
     if unknown:
         raise msmpc.UnknownOptionError(f"run_study got unknown option(s) {sorted(unknown)}")

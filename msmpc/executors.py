@@ -1,0 +1,113 @@
+"""Where independent evaluations run: in-process, local worker processes, or a Dask cluster.
+
+Anything with the :class:`concurrent.futures.Executor` interface works; results always come
+back in input order, so a parallel or distributed run gives the same numbers as the serial one.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from concurrent.futures import Executor, ProcessPoolExecutor
+from typing import Any
+
+from .errors import ValidationError
+
+__all__ = ["SCHEDULER_TIMEOUT", "connect", "executor_for", "make_executor", "ordered_map"]
+
+#: Seconds to wait for a Dask scheduler before giving up (an unreachable one fails fast).
+SCHEDULER_TIMEOUT = 5.0
+
+
+def make_executor(workers: int | None) -> Executor | None:
+    """``None`` for in-process work (``workers`` None or 1), else a local process pool."""
+    if workers is None or workers == 1:
+        return None
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValidationError(f"workers must be an integer >= 1, got {workers!r}")
+    return ProcessPoolExecutor(max_workers=workers)
+
+
+@contextlib.contextmanager
+def executor_for(
+    workers: int | None = None, scheduler: str | None = None
+) -> Iterator[Executor | None]:
+    """Yield the executor for ``scheduler`` (Dask) or ``workers`` (local processes).
+
+    A Dask scheduler address such as ``"tcp://127.0.0.1:8786"`` wins; else ``workers > 1``
+    gives a local process pool; else ``None`` (in-process).
+
+    Dask needs the optional extra ``distributed`` (``pip install -e ".[distributed]"``).
+    """
+    if scheduler is not None:
+        client = connect(scheduler)
+        try:
+            yield client.get_executor()
+        finally:
+            client.close()
+        return
+    pool = make_executor(workers)
+    try:
+        yield pool
+    finally:
+        if pool is not None:
+            pool.shutdown()
+
+
+def connect(scheduler: str, timeout: float = SCHEDULER_TIMEOUT) -> Any:
+    """Connect a ``distributed.Client`` to ``scheduler``; a clear error within ``timeout`` s.
+
+    Raises :class:`~msmpc.errors.ValidationError` for a malformed address or a scheduler that
+    does not answer in time.
+    """
+    try:
+        from distributed import Client
+    except ImportError as exc:
+        raise ValidationError(
+            "scheduler= needs the 'distributed' extra: pip install -e '.[distributed]'"
+        ) from exc
+    if not isinstance(scheduler, str) or not scheduler.strip():
+        raise ValidationError(
+            f"scheduler must be an address like tcp://host:8786, got {scheduler!r}"
+        )
+    try:
+        return Client(scheduler, timeout=timeout)
+    except (OSError, TimeoutError) as exc:
+        raise ValidationError(
+            f"cannot reach the Dask scheduler at {scheduler!r} within {timeout:g} s ({exc})"
+        ) from exc
+    except (ValueError, TypeError) as exc:
+        raise ValidationError(f"bad Dask scheduler address {scheduler!r}: {exc}") from exc
+
+
+def ordered_map(
+    fn: Callable[[Any], Any],
+    items: Iterable[Any],
+    executor: Executor | None = None,
+    progress: Any = None,
+) -> list[Any]:
+    """``[fn(x) for x in items]``, on ``executor`` if given (order preserved).
+
+    ``progress`` (a :class:`~msmpc.progress.Progress`) is updated as results arrive, also
+    from a process pool or a Dask cluster.  On Ctrl-C pending work is cancelled.
+    """
+    items = list(items) if not isinstance(items, Sequence) else items
+    if executor is None:
+        out = []
+        for x in items:
+            out.append(fn(x))
+            if progress is not None:
+                progress.update()
+        return out
+    from concurrent.futures import as_completed
+
+    futures = [executor.submit(fn, x) for x in items]
+    try:
+        if progress is not None:
+            for _ in as_completed(futures):
+                progress.update()
+        return [f.result() for f in futures]
+    except BaseException:
+        for f in futures:
+            f.cancel()
+        raise
