@@ -45,7 +45,14 @@ def main() -> None:
     rows_lp.append(
         {"inner LP": "sparse tree LP, PIQP workspace update", "ms_per_lp": 1e3 * t_sparse}
     )
-    for backend in ("piqp-dense", "highs"):
+    try:
+        import highspy  # noqa: F401
+
+        backends = ("piqp-dense", "highs")
+    except ImportError:
+        print("highspy not installed (extra 'highs'): skipping the HiGHS row")
+        backends = ("piqp-dense",)
+    for backend in backends:
         t = (
             seconds(
                 lambda b=backend: solve_samples((2.5, k[:m], J[:m], xi[:m], 100, 1.0, b, False)),

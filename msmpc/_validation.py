@@ -16,6 +16,7 @@ __all__ = [
     "check_finite",
     "check_options",
     "positive_int",
+    "short_repr",
 ]
 
 
@@ -103,3 +104,24 @@ def check_options(where: str, options: dict[str, Any], known: Iterable[str]) -> 
         raise UnknownOptionError(
             f"{where} got unknown option(s) {unknown}; known options: {sorted(known)}"
         )
+
+
+def short_repr(obj: Any, fields: Iterable[str]) -> str:
+    """``Name(a=..., b=...)`` with arrays shown as their shape and dtype, floats to 6 digits."""
+    parts = []
+    for name in fields:
+        val = getattr(obj, name)
+        if isinstance(val, np.ndarray):
+            text = (
+                f"<{val.dtype} {val.shape}>"
+                if val.size > 6
+                else np.array2string(val, precision=6, separator=", ")
+            )
+        elif isinstance(val, float):
+            text = f"{val:.6g}"
+        elif isinstance(val, (list, tuple)) and len(val) > 6:
+            text = f"<{type(val).__name__} of {len(val)}>"
+        else:
+            text = repr(val)
+        parts.append(f"{name}={text}")
+    return f"{type(obj).__name__}({', '.join(parts)})"

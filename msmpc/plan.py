@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from ._validation import short_repr
 from .problem import MultiStageProblem
 from .tree_qp import TreeQP
 
@@ -98,6 +99,22 @@ class Plan:
     weights: np.ndarray
     z: np.ndarray
     gradient_scale: float = 1.0
+
+    def __repr__(self) -> str:
+        return short_repr(
+            self,
+            (
+                "status",
+                "objective",
+                "n_scenarios",
+                "solver",
+                "iterations",
+                "primal_residual",
+                "dual_residual",
+                "x",
+                "u",
+            ),
+        )
 
     @property
     def n_scenarios(self) -> int:

@@ -65,8 +65,8 @@ def plot_plan(
         ax.grid(alpha=0.3)
     axes[-1, 0].set_xlabel(xlabel)
     fig.suptitle(f"Plan: {S} scenarios, objective {plan.objective:.4g} ({plan.status})")
-    if S <= 10:
-        fig.legend(fontsize="small", ncol=min(S, 5), loc="outside upper center")
+    if S <= 10:  # below the panels, never over the title
+        fig.legend(fontsize="small", ncol=min(S, 5), loc="outside lower center")
     _save(fig, path)
     return fig
 

@@ -543,6 +543,14 @@ class MultiStageProblem:
     B_next: np.ndarray = field(init=False, repr=False)
     c: np.ndarray = field(init=False, repr=False)
 
+    def __repr__(self) -> str:
+        return (
+            f"MultiStageProblem(n_scenarios={self.n_scenarios}, horizon={self.horizon}, "
+            f"robust_horizon={self.robust_horizon!r}, branching={self.branching!r}, "
+            f"nx={self.nx}, nu={self.nu}, nw={self.nw}, objective={self.objective!r}, "
+            f"constraints={len(self.linear_constraints)}, soft={self.is_soft})"
+        )
+
     def __post_init__(self) -> None:
         N = positive_int("horizon", self.horizon)
         check_choice("branching", self.branching, BRANCHINGS)

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from ._validation import as_array, check_finite, positive_int
+from ._validation import as_array, check_finite, positive_int, short_repr
 from .errors import ShapeError, ValidationError
 from .systems import DiscreteSystem
 
@@ -60,6 +60,14 @@ class ClosedLoopResult:
     dt: float | None = None
     x_ref: np.ndarray | None = None
     disturbance: np.ndarray | None = None
+
+    def __repr__(self) -> str:
+        return short_repr(self, ("steps", "n_fallbacks", "dt", "x", "u"))
+
+    @property
+    def steps(self) -> int:
+        """Number of closed-loop steps."""
+        return self.u.shape[0]
 
     def __iter__(self):
         """Unpack as ``x, u = result``."""
@@ -255,8 +263,24 @@ def _checked_state(x_next: Any, shape: tuple[int, ...], k: int) -> np.ndarray:
     return x
 
 
+def _records_of(controller: Any) -> list:
+    """Return the solver records of ``controller`` or of the controller it wraps.
+
+    Looked for under :data:`WRAPPED_ATTRIBUTES`, so a wrapper keeps the timing data.
+    """
+    for obj in (controller, *(getattr(controller, a, None) for a in WRAPPED_ATTRIBUTES)):
+        records = getattr(obj, "records", None)
+        if records is not None:
+            return list(records)
+    return []
+
+
+#: Attribute names under which closed_loop looks for a wrapped controller's records.
+WRAPPED_ATTRIBUTES = ("controller", "mpc", "inner", "wrapped")
+
+
 def _result(controller, xs, us, step_time, steps, dt, refs, ws) -> ClosedLoopResult:
-    records = list(getattr(controller, "records", []))
+    records = _records_of(controller)
     if len(records) == steps:
         solve_time = np.array([r.solve_time for r in records])
         setup_time = np.array([r.setup_time for r in records])

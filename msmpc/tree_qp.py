@@ -115,6 +115,13 @@ class TreeQP:
     offset: float = 0.0
     template: _Template | None = field(default=None, repr=False)
 
+    def __repr__(self) -> str:
+        return (
+            f"TreeQP(n_variables={self.n_variables}, n_equalities={self.n_equalities}, "
+            f"n_inequalities={self.n_inequalities}, nnz_P={self.P.nnz}, nnz_A={self.A.nnz}, "
+            f"nnz_G={self.G.nnz})"
+        )
+
     @property
     def n_variables(self) -> int:
         """Number of QP variables."""

@@ -180,11 +180,15 @@ class Polytope:
     Parameters
     ----------
     H : array_like, shape (m, d)
+        Half-space normals (one row per constraint).
     h : array_like, shape (m,)
+        Right-hand sides.
 
+    Notes
+    -----
     The set must be bounded and have a non-empty interior; both are checked at construction
-    (a Chebyshev-centre linear program), so an empty or unbounded set raises
-    :class:`~msmpc.errors.ValidationError` at once.
+    (a Chebyshev-centre linear program on rows normalised to unit length), so an empty or
+    unbounded set raises :class:`~msmpc.errors.ValidationError` at once.
     """
 
     H: np.ndarray

@@ -70,6 +70,13 @@ def fig_ccd(result: Any, out: Path) -> list[str]:
     ax.set_xlabel("time points $n_t$ (trapezoidal)")
     ax.set_ylabel("error vs continuous optimum")
     ax.grid(alpha=0.3, which="both")
+    # the mesh sizes as plain ticks (log-axis minor labels overlap on a short decade range)
+    from matplotlib.ticker import FixedLocator, FuncFormatter, NullFormatter, NullLocator
+
+    ax.xaxis.set_major_locator(FixedLocator(nts))
+    ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+    ax.xaxis.set_minor_locator(NullLocator())
+    ax.xaxis.set_minor_formatter(NullFormatter())
     ax.legend()
     return paths + _save(fig, out, "ccd_mesh_convergence")
 

@@ -2,14 +2,14 @@ r"""Uncertainty propagation: Monte Carlo and non-intrusive generalised polynomia
 
 Inputs are independent random variables, each mapped from a *standard* variable :math:`z`:
 
-=================  ======================  ============  =====================
-input              standard variable       family        physical value
-=================  ======================  ============  =====================
-``Normal(m, s)``   :math:`z\sim N(0,1)`    Hermite       :math:`m + s z`
-``Uniform(a, b)``  :math:`z\sim U(-1,1)`   Legendre      :math:`(a+b)/2 + (b-a) z/2`
-``Gamma(k, θ)``    :math:`z\sim\Gamma(k,1)` Laguerre     :math:`\text{loc} + θ z`
-``Beta(α, β)``     :math:`z\in[-1,1]`      Jacobi        :math:`a + (b-a)(z+1)/2`
-=================  ======================  ============  =====================
+=================  ========================  ========  ===========================
+input              standard variable         family    physical value
+=================  ========================  ========  ===========================
+``Normal(m, s)``   :math:`z\sim N(0,1)`      Hermite   :math:`m + s z`
+``Uniform(a, b)``  :math:`z\sim U(-1,1)`     Legendre  :math:`(a+b)/2 + (b-a) z/2`
+``Gamma(k, θ)``    :math:`z\sim\Gamma(k,1)`  Laguerre  :math:`\text{loc} + θ z`
+``Beta(α, β)``     :math:`z\in[-1,1]`        Jacobi    :math:`a + (b-a)(z+1)/2`
+=================  ========================  ========  ===========================
 
 **Monte Carlo** (:func:`sample`, :func:`mc_estimate`): plain random, scrambled Sobol or Latin
 hypercube points (:mod:`scipy.stats.qmc`) through the inverse CDFs; unbiased mean and variance

@@ -18,7 +18,7 @@ def _fmt(v: Any) -> str:
 
 
 def comparison_rows(data: dict[str, Any]) -> list[tuple[str, Any, Any, str, str]]:
-    """(quantity, ours, paper, |Δ|, relative Δ) for every number the paper reports."""
+    """Rows (quantity, ours, paper, ``|Δ|``, relative Δ) for every number the paper reports."""
     paper = data.get("paper", {})
     rows = []
     for key in ("objective", "mu_k", "k", "t_switch", "time_s"):
@@ -34,7 +34,7 @@ def comparison_rows(data: dict[str, Any]) -> list[tuple[str, Any, Any, str, str]
 
 
 def _cell(text: Any) -> str:
-    """A table cell: ``|`` inside it escaped so the row keeps its number of cells."""
+    """Escape ``|`` inside a table cell so the row keeps its number of cells."""
     return str(text).replace("|", "\\|").replace("\n", " ")
 
 
@@ -144,7 +144,8 @@ def format_study(data: dict[str, Any], level: int = 2) -> str:
                         r["worst_terminal_velocity"],
                         r["qp_variables"],
                         r["time_s"] + (r["closed_loop_time_s"] or 0.0),
-                        r["closed_loop_objective"],
+                        _fmt(r["closed_loop_objective"])
+                        + (" †" if r.get("closed_loop_multimodal") else ""),
                         r["closed_loop_mu_k"],
                         r["closed_loop_fallback_steps"],
                     ]
@@ -153,6 +154,17 @@ def format_study(data: dict[str, Any], level: int = 2) -> str:
             )
         )
         lines.append(f"\nopen-loop objective monotone OLMC → OLSC: {data['open_loop_monotone']}")
+        multi = [r for r in data["rows"] if r.get("closed_loop_multimodal")]
+        if multi:
+            lines.append(
+                "\n† platform-dependent: the closed-loop objective has several local maxima "
+                "within 2 % of the best on the scan, so which one the outer loop refines can "
+                "change with BLAS/platform rounding; spread of those maxima: "
+                + ", ".join(
+                    f"r = {r['robust_horizon']} ({r['branching']}): {r['closed_loop_spread']:.2e}"
+                    for r in multi
+                )
+            )
     elif study == "closed-loop":
         paper = {(r["system"], r["samples"]): r for r in data["paper"]["rows"]}
         table_rows = []

@@ -46,6 +46,13 @@ class StudyResult:
     data: dict[str, Any]
     artefacts: dict[str, Any] = field(default_factory=dict)
 
+    def __repr__(self) -> str:
+        d = self.data
+        return (
+            f"StudyResult(study={d.get('study')!r}, objective={d.get('objective')}, "
+            f"mu_k={d.get('mu_k')}, time_s={d.get('time_s')}, artefacts={sorted(self.artefacts)})"
+        )
+
 
 def _log(progress: bool, msg: str) -> None:
     if progress:
@@ -236,6 +243,23 @@ def _open_loop_tree(mu_k: float, nt: int, robust_horizon: Any, branching: str) -
     return msmpc.solve(prob, [0.0, 0.0])
 
 
+def _scan_peaks(x: np.ndarray, f: np.ndarray, best: float, within: float = 0.02) -> list:
+    """Local maxima of a scanned objective within ``within`` (relative) of ``best``.
+
+    More than one means the optimum the outer loop refines depends on its path, so the
+    reported value can move between platforms (BLAS rounding); their spread bounds that.
+    """
+    f = np.where(np.isfinite(f), f, -np.inf)
+    peaks = []
+    for i in range(len(f)):
+        left = f[i - 1] if i > 0 else -np.inf
+        right = f[i + 1] if i + 1 < len(f) else -np.inf
+        if np.isfinite(f[i]) and f[i] >= left and f[i] >= right:
+            if f[i] >= best - within * abs(best):
+                peaks.append((float(x[i]), float(f[i])))
+    return peaks
+
+
 def _robust_horizon_row(args: tuple[Any, str, int, bool]) -> dict[str, Any]:
     r, branching, nt, closed = args
     t0 = time.perf_counter()
@@ -264,10 +288,16 @@ def _robust_horizon_row(args: tuple[Any, str, int, bool]) -> dict[str, Any]:
         res = msc_wcr(
             nt=nt, robust_horizon=r, branching=branching, n_scan=24, xatol=2e-4, mu_k_bounds=bounds
         )
+        peaks = _scan_peaks(res.outer.scan_x, res.outer.scan_f, res.objective)
         row.update(
             {
                 "closed_loop_objective": res.objective,
                 "closed_loop_mu_k": res.mu_k,
+                "closed_loop_local_maxima": peaks,
+                "closed_loop_multimodal": len(peaks) > 1,
+                "closed_loop_spread": (
+                    max(f for _, f in peaks) - min(f for _, f in peaks) if len(peaks) > 1 else 0.0
+                ),
                 "closed_loop_mu_k_at_search_bound": bool(abs(res.mu_k - bounds[1]) < 1e-2),
                 "closed_loop_fallback_steps": res.n_fallbacks,
                 "closed_loop_time_s": time.perf_counter() - t1,
