@@ -198,6 +198,18 @@ class ScenarioTree:
             owner = new_owner
         return g
 
+    @functools.cached_property
+    def representatives(self) -> np.ndarray:
+        """Boolean (N+1, S): scenario s is the first member of its node at stage k."""
+        rep = np.zeros((self.horizon + 1, self.n_scenarios), dtype=bool)
+        for k, stage_groups in enumerate(self._groups):  # type: ignore[attr-defined]
+            if len(stage_groups) == self.n_scenarios:  # every scenario alone
+                rep[k] = True
+            else:
+                rep[k, [g[0] for g in stage_groups]] = True
+        rep.setflags(write=False)
+        return rep
+
     def groups(self, stage: int) -> tuple[tuple[int, ...], ...]:
         """Scenario groups that share the control at ``stage`` (0..N)."""
         if not 0 <= stage <= self.horizon:

@@ -430,12 +430,7 @@ def _representatives(problem: MultiStageProblem) -> np.ndarray:
     non-anticipativity equalities (tree nodes nest), so only representatives get rate and
     blocking rows — no linearly dependent equalities reach the solver.
     """
-    tree, S = problem.tree, problem.n_scenarios
-    rep = np.zeros((problem.n_controls, S), dtype=bool)
-    for k in range(problem.n_controls):
-        for grp in tree.groups(k):
-            rep[k, grp[0]] = True
-    return rep
+    return problem.tree.representatives[: problem.n_controls]
 
 
 class _Ineq:
@@ -694,7 +689,7 @@ def assemble(problem: MultiStageProblem, like: TreeQP | None = None) -> TreeQP:
     A, maps["A"] = eq.build((n_eq, n_var), prev.get("A"))
     G, maps["G"] = ineq.g.build((ineq.n, n_var), prev.get("G"))
     h = np.concatenate(ineq.h) if ineq.h else np.zeros(0)
-    lb, ub = _simple_bounds(problem, x_idx, u_idx, n_var, step_data(problem, np.zeros(problem.nx)))
+    lb, ub = _simple_bounds(problem, x_idx, u_idx, n_var, _default_data(problem))
     lb[n_main : n_main + n_slack] = 0.0  # slacks are non-negative
     index = QPIndex(
         x=x_idx,
@@ -747,7 +742,26 @@ def assemble(problem: MultiStageProblem, like: TreeQP | None = None) -> TreeQP:
         csc_maps=maps,
         template=template,
     )
-    return step_qp(qp, step_data(problem, np.zeros(problem.nx)))
+    template.variants[False] = (P, G)  # as built: the k = 0 rate terms off (no u_prev)
+    qp.b[dyn_rows] = problem.c  # default data: x0 = 0, no u_prev, zero references
+    return qp
+
+
+def _default_data(problem: MultiStageProblem) -> StepData:
+    """The data an assembled QP holds: x0 = 0, no u_prev, zero references, own bounds."""
+    u_lo, u_up = problem.input_bounds
+    x_lo, x_up = problem.state_bounds
+    return StepData(
+        x0=np.zeros((problem.n_scenarios, problem.nx)),
+        u_prev=None,
+        x_ref=None,
+        u_ref=None,
+        u_min=u_lo,
+        u_max=u_up,
+        x_min=x_lo,
+        x_max=x_up,
+        c=problem.c,
+    )
 
 
 def _csc_positions(mat: sp.csc_matrix, rows: Any, cols: Any) -> np.ndarray:

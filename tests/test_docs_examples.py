@@ -12,11 +12,13 @@ import pytest
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
-def test_readme_quick_start_runs():
-    text = (ROOT / "README.md").read_text()
-    blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
-    assert blocks, "README has no python block"
-    runpy.run_path(str(_write(blocks[0])), run_name="__main__")
+README_BLOCKS = re.findall(r"```python\n(.*?)```", (ROOT / "README.md").read_text(), flags=re.S)
+
+
+@pytest.mark.parametrize("number", range(len(README_BLOCKS)))
+def test_readme_code_runs(number):
+    assert len(README_BLOCKS) >= 2  # quick start and the vocabulary
+    runpy.run_path(str(_write(README_BLOCKS[number])), run_name="__main__")
 
 
 def _write(code):
