@@ -20,6 +20,9 @@ from .errors import UnknownOptionError as UnknownOptionError
 from .errors import ValidationError as ValidationError
 from .mpc import MPC as MPC
 from .mpc import StepRecord as StepRecord
+from .online import StepData as StepData
+from .online import step_data as step_data
+from .online import step_qp as step_qp
 from .plan import Plan as Plan
 from .problem import LinearConstraint as LinearConstraint
 from .problem import MultiStageProblem as MultiStageProblem
@@ -34,11 +37,8 @@ from .systems import DiscreteSystem as DiscreteSystem
 from .systems import LinearSystem as LinearSystem
 from .tree import ScenarioTree as ScenarioTree
 from .tree_qp import QPIndex as QPIndex
-from .tree_qp import StepData as StepData
 from .tree_qp import TreeQP as TreeQP
 from .tree_qp import assemble as assemble
-from .tree_qp import step_data as step_data
-from .tree_qp import step_qp as step_qp
 from .uncertainty import Box as Box
 from .uncertainty import Polytope as Polytope
 

@@ -31,6 +31,7 @@ from .errors import (
     SolverNotFoundError,
     ValidationError,
 )
+from .online import step_data, step_qp
 from .plan import Plan
 from .problem import MultiStageProblem
 from .solve import (
@@ -41,7 +42,7 @@ from .solve import (
     available_solvers,
     solve_qp,
 )
-from .tree_qp import TreeQP, assemble, step_data, step_qp
+from .tree_qp import TreeQP, assemble
 
 __all__ = ["MODES", "MPC", "StepRecord"]
 

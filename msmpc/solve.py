@@ -27,9 +27,10 @@ from .errors import (
     UnknownOptionError,
     ValidationError,
 )
+from .online import step_data, step_qp
 from .plan import Plan
 from .problem import MultiStageProblem
-from .tree_qp import TreeQP, assemble, step_data, step_qp
+from .tree_qp import TreeQP, assemble
 
 __all__ = [
     "FEASIBILITY_TOL",

@@ -279,14 +279,17 @@ def _run_all(args: argparse.Namespace) -> int:
         skip=set(datas),
         only=args.only,
     )
+    ran: set[str] = set()
     for name, result in runner:
+        ran.add(name)
         data = _study_data(name, result, args, args.plots or out / "figures")
         data["complete"] = True  # written last: a file without it is not a finished study
         msmpc.io.atomic_write_text(out / "json" / f"{name}.json", json.dumps(data, indent=2))
         datas[name] = data
     datas = {n: datas[n] for n in (*ALL_ORDER, "closed-loop") if n in datas}
     total = time.perf_counter() - t0
-    report = write_report(datas, out, total)
+    resumed = sorted(set(datas) - ran)
+    report = write_report(datas, out, total, resumed=resumed)
     if args.json is not None:
         msmpc.io.atomic_write_text(
             args.json, json.dumps({"study": "all", "time_s": total, "studies": datas}, indent=2)

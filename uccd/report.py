@@ -158,8 +158,8 @@ def format_study(data: dict[str, Any], level: int = 2) -> str:
         if multi:
             lines.append(
                 "\n† platform-dependent: the closed-loop objective has several local maxima "
-                "within 2 % of the best on the scan, so which one the outer loop refines can "
-                "change with BLAS/platform rounding; spread of those maxima: "
+                "within 2 % of the best among the outer loop's evaluations, so the one it "
+                "converges to can change with BLAS/platform rounding; spread of those maxima: "
                 + ", ".join(
                     f"r = {r['robust_horizon']} ({r['branching']}): {r['closed_loop_spread']:.2e}"
                     for r in multi
@@ -279,16 +279,31 @@ def _explain_summary(name: str, d: dict[str, Any]) -> str:
     return ""
 
 
-def write_report(results: dict[str, dict[str, Any]], out_dir: Any, total_time_s: float) -> Any:
-    """Write ``REPORT.md``: every paper table row beside ours, timings and explanations."""
+def write_report(
+    results: dict[str, dict[str, Any]],
+    out_dir: Any,
+    total_time_s: float,
+    resumed: list[str] | None = None,
+) -> Any:
+    """Write ``REPORT.md``: every paper table row beside ours, timings and explanations.
+
+    ``resumed`` names studies taken from an earlier run (``--resume``).
+    """
     from pathlib import Path
 
     out = Path(out_dir)
+    own = sum(d.get("total_time_s", d["time_s"]) for d in results.values())
     lines = [
         "# Reproduction report — Azad & Herber, SASA UCCD",
         "",
-        f"Computed by `uccd reproduce all` in {total_time_s:.1f} s on this machine "
-        f"(paper: {PAPER['machine']}).",
+        (
+            f"Computed by `uccd reproduce all` in {total_time_s:.1f} s on this machine "
+            if not resumed
+            else f"Computed by `uccd reproduce all --resume` ({total_time_s:.1f} s for the "
+            f"studies run now; {', '.join(resumed)} kept from the earlier run; the studies' "
+            f"own times sum to {own:.1f} s) "
+        )
+        + f"(paper: {PAPER['machine']}).",
         "Each row: our value, the paper's, absolute and relative difference, and why they differ.",
         "",
     ]

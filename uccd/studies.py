@@ -244,10 +244,11 @@ def _open_loop_tree(mu_k: float, nt: int, robust_horizon: Any, branching: str) -
 
 
 def _scan_peaks(x: np.ndarray, f: np.ndarray, best: float, within: float = 0.02) -> list:
-    """Local maxima of a scanned objective within ``within`` (relative) of ``best``.
+    """Local maxima of the evaluated objective (sorted by x) within ``within`` of ``best``.
 
-    More than one means the optimum the outer loop refines depends on its path, so the
-    reported value can move between platforms (BLAS rounding); their spread bounds that.
+    ``x, f`` are every evaluation of the outer loop (scan and refinement).  More than one
+    maximum means the optimum the loop converges to depends on its path, so the reported
+    value can move between platforms (BLAS rounding); their spread bounds that.
     """
     f = np.where(np.isfinite(f), f, -np.inf)
     peaks = []
@@ -288,7 +289,8 @@ def _robust_horizon_row(args: tuple[Any, str, int, bool]) -> dict[str, Any]:
         res = msc_wcr(
             nt=nt, robust_horizon=r, branching=branching, n_scan=24, xatol=2e-4, mu_k_bounds=bounds
         )
-        peaks = _scan_peaks(res.outer.scan_x, res.outer.scan_f, res.objective)
+        hist = np.array(sorted(res.outer.history))
+        peaks = _scan_peaks(hist[:, 0], hist[:, 1], res.objective)
         row.update(
             {
                 "closed_loop_objective": res.objective,
