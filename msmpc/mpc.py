@@ -189,15 +189,24 @@ class MPC:
         sol = _certify(qp, b, sol, self.solver, self.feasibility_tol)
         return prob, qp, b, sol, data
 
-    def _online(self, remaining: int, u_prev, x_ref, u_ref, bounds, disturbance_bounds) -> dict:
+    def _online(
+        self, remaining: int, u_prev, x_ref, u_ref, bounds, disturbance_bounds, y_ref=None
+    ) -> dict:
         """Keyword data of this step; references are sliced to the remaining horizon."""
         online: dict[str, Any] = {}
         if u_prev is None:
             u_prev = self._u_applied
-        if u_prev is not None:
+        if u_prev is not None and self._needs_data:  # only a problem with rate terms uses it
             online["u_prev"] = u_prev
+        elif u_prev is not None:
+            _check_input("u_prev", u_prev, self.problem.nu)
         start = self.problem.horizon - remaining
-        for name, val, rows in (("x_ref", x_ref, remaining + 1), ("u_ref", u_ref, remaining)):
+        refs = (
+            ("x_ref", x_ref, remaining + 1),
+            ("u_ref", u_ref, remaining),
+            ("y_ref", y_ref, remaining + 1),
+        )
+        for name, val, rows in refs:
             if val is None:
                 continue
             arr = np.asarray(val, dtype=float) if not isinstance(val, str) else val
@@ -225,6 +234,7 @@ class MPC:
         u_ref: Any = None,
         bounds: dict[str, Any] | None = None,
         disturbance_bounds: Any = None,
+        y_ref: Any = None,
     ) -> np.ndarray:
         """Solve from measured state ``x`` and return the first control, shape (nu,).
 
@@ -242,6 +252,8 @@ class MPC:
             New ``u_min``, ``u_max``, ``x_min``, ``x_max`` values (same finiteness).
         disturbance_bounds : (lower, upper), optional
             New bounds of a Box disturbance set.
+        y_ref : array_like, optional
+            Output reference, (ny,) or (N+1, ny), of the output costs.
 
         All of these are written into the cached QP's vectors (no re-assembly).  The
         returned input always lies within the stage-0 input bounds.
@@ -258,7 +270,7 @@ class MPC:
             remaining = N - self._stage
         else:
             remaining = N
-        online = self._online(remaining, u_prev, x_ref, u_ref, bounds, disturbance_bounds)
+        online = self._online(remaining, u_prev, x_ref, u_ref, bounds, disturbance_bounds, y_ref)
         try:
             try:
                 prob, qp, b, sol, data = self._solve(remaining, False, x, online)
@@ -318,3 +330,10 @@ def _slice_bounds(bounds: Any, start: int) -> Any:
         arr = np.asarray(val, dtype=float)
         out[key] = arr[start:] if arr.ndim == 2 and key.startswith("u") else val
     return out
+
+
+def _check_input(name: str, value: Any, nu: int) -> None:
+    """Validate an input vector the problem does not use (shape and finiteness only)."""
+    arr = check_finite(name, as_array(name, value)).reshape(-1)
+    if arr.shape != (nu,):
+        raise ShapeError(f"{name} must have shape ({nu},), got {np.shape(value)}")

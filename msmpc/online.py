@@ -36,6 +36,8 @@ class StepData:
         The previously applied input :math:`u_{-1}`.
     x_ref : ndarray, shape (N+1, nx), or None (zero)
     u_ref : ndarray, shape (N, nu), or None (zero)
+    y_ref : ndarray, shape (N+1, ny), or None (zero)
+        Output reference of the output costs (stages 0..N-1 stage cost, N terminal).
     u_min, u_max : ndarray, shape (n_controls, nu)
     x_min, x_max : ndarray, shape (S, N, nx)
     c : ndarray, shape (S, N, nx)
@@ -51,6 +53,7 @@ class StepData:
     x_min: np.ndarray
     x_max: np.ndarray
     c: np.ndarray
+    y_ref: np.ndarray | None = None
 
 
 BOUND_KEYS = ("u_min", "u_max", "x_min", "x_max")
@@ -130,6 +133,7 @@ def step_data(
     u_ref: Any = None,
     bounds: dict[str, Any] | None = None,
     disturbance_bounds: Any = None,
+    y_ref: Any = None,
 ) -> StepData:
     """Validate the data of one solve and broadcast it to full shapes.
 
@@ -150,6 +154,8 @@ def step_data(
         ``x_max``; which entries are finite must not change.
     disturbance_bounds : tuple (lower, upper), optional
         New bounds of a :class:`~msmpc.uncertainty.Box` disturbance set.
+    y_ref : array_like, shape (ny,) or (N+1, ny), optional
+        Output reference of the output costs (``QuadraticCost(C=..., D=..., Q_y=...)``).
     """
     S, N, nx, nu = problem.n_scenarios, problem.horizon, problem.nx, problem.nu
     x0 = check_finite("x0", as_array("x0", x0))
@@ -163,6 +169,12 @@ def step_data(
             raise ShapeError(f"u_prev must have shape ({nu},), got {np.shape(u_prev)}")
     xr = _reference("x_ref", x_ref, N + 1, nx)
     ur = _reference("u_ref", u_ref, N, nu)
+    yr = None
+    if y_ref is not None:
+        ny = _output_count(problem)
+        if not ny:
+            raise ValidationError("y_ref was given but no cost of the problem has outputs (Q_y)")
+        yr = _reference("y_ref", y_ref, N + 1, ny)
     b = _online_bounds(problem, bounds)
     return StepData(
         x0=np.broadcast_to(x0, (S, nx)),
@@ -170,8 +182,20 @@ def step_data(
         x_ref=xr,
         u_ref=ur,
         c=problem.affine_terms(_disturbance_vertices(problem, disturbance_bounds)),
+        y_ref=yr,
         **b,
     )
+
+
+def _output_count(problem: MultiStageProblem) -> int:
+    counts = {
+        c.n_outputs
+        for c in (problem.stage_cost, problem.terminal_cost)
+        if c is not None and c.n_outputs
+    }
+    if len(counts) > 1:
+        raise ValidationError(f"stage and terminal output costs have different outputs {counts}")
+    return counts.pop() if counts else 0
 
 
 def _disturbance_vertices(problem: MultiStageProblem, bounds: Any) -> np.ndarray | None:
@@ -275,7 +299,8 @@ def _linear_term(t: _Template, data: StepData) -> tuple[np.ndarray, float]:
         data.u_ref is not None and data.u_ref.any()
     )
     has_rate = sc is not None and sc.R_delta is not None and data.u_prev is not None
-    if not (has_ref or has_rate):
+    has_yref = data.y_ref is not None and bool(data.y_ref.any())
+    if not (has_ref or has_rate or has_yref):
         return t.q_base, 0.0
     gx = np.zeros((N + 1, prob.nx))
     gu = np.zeros((N, prob.nu))
@@ -294,6 +319,8 @@ def _linear_term(t: _Template, data: StepData) -> tuple[np.ndarray, float]:
     if tc is not None and tc.Q is not None and has_ref:
         gx[N] -= tc.Q @ xr[N]
         const += 0.5 * float(xr[N] @ tc.Q @ xr[N])
+    if has_yref:
+        const += _output_reference_terms(sc, tc, data.y_ref, gx, gu, N)
     if has_rate:
         gu[0] -= sc.R_delta @ data.u_prev
         const += 0.5 * float(data.u_prev @ sc.R_delta @ data.u_prev)
@@ -302,6 +329,24 @@ def _linear_term(t: _Template, data: StepData) -> tuple[np.ndarray, float]:
     q[t.x_idx] += w[:, None, None] * gx
     q[t.u_idx[:, :N]] += w[:, None, None] * gu
     return q, const * float(w.sum())
+
+
+def _output_reference_terms(sc, tc, yr, gx, gu, N) -> float:
+    r"""Add :math:`-C^\top Q_y y_{ref}` (and :math:`-D^\top Q_y y_{ref}`) to the gradients.
+
+    Returns the constant :math:`\tfrac12 y_{ref}^\top Q_y y_{ref}` summed over the stages.
+    """
+    const = 0.0
+    for cost, rows, stages in ((sc, yr[:N], slice(0, N)), (tc, yr[N:], slice(N, N + 1))):
+        if cost is None or cost.Q_y is None:
+            continue
+        w = rows @ cost.Q_y  # (k, ny)
+        if cost.C is not None:
+            gx[stages] -= w @ cost.C
+        if cost.D is not None and stages.stop <= N:
+            gu[stages] -= w @ cost.D
+        const += 0.5 * float(np.einsum("ki,ki->", w, rows))
+    return const
 
 
 def _soft_rhs(prob: MultiStageProblem, soft_rows: tuple, data: StepData, h: np.ndarray) -> None:

@@ -270,10 +270,34 @@ def scenario_costs(
             if prev is not None:
                 steps = np.concatenate([(u[:, 0] - prev)[:, None], steps], axis=1)
             J += 0.5 * np.einsum("ski,ij,skj->s", steps, sc.R_delta, steps)
+    J += _output_costs(problem, x, u, None if data is None else data.y_ref)
     if tc is not None:
         xn = x[:, N] - xr[N]
         if tc.Q is not None:
             J += 0.5 * np.einsum("si,ij,sj->s", xn, tc.Q, xn)
         if tc.q is not None:
             J += x[:, N] @ tc.q
+    return J
+
+
+def _output_costs(problem: MultiStageProblem, x: np.ndarray, u: np.ndarray, yr: Any) -> np.ndarray:
+    r""":math:`\sum_k \tfrac12 (y_k - y_{ref,k})^\top Q_y (y_k - y_{ref,k}) + q_y^\top y_k`."""
+    N = problem.horizon
+    J = np.zeros(x.shape[0])
+    for cost, xs, us, stages in (
+        (problem.stage_cost, x[:, :N], u[:, :N], slice(0, N)),
+        (problem.terminal_cost, x[:, N:], None, slice(N, N + 1)),
+    ):
+        if cost is None or not cost.n_outputs:
+            continue
+        y = np.zeros((*xs.shape[:2], cost.n_outputs))
+        if cost.C is not None:
+            y += xs @ cost.C.T
+        if cost.D is not None and us is not None:
+            y += us @ cost.D.T
+        if cost.Q_y is not None:
+            dy = y - (0.0 if yr is None else yr[stages])
+            J += 0.5 * np.einsum("ski,ij,skj->s", dy, cost.Q_y, dy)
+        if cost.q_y is not None:
+            J += np.einsum("ski,i->s", y, cost.q_y)
     return J

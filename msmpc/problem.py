@@ -82,6 +82,11 @@ class QuadraticCost:
 
     Every field is optional (``None`` = zero).  ``Q``, ``R``, ``R_delta`` must be symmetric
     positive semidefinite and the joint matrix :math:`[Q, S; S^\top, R]` too.
+
+    Output cost: with ``Q_y`` or ``q_y`` and the output map ``C`` (and, for a stage cost,
+    ``D``), the term :math:`\tfrac12 (y - y_{ref})^\top Q_y (y - y_{ref}) + q_y^\top y` with
+    :math:`y = C x + D u` is added (``y_ref`` is online data like ``x_ref``); output
+    constraints are :class:`LinearConstraint` rows with ``F = C``, ``G = D``.
     """
 
     Q: np.ndarray | None = None
@@ -90,8 +95,16 @@ class QuadraticCost:
     r: np.ndarray | None = None
     S: np.ndarray | None = None
     R_delta: np.ndarray | None = None
+    C: np.ndarray | None = None
+    D: np.ndarray | None = None
+    Q_y: np.ndarray | None = None
+    q_y: np.ndarray | None = None
 
     def __post_init__(self) -> None:
+        self._validate_own_terms()
+        self._validate_output_terms()
+
+    def _validate_own_terms(self) -> None:
         for name in ("Q", "R", "R_delta"):
             val = getattr(self, name)
             if val is None:
@@ -121,10 +134,66 @@ class QuadraticCost:
                     self, name, _frozen(check_finite(name, as_array(name, val, ndim=1)))
                 )
 
+    def _validate_output_terms(self) -> None:
+        """Validate ``C, D, Q_y, q_y`` and store the expanded matrices the QP uses."""
+        out = {}
+        for name, vector in (("C", False), ("D", False), ("Q_y", False), ("q_y", True)):
+            val = getattr(self, name)
+            if val is not None:
+                arr = check_finite(name, as_array(name, val, ndim=1 if vector else 2))
+                out[name] = _frozen(arr)
+                object.__setattr__(self, name, out[name])
+        if ("Q_y" in out or "q_y" in out) and "C" not in out and "D" not in out:
+            raise ValidationError("an output cost (Q_y, q_y) needs the output map C and/or D")
+        ny = next((out[n].shape[0] for n in ("C", "D", "Q_y", "q_y") if n in out), 0)
+        for name in ("C", "D"):
+            if name in out and out[name].shape[0] != ny:
+                raise ShapeError(f"{name} must have {ny} rows (outputs), got {out[name].shape}")
+        if "Q_y" in out:
+            if out["Q_y"].shape != (ny, ny):
+                raise ShapeError(f"Q_y must have shape ({ny}, {ny}), got {out['Q_y'].shape}")
+            _check_psd("Q_y", out["Q_y"])
+        if "q_y" in out and out["q_y"].shape != (ny,):
+            raise ShapeError(f"q_y must have shape ({ny},), got {out['q_y'].shape}")
+        object.__setattr__(self, "_ny", ny if ("Q_y" in out or "q_y" in out) else 0)
+
+    @property
+    def n_outputs(self) -> int:
+        """Number of outputs of the output cost (0 without one)."""
+        return self._ny  # type: ignore[attr-defined]
+
+    def expanded(self, nx: int, nu: int | None) -> dict[str, np.ndarray | None]:
+        r"""Return the cost as the QP sees it: ``Q, R, S, q, r`` with the output terms folded in.
+
+        :math:`Q + C^\top Q_y C`, :math:`R + D^\top Q_y D`, :math:`S + C^\top Q_y D`,
+        :math:`q + C^\top q_y`, :math:`r + D^\top q_y` (``None`` where a term is absent).
+        """
+        Q, R, S, q, r = self.Q, self.R, self.S, self.q, self.r
+        if not self.n_outputs:
+            return {"Q": Q, "R": R, "S": S, "q": q, "r": r}
+        C = self.C if self.C is not None else np.zeros((self.n_outputs, nx))
+        D = self.D if self.D is not None else np.zeros((self.n_outputs, nu or 0))
+
+        def add(a, b):
+            return b if a is None else a + b
+
+        if self.Q_y is not None:
+            Q = add(Q, C.T @ self.Q_y @ C)
+            if nu is not None and self.D is not None:
+                R = add(R, D.T @ self.Q_y @ D)
+                S = add(S, C.T @ self.Q_y @ D)
+        if self.q_y is not None:
+            q = add(q, C.T @ self.q_y)
+            if nu is not None and self.D is not None:
+                r = add(r, D.T @ self.q_y)
+        return {"Q": Q, "R": R, "S": S, "q": q, "r": r}
+
     @property
     def is_linear(self) -> bool:
-        """True when there is no quadratic term (Q, R, S and R_delta zero)."""
-        return all(m is None or not np.any(m) for m in (self.Q, self.R, self.S, self.R_delta))
+        """True when there is no quadratic term (Q, R, S, R_delta and Q_y zero)."""
+        return all(
+            m is None or not np.any(m) for m in (self.Q, self.R, self.S, self.R_delta, self.Q_y)
+        )
 
     def check_dims(self, name: str, nx: int, nu: int | None) -> None:
         """Raise :class:`ShapeError` unless the fields fit ``nx`` states and ``nu`` inputs."""
@@ -135,8 +204,20 @@ class QuadraticCost:
             val = getattr(self, field_name)
             if val is not None and val.shape != shape:
                 raise ShapeError(f"{name}.{field_name} must have shape {shape}, got {val.shape}")
-        if nu is None and any(getattr(self, f) is not None for f in ("R", "r", "S", "R_delta")):
-            raise ValidationError(f"{name} is a terminal cost: it takes only Q and q")
+        if nu is None and any(
+            getattr(self, f) is not None for f in ("R", "r", "S", "R_delta", "D")
+        ):
+            raise ValidationError(
+                f"{name} is a terminal cost: it takes only Q, q (and the output terms C, Q_y, q_y)"
+            )
+        if self.C is not None and self.C.shape[1] != nx:
+            raise ShapeError(
+                f"{name}.C must have shape ({self.C.shape[0]}, {nx}), got {self.C.shape}"
+            )
+        if nu is not None and self.D is not None and self.D.shape[1] != nu:
+            raise ShapeError(
+                f"{name}.D must have shape ({self.D.shape[0]}, {nu}), got {self.D.shape}"
+            )
         if nu is not None and self.S is not None and (self.Q is None or self.R is None):
             _check_psd(
                 f"{name} joint matrix [[Q, S], [S.T, R]]",

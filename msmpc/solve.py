@@ -554,6 +554,7 @@ def solve(
     u_ref: Any = None,
     bounds: dict[str, Any] | None = None,
     disturbance_bounds: Any = None,
+    y_ref: Any = None,
     solver: str = "piqp",
     solver_options: dict[str, Any] | None = None,
     decompose: bool | str = "auto",
@@ -581,6 +582,8 @@ def solve(
         :func:`~msmpc.tree_qp.step_data`).
     disturbance_bounds : (lower, upper), optional
         Replacement bounds of a Box disturbance set.
+    y_ref : array_like, shape (ny,) or (N+1, ny), optional
+        Output reference of the output costs.
     solver : str
         ``"piqp"`` (native, default) or any name in :func:`available_solvers`.
     solver_options : dict, optional
@@ -608,6 +611,7 @@ def solve(
         u_ref=u_ref,
         bounds=bounds,
         disturbance_bounds=disturbance_bounds,
+        y_ref=y_ref,
     )
     if solver != "piqp" and solver not in available_solvers():
         raise SolverNotFoundError(

@@ -428,16 +428,18 @@ def _cost_blocks(problem, x_idx, u_idx, weights, n_var):
     """Hessian triplets and the constant linear term; the k = 0 rate positions."""
     N = problem.horizon
     sc, tc = problem.stage_cost, problem.terminal_cost
+    se = sc.expanded(problem.nx, problem.nu) if sc is not None else None  # output terms folded in
+    te = tc.expanded(problem.nx, None) if tc is not None else None
     p = _Triplets()
     q = np.zeros(n_var)
     xs, us = x_idx[:, :N], u_idx[:, :N]
     if sc is not None:
-        if sc.Q is not None:
-            p.add(*_block_entries(xs, xs, sc.Q, weights))
+        if se["Q"] is not None:
+            p.add(*_block_entries(xs, xs, se["Q"], weights))
         rd = sc.R_delta
-        if sc.R is not None or rd is not None:
+        if se["R"] is not None or rd is not None:
             nu = problem.nu
-            R = np.zeros((nu, nu)) if sc.R is None else sc.R
+            R = np.zeros((nu, nu)) if se["R"] is None else se["R"]
             # R_delta once per rate term (u_k - u_{k-1}), k = 1..N-1, touching u_j; the
             # k = 0 term against u_prev is added per solve (values only, same pattern)
             j = np.arange(N)
@@ -448,18 +450,18 @@ def _cost_blocks(problem, x_idx, u_idx, weights, n_var):
             if rd is not None and N > 1:
                 p.add(*_block_entries(us[:, 1:], us[:, :-1], -rd, weights))
                 p.add(*_block_entries(us[:, :-1], us[:, 1:], -rd, weights))
-        if sc.S is not None:
-            p.add(*_block_entries(xs, us, sc.S, weights))
-            p.add(*_block_entries(us, xs, sc.S.T, weights))
-        if sc.q is not None:
-            q[xs] += weights[:, None, None] * sc.q
-        if sc.r is not None:
-            q[us] += weights[:, None, None] * sc.r
+        if se["S"] is not None:
+            p.add(*_block_entries(xs, us, se["S"], weights))
+            p.add(*_block_entries(us, xs, se["S"].T, weights))
+        if se["q"] is not None:
+            q[xs] += weights[:, None, None] * se["q"]
+        if se["r"] is not None:
+            q[us] += weights[:, None, None] * se["r"]
     if tc is not None:
-        if tc.Q is not None:
-            p.add(*_block_entries(x_idx[:, N], x_idx[:, N], tc.Q, weights))
-        if tc.q is not None:
-            q[x_idx[:, N]] += weights[:, None] * tc.q
+        if te["Q"] is not None:
+            p.add(*_block_entries(x_idx[:, N], x_idx[:, N], te["Q"], weights))
+        if te["q"] is not None:
+            q[x_idx[:, N]] += weights[:, None] * te["q"]
     return p, q
 
 
@@ -602,9 +604,9 @@ def _epigraph_rows(problem, x_idx, u_idx, ineq, q, epi) -> None:
     rows = ineq.add_rows(S, "epigraph", np.column_stack([np.arange(S), np.full(S, -1)]), 0.0)
     sc, tc = problem.stage_cost, problem.terminal_cost
     for cost, idx in (
-        (sc.q if sc else None, x_idx[:, :N]),
-        (sc.r if sc else None, u_idx[:, :N]),
-        (tc.q if tc else None, x_idx[:, N]),
+        (sc.expanded(problem.nx, problem.nu)["q"] if sc else None, x_idx[:, :N]),
+        (sc.expanded(problem.nx, problem.nu)["r"] if sc else None, u_idx[:, :N]),
+        (tc.expanded(problem.nx, None)["q"] if tc else None, x_idx[:, N]),
     ):
         if cost is None:
             continue

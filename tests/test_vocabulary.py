@@ -374,3 +374,66 @@ BAD = [
 def test_bad_vocabulary_input_raises(name, call, match):
     with pytest.raises(msmpc.MSMPCError, match=match):
         call()
+
+
+# --- outputs ------------------------------------------------------------------------------
+def test_output_cost_with_identity_map_is_state_tracking():
+    Qy = np.diag([3.0, 0.5])
+    out = base_problem(
+        stage_cost=msmpc.QuadraticCost(R=[[0.1]], C=np.eye(2), Q_y=Qy),
+        terminal_cost=msmpc.QuadraticCost(C=np.eye(2), Q_y=5 * Qy),
+    )
+    state = base_problem(
+        stage_cost=msmpc.QuadraticCost(Q=Qy, R=[[0.1]]),
+        terminal_cost=msmpc.QuadraticCost(Q=5 * Qy),
+    )
+    ref = np.array([0.4, 0.0])
+    a = msmpc.solve(out, [1.0, 0.0], y_ref=ref)
+    b = msmpc.solve(state, [1.0, 0.0], x_ref=ref)
+    np.testing.assert_allclose(a.u, b.u, atol=1e-9)
+    assert a.objective == pytest.approx(b.objective, rel=1e-10)
+
+
+def test_output_cost_with_feedthrough_equals_hand_expanded_cost():
+    C, D = np.array([[1.0, 0.5]]), np.array([[0.2]])
+    Qy, qy, yr = np.array([[4.0]]), np.array([0.3]), 0.7
+    out = base_problem(stage_cost=msmpc.QuadraticCost(R=[[0.1]], C=C, D=D, Q_y=Qy, q_y=qy))
+    hand = base_problem(  # ½(Cx + Du − yr)ᵀQy(·) + qyᵀ(Cx + Du), written out by hand
+        stage_cost=msmpc.QuadraticCost(
+            Q=C.T @ Qy @ C,
+            R=0.1 + D.T @ Qy @ D,
+            S=C.T @ Qy @ D,
+            q=C.T @ (qy - Qy @ [yr]),
+            r=D.T @ (qy - Qy @ [yr]),
+        )
+    )
+    a = msmpc.solve(out, [1.0, 0.0], y_ref=[yr])
+    b = msmpc.solve(hand, [1.0, 0.0])
+    np.testing.assert_allclose(a.u, b.u, atol=1e-9)
+    constant = 12 * 0.5 * Qy[0, 0] * yr**2  # the stated cost's constant over N = 12 stages
+    assert a.objective == pytest.approx(b.objective + constant, rel=1e-9)
+    assert a.scenario_costs[0] == pytest.approx(a.objective, rel=1e-9)
+
+
+def test_output_constraint_is_a_linear_constraint():
+    C, D = np.array([[1.0, 0.5]]), np.array([[0.2]])
+    prob = base_problem(constraints=[msmpc.LinearConstraint(C, D, lower=-0.3, upper=0.3)])
+    plan = msmpc.solve(prob, [0.2, 0.0])
+    y = plan.x[0, :-1] @ C.T + plan.u[0] @ D.T
+    assert np.all(np.abs(y) <= 0.3 + 1e-6)
+
+
+OUTPUT_BAD = [
+    ("Q_y without map", lambda: msmpc.QuadraticCost(Q_y=[[1.0]]), "needs the output map C"),
+    ("C rows", lambda: msmpc.QuadraticCost(C=np.ones((2, 2)), Q_y=[[1.0]]), r"Q_y must have shape \(2, 2\)"),
+    ("C cols", lambda: base_problem(stage_cost=msmpc.QuadraticCost(C=np.ones((1, 3)), Q_y=[[1.0]])), r"stage_cost.C must have shape \(1, 2\)"),
+    ("Q_y indefinite", lambda: msmpc.QuadraticCost(C=np.ones((1, 2)), Q_y=[[-1.0]]), "Q_y must be positive semidefinite"),
+    ("D in terminal", lambda: base_problem(terminal_cost=msmpc.QuadraticCost(D=[[1.0]], Q_y=[[1.0]])), "terminal cost"),
+    ("y_ref without outputs", lambda: msmpc.solve(base_problem(), [0, 0], y_ref=[1.0]), "no cost of the problem has outputs"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("name, call, match", OUTPUT_BAD, ids=[b[0] for b in OUTPUT_BAD])
+def test_bad_output_input_raises(name, call, match):
+    with pytest.raises(msmpc.MSMPCError, match=match):
+        call()
