@@ -174,8 +174,10 @@ class MPC:
         prob, qp = self._qp_for(remaining, soft)
         if online or self._needs_data:
             data = step_data(prob, x, **online)
-            qp = step_qp(qp, data)
-            b = qp.b
+            stepped = step_qp(qp, data)
+            b = stepped.b
+            if not _only_b_differs(stepped, qp):
+                qp = stepped  # else: the cached object, so the workspace updates b alone
         else:
             data = None
             b = qp.with_initial_state(x)
@@ -337,3 +339,9 @@ def _check_input(name: str, value: Any, nu: int) -> None:
     arr = check_finite(name, as_array(name, value)).reshape(-1)
     if arr.shape != (nu,):
         raise ShapeError(f"{name} must have shape ({nu},), got {np.shape(value)}")
+
+
+def _only_b_differs(stepped: TreeQP, qp: TreeQP) -> bool:
+    """Whether ``step_qp`` changed nothing but ``b`` (every other array the same object)."""
+    same = all(getattr(stepped, f) is getattr(qp, f) for f in ("P", "q", "G", "h", "lb", "ub"))
+    return same and stepped.offset == qp.offset

@@ -90,6 +90,7 @@ def _online_bounds(problem: MultiStageProblem, bounds: Any) -> dict[str, np.ndar
         problem.nu,
         problem.n_controls,
     )
+    changed = False
     for key, val in bounds.items():
         ref = out[key]
         new = _fast_bound(val, ref.shape)
@@ -99,6 +100,8 @@ def _online_bounds(problem: MultiStageProblem, bounds: Any) -> dict[str, np.ndar
                 new = _time_varying(key, val, fill, nc, nu, 1, N)[0]
             else:
                 new = _time_varying(key, val, fill, N, nx, S, N)
+        if new.shape == ref.shape and np.array_equal(new, ref):
+            continue  # unchanged values: keep the problem's own array (the QP's as built)
         if np.isnan(new).any():
             raise ValidationError(f"bounds[{key!r}] contains NaN")
         if not np.array_equal(np.isfinite(new), np.isfinite(ref)):
@@ -107,7 +110,8 @@ def _online_bounds(problem: MultiStageProblem, bounds: Any) -> dict[str, np.ndar
                 "that: state the bound (finite) in the problem and update its value"
             )
         out[key] = new
-    if (out["u_min"] > out["u_max"]).any() or (out["x_min"] > out["x_max"]).any():
+        changed = True
+    if changed and ((out["u_min"] > out["u_max"]).any() or (out["x_min"] > out["x_max"]).any()):
         raise ValidationError("bounds: a lower bound exceeds its upper bound")
     return out
 
