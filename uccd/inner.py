@@ -114,7 +114,8 @@ class InnerLP:
     ) -> InnerSolution:
         """Solve for one realisation; ``k_stationary`` defaults to ``k``."""
         k_stat = k if k_stationary is None else k_stationary
-        qp = msmpc.assemble(self.problem(k, J, k_stat))
+        like = self.workspace.last_qp if self.workspace is not None else None
+        qp = msmpc.assemble(self.problem(k, J, k_stat), like=like)  # same structure: reuse CSC
         sol = solve_qp(
             qp,
             qp.with_initial_state(np.array([0.0, xi20])),
