@@ -1,0 +1,101 @@
+"""Atomic output and progress lines (msmpc.io, msmpc.progress)."""
+
+import io
+import os
+
+import pytest
+
+import msmpc
+import msmpc.io as mio
+from msmpc.progress import Progress
+
+
+def test_atomic_write_replaces_and_leaves_no_temporary(tmp_path):
+    target = tmp_path / "out.json"
+    mio.atomic_write_text(target, "first")
+    mio.atomic_write_text(target, "second")
+    assert target.read_text() == "second"
+    assert [p.name for p in tmp_path.iterdir()] == ["out.json"]
+
+
+def test_interrupted_write_keeps_the_old_file(tmp_path):
+    target = tmp_path / "out.json"
+    target.write_text("complete old version")
+    with pytest.raises(KeyboardInterrupt):
+        with mio.atomic_path(target) as tmp:
+            tmp.write_text("half-writ")
+            raise KeyboardInterrupt
+    assert target.read_text() == "complete old version"
+    assert [p.name for p in tmp_path.iterdir()] == ["out.json"]
+
+
+def test_atomic_savefig_writes_png(tmp_path):
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots()
+    ax.plot([0, 1])
+    path = mio.atomic_savefig(fig, tmp_path / "f.png")
+    plt.close(fig)
+    assert path.read_bytes()[:4] == b"\x89PNG"
+
+
+@pytest.mark.parametrize(
+    "make, directory, match",
+    [
+        (lambda p: "", False, "the path is empty"),
+        (lambda p: p, False, "is a directory"),
+        (lambda p: p / "file.txt" / "x.json", False, "cannot create directory"),
+        (lambda p: p / "file.txt", True, "not a directory"),
+        (lambda p: os.devnull, False, "not a regular file"),
+    ],
+)
+def test_check_writable_errors(tmp_path, make, directory, match):
+    (tmp_path / "file.txt").write_text("x")
+    with pytest.raises(msmpc.OutputError, match=match):
+        mio.check_writable(make(tmp_path), directory=directory)
+
+
+def test_output_error_is_both_library_and_os_error():
+    assert issubclass(msmpc.OutputError, msmpc.MSMPCError)
+    assert issubclass(msmpc.OutputError, OSError)
+
+
+def test_progress_is_rate_limited_and_always_ends():
+    out = io.StringIO()
+    bar = Progress(10_000, "[x]", every=3600.0, stream=out)
+    bar.start()
+    for _ in range(10_000):
+        bar.update()
+    lines = out.getvalue().splitlines()
+    assert lines[0] == "[x] 10000 items"
+    assert len(lines) == 3 and lines[-1].startswith("[x] 10000/10000")  # first, last
+
+
+def test_progress_disabled_prints_nothing():
+    out = io.StringIO()
+    bar = Progress(3, "[x]", enabled=False, stream=out)
+    bar.start()
+    bar.update(3)
+    bar.finish("done")
+    assert out.getvalue() == "" and bar.lines == 0
+
+
+def test_ordered_map_reports_progress_from_a_process_pool():
+    from concurrent.futures import ProcessPoolExecutor
+
+    from msmpc.executors import ordered_map
+
+    out = io.StringIO()
+    bar = Progress(6, "[p]", every=0.0, stream=out)
+    with ProcessPoolExecutor(2) as ex:
+        res = ordered_map(abs, [-1, 2, -3, 4, -5, 6], ex, progress=bar)
+    assert res == [1, 2, 3, 4, 5, 6]  # order kept
+    assert bar.done == 6 and "[p] 6/6" in out.getvalue()
+
+
+def test_suppress_stdout_silences_file_descriptor_one(capfd):
+    with mio.suppress_stdout():
+        os.write(1, b"banner from C\n")
+    print("ours")
+    captured = capfd.readouterr()
+    assert "banner" not in captured.out and "ours" in captured.out
