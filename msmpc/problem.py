@@ -19,6 +19,8 @@ terminal constraints add non-negative slacks with an exact L1 penalty :math:`w`.
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 from collections.abc import Sequence
 from dataclasses import KW_ONLY, dataclass, field, replace
 from typing import Any
@@ -802,6 +804,39 @@ class MultiStageProblem:
         self._set("_du_min", lo)
         self._set("_du_max", up)
 
+    @functools.cached_property
+    def structure_key(self) -> tuple:
+        """Everything that fixes the tree QP's pattern and its reused values.
+
+        Two problems with equal keys differ at most in the system matrices, the affine and
+        disturbance offsets and the *values* of bounds whose finiteness is the same — so
+        :func:`~msmpc.tree_qp.assemble` with ``like=`` rewrites only those values.
+        """
+
+        def arr(a):
+            return None if a is None else (np.shape(a), np.asarray(a).tobytes())
+
+        def cost(c):
+            fields = ("Q", "R", "q", "r", "S", "R_delta", "C", "D", "Q_y", "q_y")
+            return None if c is None else tuple(arr(getattr(c, f)) for f in fields)
+
+        def con(c):
+            return (arr(c.F), arr(c.G), arr(c.lower), arr(c.upper), arr(c.stages),
+                    arr(c.scenarios), bool(c.soft), c.name)  # fmt: skip
+
+        finite = [np.isfinite(a).tobytes() for a in (*self.input_bounds, *self.state_bounds,
+                                                     *self.terminal_bounds)]  # fmt: skip
+        return (
+            self.n_scenarios, self.horizon, self.nx, self.nu, self.nw, self.n_controls,
+            self.branching, self.tree.shared_stages, self.robust_horizon == "full",
+            self.objective, bool(self.soft_state), bool(self.soft_terminal),
+            float(self.soft_penalty), self.tree.weights.tobytes(),
+            cost(self.stage_cost), cost(self.terminal_cost), *finite,
+            arr(self._du_min), arr(self._du_max), self.held_controls.tobytes(),  # type: ignore[attr-defined]
+            tuple(con(c) for c in self.linear_constraints),
+            tuple((arr(p.H), arr(p.h)) for p in self.terminal_sets),
+        )  # fmt: skip
+
     # Resolved data ------------------------------------------------------------------------
     @property
     def input_bounds(self) -> tuple[np.ndarray, np.ndarray]:
@@ -953,7 +988,46 @@ class MultiStageProblem:
         changes["constraints"] = tuple(c for c in changes["constraints"] if c is not None)
         if self.weights is not None and self.branching == "stagewise" and rh != self.robust_horizon:
             changes["weights"] = None
+        if self.branching == "delayed":
+            return self._sliced(start, changes)
         return replace(self, **changes)
+
+    def _sliced(self, start: int, changes: dict[str, Any]) -> MultiStageProblem:
+        """Build the tail problem of a delayed tree from the validated arrays (no re-validation).
+
+        A delayed tree keeps its scenarios, so every per-scenario, per-stage array is the
+        parent's sliced from ``start``; the result equals ``replace(self, **changes)``
+        (tested attribute by attribute) at a fraction of the cost — a shrinking-horizon MPC
+        builds one tail problem per stage.
+        """
+        new = object.__new__(MultiStageProblem)
+        for f in dataclasses.fields(self):
+            if f.init:
+                object.__setattr__(new, f.name, changes.get(f.name, getattr(self, f.name)))
+        N = self.horizon - start
+        tree = ScenarioTree(self.n_scenarios, N, new.robust_horizon, "delayed", self.weights)
+        set_ = new._set
+        set_("tree", tree)
+        set_("horizon", N)
+        for name in ("nx", "nu", "nw", "n_scenarios"):
+            set_(name, getattr(self, name))
+        for name in ("A", "B", "B_next", "_E", "_c_affine", "c"):
+            set_(name, getattr(self, name)[:, start:])
+        set_("_w_index", self._w_index[:, start:])  # type: ignore[attr-defined]
+        set_("n_controls", self.n_controls - start)
+        u_lo, u_up = self.input_bounds
+        x_lo, x_up = self.state_bounds
+        for name, val in (("_u_min", u_lo[start:]), ("_u_max", u_up[start:]),
+                          ("_x_min", x_lo[:, start:]), ("_x_max", x_up[:, start:])):  # fmt: skip
+            set_(name, val)
+        for name in ("_terminal_x_min", "_terminal_x_max", "_du_min", "_du_max",
+                     "_terminal_sets"):  # fmt: skip
+            set_(name, getattr(self, name))
+        set_("_constraints", tuple(new.constraints))
+        for c in new._constraints:  # type: ignore[attr-defined]
+            c.resolve(self.nx, self.nu, self.n_scenarios, N)
+        set_("_hold", _hold_pattern(new.control_horizon, new.move_blocking, new.n_controls, N))
+        return new
 
 
 def _shift_constraint(con: LinearConstraint, start: int, N: int) -> LinearConstraint | None:

@@ -26,7 +26,7 @@ into the vectors, so a factorised solver can be updated in place.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -469,15 +469,26 @@ def assemble(problem: MultiStageProblem, like: TreeQP | None = None) -> TreeQP:
     """Assemble the tree QP of ``problem`` with default data (x0 = 0, no u_prev, zero refs).
 
     Use :func:`step_qp` (or :meth:`TreeQP.with_initial_state` for ``b`` alone) to write a
-    solve's data.  Given ``like`` — a QP assembled before from a problem of the same
-    structure (for instance at another design parameter) — its CSC orderings are reused and
-    only values are written; the structure is compared first.
+    solve's data.  Given ``like`` — a QP assembled before (for instance at another design
+    parameter): when its problem has the same
+    :attr:`~msmpc.problem.MultiStageProblem.structure_key`, only the values that can differ
+    (dynamics in ``A``, bounds, offsets in ``b``) are rewritten and everything else is
+    reused; otherwise its CSC orderings are reused where the structure matches.  Both give
+    bitwise the arrays of a fresh assembly (tested).
 
     Returns
     -------
     TreeQP
         With its :class:`QPIndex`, from which :class:`~msmpc.plan.Plan` is built.
     """
+    if (
+        like is not None
+        and like.template is not None
+        and like.csc_maps is not None
+        and like.csc_maps.get("A") is not None
+        and like.template.problem.structure_key == problem.structure_key
+    ):
+        return _reassemble_values(problem, like)
     S = problem.n_scenarios
     x_idx, u_idx, n_main = _layout(problem)
     rep = _representatives(problem)
@@ -568,6 +579,51 @@ def assemble(problem: MultiStageProblem, like: TreeQP | None = None) -> TreeQP:
     template.variants[False] = (P, G)  # as built: the k = 0 rate terms off (no u_prev)
     qp.b[dyn_rows] = problem.c  # default data: x0 = 0, no u_prev, zero references
     return qp
+
+
+def _reassemble_values(problem: MultiStageProblem, like: TreeQP) -> TreeQP:
+    """``assemble(problem)`` for a problem of ``like``'s structure: new values only.
+
+    The dynamics entries of ``A`` are written in the order :func:`_equality_blocks` adds its
+    triplets (initial ones, state ones, −A, −B, −B⁺, coupling ±1, blocking ±1) and permuted by
+    the stored CSC map; ``P``, ``q``, ``G`` and the index are the template's (equal costs,
+    constraints and pattern by the structure key); bounds and soft right-hand sides come from
+    the new problem.
+    """
+    from .online import _default_data, _soft_rhs
+
+    t = like.template
+    S, N, nx = problem.n_scenarios, problem.horizon, problem.nx
+    a_map = like.csc_maps["A"]
+    dyn = [-problem.A.ravel(), -problem.B.ravel()]
+    if problem.n_controls == N + 1:
+        dyn.append(-problem.B_next.ravel())
+    n_fixed = S * nx + S * N * nx
+    n_rest = a_map.rows.size - n_fixed - sum(d.size for d in dyn)
+    n_na = like.index.nonanticipativity_rows.size
+    n_hold = (n_rest - 2 * n_na) // 2
+    ones = np.ones
+    data = np.concatenate(
+        [ones(n_fixed), *dyn, ones(n_na), -ones(n_na), ones(n_hold), -ones(n_hold)]
+    )
+    A = sp.csc_matrix((data[a_map.order], a_map.indices, a_map.indptr), shape=a_map.shape)
+    P, G = t.variants[False]
+    default = _default_data(problem)
+    h = t.h_base
+    if t.soft_rows:
+        h = t.h_base.copy()
+        _soft_rhs(problem, t.soft_rows, default, h)
+    lb, ub = _simple_bounds(problem, t.x_idx, t.u_idx, like.n_variables, default)
+    lb[t.n_main :], ub[t.n_main :] = t.lb_base[t.n_main :], t.ub_base[t.n_main :]
+    b = np.zeros(like.n_equalities)
+    b[like.index.dynamics_rows] = problem.c
+    template = replace(
+        t, problem=problem, h_base=h, lb_base=lb, ub_base=ub, variants={False: (P, G)}
+    )
+    return TreeQP(
+        P=P, q=t.q_base, A=A, b=b, G=G, h=h, lb=lb, ub=ub, index=like.index,
+        csc_maps=like.csc_maps, template=template,
+    )  # fmt: skip
 
 
 def _csc_positions(mat: sp.csc_matrix, rows: Any, cols: Any) -> np.ndarray:
