@@ -525,24 +525,8 @@ def assemble(problem: MultiStageProblem, like: TreeQP | None = None) -> TreeQP:
 
     lb, ub = _simple_bounds(problem, x_idx, u_idx, n_var, _default_data(problem))
     lb[n_main : n_main + n_slack] = 0.0  # slacks are non-negative
-    index = QPIndex(
-        x=x_idx,
-        u=u_idx,
-        slack=slack_idx,
-        slack_owner=(
-            np.concatenate(ineq.slack_owner) if ineq.slack_owner else np.zeros((0, 4), int)
-        ),
-        epigraph=epi,
-        initial_rows=init_rows,
-        dynamics_rows=dyn_rows,
-        nonanticipativity_rows=na_rows,
-        nonanticipativity_pairs=pairs,
-        slack_family=(
-            np.concatenate(ineq.slack_family).astype(str) if ineq.slack_family else np.zeros(0, str)
-        ),
-        row_family=np.concatenate(ineq.family).astype(str) if ineq.family else np.zeros(0, str),
-        row_owner=np.concatenate(ineq.owner) if ineq.owner else np.zeros((0, 2), int),
-        equality_owner=eq_owner,
+    index = _build_index(
+        x_idx, u_idx, slack_idx, epi, ineq, (init_rows, dyn_rows, na_rows, pairs, eq_owner)
     )
     rate0["g_pos"] = _csc_positions(G, rate0["rows"], rate0["cols"])
     p_pos, p_val = _rate0_hessian(problem, P, u_idx, weights)
@@ -564,21 +548,36 @@ def assemble(problem: MultiStageProblem, like: TreeQP | None = None) -> TreeQP:
         problem=problem,
     )
     qp = TreeQP(
-        P=P,
-        q=q,
-        A=A,
-        b=np.zeros(n_eq),
-        G=G,
-        h=h,
-        lb=lb,
-        ub=ub,
-        index=index,
-        csc_maps=maps,
-        template=template,
-    )
+        P=P, q=q, A=A, b=np.zeros(n_eq), G=G, h=h, lb=lb, ub=ub, index=index,
+        csc_maps=maps, template=template,
+    )  # fmt: skip
     template.variants[False] = (P, G)  # as built: the k = 0 rate terms off (no u_prev)
     qp.b[dyn_rows] = problem.c  # default data: x0 = 0, no u_prev, zero references
     return qp
+
+
+def _build_index(x_idx, u_idx, slack_idx, epi, ineq: _Ineq, equality_rows: tuple) -> QPIndex:
+    """Build the inverse map of assembly from the layout, inequality records and rows."""
+    init_rows, dyn_rows, na_rows, pairs, eq_owner = equality_rows
+
+    def joined(parts, empty_shape, dtype=int):
+        return np.concatenate(parts).astype(dtype) if parts else np.zeros(empty_shape, dtype)
+
+    return QPIndex(
+        x=x_idx,
+        u=u_idx,
+        slack=slack_idx,
+        slack_owner=joined(ineq.slack_owner, (0, 4)),
+        epigraph=epi,
+        initial_rows=init_rows,
+        dynamics_rows=dyn_rows,
+        nonanticipativity_rows=na_rows,
+        nonanticipativity_pairs=pairs,
+        slack_family=joined(ineq.slack_family, 0, str),
+        row_family=joined(ineq.family, 0, str),
+        row_owner=joined(ineq.owner, (0, 2)),
+        equality_owner=eq_owner,
+    )
 
 
 def _reassemble_values(problem: MultiStageProblem, like: TreeQP) -> TreeQP:
