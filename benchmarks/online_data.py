@@ -37,20 +37,10 @@ import msmpc
 
 
 def sasa_problem() -> msmpc.MultiStageProblem:
-    v = msmpc.Box(lower=[2.4, 0.55], upper=[3.6, 1.45]).vertices()
-    systems = [
-        msmpc.LinearSystem([[0, 1], [-k / J, 0]], [[0], [1 / J]]).discretize(1 / 99, "zoh")
-        for k, J in v
-    ]
-    return msmpc.MultiStageProblem(
-        systems=systems,
-        horizon=99,
-        robust_horizon=1,
-        terminal_cost=msmpc.QuadraticCost(Q=np.diag([0.0, 200.0]), q=[-1.0, 0.0]),
-        u_min=-1.0,
-        u_max=1.0,
-        terminal_x_max=np.column_stack([1.0 / v[:, 0], np.full(4, np.inf)]),
-    )
+    """Return the README MSC problem (the ``shrinking`` case of vs_dompc.py)."""
+    from vs_dompc import msmpc_problem
+
+    return msmpc_problem("shrinking")[0]
 
 
 def loop(controller, plant, x0, steps, data_for):

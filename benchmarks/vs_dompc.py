@@ -49,6 +49,7 @@ import oscillating_masses as om
 
 H_STEPS = 99
 OM_STEPS = 50
+OM_PLANT = (om.A, om.B)
 DT = 1.0 / H_STEPS
 
 
@@ -89,20 +90,11 @@ def run_msmpc(case: str, repeat: int):
     ctrl = msmpc.MPC(prob, mode=mode)
     first = msmpc.closed_loop(plant(), ctrl, [0.0, 0.0], H_STEPS)
     setup = (time.process_time() - t0[0], time.perf_counter() - t0[1])
+    P = plant()
     runs = []
     for _ in range(repeat):
-        cpu, wall = [], []
-        x = np.zeros(2)
         ctrl.reset()
-        xs = [x]
-        for _k in range(H_STEPS):
-            c0, w0 = time.process_time(), time.perf_counter()
-            u = ctrl.step(x)
-            cpu.append(time.process_time() - c0)
-            wall.append(time.perf_counter() - w0)
-            x = plant().A @ x + plant().B @ u
-            xs.append(x)
-        runs.append((np.array(cpu), np.array(wall), np.array(xs)))
+        runs.append(_timed_loop(lambda x, k: ctrl.step(x), np.zeros(2), H_STEPS, (P.A, P.B)))
     assert np.allclose(runs[0][2], first.x, atol=1e-10)
     return setup, runs
 
@@ -111,26 +103,16 @@ def run_naive(case: str, repeat: int):
     import qpsolvers
 
     prob, mode = msmpc_problem(case)
-    runs = []
     P = plant()
-    for _ in range(repeat):
-        cpu, wall = [], []
-        x = np.zeros(2)
-        xs = [x]
-        for t in range(H_STEPS):
-            c0, w0 = time.process_time(), time.perf_counter()
-            sub = prob.shrink(t) if mode == "shrinking" else prob
-            qp = msmpc.assemble(sub)
-            z = qpsolvers.solve_qp(
-                qp.P, qp.q, None, None, qp.A, qp.with_initial_state(x), qp.lb, qp.ub, solver="piqp"
-            )
-            u = z[qp.index.u[0, 0]]
-            cpu.append(time.process_time() - c0)
-            wall.append(time.perf_counter() - w0)
-            x = P.A @ x + P.B @ u
-            xs.append(x)
-        runs.append((np.array(cpu), np.array(wall), np.array(xs)))
-    return runs
+
+    def step(x, t):  # rebuild the QP from scratch every step
+        qp = msmpc.assemble(prob.shrink(t) if mode == "shrinking" else prob)
+        z = qpsolvers.solve_qp(
+            qp.P, qp.q, None, None, qp.A, qp.with_initial_state(x), qp.lb, qp.ub, solver="piqp"
+        )
+        return z[qp.index.u[0, 0]]
+
+    return [_timed_loop(step, np.zeros(2), H_STEPS, (P.A, P.B)) for _ in range(repeat)]
 
 
 def build_dompc(case: str):
@@ -201,19 +183,13 @@ def run_dompc(case: str, repeat: int):
     for _ in range(repeat):
         mpc.reset_history()
         mpc.t0 = 0.0
-        x = np.zeros(2)
-        mpc.x0 = x.reshape(-1, 1)
+        mpc.x0 = np.zeros((2, 1))
         mpc.set_initial_guess()
-        cpu, wall = [], []
-        xs = [x]
-        for _k in range(H_STEPS):
-            c0, w0 = time.process_time(), time.perf_counter()
-            u = np.asarray(mpc.make_step(x.reshape(-1, 1))).ravel()
-            cpu.append(time.process_time() - c0)
-            wall.append(time.perf_counter() - w0)
-            x = P.A @ x + P.B @ u
-            xs.append(x)
-        runs.append((np.array(cpu), np.array(wall), np.array(xs)))
+        runs.append(
+            _timed_loop(
+                lambda x, k: mpc.make_step(x.reshape(-1, 1)), np.zeros(2), H_STEPS, (P.A, P.B)
+            )
+        )
     return setup, runs
 
 
@@ -225,21 +201,22 @@ def run_msmpc_oscillating(repeat: int):
     runs = []
     for _ in range(repeat):
         ctrl.reset()
-        runs.append(_timed_loop(ctrl.step, om.initial_state(), OM_STEPS))
+        runs.append(_timed_loop(lambda x, k: ctrl.step(x), om.initial_state(), OM_STEPS, OM_PLANT))
     assert np.allclose(runs[0][2], first.x, atol=1e-10)
     return setup, runs
 
 
-def _timed_loop(step, x0, steps):
-    """Run ``step`` on the nominal oscillating masses; CPU and wall time per step."""
+def _timed_loop(step, x0, steps, plant):
+    """Run ``step(x, k)`` on ``plant`` (A, B); CPU and wall time per step, and the states."""
+    A, B = plant
     cpu, wall, x = [], [], np.asarray(x0, dtype=float)
     xs = [x]
-    for _k in range(steps):
+    for k in range(steps):
         c0, w0 = time.process_time(), time.perf_counter()
-        u = np.asarray(step(x)).ravel()
+        u = np.asarray(step(x, k)).ravel()
         cpu.append(time.process_time() - c0)
         wall.append(time.perf_counter() - w0)
-        x = om.A @ x + om.B @ u
+        x = A @ x + B @ u
         xs.append(x)
     return np.array(cpu), np.array(wall), np.array(xs)
 
@@ -290,7 +267,9 @@ def run_dompc_oscillating(repeat: int):
         mpc.u0 = np.zeros((1, 1))
         mpc.set_initial_guess()
         runs.append(
-            _timed_loop(lambda x: mpc.make_step(x.reshape(-1, 1)), om.initial_state(), OM_STEPS)
+            _timed_loop(
+                lambda x, k: mpc.make_step(x.reshape(-1, 1)), om.initial_state(), OM_STEPS, OM_PLANT
+            )
         )
     return setup, runs
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 import contextlib
 import os
 import tempfile
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -131,10 +131,3 @@ def atomic_savefig(fig: Any, path: Any, **kwargs: Any) -> Path:
     with atomic_path(target) as tmp:
         fig.savefig(tmp, format=fmt, **kwargs)
     return target
-
-
-def atomic_write(path: Any, writer: Callable[[Path], None]) -> Path:
-    """Call ``writer(tmp_path)`` and rename the result over ``path``."""
-    with atomic_path(path) as tmp:
-        writer(tmp)
-    return Path(path)

@@ -658,10 +658,12 @@ def _epigraph_rows(problem, x_idx, u_idx, ineq, q, epi) -> None:
     S, N = problem.n_scenarios, problem.horizon
     rows = ineq.add_rows(S, "epigraph", np.column_stack([np.arange(S), np.full(S, -1)]), 0.0)
     sc, tc = problem.stage_cost, problem.terminal_cost
+    se = sc.expanded(problem.nx, problem.nu) if sc else {"q": None, "r": None}
+    te = tc.expanded(problem.nx, None) if tc else {"q": None}
     for cost, idx in (
-        (sc.expanded(problem.nx, problem.nu)["q"] if sc else None, x_idx[:, :N]),
-        (sc.expanded(problem.nx, problem.nu)["r"] if sc else None, u_idx[:, :N]),
-        (tc.expanded(problem.nx, None)["q"] if tc else None, x_idx[:, N]),
+        (se["q"], x_idx[:, :N]),
+        (se["r"], u_idx[:, :N]),
+        (te["q"], x_idx[:, N]),
     ):
         if cost is None:
             continue
