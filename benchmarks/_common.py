@@ -74,8 +74,12 @@ def table(rows: list[dict[str, Any]], columns: list[tuple[str, str, str]]) -> st
     """Format rows as a Markdown table; columns are (key, header, format)."""
     head = "| " + " | ".join(h for _, h, _ in columns) + " |"
     sep = "|" + "|".join("---:" for _ in columns) + "|"
-    body = [
-        "| " + " | ".join(format(r[k], f) if f else str(r[k]) for k, _, f in columns) + " |"
-        for r in rows
-    ]
+
+    def cell(row: dict[str, Any], key: str, fmt: str) -> str:
+        value = row.get(key)
+        if value is None:
+            return "—"
+        return format(value, fmt) if fmt else str(value)
+
+    body = ["| " + " | ".join(cell(r, k, f) for k, _, f in columns) + " |" for r in rows]
     return "\n".join([head, sep, *body])

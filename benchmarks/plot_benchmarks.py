@@ -20,7 +20,7 @@ def main() -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    scaling = json.loads((args.results / "scaling.json").read_text())["rows"]
+    scaling = json.loads((args.results / "scaling.json").read_text())["tables"]["sizes"]
     vs = json.loads((args.results / "vs_dompc.json").read_text())["rows"]
     fig, ax = plt.subplots(figsize=(6.5, 4.2), layout="constrained")
     d = [r for r in scaling if r["branching"] == "delayed"]

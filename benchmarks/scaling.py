@@ -1,12 +1,21 @@
-"""msmpc alone: receding-horizon step time, peak memory and QP size versus S and N.
+"""msmpc alone: step time, set-up time, peak memory and QP size versus S and N.
 
-Each case runs in a fresh subprocess (so peak RSS is that case's own): the SASA plant with S
-scenarios on a (k, J) grid (delayed tree, robust horizon 1) for S ∈ {4, 16, 64, 256} and
-N ∈ {10, 50, 99, 200}, plus the stagewise (do-mpc) tree with 4 realisations for r = 1, 2, 3
-(S = 4, 16, 64).  A case = MPC setup + 20 receding steps on the nominal plant; the median
-step time excludes the first (setup) step.
+Each case runs in a fresh subprocess (so peak RSS is that case's own), on the SASA plant with
+S scenarios on a (k, J) grid.  Tables (``--table``, default all):
 
-    python benchmarks/scaling.py [--tiny] [--json PATH]
+``sizes``
+    Delayed tree, robust horizon 1, S ∈ {4, 16, 64, 256}, N ∈ {10, 50, 99, 200}, plus the
+    stagewise (do-mpc) tree with 4 realisations for r = 1, 2, 3 (S = 4, 16, 64).  A case =
+    MPC setup + 20 receding steps on the nominal plant; the median step time excludes the
+    first (setup) step.
+``coupling``
+    Large delayed trees (r = 1, up to S = 4096, N = 200) with the chained non-anticipativity
+    rows msmpc assembles and the star rows it used before (``assemble(coupling=...)``):
+    problem construction + assembly, PIQP set-up and PIQP solve timed separately, peak RSS;
+    a case that does not finish within ``--timeout`` seconds is reported as such.  Small
+    trees add the median of 20 warm receding solves (x0 changing) for both.
+
+    python benchmarks/scaling.py [--table sizes|coupling|all] [--tiny] [--json PATH]
 """
 
 from __future__ import annotations
@@ -60,28 +69,104 @@ print(json.dumps({{
 """
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--tiny", action="store_true", help="two small cases (CI smoke run)")
-    parser.add_argument("--json", type=Path, default=Path("results/benchmarks/scaling.json"))
-    args = parser.parse_args()
-    here = str(Path(__file__).resolve().parent)
-    if args.tiny:
+COUPLING_CASE = r"""
+import json, resource, sys, time
+import numpy as np
+sys.path.insert(0, {here!r})
+from _common import limit_blas_threads
+limit_blas_threads()
+import msmpc
+S, N, coupling, steps = {S}, {N}, {coupling!r}, {steps}
+t0 = time.perf_counter()
+nk = int(np.sqrt(S))
+ks, js = np.linspace(2.4, 3.6, nk), np.linspace(0.55, 1.45, S // nk)
+kj = np.array([(k, j) for k in ks for j in js])
+systems = [
+    msmpc.LinearSystem([[0, 1], [-k / j, 0]], [[0], [1 / j]]).discretize(1 / 99, "zoh")
+    for k, j in kj
+]
+prob = msmpc.MultiStageProblem(
+    systems=systems, horizon=N, robust_horizon=1,
+    terminal_cost=msmpc.QuadraticCost(Q=np.diag([0.0, 200.0]), q=[-1.0, 0.0]),
+    u_min=-1.0, u_max=1.0,
+    terminal_x_max=np.column_stack([1.0 / kj[:, 0], np.full(len(kj), np.inf)]),
+)
+qp = msmpc.assemble(prob, coupling=coupling)
+build = time.perf_counter() - t0
+ws = msmpc.PIQPWorkspace()
+sol = ws.solve(qp, qp.with_initial_state(np.zeros(2)))
+warm = []
+for x in np.linspace(0.0, 0.02, steps):
+    t1 = time.perf_counter()
+    ws.solve(qp, qp.with_initial_state(np.array([x, 0.0])))
+    warm.append(time.perf_counter() - t1)
+print(json.dumps({{
+    "S": S, "N": N, "coupling": coupling, "variables": qp.n_variables,
+    "build_s": build, "piqp_setup_s": sol.setup_time, "piqp_solve_s": sol.solve_time,
+    "status": sol.status, "iterations": sol.iterations,
+    "warm_solve_median_ms": 1e3 * float(np.median(warm)) if warm else None,
+    "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+}}))
+"""
+
+
+def _run_case(code: str, timeout: float | None = None) -> dict | None:
+    """Run one case in a fresh interpreter; its last stdout line is the JSON row."""
+    try:
+        out = subprocess.run(
+            [sys.executable, "-c", code], capture_output=True, text=True, check=True,
+            timeout=timeout,
+        )  # fmt: skip
+    except subprocess.TimeoutExpired:
+        return None
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def coupling_table(here: str, tiny: bool, timeout: float) -> list[dict]:
+    """Chained versus star non-anticipativity rows on large (and small) delayed trees."""
+    if tiny:
+        cases = [(16, 20, 5)]
+    else:
+        cases = [(S, 99, 20) for S in (4, 16, 64, 256)]
+        cases += [(1024, 200, 0), (1536, 200, 0), (2048, 200, 0), (4096, 50, 0), (4096, 200, 0)]
+    rows = []
+    for S, N, steps in cases:
+        for coupling in ("chain", "star"):
+            code = COUPLING_CASE.format(here=here, S=S, N=N, coupling=coupling, steps=steps)
+            row = _run_case(code, timeout)
+            if row is None:
+                row = {"S": S, "N": N, "coupling": coupling, "status": f"> {timeout:.0f} s"}
+            rows.append(row)
+            print(f"S={S} N={N} {coupling}: {row['status']}", file=sys.stderr, flush=True)
+    cols = [
+        ("S", "S", "d"),
+        ("N", "N", "d"),
+        ("coupling", "coupling", ""),
+        ("variables", "QP variables", "d"),
+        ("build_s", "build [s]", ".2f"),
+        ("piqp_setup_s", "PIQP setup [s]", ".2f"),
+        ("piqp_solve_s", "PIQP solve [s]", ".2f"),
+        ("warm_solve_median_ms", "warm solve [ms]", ".3f"),
+        ("status", "status", ""),
+        ("peak_rss_mb", "peak RSS [MB]", ".0f"),
+    ]
+    print(table(rows, cols))
+    return rows
+
+
+def sizes_table(here: str, tiny: bool) -> list[dict]:
+    """Receding-horizon step time and memory versus S and N (the MPC path)."""
+    if tiny:
         cases = [(4, 10, "delayed", 1), (4, 10, "stagewise", 2)]
     else:
         cases = [(S, N, "delayed", 1) for S in (4, 16, 64, 256) for N in (10, 50, 99, 200)]
         cases += [(4**r, 99, "stagewise", r) for r in (1, 2, 3)]
     rows = []
     for S, N, br, r in cases:
-        out = subprocess.run(
-            [sys.executable, "-c", CASE.format(here=here, S=S, N=N, branching=br, r=r)],
-            capture_output=True,
-            text=True,
-            check=True,
-        )
-        rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
+        rows.append(_run_case(CASE.format(here=here, S=S, N=N, branching=br, r=r)))
         print(
             f"S={rows[-1]['S']} N={N} {br} r={r}: {rows[-1]['step_median_ms']:.3f} ms/step",
+            file=sys.stderr,
             flush=True,
         )
     cols = [
@@ -98,13 +183,37 @@ def main() -> None:
         ("peak_rss_mb", "peak RSS [MB]", ".0f"),
     ]
     print(table(rows, cols))
+    return rows
+
+
+TABLES = {"sizes": sizes_table, "coupling": coupling_table}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--table", choices=[*TABLES, "all"], default="all")
+    parser.add_argument("--tiny", action="store_true", help="small cases only (CI smoke run)")
+    parser.add_argument(
+        "--timeout", type=float, default=60.0, help="seconds before a coupling case is cut off"
+    )
+    parser.add_argument("--json", type=Path, default=Path("results/benchmarks/scaling.json"))
+    args = parser.parse_args()
+    here = str(Path(__file__).resolve().parent)
+    names = list(TABLES) if args.table == "all" else [args.table]
+    result = {}
+    for name in names:
+        print(f"\n## {name}\n")
+        if name == "coupling":
+            result[name] = coupling_table(here, args.tiny, args.timeout)
+        else:
+            result[name] = TABLES[name](here, args.tiny)
     write_json(
         args.json,
         {
             "benchmark": "scaling",
             "machine": machine(),
             "settings": vars(args) | {"json": str(args.json)},
-            "rows": rows,
+            "tables": result,
         },
     )
 

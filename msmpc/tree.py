@@ -220,17 +220,31 @@ class ScenarioTree:
         """Whether scenarios ``s`` and ``t`` must share the control at ``stage``."""
         return any(s in grp and t in grp for grp in self.groups(stage))
 
-    def nonanticipativity_pairs(self) -> np.ndarray:
-        """Pairs implied by the tree: rows ``(stage, s, s0)`` meaning :math:`u^s_k = u^{s_0}_k`.
+    def nonanticipativity_pairs(self, coupling: str = "chain") -> np.ndarray:
+        """Pairs implied by the tree: rows ``(stage, s, t)`` meaning :math:`u^s_k = u^t_k`.
 
-        For every node with scenarios ``(s0, s1, ...)`` the pairs ``(s_i, s0)`` for ``i >= 1``
-        — the minimal set of equalities that states the sharing.
+        Parameters
+        ----------
+        coupling : {"chain", "star"}
+            For every node with scenarios ``(s_0, s_1, ..., s_m)``: ``"chain"`` gives
+            :math:`u^{s_i}_k = u^{s_{i-1}}_k`, ``"star"`` gives :math:`u^{s_i}_k = u^{s_0}_k`,
+            ``i = 1..m`` — either is a minimal set of equalities that states the sharing.
+
+        Notes
+        -----
+        The chain is what :func:`~msmpc.tree_qp.assemble` uses.  A star gives the
+        representative's input a column with one entry per member, which the KKT ordering
+        cannot place well: with S = 2048, N = 200 PIQP's set-up then takes minutes instead of
+        a second (``benchmarks/scaling.py --coupling``).  One shared variable per node has the
+        same dense column (through the dynamics rows) and the same stall.
         """
+        if coupling not in ("chain", "star"):
+            raise ValidationError(f"coupling must be 'chain' or 'star', got {coupling!r}")
         rows = [
-            (k, s, grp[0])
+            (k, grp[i], grp[i - 1] if coupling == "chain" else grp[0])
             for k in range(self.horizon + 1)
             for grp in self._groups[k]  # type: ignore[attr-defined]
-            for s in grp[1:]
+            for i in range(1, len(grp))
         ]
         return np.array(rows, dtype=int).reshape(-1, 3)
 

@@ -12,9 +12,10 @@ constraints and, for ``objective="worst"``, the epigraph variable :math:`t`.
 
 Equality rows, in order: initial states :math:`x^s_0 = x_0`; dynamics
 :math:`x^s_{k+1} - A^s_k x^s_k - B^s_k u^s_k - B^{+,s}_k u^s_{k+1} = c^s_k` (affine term and
-disturbance vertex); non-anticipativity :math:`u^{s}_k - u^{s_0}_k = 0` per pair the tree
-implies; move blocking :math:`u^s_k - u^s_{k-1} = 0` at held stages (only for the scenario
-that represents its tree node, the others follow by non-anticipativity).  Inequality rows:
+disturbance vertex); non-anticipativity :math:`u^{s_i}_k - u^{s_{i-1}}_k = 0` along the chain
+of each tree node's scenarios; move blocking :math:`u^s_k - u^s_{k-1} = 0` at held stages
+(only for the scenario that represents its tree node, the others follow by
+non-anticipativity).  Inequality rows:
 soft bounds, general constraints :math:`F x + G u`, terminal polytopes, input rates
 :math:`u_k - u_{k-1}` and the epigraph.  Simple bounds go to ``lb``/``ub``.
 
@@ -32,6 +33,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
+from .errors import ValidationError
 from .problem import MultiStageProblem
 
 __all__ = ["QPIndex", "TreeQP", "assemble"]
@@ -65,13 +67,15 @@ class QPIndex:
     dynamics_rows : ndarray of int, shape (S, N, nx)
     nonanticipativity_rows : ndarray of int, shape (n_pairs, nu)
     nonanticipativity_pairs : ndarray of int, shape (n_pairs, 3)
-        ``(stage, s, s0)`` for each block of rows.
+        ``(stage, s, t)`` for each block of rows :math:`u^s_k - u^t_k = 0` (a chain per node).
     row_family : ndarray of str, shape (n_ineq,)
         Family of each inequality row (as ``slack_family``, plus ``"rate"``, ``"epigraph"``).
     row_owner : ndarray of int, shape (n_ineq, 2)
         Scenario and stage of each inequality row (-1 for the epigraph's stage).
     equality_owner : ndarray of int, shape (n_eq,)
         Scenario of each equality row (-1 for non-anticipativity rows, which couple).
+    coupling : {"chain", "star"}
+        How the non-anticipativity rows tie a node's scenarios (see :func:`assemble`).
     """
 
     x: np.ndarray
@@ -87,6 +91,7 @@ class QPIndex:
     row_family: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=str))
     row_owner: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), dtype=int))
     equality_owner: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    coupling: str = "chain"
 
 
 @dataclass(frozen=True, eq=False)
@@ -389,14 +394,14 @@ def _rate_blocks(problem, u_idx, rep, ineq):
     return {k: np.concatenate(v) if v else np.zeros(0) for k, v in out.items()}
 
 
-def _equality_blocks(problem, x_idx, u_idx, rep, n_var):
+def _equality_blocks(problem, x_idx, u_idx, rep, coupling):
     """Equality triplets and row indices: initial, dynamics, coupling, blocking."""
     S, N, nx, nu = problem.n_scenarios, problem.horizon, problem.nx, problem.nu
     n_ctrl = problem.n_controls
     eq = _Triplets()
     init_rows = np.arange(S * nx).reshape(S, nx)
     dyn_rows = S * nx + np.arange(S * N * nx).reshape(S, N, nx)
-    pairs = problem.tree.nonanticipativity_pairs()
+    pairs = problem.tree.nonanticipativity_pairs(coupling)
     pairs = pairs[pairs[:, 0] < n_ctrl]
     n0 = S * nx + S * N * nx
     na_rows = n0 + np.arange(pairs.shape[0] * nu).reshape(-1, nu)
@@ -465,7 +470,9 @@ def _cost_blocks(problem, x_idx, u_idx, weights, n_var):
     return p, q
 
 
-def assemble(problem: MultiStageProblem, like: TreeQP | None = None) -> TreeQP:
+def assemble(
+    problem: MultiStageProblem, like: TreeQP | None = None, *, coupling: str = "chain"
+) -> TreeQP:
     """Assemble the tree QP of ``problem`` with default data (x0 = 0, no u_prev, zero refs).
 
     Use :func:`step_qp` (or :meth:`TreeQP.with_initial_state` for ``b`` alone) to write a
@@ -476,13 +483,28 @@ def assemble(problem: MultiStageProblem, like: TreeQP | None = None) -> TreeQP:
     reused; otherwise its CSC orderings are reused where the structure matches.  Both give
     bitwise the arrays of a fresh assembly (tested).
 
+    Parameters
+    ----------
+    problem : MultiStageProblem
+        The problem to assemble.
+    like : TreeQP, optional
+        A QP assembled before whose structure (or CSC orderings) may be reused.
+    coupling : {"chain", "star"}
+        Non-anticipativity rows along a chain of each node's scenarios (default) or from
+        each to the node's first scenario.  Both state the same QP; the star is kept for
+        comparison only — its set-up stalls PIQP on large trees
+        (:meth:`~msmpc.tree.ScenarioTree.nonanticipativity_pairs`).
+
     Returns
     -------
     TreeQP
         With its :class:`QPIndex`, from which :class:`~msmpc.plan.Plan` is built.
     """
+    if coupling not in ("chain", "star"):
+        raise ValidationError(f"coupling must be 'chain' or 'star', got {coupling!r}")
     if (
         like is not None
+        and like.index.coupling == coupling
         and like.template is not None
         and like.csc_maps is not None
         and like.csc_maps.get("A") is not None
@@ -516,7 +538,7 @@ def assemble(problem: MultiStageProblem, like: TreeQP | None = None) -> TreeQP:
     maps: dict[str, _CSCMap | None] = {}
     P, maps["P"] = p_trip.build((n_var, n_var), prev.get("P"))
     eq, n_eq, init_rows, dyn_rows, na_rows, pairs, eq_owner = _equality_blocks(
-        problem, x_idx, u_idx, rep, n_var
+        problem, x_idx, u_idx, rep, coupling
     )
     A, maps["A"] = eq.build((n_eq, n_var), prev.get("A"))
     G, maps["G"] = ineq.g.build((ineq.n, n_var), prev.get("G"))
@@ -528,6 +550,8 @@ def assemble(problem: MultiStageProblem, like: TreeQP | None = None) -> TreeQP:
     index = _build_index(
         x_idx, u_idx, slack_idx, epi, ineq, (init_rows, dyn_rows, na_rows, pairs, eq_owner)
     )
+    if coupling != "chain":
+        index = replace(index, coupling=coupling)
     rate0["g_pos"] = _csc_positions(G, rate0["rows"], rate0["cols"])
     p_pos, p_val = _rate0_hessian(problem, P, u_idx, weights)
     template = _Template(

@@ -42,5 +42,10 @@ def test_uccd_studies_benchmark_fast(tmp_path):
 
 
 def test_scaling_benchmark_tiny(tmp_path):
-    rows = run_benchmark("scaling.py", tmp_path, "--tiny")["rows"]
+    tables = run_benchmark("scaling.py", tmp_path, "--tiny")["tables"]
+    rows = tables["sizes"]
     assert [r["S"] for r in rows] == [4, 16] and all(r["peak_rss_mb"] > 0 for r in rows)
+    chain, star = tables["coupling"]
+    assert (chain["coupling"], star["coupling"]) == ("chain", "star")
+    assert chain["status"] == star["status"] == "optimal"
+    assert chain["variables"] == star["variables"] and chain["peak_rss_mb"] > 0

@@ -106,5 +106,6 @@ def test_shrinking_mpc_results_unchanged_by_reuse(sasa_problem):
         plant, msmpc.MPC(other, mode="shrinking", workspaces=shared), [0, 0], 30
     )
     fresh = msmpc.closed_loop(plant, msmpc.MPC(other, mode="shrinking"), [0, 0], 30)
-    np.testing.assert_allclose(reused.x, fresh.x, rtol=0, atol=1e-12)
+    # PIQP's update() and a fresh setup() take different arithmetic paths: equal to ~1e-12
+    np.testing.assert_allclose(reused.x, fresh.x, rtol=0, atol=1e-10)
     assert not np.allclose(first.x, reused.x)

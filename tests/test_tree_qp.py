@@ -23,15 +23,15 @@ def test_dimensions_and_index_map(sasa_problem):
     np.testing.assert_array_equal(idx.nonanticipativity_pairs, prob.tree.nonanticipativity_pairs())
 
 
-def test_nonanticipativity_rows_state_u_s_minus_u_s0():
+def test_nonanticipativity_rows_chain_each_node():
     prob, _ = random_problem(0, robust_horizon=2)
     qp = msmpc.assemble(prob)
     idx = qp.index
-    for (k, s, s0), rows in zip(idx.nonanticipativity_pairs, idx.nonanticipativity_rows):
+    for (k, s, t), rows in zip(idx.nonanticipativity_pairs, idx.nonanticipativity_rows):
         block = qp.A[rows].toarray()
         expected = np.zeros_like(block)
         expected[np.arange(prob.nu), idx.u[s, k]] = 1.0
-        expected[np.arange(prob.nu), idx.u[s0, k]] = -1.0
+        expected[np.arange(prob.nu), idx.u[t, k]] = -1.0
         np.testing.assert_array_equal(block, expected)
 
 
