@@ -18,6 +18,8 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
+from . import equilibrate as _equilibrate
+from .equilibrate import Equilibration
 from .errors import (
     InfeasibleError,
     ShapeError,
@@ -204,6 +206,11 @@ class PIQPWorkspace:
         self._data: dict[str, Any] = {}
         self.n_setups = 0
         self.n_updates = 0
+        self._equilibrations: dict[tuple[int, int, int], tuple[Any, ...]] = {}
+        self._last_scaled: tuple[Any, float, Any] | None = None
+        self._wanted: dict[str, float] = {}
+        self._applied: dict[str, float] = {}
+        self._defaults: dict[str, float] = {}
 
     @property
     def last_qp(self) -> TreeQP | None:
@@ -277,9 +284,16 @@ class PIQPWorkspace:
             for k in ("c", "b", "h_u", "x_l", "x_u")
         )
 
-    def solve(self, qp: TreeQP, b: np.ndarray) -> QPSolution:
-        """Solve ``qp`` with right-hand side ``b`` (setup or in-place update as needed)."""
+    def solve(
+        self, qp: TreeQP, b: np.ndarray, *, tolerances: dict[str, float] | None = None
+    ) -> QPSolution:
+        """Solve ``qp`` with right-hand side ``b`` (setup or in-place update as needed).
+
+        ``tolerances`` replace the default termination settings for this solve (settings
+        the workspace was created with take precedence).
+        """
         t0 = time.perf_counter()
+        self._wanted = {k: v for k, v in (tolerances or {}).items() if k not in self._settings}
         if self._solver is not None and qp is self._qp:
             # Same assembled QP object: only the right-hand side can differ.
             if b.shape != self._data["b"].shape or not np.all(np.isfinite(b)):
@@ -305,6 +319,7 @@ class PIQPWorkspace:
                     ) from exc
             solver.setup(**new)
             self._solver = solver
+            self._applied = {}
             self.n_setups += 1
         else:
             changed = {}
@@ -327,7 +342,19 @@ class PIQPWorkspace:
         self._qp = qp
         return self._run(qp, t0)
 
+    def _apply_tolerances(self) -> None:
+        """Set the solve's termination settings (and restore defaults after a tight solve)."""
+        if self._wanted == self._applied:
+            return
+        for key in set(self._applied) - set(self._wanted):
+            setattr(self._solver.settings, key, self._defaults[key])
+        for key, val in self._wanted.items():
+            self._defaults.setdefault(key, getattr(self._solver.settings, key))
+            setattr(self._solver.settings, key, val)
+        self._applied = dict(self._wanted)
+
     def _run(self, qp: TreeQP, t0: float) -> QPSolution:
+        self._apply_tolerances()
         t1 = time.perf_counter()
         status = self._solver.solve()
         t2 = time.perf_counter()
@@ -380,7 +407,7 @@ def _backend_status(sol: Any) -> str:
 def _diagnose(qp: TreeQP, b: np.ndarray) -> str:
     """Classify a failure the backend did not explain: infeasible, unbounded or failed."""
     try:
-        probe = PIQPWorkspace(max_iter=500).solve(qp, b)
+        probe = solve_qp(qp, b, solver_options={"max_iter": 500})
     except SolverError as exc:
         return "infeasible" if isinstance(exc, InfeasibleError) else "failed"
     return probe.status if probe.status in ("infeasible", "unbounded") else "failed"
@@ -442,6 +469,26 @@ def _solve_qpsolvers(qp: TreeQP, b: np.ndarray, solver: str, options: dict[str, 
     )
 
 
+#: Tolerances of an equilibrated solve (its data are of order one, so absolute tolerances
+#: are relative accuracy); ``solver_options`` override them.
+SCALED_TOLERANCES: dict[str, dict[str, Any]] = {
+    "piqp": {
+        "eps_abs": 1e-10,
+        "eps_rel": 1e-10,
+        "eps_duality_gap_abs": 1e-10,
+        "eps_duality_gap_rel": 1e-10,
+    },
+    "clarabel": {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12},
+    "proxqp": {"eps_abs": 1e-10, "eps_rel": 0.0},
+    "osqp": {"eps_abs": 1e-9, "eps_rel": 1e-9, "polish": True},
+    "highs": {
+        "primal_feasibility_tolerance": 1e-10,
+        "dual_feasibility_tolerance": 1e-10,
+        "qp_regularization_value": 0.0,
+    },
+}
+
+
 def solve_qp(
     qp: TreeQP,
     b: np.ndarray,
@@ -449,23 +496,140 @@ def solve_qp(
     solver: str = "piqp",
     solver_options: dict[str, Any] | None = None,
     workspace: PIQPWorkspace | None = None,
+    equilibrate: bool = True,
 ) -> QPSolution:
     """Solve an assembled :class:`TreeQP` with right-hand side ``b``.
 
     ``workspace`` (PIQP only) is reused, so repeated solves of QPs with one sparsity pattern
-    only update PIQP's data.
+    only update PIQP's data.  A badly scaled QP is equilibrated first
+    (:mod:`msmpc.equilibrate`) and its solution returned in the original units;
+    ``equilibrate=False`` hands the QP to the backend as it is.
     """
-    options = dict(solver_options or {})
-    if solver == "piqp":
-        ws = workspace if workspace is not None else PIQPWorkspace(**options)
-        return ws.solve(qp, b)
-    if solver not in available_solvers():
+    sol = _solve_qp(qp, b, solver, dict(solver_options or {}), workspace, equilibrate)
+    return _check_infeasibility(qp, b, sol, solver) if sol.status == "infeasible" else sol
+
+
+def _solve_qp(qp, b, solver, options, workspace, equilibrate):
+    if solver != "piqp" and solver not in available_solvers():
         raise SolverNotFoundError(
             f"solver {solver!r} is not available; available solvers: {available_solvers()}"
         )
-    if workspace is not None:
+    if workspace is not None and solver != "piqp":
         raise UnknownOptionError("workspace is only used with solver='piqp'")
+    ws = workspace if workspace is not None or solver != "piqp" else PIQPWorkspace(**options)
+    scaling = _equilibration(qp, ws, always=solver != "piqp") if equilibrate else None
+    if scaling is None:
+        return _backend_solve(qp, b, solver, options, ws)
+    sigma = scaling.magnitude(qp, b)
+    scaled_qp, scaled_b = _scaled_qp(scaling, qp, b, sigma, ws)
+    if solver == "piqp":
+        sol = ws.solve(scaled_qp, scaled_b, tolerances=SCALED_TOLERANCES["piqp"])
+    else:
+        options = {**SCALED_TOLERANCES.get(solver, {}), **options}
+        sol = _solve_qpsolvers(scaled_qp, scaled_b, solver, options)
+    return scaling.unscale(sol, sigma)
+
+
+#: States growing by more than 2**GROWTH_LIMIT over the horizon make an infeasibility
+#: verdict of the sparse formulation meaningless at double precision.
+GROWTH_LIMIT = 40.0
+
+#: Largest relative residual of a PIQP infeasibility certificate that is accepted
+#: (PIQP's own threshold, ``eps_primal_inf``, is 1e-4).
+CERTIFICATE_TOL = 1e-6
+
+
+def _farkas_residual(qp: TreeQP, b: np.ndarray, sol: QPSolution) -> tuple[float, float]:
+    r"""Relative residual and margin of an infeasibility certificate :math:`(y, \lambda, \mu)`.
+
+    A certificate has :math:`A^\top y + G^\top \lambda + \mu = 0` and
+    :math:`-b^\top y - h^\top \lambda - \sum \mu^+ ub + \sum \mu^- lb > 0` (both relative
+    to the largest multiplier).
+    """
+    y, lam, mu = sol.y, sol.lam, sol.mu
+    size = max(np.abs(v).max(initial=0.0) for v in (y, lam, mu))
+    if not np.isfinite(size) or size == 0.0:
+        return np.inf, -np.inf
+    # a multiplier on an infinite bound cannot belong to a certificate: dropped, its size
+    # then shows in the residual
+    up = np.where(np.isfinite(qp.ub), np.maximum(mu, 0.0), 0.0)
+    lo = np.where(np.isfinite(qp.lb), np.maximum(-mu, 0.0), 0.0)
+    res = qp.A.T @ y + (up - lo) + (qp.G.T @ lam if qp.h.size else 0.0)
+    bound_terms = up @ np.where(up > 0, qp.ub, 0.0) - lo @ np.where(lo > 0, qp.lb, 0.0)
+    margin = -(b @ y) - (qp.h @ lam if qp.h.size else 0.0) - bound_terms
+    return float(np.abs(res).max(initial=0.0) / size), float(margin / size)
+
+
+def _check_infeasibility(qp: TreeQP, b: np.ndarray, sol: QPSolution, solver: str) -> QPSolution:
+    """Demote an infeasibility verdict that cannot be trusted to ``"failed"``.
+
+    Two cases: the states grow by more than ``2**GROWTH_LIMIT`` over the horizon (the QP is
+    then numerically indistinguishable from an infeasible one), or PIQP's certificate does
+    not hold to :data:`CERTIFICATE_TOL`, also after iterating on with PIQP's infeasibility
+    tolerances at 1e-10.  A failure to converge is never reported as
+    infeasibility.
+    """
+    growth = _equilibrate.state_growth(qp)
+    if growth > GROWTH_LIMIT:
+        note = (
+            f"infeasibility not certifiable: the predicted states grow by 2^{growth:.0f} over "
+            "the horizon — shorten it, pre-stabilise the prediction model, or scale the plant"
+        )
+        return replace(sol, status="failed", solver_status=f"{sol.solver_status}; {note}")
+    if solver != "piqp":
+        return sol
+    residual, margin = _farkas_residual(qp, b, sol)
+    if residual <= CERTIFICATE_TOL and margin > 0:
+        return sol
+    # PIQP stops at a loose certificate: iterate on with a tight one before judging
+    tight = {"eps_primal_inf": 1e-10, "eps_dual_inf": 1e-10, "max_iter": 500}
+    again = _solve_qp(qp, b, "piqp", tight, None, True)
+    residual, margin = _farkas_residual(qp, b, again)
+    if again.status == "infeasible" and residual <= CERTIFICATE_TOL and margin > 0:
+        return replace(again, solve_time=sol.solve_time + again.solve_time)
+    note = f"infeasibility certificate not confirmed (residual {residual:.2g}, margin {margin:.2g})"
+    return replace(sol, status="failed", solver_status=f"{sol.solver_status}; {note}")
+
+
+def _backend_solve(qp, b, solver, options, ws):
+    if solver == "piqp":
+        return ws.solve(qp, b)
     return _solve_qpsolvers(qp, b, solver, options)
+
+
+def _equilibration(qp: TreeQP, ws: PIQPWorkspace | None, *, always: bool) -> Equilibration | None:
+    """Equilibrate ``qp``'s matrices (cached per workspace); None when not needed.
+
+    PIQP (absolute tolerances of 1e-8 and a fast per-step path) gets the QP as it is when
+    :func:`~msmpc.equilibrate.is_well_scaled`; other backends always get the equilibrated QP and
+    :data:`SCALED_TOLERANCES`, as their default tolerances are loose.
+    """
+    finite = all(np.isfinite(M.data).all() for M in (qp.P, qp.A, qp.G))
+    if not finite:
+        return None  # the backend's data check reports it
+    if always:
+        return _equilibrate.equilibrate(qp)
+    cache = ws._equilibrations if ws is not None else {}
+    key = (id(qp.P), id(qp.A), id(qp.G))
+    hit = cache.get(key)
+    if hit is not None and hit[0] == key:  # the cache holds the matrices: ids are live
+        return hit[1]
+    scaling = None if _equilibrate.is_well_scaled(qp) else _equilibrate.equilibrate(qp)
+    if len(cache) >= 4:
+        cache.pop(next(iter(cache)))
+    cache[key] = (key, scaling, qp)
+    return cache[key][1]
+
+
+def _scaled_qp(scaling, qp, b, sigma, ws):
+    """Scaled QP and b; the scaled QP object is reused while qp and sigma are unchanged."""
+    last = ws._last_scaled if ws is not None else None
+    if last is not None and last[0] is qp and last[1] == sigma:
+        return last[2], scaling.e * b / sigma
+    scaled_qp, scaled_b = scaling.scale(qp, b, sigma)
+    if ws is not None:
+        ws._last_scaled = (qp, sigma, scaled_qp)
+    return scaled_qp, scaled_b
 
 
 def _split_scenarios(qp: TreeQP) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
@@ -498,24 +662,61 @@ def _sub_qp(qp: TreeQP, var: np.ndarray, eq: np.ndarray, ineq: np.ndarray) -> Tr
     )
 
 
+def _onto_bounds(qp: TreeQP, z: np.ndarray, tol: float) -> np.ndarray:
+    """``z`` with bound violations up to ``tol * max(1, |bound|)`` clipped onto the bound.
+
+    An interior-point or first-order backend stops a tolerance away from the bounds it
+    meets; in physical units (a bound of 1e8) that tolerance is larger than any absolute
+    one.  Larger violations are kept, for the certificate to see.
+    """
+    with np.errstate(invalid="ignore"):
+        low = (z < qp.lb) & (qp.lb - z <= tol * np.maximum(1.0, np.abs(qp.lb)))
+        high = (z > qp.ub) & (z - qp.ub <= tol * np.maximum(1.0, np.abs(qp.ub)))
+    if not (low.any() or high.any()):
+        return z
+    z = z.copy()
+    z[low], z[high] = qp.lb[low], qp.ub[high]
+    return z
+
+
+def _rows_hold_relative(qp, z, b, eq_res, in_res, tol) -> bool:
+    r"""Check every row within ``tol`` of its own size, :math:`1 + |rhs_i| + |a_i|^\top|z|`.
+
+    The second look of the certificate, for rows whose terms are large (inputs of 1e8 in
+    a non-anticipativity row) — there rounding alone exceeds an absolute tolerance.
+    """
+    az = np.abs(z)
+    eq_size = 1.0 + np.abs(b) + abs(qp.A) @ az
+    if (np.abs(eq_res) > tol * eq_size).any():
+        return False
+    in_size = 1.0 + np.abs(qp.h) + abs(qp.G) @ az
+    return not (in_res > tol * in_size).any()
+
+
 def _certify(qp: TreeQP, b: np.ndarray, sol: QPSolution, solver: str, tol: float) -> QPSolution:
     r"""Demote an "optimal" answer that violates a hard bound or row beyond ``tol``.
 
-    Bounds are judged in absolute terms; equality and inequality rows relative to the size
-    of their right-hand side, :math:`\mathrm{tol}\,(1 + \max|rhs|)`.  A demoted answer
-    gets status ``"inaccurate"`` (raised as :class:`SolverError`): a plan called optimal
-    satisfies every hard bound.
+    Violations of simple bounds within ``tol`` relative to the bound are first clipped
+    onto the bound (:func:`_onto_bounds`); then bounds are judged in absolute terms and
+    equality and inequality rows relative to the size of the right-hand sides,
+    :math:`\mathrm{tol}\,(1 + \max|rhs|)`, or failing that relative to their own size
+    (:func:`_rows_hold_relative`).  A demoted answer gets status ``"inaccurate"``
+    (raised as :class:`SolverError`): a plan called optimal satisfies every hard bound.
     """
     if sol.status != "optimal":
         return sol
-    z = sol.z
+    z = _onto_bounds(qp, sol.z, tol)
     with np.errstate(invalid="ignore"):
         bound_viol = max(float((qp.lb - z).max(initial=0.0)), float((z - qp.ub).max(initial=0.0)))
-    eq_viol = float(np.abs(qp.A @ z - b).max(initial=0.0))
-    in_viol = float((qp.G @ z - qp.h).max(initial=0.0))
+    eq_res, in_res = qp.A @ z - b, qp.G @ z - qp.h
+    eq_viol = float(np.abs(eq_res).max(initial=0.0))
+    in_viol = float(in_res.max(initial=0.0))
     rhs = max(float(np.abs(b).max(initial=0.0)), float(np.abs(qp.h).max(initial=0.0)))
-    if bound_viol <= tol and max(eq_viol, in_viol) <= tol * (1.0 + rhs):  # NaN fails here
-        return sol
+    rows_ok = max(eq_viol, in_viol) <= tol * (1.0 + rhs)  # NaN fails here
+    if not rows_ok and np.isfinite(z).all():
+        rows_ok = _rows_hold_relative(qp, z, b, eq_res, in_res, tol)
+    if bound_viol <= tol and rows_ok:
+        return sol if z is sol.z else replace(sol, z=z)
     detail = (
         f"bound violation {bound_viol:.3g}, row violation {max(eq_viol, in_viol):.3g} "
         f"(tolerance {tol:g})"
