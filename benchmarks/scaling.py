@@ -15,7 +15,14 @@ S scenarios on a (k, J) grid.  Tables (``--table``, default all):
     a case that does not finish within ``--timeout`` seconds is reported as such.  Small
     trees add the median of 20 warm receding solves (x0 changing) for both.
 
-    python benchmarks/scaling.py [--table sizes|coupling|all] [--tiny] [--json PATH]
+``units``
+    Random trees (delayed and stagewise) stated in other units — states, inputs and cost
+    each rescaled by 10^k, k = -8..8 (``tests/rescale.py``) — solved by every installed
+    backend; a case agrees when the status equals that of the unscaled problem and, if
+    optimal, the controls in physical units match the unscaled ones to 1e-6 relative.
+    Backends that do not solve the unscaled problem are left out of that tree's count.
+
+    python benchmarks/scaling.py [--table sizes|coupling|units|all] [--tiny] [--json PATH]
 """
 
 from __future__ import annotations
@@ -26,8 +33,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import machine, table, write_json
+
+import msmpc
 
 CASE = r"""
 import json, resource, sys, time
@@ -186,7 +197,82 @@ def sizes_table(here: str, tiny: bool) -> list[dict]:
     return rows
 
 
-TABLES = {"sizes": sizes_table, "coupling": coupling_table}
+UNIT_BACKENDS = ("piqp", "clarabel", "highs", "proxqp", "osqp")
+
+
+def _unit_trees(tiny: bool) -> list[tuple[msmpc.MultiStageProblem, np.ndarray]]:
+    """Random strictly convex trees with box bounds on states and inputs."""
+    specs = [(0, "delayed", 2, 3)] if tiny else [
+        (0, "delayed", 2, 3), (1, "delayed", 1, 4), (2, "stagewise", 2, 2), (3, "delayed", 3, 4)
+    ]  # fmt: skip
+    trees = []
+    for seed, branching, r, n_sys in specs:
+        rng = np.random.default_rng(seed)
+        systems = []
+        for _ in range(n_sys):
+            a = rng.normal(size=(3, 3))
+            a = 0.95 * a / max(1.0, np.max(np.abs(np.linalg.eigvals(a))))
+            systems.append(msmpc.DiscreteSystem(a, rng.normal(size=(3, 2))))
+        m = rng.normal(size=(3, 3))
+        problem = msmpc.MultiStageProblem(
+            systems=systems, horizon=6 if branching == "delayed" else 3, robust_horizon=r,
+            branching=branching, u_min=-1.0, u_max=1.0, x_min=-5.0, x_max=5.0,
+            stage_cost=msmpc.QuadraticCost(
+                Q=m @ m.T + 0.1 * np.eye(3), R=rng.uniform(0.1, 1.0) * np.eye(2),
+                q=rng.normal(size=3), r=rng.normal(size=2),
+            ),
+            terminal_cost=msmpc.QuadraticCost(Q=2.0 * np.eye(3)),
+        )  # fmt: skip
+        trees.append((problem, 0.5 * rng.normal(size=3)))
+    return trees
+
+
+def _unit_case(problem, x0, base, solver, what, k) -> tuple[bool, float]:
+    from rescale import rescaled
+
+    scale = {what: 10.0**k}
+    scaled, y0 = rescaled(problem, x0, **scale)
+    plan = msmpc.solve(scaled, y0, solver=solver, raise_on_failure=False)
+    if plan.status != base.status:
+        return False, np.nan
+    if plan.status != "optimal":
+        return True, 0.0
+    err = np.abs(plan.u / scale.get("su", 1.0) - base.u).max() / np.abs(base.u).max()
+    return bool(err <= 1e-6), float(err)
+
+
+def units_table(here: str, tiny: bool) -> list[dict]:
+    """Compare status and controls (1e-6 relative) after a change of units, per backend."""
+    sys.path.insert(0, str(Path(here).parent / "tests"))
+    backends = [b for b in UNIT_BACKENDS if b in msmpc.available_solvers()]
+    trees = _unit_trees(tiny)
+    bases = [{b: msmpc.solve(p, x0, solver=b, raise_on_failure=False) for b in backends}
+             for p, x0 in trees]  # fmt: skip
+    rows = []
+    for what, label in (("sx", "states"), ("su", "inputs"), ("sc", "cost")):
+        for k in range(-8, 9, 4 if tiny else 1):
+            row = {"scaled": label, "k": k}
+            for b in backends:
+                cases = [
+                    _unit_case(p, x0, base[b], b, what, k)
+                    for (p, x0), base in zip(trees, bases, strict=True)
+                    if base[b].status == "optimal"
+                ]
+                agree = sum(ok for ok, _ in cases)
+                worst = max((e for _, e in cases if np.isfinite(e)), default=0.0)
+                row[b] = f"{agree}/{len(cases)} ({worst:.0e})"
+                row[f"{b}_agree"], row[f"{b}_cases"], row[f"{b}_worst"] = agree, len(cases), worst
+            rows.append(row)
+        print(f"units: {label} done", file=sys.stderr, flush=True)
+    cols = [("scaled", "scaled", ""), ("k", "10^k", "d")] + [(b, b, "") for b in backends]
+    print(table(rows, cols))
+    total = {b: (sum(r[f"{b}_agree"] for r in rows), sum(r[f"{b}_cases"] for r in rows))
+             for b in backends}  # fmt: skip
+    print("agreeing / cases: " + ", ".join(f"{b} {a}/{n}" for b, (a, n) in total.items()))
+    return rows
+
+
+TABLES = {"sizes": sizes_table, "coupling": coupling_table, "units": units_table}
 
 
 def main() -> None:

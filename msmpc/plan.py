@@ -4,13 +4,16 @@ A :class:`Plan` carries the optimal trajectories :math:`x^s_k, u^s_k`, the objec
 solver status and the KKT residuals of the QP it came from
 
 .. math::
-    r_p &= \max\big(\|Az-b\|_\infty,\ \|(Gz-h)_+\|_\infty,\ \|(lb-z)_+\|_\infty,
+    r_p &= \max\big(\max_i \tfrac{|A_i z-b_i|}{1 + |b_i| + |A_i||z|},\
+            \max_i \tfrac{(G_i z-h_i)_+}{1 + |h_i| + |G_i||z|},\ \|(lb-z)_+\|_\infty,
             \ \|(z-ub)_+\|_\infty\big), \\
     r_d &= \|Pz + q + A^\top y + G^\top \lambda + \mu\|_\infty, \\
     r_c &= \max\big(|\lambda \odot (Gz-h)|,\ |\mu^+ \odot (ub - z)|,\ |\mu^- \odot (z - lb)|\big),
 
-with :math:`\lambda \ge 0` the inequality multipliers and :math:`\mu = \mu^+ - \mu^-` the
-signed bound multipliers (positive at an active upper bound).  The plan is built from the
+— bounds in absolute terms, rows relative to their own size (a row of terms of 1e8 cannot
+hold to better than rounding) — with :math:`\lambda \ge 0` the inequality multipliers
+and :math:`\mu = \mu^+ - \mu^-` the signed bound multipliers (positive at an active upper
+bound).  The plan is built from the
 assembly's :class:`~msmpc.tree_qp.QPIndex`, never from hand-computed offsets.
 """
 
@@ -31,10 +34,12 @@ __all__ = ["Plan", "kkt_residuals"]
 def kkt_residuals(
     qp: TreeQP, b: np.ndarray, z: np.ndarray, y: np.ndarray, lam: np.ndarray, mu: np.ndarray
 ) -> tuple[float, float, float]:
-    """Primal, dual and complementarity residuals (∞-norms) of a QP point (see module doc)."""
-    parts = [np.abs(qp.A @ z - b)] if b.size else []
+    """Primal (rows relative to their size), dual and complementarity residuals (module doc)."""
+    az = np.abs(z)
+    parts = [np.abs(qp.A @ z - b) / (1.0 + np.abs(b) + abs(qp.A) @ az)] if b.size else []
     if qp.h.size:
-        parts.append(np.maximum(qp.G @ z - qp.h, 0.0))
+        size = 1.0 + np.abs(qp.h) + abs(qp.G) @ az
+        parts.append(np.maximum(qp.G @ z - qp.h, 0.0) / size)
     parts += [np.maximum(qp.lb - z, 0.0), np.maximum(z - qp.ub, 0.0)]
     primal = float(max(np.max(p, initial=0.0) for p in parts))
     grad = qp.P @ z + qp.q + qp.A.T @ y + mu
