@@ -601,19 +601,19 @@ def _equilibration(qp: TreeQP, ws: PIQPWorkspace | None, *, always: bool) -> Equ
     """Equilibrate ``qp``'s matrices (cached per workspace); None when not needed.
 
     PIQP (absolute tolerances of 1e-8 and a fast per-step path) gets the QP as it is when
-    :func:`~msmpc.equilibrate.is_well_scaled`; other backends always get the equilibrated QP and
+    :func:`~msmpc.equilibrate.is_well_scaled` — decided once per set of matrices, at the
+    first solve with them; other backends always get the equilibrated QP and
     :data:`SCALED_TOLERANCES`, as their default tolerances are loose.
     """
-    finite = all(np.isfinite(M.data).all() for M in (qp.P, qp.A, qp.G))
-    if not finite:
+    cache = ws._equilibrations if ws is not None and not always else {}
+    key = (id(qp.P), id(qp.A), id(qp.G))
+    hit = cache.get(key)
+    if hit is not None:  # the entry holds the matrices, so their ids are still theirs
+        return hit[1]
+    if not all(np.isfinite(M.data).all() for M in (qp.P, qp.A, qp.G)):
         return None  # the backend's data check reports it
     if always:
         return _equilibrate.equilibrate(qp)
-    cache = ws._equilibrations if ws is not None else {}
-    key = (id(qp.P), id(qp.A), id(qp.G))
-    hit = cache.get(key)
-    if hit is not None and hit[0] == key:  # the cache holds the matrices: ids are live
-        return hit[1]
     scaling = None if _equilibrate.is_well_scaled(qp) else _equilibrate.equilibrate(qp)
     if len(cache) >= 4:
         cache.pop(next(iter(cache)))
@@ -705,9 +705,12 @@ def _certify(qp: TreeQP, b: np.ndarray, sol: QPSolution, solver: str, tol: float
     """
     if sol.status != "optimal":
         return sol
-    z = _onto_bounds(qp, sol.z, tol)
+    z = sol.z
     with np.errstate(invalid="ignore"):
         bound_viol = max(float((qp.lb - z).max(initial=0.0)), float((z - qp.ub).max(initial=0.0)))
+        if bound_viol > 0.0:
+            z = _onto_bounds(qp, z, tol)
+            bound_viol = max(float((qp.lb - z).max()), float((z - qp.ub).max()))
     eq_res, in_res = qp.A @ z - b, qp.G @ z - qp.h
     eq_viol = float(np.abs(eq_res).max(initial=0.0))
     in_viol = float(in_res.max(initial=0.0))
