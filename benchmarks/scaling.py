@@ -13,7 +13,9 @@ S scenarios on a (k, J) grid.  Tables (``--table``, default all):
     rows msmpc assembles and the star rows it used before (``assemble(coupling=...)``):
     problem construction + assembly, PIQP set-up and PIQP solve timed separately, peak RSS;
     a case that does not finish within ``--timeout`` seconds is reported as such.  Small
-    trees add the median of 20 warm receding solves (x0 changing) for both.
+    trees add the median of 20 warm receding solves (x0 changing) for both; large chained
+    ones the user's end-to-end time (problem construction + ``msmpc.solve``, which adds
+    the scaling check, equilibration where needed and the certificate).
 
 ``units``
     Random trees (delayed and stagewise) stated in other units — states, inputs and cost
@@ -111,8 +113,14 @@ for x in np.linspace(0.0, 0.02, steps):
     t1 = time.perf_counter()
     ws.solve(qp, qp.with_initial_state(np.array([x, 0.0])))
     warm.append(time.perf_counter() - t1)
+e2e = None
+if coupling == "chain" and steps == 0:  # the user's call: validation, assembly, checks, solve
+    del ws
+    t2 = time.perf_counter()
+    plan = msmpc.solve(prob, np.zeros(2))
+    e2e = time.perf_counter() - t2 + build
 print(json.dumps({{
-    "S": S, "N": N, "coupling": coupling, "variables": qp.n_variables,
+    "S": S, "N": N, "coupling": coupling, "variables": qp.n_variables, "solve_e2e_s": e2e,
     "build_s": build, "piqp_setup_s": sol.setup_time, "piqp_solve_s": sol.solve_time,
     "status": sol.status, "iterations": sol.iterations,
     "warm_solve_median_ms": 1e3 * float(np.median(warm)) if warm else None,
@@ -158,6 +166,7 @@ def coupling_table(here: str, tiny: bool, timeout: float) -> list[dict]:
         ("piqp_setup_s", "PIQP setup [s]", ".2f"),
         ("piqp_solve_s", "PIQP solve [s]", ".2f"),
         ("warm_solve_median_ms", "warm solve [ms]", ".3f"),
+        ("solve_e2e_s", "problem + msmpc.solve [s]", ".2f"),
         ("status", "status", ""),
         ("peak_rss_mb", "peak RSS [MB]", ".0f"),
     ]
