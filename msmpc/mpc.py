@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from ._validation import as_array, check_choice, check_finite
+from .certificate import FEASIBILITY_TOL, certify
 from .errors import (
     InfeasibleError,
     MSMPCError,
@@ -34,14 +35,7 @@ from .errors import (
 from .online import step_data, step_qp
 from .plan import Plan
 from .problem import MultiStageProblem
-from .solve import (
-    FEASIBILITY_TOL,
-    PIQPWorkspace,
-    _certify,
-    _raise_for,
-    available_solvers,
-    solve_qp,
-)
+from .solve import PIQPWorkspace, _raise_for, available_solvers, solve_qp
 from .tree_qp import TreeQP, assemble
 
 __all__ = ["MODES", "MPC", "StepRecord"]
@@ -188,7 +182,7 @@ class MPC:
                 self.workspaces[key] = PIQPWorkspace(**self.solver_options)
             ws = self.workspaces[key]
         sol = solve_qp(qp, b, solver=self.solver, solver_options=self.solver_options, workspace=ws)
-        sol = _certify(qp, b, sol, self.solver, self.feasibility_tol)
+        sol = certify(qp, b, sol, self.feasibility_tol)
         return prob, qp, b, sol, data
 
     def _online(

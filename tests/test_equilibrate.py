@@ -1,7 +1,5 @@
 """Equilibration: a problem in other units is solved to the same plan, in physical units."""
 
-import sys
-
 import numpy as np
 import pytest
 from conftest import random_problem
@@ -9,9 +7,8 @@ from rescale import rescaled
 
 import msmpc
 from msmpc import equilibrate as eq
+from msmpc.certificate import CERTIFICATE_TOL, farkas_residual
 from msmpc.solve import solve_qp
-
-solve_module = sys.modules["msmpc.solve"]
 
 BACKENDS = ["piqp", "clarabel", "highs"]
 
@@ -140,8 +137,8 @@ def test_infeasible_problems_stay_infeasible_with_a_confirmed_certificate():
     for solver in ("piqp", "clarabel"):
         sol = solve_qp(qp, qp.b, solver=solver)
         assert sol.status == "infeasible"
-    residual, margin = solve_module._farkas_residual(qp, qp.b, solve_qp(qp, qp.b))
-    assert residual <= solve_module.CERTIFICATE_TOL and margin > 0
+    residual, margin = farkas_residual(qp, qp.b, solve_qp(qp, qp.b))
+    assert residual <= CERTIFICATE_TOL and margin > 0
 
 
 def test_bounds_met_within_tolerance_are_met_exactly():

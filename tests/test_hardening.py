@@ -103,9 +103,9 @@ def test_certificate_is_absolute_on_bounds():
     z = plan.z.copy()
     z[qp.index.u[0, 0, 0]] = 1.0 + 7e-5  # 7e-5 outside |u| <= 1
     sol = msmpc.solve_qp(qp, qp.with_initial_state([0.5, 0.0]))
-    from msmpc.solve import _certify
+    from msmpc.certificate import certify
 
-    bad = _certify(qp, qp.with_initial_state([0.5, 0.0]), _replace_z(sol, z), "piqp", 1e-6)
+    bad = certify(qp, qp.with_initial_state([0.5, 0.0]), _replace_z(sol, z), 1e-6)
     assert bad.status == "inaccurate"
 
 
