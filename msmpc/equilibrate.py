@@ -257,16 +257,22 @@ def _kkt_column_range(P, A, G):
     return lo, hi
 
 
-def _sweeps(P, A, G, groups, iterations):
+def _sweeps(P, A, G, groups, iterations, start=None):
     """Geometric sweeps, then Ruiz sweeps: accumulated exponents of (d, e, f).
 
     Geometric scaling first evens out the spread of every row and column (an ∞-norm
     equilibrium alone is not unique: a row can balance on one large entry while the
     physically coupled entries stay tiny); Ruiz then brings the largest entries to one.
+    From ``start`` (the exponents of a QP of the same pattern) only Ruiz sweeps run.
     """
     Pm, Am, Gm = _LogMagnitudes(P), _LogMagnitudes(A), _LogMagnitudes(G)
     d, e, f = np.zeros(P.shape[0]), np.zeros(A.shape[0]), np.zeros(G.shape[0])
-    for sweep in range(2 * iterations):
+    first = 0
+    if start is not None:
+        d, e, f = (x.copy() for x in start)
+        Pm.scale(d, d), Am.scale(e, d), Gm.scale(f, d)
+        first = iterations
+    for sweep in range(first, 2 * iterations):
         geometric = sweep < iterations
         dd, de, df = _sweep(Pm, Am, Gm, groups, geometric)
         if not (dd.any() or de.any() or df.any()):
@@ -341,15 +347,23 @@ def _cost_factor(P: sp.csc_matrix, q: np.ndarray) -> float:
     return _power_of_two(float(np.clip(1.0 / size, 2.0**-40, 2.0**40))) if size > _TINY else 1.0
 
 
-def equilibrate(qp: Any, *, iterations: int = RUIZ_ITERATIONS) -> Equilibration:
+def equilibrate(
+    qp: Any, *, iterations: int = RUIZ_ITERATIONS, like: Equilibration | None = None
+) -> Equilibration:
     """Ruiz and cost factors of ``qp`` (a :class:`~msmpc.tree_qp.TreeQP`).
 
     Every factor is a power of two, so scaling and unscaling are exact in floating point.
     A state or input component shares its factor across scenarios (:func:`_unit_groups`).
     The cost factor is ``1 / max |entry|`` of the scaled Hessian, or for a QP without
     Hessian ``1 / ||D q||_inf`` (1 when both vanish), within :math:`[2^{-40}, 2^{40}]`.
+    ``like`` — the equilibration of a QP with the same pattern (the previous design point
+    of a parameter sweep) — is the starting point: then only Ruiz sweeps adjust it.
     """
-    d_exp, e_exp, f_exp = _sweeps(qp.P, qp.A, qp.G, _unit_groups(qp), iterations)
+    start = None
+    if like is not None and like.P.shape == qp.P.shape and like.A.shape == qp.A.shape:
+        if like.G.shape == qp.G.shape and like.A.nnz == qp.A.nnz:
+            start = tuple(np.log2(x) for x in (like.d, like.e, like.f))
+    d_exp, e_exp, f_exp = _sweeps(qp.P, qp.A, qp.G, _unit_groups(qp), iterations, start)
     P = _scaled(qp.P, d_exp, d_exp)
     d = np.exp2(d_exp)
     cost = _cost_factor(P, d * qp.q)

@@ -209,6 +209,7 @@ class PIQPWorkspace:
         self.n_updates = 0
         self._equilibrations: dict[tuple[int, int, int], tuple[Any, ...]] = {}
         self._last_scaled: tuple[Any, float, Any] | None = None
+        self._last_equilibration: Any = None
         self._wanted: dict[str, float] = {}
         self._applied: dict[str, float] = {}
         self._defaults: dict[str, float] = {}
@@ -559,7 +560,11 @@ def _equilibration(qp: TreeQP, ws: PIQPWorkspace | None, *, always: bool) -> Equ
         return None  # the backend's data check reports it
     if always:
         return _equilibrate.equilibrate(qp)
-    scaling = None if _equilibrate.is_well_scaled(qp) else _equilibrate.equilibrate(qp)
+    scaling = None
+    if not _equilibrate.is_well_scaled(qp):
+        scaling = _equilibrate.equilibrate(qp, like=ws._last_equilibration if ws else None)
+        if ws is not None:
+            ws._last_equilibration = scaling
     if len(cache) >= 4:
         cache.pop(next(iter(cache)))
     cache[key] = (key, scaling, qp)
