@@ -70,6 +70,12 @@ class InnerLP:
     plant : SASAPlant
     solver, solver_options
         Passed to :func:`msmpc.solve_qp`; PIQP (default) reuses one workspace.
+    equilibrate : bool
+        Passed to :func:`msmpc.solve_qp`.  Off by default: the SASA LPs are in well-scaled
+        units (states and inputs of order one), but a stiff realisation's terminal bound
+        ``u_max / k`` is small enough for msmpc's scaling check to equilibrate them, which
+        costs a third of an SE study and changes nothing — raw and equilibrated solves
+        agree to 1e-6 relative for k up to 200 (``tests/test_uccd_inner.py``).
     """
 
     def __init__(
@@ -80,6 +86,7 @@ class InnerLP:
         *,
         solver: str = "piqp",
         solver_options: dict[str, Any] | None = None,
+        equilibrate: bool = False,
     ) -> None:
         if isinstance(nt, bool) or not isinstance(nt, (int, np.integer)) or nt < 3:
             raise msmpc.ValidationError(f"nt must be an integer >= 3, got {nt!r}")
@@ -88,6 +95,7 @@ class InnerLP:
         self.plant = plant or SASAPlant()
         self.solver = solver
         self.solver_options = dict(solver_options or {})
+        self.equilibrate = bool(equilibrate)
         self.workspace = msmpc.PIQPWorkspace(**self.solver_options) if solver == "piqp" else None
         self.t = np.linspace(0.0, self.plant.tf, self.nt)
         self.n_solves = 0
@@ -122,6 +130,7 @@ class InnerLP:
             solver=self.solver,
             solver_options=self.solver_options,
             workspace=self.workspace,
+            equilibrate=self.equilibrate,
         )
         self.n_solves += 1
         if sol.status != "optimal":
