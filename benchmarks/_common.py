@@ -83,3 +83,34 @@ def table(rows: list[dict[str, Any]], columns: list[tuple[str, str, str]]) -> st
 
     body = ["| " + " | ".join(cell(r, k, f) for k, _, f in columns) + " |" for r in rows]
     return "\n".join([head, sep, *body])
+
+
+def sasa_grid_problem(S: int, N: int, branching: str = "delayed", robust_horizon: int = 1):
+    r"""Build the SASA tree of the scaling benchmarks: S scenarios on a (k, J) grid, h = 1/99.
+
+    A stagewise tree branches over the four (k, J) box vertices.  Terminal cost
+    :math:`\tfrac12 200\,\xi_2^2 - \xi_1`, :math:`|u| \le 1`, per-scenario terminal bound
+    :math:`\xi_1 \le 1/k`.
+    """
+    import msmpc
+
+    if branching == "stagewise":
+        kj = np.array([(k, j) for k in (2.4, 3.6) for j in (0.55, 1.45)])
+    else:
+        nk = int(np.sqrt(S))
+        ks, js = np.linspace(2.4, 3.6, nk), np.linspace(0.55, 1.45, S // nk)
+        kj = np.array([(k, j) for k in ks for j in js])
+    systems = [
+        msmpc.LinearSystem([[0, 1], [-k / j, 0]], [[0], [1 / j]]).discretize(1 / 99, "zoh")
+        for k, j in kj
+    ]
+    return msmpc.MultiStageProblem(
+        systems=systems,
+        horizon=N,
+        robust_horizon=robust_horizon,
+        branching=branching,
+        terminal_cost=msmpc.QuadraticCost(Q=np.diag([0.0, 200.0]), q=[-1.0, 0.0]),
+        u_min=-1.0,
+        u_max=1.0,
+        terminal_x_max=np.column_stack([1.0 / kj[:, 0], np.full(len(kj), np.inf)]),
+    )

@@ -46,26 +46,11 @@ CASE = r"""
 import json, resource, sys, time
 import numpy as np
 sys.path.insert(0, {here!r})
-from _common import limit_blas_threads
+from _common import limit_blas_threads, sasa_grid_problem
 limit_blas_threads()
 import msmpc
 S, N, branching, r = {S}, {N}, {branching!r}, {r}
-if branching == "stagewise":
-    kj = np.array([(k, j) for k in (2.4, 3.6) for j in (0.55, 1.45)])
-else:
-    nk = int(np.sqrt(S))
-    ks, js = np.linspace(2.4, 3.6, nk), np.linspace(0.55, 1.45, S // nk)
-    kj = np.array([(k, j) for k in ks for j in js])
-systems = [
-    msmpc.LinearSystem([[0, 1], [-k / j, 0]], [[0], [1 / j]]).discretize(1 / 99, "zoh")
-    for k, j in kj
-]
-prob = msmpc.MultiStageProblem(
-    systems=systems, horizon=N, robust_horizon=r, branching=branching,
-    terminal_cost=msmpc.QuadraticCost(Q=np.diag([0.0, 200.0]), q=[-1.0, 0.0]),
-    u_min=-1.0, u_max=1.0,
-    terminal_x_max=np.column_stack([1.0 / kj[:, 0], np.full(len(kj), np.inf)]),
-)
+prob = sasa_grid_problem(S, N, branching, r)
 qp = msmpc.assemble(prob)
 plant = msmpc.LinearSystem([[0, 1], [-3.0, 0]], [[0], [1.0]]).discretize(1 / 99, "zoh")
 ctrl = msmpc.MPC(prob, mode="receding")
@@ -86,24 +71,12 @@ COUPLING_CASE = r"""
 import json, resource, sys, time
 import numpy as np
 sys.path.insert(0, {here!r})
-from _common import limit_blas_threads
+from _common import limit_blas_threads, sasa_grid_problem
 limit_blas_threads()
 import msmpc
 S, N, coupling, steps = {S}, {N}, {coupling!r}, {steps}
 t0 = time.perf_counter()
-nk = int(np.sqrt(S))
-ks, js = np.linspace(2.4, 3.6, nk), np.linspace(0.55, 1.45, S // nk)
-kj = np.array([(k, j) for k in ks for j in js])
-systems = [
-    msmpc.LinearSystem([[0, 1], [-k / j, 0]], [[0], [1 / j]]).discretize(1 / 99, "zoh")
-    for k, j in kj
-]
-prob = msmpc.MultiStageProblem(
-    systems=systems, horizon=N, robust_horizon=1,
-    terminal_cost=msmpc.QuadraticCost(Q=np.diag([0.0, 200.0]), q=[-1.0, 0.0]),
-    u_min=-1.0, u_max=1.0,
-    terminal_x_max=np.column_stack([1.0 / kj[:, 0], np.full(len(kj), np.inf)]),
-)
+prob = sasa_grid_problem(S, N)
 qp = msmpc.assemble(prob, coupling=coupling)
 build = time.perf_counter() - t0
 ws = msmpc.PIQPWorkspace()
