@@ -24,6 +24,7 @@ import numpy as np
 
 from ._validation import as_array, check_choice, check_finite
 from .certificate import FEASIBILITY_TOL, certify
+from .equilibrate import is_well_scaled
 from .errors import (
     InfeasibleError,
     MSMPCError,
@@ -116,6 +117,7 @@ class MPC:
             PIQPWorkspace(**self.solver_options)  # validate option names now
         self.on_infeasible = on_infeasible
         self.workspaces: dict[Any, PIQPWorkspace] = {} if workspaces is None else workspaces
+        self._well_scaled: dict[bool, bool] = {}  # per soft flag, from the first QP solved
         self._qps: dict[tuple[int, bool], tuple[MultiStageProblem, TreeQP]] = {}
         self._stage = 0
         self._last: tuple[Any, ...] | None = None
@@ -181,9 +183,24 @@ class MPC:
             if key not in self.workspaces:
                 self.workspaces[key] = PIQPWorkspace(**self.solver_options)
             ws = self.workspaces[key]
-        sol = solve_qp(qp, b, solver=self.solver, solver_options=self.solver_options, workspace=ws)
+        sol = solve_qp(
+            qp, b, solver=self.solver, solver_options=self.solver_options, workspace=ws,
+            equilibrate=self._needs_scaling(qp, soft),
+        )  # fmt: skip
         sol = certify(qp, b, sol, self.feasibility_tol)
         return prob, qp, b, sol, data
+
+    def _needs_scaling(self, qp: TreeQP, soft: bool) -> bool:
+        """Whether the solve may equilibrate: decided on the controller's first QP for PIQP.
+
+        A well-scaled full-horizon QP has well-scaled tails (their rows and columns are its
+        own), so a shrinking controller checks once instead of at every stage.
+        """
+        if self.solver != "piqp":
+            return True
+        if soft not in self._well_scaled:
+            self._well_scaled[soft] = is_well_scaled(qp)
+        return not self._well_scaled[soft]
 
     def _online(
         self, remaining: int, u_prev, x_ref, u_ref, bounds, disturbance_bounds, y_ref=None

@@ -159,3 +159,16 @@ def test_equilibrate_false_hands_the_qp_over_unchanged():
     reference = msmpc.solve(problem, x0).u
     u_raw, u_fixed = raw.z[qp.index.u], fixed.z[qp.index.u]
     assert rel(u_fixed, reference) < 1e-6 < rel(u_raw, reference)  # the 6 % error
+
+
+@pytest.mark.parametrize("mode", ["receding", "shrinking"])
+def test_mpc_in_other_units_applies_the_same_inputs(mode):
+    problem, x0 = random_problem(6, robust_horizon=1)
+    plant = problem.systems[0]
+    base = msmpc.closed_loop(plant, msmpc.MPC(problem, mode=mode), x0, 5)
+    scaled, y0 = rescaled(problem, x0, sx=1e6, su=1e-4)
+    ctrl = msmpc.MPC(scaled, mode=mode)
+    loop = msmpc.closed_loop(scaled.systems[0], ctrl, y0, 5)
+    assert ctrl._well_scaled == {False: False}  # checked once, and scaled
+    np.testing.assert_allclose(loop.u / 1e-4, base.u, atol=1e-6 * np.abs(base.u).max())
+    np.testing.assert_allclose(loop.x / 1e6, base.x, atol=1e-6 * np.abs(base.x).max())
