@@ -102,34 +102,51 @@ def simulate_tracking(
     x1, x2 = np.zeros_like(k), xi20.copy()
     p1, p2 = x1.copy(), x2.copy()  # previous step for BDF2
     out_t, out_x = [0.0], [np.stack([x1, x2], axis=-1)]
+    coeffs = None
     for step in range(1, n_steps + 1):
         t = step * dt
         if step == 1:  # implicit Euler start: y+ = y + c f(y+), c = dt
             a1, a2, c = x1, x2, dt
         else:  # BDF2: y+ = 4/3 y - 1/3 y- + c f(y+), c = 2/3 dt
-            a1, a2, c = (4 * x1 - p1) / 3, (4 * x2 - p2) / 3, 2 * dt / 3
-        # x1+ = a1 + c x2+ ;  x2+ = a2 + c (-k x1+ + u) / J
-        # unsaturated law: u = g0 + g1 x1+ + g2 x2+
-        if t <= t_hold:
+            a1, a2, c = (4.0 * x1 - p1) / 3.0, (4.0 * x2 - p2) / 3.0, 2.0 * dt / 3.0
+        hold = t > t_hold
+        if coeffs is None or coeffs[0] != (c, hold):
+            coeffs = ((c, hold), *_bdf_coefficients(c, k, J, k_d, u_max, hold))
+        _, c_j, free_a1, inv_free, inv_sat, sat_shift, g1 = coeffs
+        g0 = 0.0
+        if not hold:
             ur, vr = ref.at(t)
-            g0, g1, g2 = ur + k_d * vr, 0.0, -k_d
-        else:
-            g0, g1, g2 = 0.0, k, -k_d
-        # substitute x1+ : x2+ (1 + c^2 k/J - c g1 c/J - c g2/J) = a2 + c(-k a1 + g0 + g1 a1)/J
-        den_free = 1 + c * c * k / J - c * c * np.asarray(g1) / J - c * g2 / J
-        x2_free = (a2 + c * (-k * a1 + g0 + np.asarray(g1) * a1) / J) / den_free
-        x1_free = a1 + c * x2_free
-        u_free = g0 + np.asarray(g1) * x1_free + g2 * x2_free
-        den_sat = 1 + c * c * k / J
-        x2_up = (a2 + c * (-k * a1 + u_max) / J) / den_sat
-        x2_lo = (a2 + c * (-k * a1 - u_max) / J) / den_sat
-        x2_new = np.where(u_free > u_max, x2_up, np.where(u_free < -u_max, x2_lo, x2_free))
+            g0 = ur + k_d * vr
+        # x1+ = a1 + c x2+ ;  x2+ = a2 + c (-k x1+ + u) / J, u = g0 + g1 x1+ - k_d x2+
+        x2_free = (a2 + c_j * g0 + free_a1 * a1) * inv_free
+        u_free = g0 + g1 * (a1 + c * x2_free) - k_d * x2_free
+        x2_sat = (a2 - c_j * k * a1) * inv_sat
+        x2_new = np.where(u_free < -u_max, x2_sat - sat_shift, x2_free)
+        x2_new = np.where(u_free > u_max, x2_sat + sat_shift, x2_new)
         x1_new = a1 + c * x2_new
         p1, p2, x1, x2 = x1, x2, x1_new, x2_new
         if step % record_every == 0 or step == n_steps:
             out_t.append(t)
             out_x.append(np.stack([x1, x2], axis=-1))
     return np.array(out_t), np.array(out_x)
+
+
+def _bdf_coefficients(c, k, J, k_d, u_max, hold):
+    r"""Per-sample constants of one implicit step with coefficient ``c`` (module doc).
+
+    With :math:`u = g_0 + g_1 x_1^+ - K_d x_2^+` (:math:`g_1 = k` in the hold phase, else
+    0) and :math:`x_1^+ = a_1 + c\,x_2^+`, the unsaturated step is
+    :math:`x_2^+ = (a_2 + \tfrac{c}{J} g_0 + \tfrac{c}{J}(g_1 - k) a_1) / (1 + \tfrac{c^2}{J}(k -
+    g_1) + \tfrac{c}{J} K_d)` and a saturated one
+    :math:`x_2^+ = (a_2 - \tfrac{c}{J} k a_1 \pm \tfrac{c}{J} u_{max}) / (1 + \tfrac{c^2}{J} k)`.
+    Returns ``c/J``, the :math:`a_1` factor, both inverse denominators, the saturation
+    shift and :math:`g_1`.
+    """
+    g1 = k if hold else np.zeros_like(k)
+    c_j = c / J
+    inv_free = 1.0 / (1.0 + c * c_j * (k - g1) + c_j * k_d)
+    inv_sat = 1.0 / (1.0 + c * c_j * k)
+    return c_j, c_j * (g1 - k), inv_free, inv_sat, c_j * u_max * inv_sat, g1
 
 
 def settling_time(t: np.ndarray, velocity: np.ndarray, band: float) -> np.ndarray:
