@@ -85,8 +85,10 @@ def table(rows: list[dict[str, Any]], columns: list[tuple[str, str, str]]) -> st
     return "\n".join([head, sep, *body])
 
 
-def sasa_grid_problem(S: int, N: int, branching: str = "delayed", robust_horizon: int = 1):
-    r"""Build the SASA tree of the scaling benchmarks: S scenarios on a (k, J) grid, h = 1/99.
+def sasa_grid_problem(
+    S: int, N: int, branching: str = "delayed", robust_horizon: int = 1, dt: float = 1 / 99
+):
+    r"""Build the SASA tree of the benchmarks: S scenarios on a (k, J) grid, step ``dt``.
 
     A stagewise tree branches over the four (k, J) box vertices.  Terminal cost
     :math:`\tfrac12 200\,\xi_2^2 - \xi_1`, :math:`|u| \le 1`, per-scenario terminal bound
@@ -101,7 +103,7 @@ def sasa_grid_problem(S: int, N: int, branching: str = "delayed", robust_horizon
         ks, js = np.linspace(2.4, 3.6, nk), np.linspace(0.55, 1.45, S // nk)
         kj = np.array([(k, j) for k in ks for j in js])
     systems = [
-        msmpc.LinearSystem([[0, 1], [-k / j, 0]], [[0], [1 / j]]).discretize(1 / 99, "zoh")
+        msmpc.LinearSystem([[0, 1], [-k / j, 0]], [[0], [1 / j]]).discretize(dt, "zoh")
         for k, j in kj
     ]
     return msmpc.MultiStageProblem(

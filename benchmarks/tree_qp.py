@@ -17,30 +17,14 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import limit_blas_threads, machine, median_time, table, write_json
+from _common import limit_blas_threads, machine, median_time, sasa_grid_problem, table, write_json
 
 import msmpc
 
 
 def sasa_tree_problem(n_scenarios: int, horizon: int, robust_horizon=1) -> msmpc.MultiStageProblem:
     """SASA plant with S scenarios on a (k, J) grid of the paper's crisp box (mu_k = 3)."""
-    nk = int(np.sqrt(n_scenarios))
-    nj = n_scenarios // nk
-    ks, js = np.linspace(2.4, 3.6, nk), np.linspace(0.55, 1.45, nj)
-    params = np.array([(k, j) for k in ks for j in js])
-    systems = [
-        msmpc.LinearSystem(A=[[0, 1], [-k / j, 0]], B=[[0], [1 / j]]).discretize(1 / horizon, "zoh")
-        for k, j in params
-    ]
-    return msmpc.MultiStageProblem(
-        systems=systems,
-        horizon=horizon,
-        robust_horizon=robust_horizon,
-        terminal_cost=msmpc.QuadraticCost(Q=np.diag([0.0, 200.0]), q=[-1.0, 0.0]),
-        u_min=-1.0,
-        u_max=1.0,
-        terminal_x_max=np.column_stack([1.0 / params[:, 0], np.full(len(params), np.inf)]),
-    )
+    return sasa_grid_problem(n_scenarios, horizon, "delayed", robust_horizon, dt=1 / horizon)
 
 
 def run_case(S: int, N: int, repeat: int) -> dict:
