@@ -39,6 +39,8 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
+from .errors import ValidationError
+
 __all__ = [
     "LARGE_BOUND",
     "SMALL_BOUND",
@@ -89,8 +91,6 @@ class Equilibration:
         Cost factor :math:`c`.
     P, A, G : scipy.sparse.csc_matrix
         The scaled matrices :math:`cDPD`, :math:`EAD`, :math:`FGD`.
-    source : tuple
-        The unscaled ``(P, A, G)`` the factors belong to (compared by identity).
     """
 
     d: np.ndarray
@@ -100,7 +100,6 @@ class Equilibration:
     P: sp.csc_matrix
     A: sp.csc_matrix
     G: sp.csc_matrix
-    source: tuple[Any, Any, Any]
 
     def magnitude(self, qp: Any, b: np.ndarray) -> float:
         r""":math:`\sigma`: the largest scaled right-hand side or finite bound (at least tiny)."""
@@ -173,6 +172,16 @@ class _LogMagnitudes:
 
     def row_range(self) -> tuple[np.ndarray, np.ndarray]:
         return _reduce(self.log[self._row_order], self._row_starts, self._row_ids, self.shape[0])
+
+
+def _check_qp(qp: Any, name: str = "qp") -> None:
+    """Raise a clear error unless ``qp`` is an assembled tree QP."""
+    from .tree_qp import TreeQP
+
+    if not isinstance(qp, TreeQP):
+        raise ValidationError(
+            f"{name} must be a TreeQP from msmpc.assemble, got {type(qp).__name__}"
+        )
 
 
 def _starts(sorted_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -292,7 +301,8 @@ def state_growth(qp: Any) -> float:
     which no balancing of the matrix entries can see — its rows are balanced.  0 when
     ``qp`` carries no problem (a sub-QP) or nothing grows.
     """
-    template = getattr(qp, "template", None)
+    _check_qp(qp)
+    template = qp.template
     if template is None:
         return 0.0
     A = template.problem.A  # (S, N, nx, nx)
@@ -323,6 +333,7 @@ def is_well_scaled(qp: Any) -> bool:
     input component with a finite nonzero bound has its largest one in
     ``[SMALL_BOUND, LARGE_BOUND]``.
     """
+    _check_qp(qp)
     Pm, Am, Gm = _LogMagnitudes(qp.P), _LogMagnitudes(qp.A), _LogMagnitudes(qp.G)
     steps = _sweep(Pm, Am, Gm, _unit_groups(qp), True)
     if max(np.abs(x).max(initial=0.0) for x in steps) > np.log2(WELL_SCALED):
@@ -359,6 +370,12 @@ def equilibrate(
     ``like`` — the equilibration of a QP with the same pattern (the previous design point
     of a parameter sweep) — is the starting point: then only Ruiz sweeps adjust it.
     """
+    _check_qp(qp)
+    if like is not None and not isinstance(like, Equilibration):
+        raise ValidationError(f"like must be an Equilibration or None, got {type(like).__name__}")
+    integer = isinstance(iterations, (int, np.integer)) and not isinstance(iterations, bool)
+    if not integer or iterations < 1:
+        raise ValidationError(f"iterations must be an integer >= 1, got {iterations!r}")
     start = None
     if like is not None and like.P.shape == qp.P.shape and like.A.shape == qp.A.shape:
         if like.G.shape == qp.G.shape and like.A.nnz == qp.A.nnz:
@@ -370,5 +387,5 @@ def equilibrate(
     P = sp.csc_matrix((cost * P.data, P.indices, P.indptr), shape=P.shape)
     return Equilibration(
         d=d, e=np.exp2(e_exp), f=np.exp2(f_exp), cost=cost, P=P,
-        A=_scaled(qp.A, e_exp, d_exp), G=_scaled(qp.G, f_exp, d_exp), source=(qp.P, qp.A, qp.G),
+        A=_scaled(qp.A, e_exp, d_exp), G=_scaled(qp.G, f_exp, d_exp),
     )  # fmt: skip

@@ -507,6 +507,8 @@ def solve_qp(
     (:mod:`msmpc.equilibrate`) and its solution returned in the original units;
     ``equilibrate=False`` hands the QP to the backend as it is.
     """
+    if not isinstance(equilibrate, (bool, np.bool_)):
+        raise ValidationError(f"equilibrate must be True or False, got {equilibrate!r}")
     options = dict(solver_options or {})
     sol = _solve_qp(qp, b, solver, options, workspace, equilibrate)
     if sol.status != "infeasible":
@@ -555,7 +557,7 @@ def _equilibration(qp: TreeQP, ws: PIQPWorkspace | None, *, always: bool) -> Equ
     key = (id(qp.P), id(qp.A), id(qp.G))
     hit = cache.get(key)
     if hit is not None:  # the entry holds the matrices, so their ids are still theirs
-        return hit[1]
+        return hit[0]
     if not all(np.isfinite(M.data).all() for M in (qp.P, qp.A, qp.G)):
         return None  # the backend's data check reports it
     if always:
@@ -567,8 +569,8 @@ def _equilibration(qp: TreeQP, ws: PIQPWorkspace | None, *, always: bool) -> Equ
             ws._last_equilibration = scaling
     if len(cache) >= 4:
         cache.pop(next(iter(cache)))
-    cache[key] = (key, scaling, qp)
-    return cache[key][1]
+    cache[key] = (scaling, qp)  # qp keeps the matrices (and so their ids) alive
+    return scaling
 
 
 def _scaled_qp(scaling, qp, b, sigma, ws):

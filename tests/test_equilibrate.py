@@ -172,3 +172,17 @@ def test_mpc_in_other_units_applies_the_same_inputs(mode):
     assert ctrl._well_scaled == {False: False}  # checked once, and scaled
     np.testing.assert_allclose(loop.u / 1e-4, base.u, atol=1e-6 * np.abs(base.u).max())
     np.testing.assert_allclose(loop.x / 1e6, base.x, atol=1e-6 * np.abs(base.x).max())
+
+
+def test_bad_arguments_raise_clear_errors():
+    problem, x0 = random_problem(7)
+    qp = step(problem, x0)
+    for fn in (eq.equilibrate, eq.is_well_scaled, eq.state_growth):
+        with pytest.raises(msmpc.ValidationError, match="TreeQP"):
+            fn(qp.P)
+    with pytest.raises(msmpc.ValidationError, match="iterations"):
+        eq.equilibrate(qp, iterations=0)
+    with pytest.raises(msmpc.ValidationError, match="like"):
+        eq.equilibrate(qp, like="previous")
+    with pytest.raises(msmpc.ValidationError, match="equilibrate"):
+        solve_qp(qp, qp.b, equilibrate="yes")

@@ -18,3 +18,10 @@ def test_raw_and_equilibrated_inner_lps_agree(k, J, method):
     np.testing.assert_allclose(raw.x[-1], scaled.x[-1], atol=1e-6)
     if raw.objective < 0.999 / k:
         np.testing.assert_allclose(raw.u, scaled.u, atol=1e-5)
+
+
+def test_equilibrate_must_be_a_bool():
+    import msmpc
+
+    with pytest.raises(msmpc.ValidationError, match="equilibrate"):
+        InnerLP(nt=10, equilibrate="no")

@@ -95,6 +95,8 @@ class InnerLP:
         self.plant = plant or SASAPlant()
         self.solver = solver
         self.solver_options = dict(solver_options or {})
+        if not isinstance(equilibrate, (bool, np.bool_)):
+            raise msmpc.ValidationError(f"equilibrate must be True or False, got {equilibrate!r}")
         self.equilibrate = bool(equilibrate)
         self.workspace = msmpc.PIQPWorkspace(**self.solver_options) if solver == "piqp" else None
         self.t = np.linspace(0.0, self.plant.tf, self.nt)
