@@ -17,6 +17,7 @@ solved again with soft state and terminal constraints (exact L1 penalty
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -27,6 +28,7 @@ from .certificate import FEASIBILITY_TOL, certify
 from .equilibrate import is_well_scaled
 from .errors import (
     InfeasibleError,
+    UnknownOptionError,
     MSMPCError,
     ShapeError,
     SolverError,
@@ -34,9 +36,11 @@ from .errors import (
     ValidationError,
 )
 from .online import step_data, step_qp
+from .active_set import CondensedSolution, DAQPWorkspace, affine_data, daqp_available
 from .plan import Plan
 from .problem import MultiStageProblem
 from .solve import PIQPWorkspace, _raise_for, available_solvers, solve_qp
+from .solver_rule import prefers_condensed
 from .tree_qp import TreeQP, assemble
 
 __all__ = ["MODES", "MPC", "StepRecord"]
@@ -57,6 +61,7 @@ class StepRecord:
     iterations: int
     fallback: bool
     max_slack: float
+    solver: str = "piqp"
 
 
 class MPC:
@@ -70,8 +75,13 @@ class MPC:
         horizon must be at least one stage so that the applied control is shared.
     mode : {"receding", "shrinking"}
     solver : str
-        ``"piqp"`` (cached native path) or another :func:`~msmpc.solve.available_solvers` name.
+        ``"auto"`` (default): per horizon length, the condensed DAQP path for small QPs
+        and the sparse PIQP path otherwise, by the rule of :mod:`msmpc.solver_rule`;
+        ``"daqp"`` / ``"piqp"`` force one of the two cached native paths; another
+        :func:`~msmpc.solve.available_solvers` name solves through qpsolvers.
     solver_options : dict, optional
+        Settings of the backend.  With ``solver="auto"`` they restrict the choice to the
+        native backend (PIQP or DAQP) that knows all their names.
     on_infeasible : {"raise", "soften"}
         What to do when a step's QP is not solved (see module docstring).
     workspaces : dict, optional
@@ -88,7 +98,7 @@ class MPC:
         problem: MultiStageProblem,
         mode: str = "receding",
         *,
-        solver: str = "piqp",
+        solver: str = "auto",
         solver_options: dict[str, Any] | None = None,
         on_infeasible: str = "raise",
         workspaces: dict[Any, PIQPWorkspace] | None = None,
@@ -100,9 +110,10 @@ class MPC:
             )
         check_choice("mode", mode, MODES)
         check_choice("on_infeasible", on_infeasible, ON_INFEASIBLE)
-        if solver != "piqp" and solver not in available_solvers():
+        if solver not in ("auto", "piqp", "daqp") and solver not in available_solvers():
             raise SolverNotFoundError(
-                f"solver {solver!r} is not available; available solvers: {available_solvers()}"
+                f"solver {solver!r} is not available; available solvers: "
+                f"{['auto', *available_solvers()]}"
             )
         if problem.n_scenarios > 1 and problem.tree.shared_stages < 1:
             raise ValidationError(
@@ -113,15 +124,18 @@ class MPC:
         self.mode = mode
         self.solver = solver
         self.solver_options = dict(solver_options or {})
-        if solver == "piqp":
-            PIQPWorkspace(**self.solver_options)  # validate option names now
+        self._candidates = _native_candidates(solver, self.solver_options)
+        self._paths: dict[tuple[int, bool], str] = {}
+        self._daqp: DAQPWorkspace | None = None
+        self._affine: dict[tuple[int, bool, bool], Any] = {}
         self.on_infeasible = on_infeasible
         self.workspaces: dict[Any, PIQPWorkspace] = {} if workspaces is None else workspaces
         self._well_scaled: dict[bool, bool] = {}  # per soft flag, from the first QP solved
         self._qps: dict[tuple[int, bool], tuple[MultiStageProblem, TreeQP]] = {}
         self._stage = 0
         self._last: tuple[Any, ...] | None = None
-        self.records: list[StepRecord] = []
+        self._records: list[StepRecord] = []
+        self._pending: list[tuple[Any, ...]] = []  # fields of records not built yet
         self.feasibility_tol = FEASIBILITY_TOL
         if initial_input is not None:
             initial_input = check_finite("initial_input", as_array("initial_input", initial_input))
@@ -134,6 +148,19 @@ class MPC:
         sc = problem.stage_cost
         # problems whose QP data depend on u_prev go through step_qp at every step
         self._needs_data = problem.has_rate_bounds or (sc is not None and sc.R_delta is not None)
+
+    @property
+    def daqp_workspace(self) -> DAQPWorkspace | None:
+        """The condensed path's workspace (``None`` until a step takes that path)."""
+        return self._daqp
+
+    @property
+    def records(self) -> list[StepRecord]:
+        """One :class:`StepRecord` per step since the last :meth:`reset`."""
+        if self._pending:  # built on access: a frozen record costs microseconds per step
+            self._records.extend(StepRecord(*fields) for fields in self._pending)
+            self._pending.clear()
+        return self._records
 
     @property
     def remaining_horizon(self) -> int:
@@ -151,7 +178,9 @@ class MPC:
         self._stage = 0
         self._last = None
         self._u_applied = self.initial_input
-        self.records = []
+        self._records, self._pending = [], []
+        if self._daqp is not None:
+            self._daqp.forget_warm_start()  # every run starts from the same state
 
     def _qp_for(self, remaining: int, soft: bool) -> tuple[MultiStageProblem, TreeQP]:
         key = (remaining, soft)
@@ -168,6 +197,11 @@ class MPC:
 
     def _solve(self, remaining: int, soft: bool, x: np.ndarray, online: dict) -> tuple[Any, ...]:
         prob, qp = self._qp_for(remaining, soft)
+        path = self._path_for(remaining, soft, qp)
+        if path == "daqp" and set(online) <= {"u_prev"}:
+            sol = self._solve_affine(remaining, soft, prob, qp, x, online.get("u_prev"))
+            if sol.status == "optimal":
+                return prob, qp, None, sol, None, path  # b: sol.b, on demand
         if online or self._needs_data:
             data = step_data(prob, x, **online)
             stepped = step_qp(qp, data)
@@ -175,28 +209,79 @@ class MPC:
             if not _only_b_differs(stepped, qp):
                 qp = stepped  # else: the cached object, so the workspace updates b alone
         else:
-            data = None
-            b = qp.with_initial_state(x)
+            data, b = None, qp.with_initial_state(x)
+        if path == "daqp":
+            sol = self._daqp.solve(qp, b, warm_start="shift").certified(self.feasibility_tol)
+            if sol.status == "optimal":
+                return prob, qp, b, sol, data, path
+            path = "piqp"  # a verdict other than optimal is PIQP's, certified as ever
         ws = None
-        if self.solver == "piqp":
+        if path == "piqp":
             key = (remaining, soft)
             if key not in self.workspaces:
-                self.workspaces[key] = PIQPWorkspace(**self.solver_options)
+                self.workspaces[key] = PIQPWorkspace(**self._options_for("piqp"))
             ws = self.workspaces[key]
         sol = solve_qp(
-            qp, b, solver=self.solver, solver_options=self.solver_options, workspace=ws,
-            equilibrate=self._needs_scaling(qp, soft),
+            qp, b, solver=path, solver_options=self._options_for(path), workspace=ws,
+            equilibrate=self._needs_scaling(qp, soft, path),
         )  # fmt: skip
         sol = certify(qp, b, sol, self.feasibility_tol)
-        return prob, qp, b, sol, data
+        return prob, qp, b, sol, data, path
 
-    def _needs_scaling(self, qp: TreeQP, soft: bool) -> bool:
+    def _solve_affine(self, remaining, soft, prob, qp, x, u_prev) -> Any:
+        """The condensed solve from the affine map of (x, u_prev), warm-started, shifted."""
+        key = (remaining, soft, u_prev is not None)
+        aff = self._affine.get(key)
+        if aff is None:
+            nx = prob.nx
+
+            def qp_at(p):
+                data = step_data(prob, p[:nx], u_prev=p[nx:] if p.size > nx else None)
+                return step_qp(qp, data)
+
+            n_par = nx + (prob.nu if u_prev is not None else 0)
+            aff = self._affine[key] = affine_data(self._daqp, qp_at, n_par)
+        if u_prev is None:
+            p = x
+        else:
+            u_prev = check_finite("u_prev", as_array("u_prev", u_prev)).reshape(-1)
+            if u_prev.shape != (prob.nu,):
+                raise ShapeError(f"u_prev must have shape ({prob.nu},), got {u_prev.shape}")
+            p = np.concatenate([x, u_prev])
+        sol = self._daqp.solve_affine(aff, p, x, warm_start="shift")
+        return sol.certified(self.feasibility_tol)
+
+    def _options_for(self, path: str) -> dict[str, Any]:
+        return self.solver_options if path in self._candidates else {}
+
+    def _path_for(self, remaining: int, soft: bool, qp: TreeQP) -> str:
+        """The backend of one horizon length: fixed, or chosen by the ``auto`` rule once."""
+        key = (remaining, soft)
+        path = self._paths.get(key)
+        if path is not None:
+            return path
+        if self.solver not in ("auto", "daqp"):
+            path = self.solver
+        elif self._candidates == ("piqp",):
+            path = "piqp"
+        elif self.solver == "daqp" or prefers_condensed(qp):
+            path = "daqp"
+            if self._daqp is None:
+                self._daqp = DAQPWorkspace(**self._options_for("daqp"))
+            if self.solver == "auto" and not self._daqp.condensed(qp).positive_definite:
+                path = "piqp"
+        else:
+            path = "piqp"
+        self._paths[key] = path
+        return path
+
+    def _needs_scaling(self, qp: TreeQP, soft: bool, path: str) -> bool:
         """Whether the solve may equilibrate: decided on the controller's first QP for PIQP.
 
         A well-scaled full-horizon QP has well-scaled tails (their rows and columns are its
         own), so a shrinking controller checks once instead of at every stage.
         """
-        if self.solver != "piqp":
+        if path != "piqp":
             return True
         if soft not in self._well_scaled:
             self._well_scaled[soft] = is_well_scaled(qp)
@@ -207,6 +292,17 @@ class MPC:
     ) -> dict:
         """Keyword data of this step; references are sliced to the remaining horizon."""
         online: dict[str, Any] = {}
+        if (
+            u_prev is None
+            and x_ref is None
+            and u_ref is None
+            and bounds is None
+            and disturbance_bounds is None
+            and y_ref is None
+        ):  # the common step: only the controller's own last input
+            if self._needs_data and self._u_applied is not None:
+                online["u_prev"] = self._u_applied
+            return online
         if u_prev is None:
             u_prev = self._u_applied
         if u_prev is not None and self._needs_data:  # only a problem with rate terms uses it
@@ -271,9 +367,7 @@ class MPC:
         All of these are written into the cached QP's vectors (no re-assembly).  The
         returned input always lies within the stage-0 input bounds.
         """
-        x = check_finite("x", as_array("x", x))
-        if x.shape != (self.problem.nx,):
-            raise ShapeError(f"x must have shape ({self.problem.nx},), got {x.shape}")
+        x = _measured_state(x, self.problem.nx)
         N = self.problem.horizon
         if self.mode == "shrinking":
             if self._stage >= N:
@@ -286,7 +380,7 @@ class MPC:
         online = self._online(remaining, u_prev, x_ref, u_ref, bounds, disturbance_bounds, y_ref)
         try:
             try:
-                prob, qp, b, sol, data = self._solve(remaining, False, x, online)
+                prob, qp, b, sol, data, path = self._solve(remaining, False, x, online)
                 failed = sol.status != "optimal"
             except InfeasibleError:  # e.g. bounds empty by intersection, caught before PIQP
                 if self.on_infeasible != "soften":
@@ -294,34 +388,28 @@ class MPC:
                 failed = True
             fallback = False
             if failed and self.on_infeasible == "soften":
-                prob, qp, b, sol, data = self._solve(remaining, True, x, online)
+                prob, qp, b, sol, data, path = self._solve(remaining, True, x, online)
                 fallback = True
-            _raise_for(sol, self.solver, qp)
+            _raise_for(sol, path, qp)
         except SolverError as exc:
             raise type(exc)(
                 f"MPC step {self._stage}: {exc}", status=exc.status, solver=exc.solver
             ) from exc
         except MSMPCError as exc:
             raise type(exc)(f"MPC step {self._stage}: {exc}") from exc
-        self._last = (prob, qp, b, sol, data)
-        max_slack = float(np.max(sol.z[qp.index.slack], initial=0.0))
-        self.records.append(
-            StepRecord(
-                stage=self._stage,
-                status=sol.status,
-                solver_status=sol.solver_status,
-                solve_time=sol.solve_time,
-                setup_time=sol.setup_time,
-                iterations=sol.iterations,
-                fallback=fallback,
-                max_slack=max_slack,
-            )
-        )
+        self._last = (prob, qp, b, sol, data, path, x, online)
+        slack = qp.index.slack
+        max_slack = float(np.max(_values(sol, slack))) if slack.size else 0.0
+        self._pending.append(
+            (self._stage, sol.status, sol.solver_status, sol.solve_time, sol.setup_time,
+             sol.iterations, fallback, max_slack, path)
+        )  # fmt: skip
         self._stage += 1
         lo, up = (bnd[0] for bnd in prob.input_bounds)
         if data is not None:
             lo, up = data.u_min[0], data.u_max[0]
-        u = np.clip(sol.z[qp.index.u[0, 0]], lo, up)  # certified within tol: clip rounding
+        # certified within tol: clip the rounding
+        u = np.minimum(np.maximum(_values(sol, qp.index.u[0, 0]), lo), up)
         self._u_applied = u
         return u
 
@@ -330,8 +418,77 @@ class MPC:
         """The certified :class:`Plan` of the last step (built on demand), or ``None``."""
         if self._last is None:
             return None
-        prob, qp, b, sol, data = self._last
-        return Plan.from_solution(prob, qp, b, sol, self.solver, data=data)
+        prob, qp, b, sol, data, path, x, online = self._last
+        if isinstance(sol, CondensedSolution) and data is None and (online or self._needs_data):
+            # the affine fast path skipped the stepped QP: build it for the certificates
+            from dataclasses import replace
+
+            data = step_data(prob, x, **online)
+            qp = step_qp(qp, data)
+            b = qp.b
+            sol = replace(sol, qp=qp, rhs=b)
+        elif b is None:
+            b = sol.b
+        return Plan.from_solution(prob, qp, b, sol, path, data=data)
+
+
+def _measured_state(x: Any, nx: int) -> np.ndarray:
+    """``x`` validated as a finite float vector of shape (nx,) (a copy; fast for arrays)."""
+    if (
+        type(x) is np.ndarray
+        and x.dtype == np.float64
+        and x.shape == (nx,)
+        and math.isfinite(x @ x)  # NaN and inf propagate; an overflow takes the full check
+    ):
+        return x.copy()
+    x = check_finite("x", as_array("x", x))
+    if x.shape != (nx,):
+        raise ShapeError(f"x must have shape ({nx},), got {x.shape}")
+    return x
+
+
+def _values(sol: Any, indices: Any) -> np.ndarray:
+    """QP variable values of a solution (a condensed one without recovering every state)."""
+    if isinstance(sol, CondensedSolution):
+        return sol.variable(indices)
+    return sol.z[indices]
+
+
+def _native_candidates(solver: str, options: dict[str, Any]) -> tuple[str, ...]:
+    """Native backends ``solver`` may use, given the names of ``options`` (validated here)."""
+    if solver not in ("auto", "piqp", "daqp"):
+        return (solver,)
+    names = {"piqp": _piqp_setting_names(), "daqp": _daqp_setting_names()}
+    wanted = ("piqp", "daqp") if solver == "auto" else (solver,)
+    fits = tuple(b for b in wanted if names[b] is not None and set(options) <= names[b])
+    if solver == "auto" and names["daqp"] is None:
+        fits = tuple(b for b in fits if b != "daqp")
+    if not fits:
+        known = {b: sorted(names[b] or ()) for b in wanted}
+        unknown = sorted(set(options) - set().union(*(names[b] or set() for b in wanted)))
+        raise UnknownOptionError(
+            f"solver_options {unknown or sorted(options)} are not settings of "
+            f"{' or '.join(wanted)}; known settings: {known}"
+        )
+    if solver == "daqp" or fits == ("daqp",):
+        DAQPWorkspace(**options)  # types checked at the first solve
+    if "piqp" in fits and options and len(fits) == 1:
+        PIQPWorkspace(**options)  # validate the values' types now
+    return fits
+
+
+def _piqp_setting_names() -> set[str]:
+    import piqp
+
+    return {a for a in dir(piqp.SparseSolver().settings) if not a.startswith("_")}
+
+
+def _daqp_setting_names() -> set[str] | None:
+    if not daqp_available():
+        return None
+    import daqp
+
+    return set(daqp.Model().settings)
 
 
 def _slice_bounds(bounds: Any, start: int) -> Any:

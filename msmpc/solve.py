@@ -12,7 +12,7 @@ through :func:`qpsolvers.solve_problem`.  Either way the result is a certified
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -502,10 +502,16 @@ def solve_qp(
 ) -> QPSolution:
     """Solve an assembled :class:`TreeQP` with right-hand side ``b``.
 
-    ``workspace`` (PIQP only) is reused, so repeated solves of QPs with one sparsity pattern
-    only update PIQP's data.  A badly scaled QP is equilibrated first
-    (:mod:`msmpc.equilibrate`) and its solution returned in the original units;
-    ``equilibrate=False`` hands the QP to the backend as it is.
+    ``workspace`` (a :class:`PIQPWorkspace`, or a
+    :class:`~msmpc.active_set.DAQPWorkspace` for ``solver="daqp"``) is reused, so repeated
+    solves of QPs with one sparsity pattern only update the solver's data.  A badly scaled
+    QP is equilibrated first (:mod:`msmpc.equilibrate`) and its solution returned in the
+    original units; ``equilibrate=False`` hands the QP to the backend as it is.
+
+    ``solver="daqp"`` is msmpc's native condensed path (:mod:`msmpc.condensed`, solved by
+    DAQP's dual active-set method, states recovered, multipliers mapped back; never
+    equilibrated — its tolerances act on the condensed rows); a non-optimal DAQP verdict is
+    confirmed by a sparse PIQP solve, whose status is returned.
     """
     if not isinstance(equilibrate, (bool, np.bool_)):
         raise ValidationError(f"equilibrate must be True or False, got {equilibrate!r}")
@@ -518,7 +524,24 @@ def solve_qp(
     )
 
 
+def _solve_condensed(qp, b, options, workspace):
+    """The condensed DAQP path; a verdict other than optimal is confirmed by sparse PIQP."""
+    from .active_set import DAQPWorkspace
+
+    ws = workspace if isinstance(workspace, DAQPWorkspace) else DAQPWorkspace(**options)
+    sol = ws.solve(qp, b)
+    if sol.status == "optimal":
+        return sol
+    # DAQP's infeasibility and unboundedness verdicts carry no checked certificate here:
+    # the sparse PIQP solve (with its Farkas check) gives the verdict
+    again = _solve_qp(qp, b, "piqp", {}, None, True)
+    note = f"condensed DAQP: {sol.status} ({sol.solver_status}); sparse PIQP: "
+    return replace(again, solver_status=note + again.solver_status)
+
+
 def _solve_qp(qp, b, solver, options, workspace, equilibrate):
+    if solver == "daqp":
+        return _solve_condensed(qp, b, options, workspace)
     if solver != "piqp" and solver not in available_solvers():
         raise SolverNotFoundError(
             f"solver {solver!r} is not available; available solvers: {available_solvers()}"
@@ -712,6 +735,7 @@ def solve(
             "decompose=True needs a decoupled tree (no shared control) and objective='expected'"
         )
     split = can_split and problem.n_scenarios > 1 and decompose in ("auto", True)
+    split = split and solver != "daqp"  # the condensed path decouples by itself
     if not split:
         sol = solve_qp(qp, b, solver=solver, solver_options=solver_options)
     else:

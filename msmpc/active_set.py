@@ -1,0 +1,379 @@
+"""The condensed tree QP solved by DAQP's dual active-set method, warm-started.
+
+:class:`DAQPWorkspace` condenses each set of tree-QP matrices once
+(:func:`~msmpc.condensed.condense_qp`), sets a ``daqp.Model`` up with it once, and per solve
+only writes the linear term and the bounds (``Model.update``).  The working set of the last
+solve is the warm start: kept as it is (``warm_start="keep"``, DAQP's own reuse), shifted by
+one stage for the next step of a receding or shrinking controller (``"shift"``: the
+constraint of stage k starts as the last step's constraint of stage k + 1), or dropped
+(``"cold"``).  A warm start changes the work, never the answer: a start DAQP rejects, or a
+warm solve that does not end optimal, is solved again cold.
+
+Answers are :class:`CondensedSolution` objects — a :class:`~msmpc.solve.QPSolution` of the
+sparse QP whose ``z, y, lam, mu`` are recovered on first use — and are certified in the
+condensed space (every hard bound and row of the sparse QP is a bound or row there).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Any
+
+import numpy as np
+
+from .condensed import CondensedQP, condense_qp, shift_map
+from .errors import SolverNotFoundError, UnknownOptionError, ValidationError
+from .tree_qp import TreeQP
+
+__all__ = [
+    "WARM_STARTS",
+    "AffineData",
+    "CondensedSolution",
+    "DAQPWorkspace",
+    "affine_data",
+    "daqp_available",
+]
+
+WARM_STARTS = ("keep", "shift", "cold")
+
+#: DAQP exit flags (``daqp.solve``) in msmpc's status words.
+_DAQP_STATUS = {1: "optimal", 2: "optimal", -1: "infeasible", -3: "unbounded", -4: "max_iter"}
+
+#: Defaults msmpc sets (DAQP's primal tolerance 1e-6 would equal the certificate's).
+DAQP_DEFAULTS = {"primal_tol": 1e-9}
+
+_ACTIVE, _LOWER = 1, 2
+
+
+def daqp_available() -> bool:
+    """Whether the ``daqp`` package imports (the condensed path's solver)."""
+    try:
+        import daqp  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+@dataclass(eq=False)
+class CondensedSolution:
+    """A condensed answer as a solution of the sparse QP (``z, y, lam, mu`` on demand).
+
+    Treat it as immutable (it is not frozen only because a frozen dataclass costs a few
+    microseconds to build, which is a third of a small controller step).
+    """
+
+    w: np.ndarray
+    lam_w: np.ndarray
+    lam_c: np.ndarray
+    condensed: CondensedQP = field(repr=False)
+    qp: TreeQP = field(repr=False)
+    rhs: np.ndarray = field(repr=False)  # b, or the initial state x0 (then b = qp's with x0)
+    lower: np.ndarray = field(repr=False)
+    upper: np.ndarray = field(repr=False)
+    status: str
+    solver_status: str
+    solve_time: float
+    setup_time: float
+    iterations: int
+
+    @cached_property
+    def b(self) -> np.ndarray:
+        """Right-hand side of the equality rows of the solved QP."""
+        if self.rhs.size == self.qp.n_equalities:
+            return self.rhs
+        return self.qp.with_initial_state(self.rhs)
+
+    @cached_property
+    def z(self) -> np.ndarray:
+        """QP variables :math:`z = T w + Z b`."""
+        return self.condensed.primal(self.w, self.b)
+
+    @cached_property
+    def _multipliers(self):
+        return self.condensed.multipliers(self.qp, self.z, self.lam_w, self.lam_c)
+
+    @property
+    def y(self) -> np.ndarray:
+        """Equality multipliers of the sparse QP."""
+        return self._multipliers[0]
+
+    @property
+    def lam(self) -> np.ndarray:
+        """Inequality-row multipliers of the sparse QP."""
+        return self._multipliers[1]
+
+    @property
+    def mu(self) -> np.ndarray:
+        """Bound multipliers of the sparse QP (positive at an upper bound)."""
+        return self._multipliers[2]
+
+    def variable(self, indices: Any) -> np.ndarray:
+        """Values of QP variables that are inputs, slacks or the epigraph (not states)."""
+        return self.w[self.condensed.group[indices]]
+
+    def certified(self, tol: float) -> CondensedSolution:
+        """This answer, or demoted to ``"inaccurate"`` when a bound or row is off by > tol.
+
+        Simple bounds of ``w`` within ``tol * max(1, |bound|)`` are clipped onto the bound
+        (as :func:`~msmpc.certificate.certify` does for the sparse QP); bounded states are
+        judged with the same tolerance, inequality rows against ``tol * (1 + max|h|)``.
+        """
+        if self.status != "optimal":
+            return self
+        w = self.w
+        v = np.concatenate((w, self.condensed.C @ w))
+        excess = max((v - self.upper).max(), (self.lower - v).max())
+        if excess <= 1e-12:  # rounding of the row products: nothing to clip
+            return self
+        if excess <= tol and np.isfinite(v).all():  # within an absolute tol: clip w, pass
+            return self._clipped(tol)
+        return self._judged(v, tol)
+
+    def _clipped(self, tol: float) -> CondensedSolution:
+        """``w`` clipped onto its simple bounds (violations up to tol are rounding)."""
+        from dataclasses import replace
+
+        nw = self.w.size
+        w = np.clip(self.w, self.lower[:nw], self.upper[:nw])
+        return self if np.array_equal(w, self.w) else replace(self, w=w)
+
+    def _judged(self, v: np.ndarray, tol: float) -> CondensedSolution:
+        """The relative check: bounds by ``max(1, |bound|)``, G rows by the size of ``h``."""
+        from dataclasses import replace
+
+        cq = self.condensed
+        qp, st, nw, n_g = self.qp, cq.state_rows, cq.n_variables, cq.n_g
+        scale_lo = np.concatenate([np.abs(self.lower[:nw]), np.zeros(n_g), np.abs(qp.lb[st])])
+        scale_up = np.concatenate([np.abs(self.upper[:nw]), np.zeros(n_g), np.abs(qp.ub[st])])
+        scale_lo[nw : nw + n_g] = scale_up[nw : nw + n_g] = float(np.abs(qp.h).max(initial=0))
+        with np.errstate(invalid="ignore"):
+            over = np.maximum(
+                v - self.upper - tol * np.maximum(1.0, scale_up),
+                self.lower - v - tol * np.maximum(1.0, scale_lo),
+            )
+        worst = float(np.nanmax(over)) if np.isfinite(v).all() else np.inf
+        if worst <= 0.0:
+            return self._clipped(tol)
+        detail = f"bound or row violation {worst + tol:.3g} (tolerance {tol:g})"
+        return replace(self, status="inaccurate", solver_status=f"{self.solver_status}; {detail}")
+
+
+def _raise_empty(qp: TreeQP, cq: CondensedQP, lower: np.ndarray, upper: np.ndarray) -> None:
+    """Bounds empty by intersection: the sparse QP's error, or the tied inputs' one."""
+    from .errors import InfeasibleError
+    from .solve import _describe_variable, _raise_empty_bounds
+
+    if (qp.lb > qp.ub).any():
+        _raise_empty_bounds(qp, "daqp")
+    j = int(np.flatnonzero(lower > upper)[0])
+    where = _describe_variable(qp, int(cq.free[j])) if j < cq.n_variables else "a row"
+    raise InfeasibleError(
+        f"the bounds of {where} and the inputs tied to it by non-anticipativity or move "
+        "blocking exclude each other (lower > upper); make the tied bounds overlap",
+        status="invalid_bounds",
+        solver="daqp",
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class AffineData:
+    r"""The condensed vectors of one QP as an affine map of the step's data vector ``p``.
+
+    :math:`(f, \ell, \upsilon) = v_0 + V p` with ``p`` the measured state, followed by
+    :math:`u_{-1}` when the QP uses it — exact, since the QP's vectors are affine in both
+    (:func:`affine_data`).
+    """
+
+    qp: TreeQP  # the QP at p = 0 (its matrices are the condensation's)
+    offset: np.ndarray
+    gain: np.ndarray
+    n_variables: int
+
+
+def affine_data(
+    workspace: DAQPWorkspace, qp_at: Any, n_parameters: int
+) -> AffineData:
+    """Probe ``qp_at(p)`` (a stepped QP for data vector ``p``) at 0 and the unit vectors.
+
+    The columns of the gain are differences of the condensed vectors at ``e_j`` and at 0;
+    infinite bounds stay infinite (their finiteness does not depend on the data).
+    """
+    qp0 = qp_at(np.zeros(n_parameters))
+    cq = workspace.condensed(qp0)
+    base = np.concatenate(cq.step_vectors(qp0, qp0.b))
+    finite = np.isfinite(base)
+    gain = np.zeros((base.size, n_parameters))
+    for j in range(n_parameters):
+        qp_j = qp_at(np.eye(n_parameters)[j])
+        if workspace.condensed(qp_j) is not cq:
+            raise ValidationError("internal: the probed QPs must share their matrices")
+        col = np.concatenate(cq.step_vectors(qp_j, qp_j.b))
+        gain[finite, j] = col[finite] - base[finite]
+    return AffineData(qp=qp0, offset=base, gain=gain, n_variables=cq.n_variables)
+
+
+class _Entry:
+    """One set of QP matrices: its condensed form and the DAQP model set up with it."""
+
+    def __init__(self, qp: TreeQP, condensed: CondensedQP) -> None:
+        self.qp = qp  # keeps the matrices (and so the ids of the cache key) alive
+        self.condensed = condensed
+        self.model: Any = None
+
+
+class DAQPWorkspace:
+    """Condensed tree QPs solved by DAQP, set up once per set of matrices.
+
+    Parameters
+    ----------
+    **settings
+        DAQP settings (``primal_tol``, ``iter_limit``, ``eps_prox``, ...; see
+        ``daqp.Model().settings``).  Unknown names raise
+        :class:`~msmpc.errors.UnknownOptionError`.  msmpc's default ``primal_tol`` is 1e-9.
+
+    Notes
+    -----
+    ``n_setups`` counts condensations (one per set of matrices), ``n_updates`` the solves
+    that only wrote data.  A rank-deficient Hessian (terminal-only costs, soft-constraint
+    slacks, an epigraph variable) is solved by DAQP's proximal-point iterations
+    (``eps_prox``), which converge to an exact minimiser of the original QP.
+    """
+
+    def __init__(self, **settings: Any) -> None:
+        if not daqp_available():
+            raise SolverNotFoundError(
+                "solver 'daqp' needs the daqp package: pip install daqp (or msmpc's core "
+                "install, which includes it)"
+            )
+        import daqp
+
+        self._daqp = daqp
+        known = sorted(daqp.Model().settings)
+        unknown = sorted(set(settings) - set(known))
+        if unknown:
+            raise UnknownOptionError(f"DAQP has no setting(s) {unknown}; known settings: {known}")
+        self._settings = {**DAQP_DEFAULTS, **settings}
+        self._entries: dict[tuple[int, int, int], _Entry] = {}
+        self._last: tuple[CondensedQP, np.ndarray] | None = None
+        self.n_setups = 0
+        self.n_updates = 0
+
+    def condensed(self, qp: TreeQP) -> CondensedQP:
+        """The condensed form of ``qp``'s matrices (built on first use, then cached)."""
+        return self._entry(qp).condensed
+
+    def _entry(self, qp: TreeQP) -> _Entry:
+        key = (id(qp.P), id(qp.A), id(qp.G))
+        entry = self._entries.get(key)
+        if entry is None:
+            if not isinstance(qp, TreeQP):
+                raise ValidationError(f"qp must be a TreeQP, got {type(qp).__name__}")
+            entry = _Entry(qp, condense_qp(qp))
+            self._entries[key] = entry
+            self.n_setups += 1
+        return entry
+
+    def forget_warm_start(self) -> None:
+        """Drop the working set kept from the last solve (the next solve starts cold)."""
+        self._last = None
+
+    def solve(self, qp: TreeQP, b: np.ndarray, *, warm_start: str = "keep") -> CondensedSolution:
+        """Solve ``qp`` with right-hand side ``b`` on the condensed path.
+
+        Parameters
+        ----------
+        qp : TreeQP
+        b : ndarray, shape (n_equalities,)
+        warm_start : {"keep", "shift", "cold"}
+            Start from the last solve's working set as it is, shifted by one stage, or
+            from an empty one (module docstring).
+        """
+        t0 = time.perf_counter()
+        entry = self._entry(qp)
+        f, lower, upper = entry.condensed.step_vectors(qp, b)
+        return self._run(entry, qp, f, lower, upper, warm_start, b, t0)
+
+    def solve_initial_state(
+        self, qp: TreeQP, x0: np.ndarray, *, warm_start: str = "keep"
+    ) -> CondensedSolution:
+        """:meth:`solve` for ``b = qp.with_initial_state(x0)`` (the controller's fast path)."""
+        t0 = time.perf_counter()
+        entry = self._entry(qp)
+        f, lower, upper = entry.condensed.initial_state_vectors(qp, x0)
+        return self._run(entry, qp, f, lower, upper, warm_start, np.asarray(x0, float), t0)
+
+    def solve_affine(
+        self, data: AffineData, p: np.ndarray, x0: np.ndarray, *, warm_start: str = "keep"
+    ) -> CondensedSolution:
+        """Solve the QP of data vector ``p`` from its :class:`AffineData` (one product).
+
+        ``x0`` is the initial state in ``p`` (the recovered states start there); the
+        solution's ``qp`` is ``data.qp``, whose vectors are those of ``p = 0``.
+        """
+        t0 = time.perf_counter()
+        entry = self._entry(data.qp)
+        out = data.offset + data.gain @ p
+        nw = data.n_variables
+        m = (out.size - nw) // 2
+        f, lower, upper = out[:nw], out[nw : nw + m], out[nw + m :]
+        return self._run(entry, data.qp, f, lower, upper, warm_start, x0, t0)
+
+    def _run(self, entry, qp, f, lower, upper, warm_start, rhs, t0) -> CondensedSolution:
+        if warm_start not in WARM_STARTS:
+            raise UnknownOptionError(f"warm_start must be one of {WARM_STARTS}, got {warm_start!r}")
+        cq = entry.condensed
+        if (lower > upper).any():
+            _raise_empty(qp, cq, lower, upper)
+        sense = self._warm_sense(cq, warm_start)
+        self._load(entry, f, upper, lower, sense)
+        t1 = time.perf_counter()
+        w, _, flag, info = entry.model.solve()
+        iterations = info["iterations"]
+        if flag < 1 and (sense is None or sense.any()):
+            entry.model.update(sense=np.zeros(upper.size, dtype=np.int32))
+            w, _, flag, info = entry.model.solve()  # the warm start must not change the answer
+            iterations += info["iterations"]
+        t2 = time.perf_counter()
+        lam = info["lam"]
+        status = _DAQP_STATUS.get(flag, "failed")
+        self._last = (cq, lam) if flag >= 1 else None
+        nw = cq.n_variables
+        return CondensedSolution(
+            w, lam[:nw], lam[nw:], cq, qp, rhs, lower, upper, status, f"DAQP exitflag {flag}",
+            t2 - t1, t1 - t0, iterations,
+        )  # fmt: skip
+
+    def _load(self, entry: _Entry, f, upper, lower, sense) -> None:
+        """Set the model up (first solve of these matrices) or write the new data."""
+        if entry.model is None:
+            cq = entry.condensed
+            model = self._daqp.Model()
+            model.setup(
+                np.ascontiguousarray(cq.H), f, np.ascontiguousarray(cq.C), upper, lower,
+                np.zeros(upper.size, dtype=np.int32) if sense is None else sense,
+            )  # fmt: skip
+            model.settings = self._settings
+            entry.model = model
+            return
+        if sense is None:
+            entry.model.update(f=f, bupper=upper, blower=lower)
+        else:
+            entry.model.update(f=f, bupper=upper, blower=lower, sense=sense)
+        self.n_updates += 1
+
+    def _warm_sense(self, cq: CondensedQP, warm_start: str) -> np.ndarray | None:
+        """DAQP sense flags of the warm start (None: keep DAQP's own working set)."""
+        m = cq.n_variables + cq.n_rows
+        if warm_start == "cold" or self._last is None:
+            return np.zeros(m, dtype=np.int32)
+        old, lam = self._last
+        if warm_start == "keep":
+            if old is cq:
+                return None
+            return np.zeros(m, dtype=np.int32)
+        lam_ext = np.zeros(lam.size + 1)  # -1 (no predecessor) reads the appended 0
+        lam_ext[:-1] = lam
+        # sign -1 / 0 / +1 as int32 is ...11 / 0 / 1: "& 3" gives ACTIVE|LOWER, 0, ACTIVE
+        return np.sign(lam_ext[shift_map(cq, old)]).astype(np.int32) & (_ACTIVE | _LOWER)

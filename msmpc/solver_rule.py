@@ -1,0 +1,59 @@
+r"""``solver="auto"``: condensed DAQP for small QPs, sparse PIQP for the rest.
+
+The condensed QP (:mod:`msmpc.condensed`) has :math:`n_w` variables (the independent inputs
+after non-anticipativity and blocking, the slacks, the epigraph) and :math:`m` rows (the
+inequality rows and the bounded state entries).  A dual active-set step on it costs
+:math:`O(n_w (n_w + m))` dense work, and each solve writes :math:`O(n_w (n_w + m))` data;
+a sparse interior-point step costs the factorisation of a banded KKT system, linear in the
+horizon.  The rule picks the condensed path when
+
+* ``daqp`` is installed, the QP is well scaled (:func:`~msmpc.equilibrate.is_well_scaled`,
+  DAQP's tolerances are absolute) and
+* :math:`n_w (n_w + m) \le` :data:`DENSE_WORK_LIMIT` and :math:`n_w \le`
+  :data:`MAX_CONDENSED_VARIABLES`, and
+* the condensed Hessian is positive definite (checked after condensing: soft constraints'
+  slacks, an epigraph variable or a terminal-only cost make it singular, and those go to
+  PIQP, whose per-step cost does not depend on it).
+
+The limits are calibrated on this machine by ``benchmarks/small_problems.py --table rule``,
+which times both paths on a sweep of horizons and scenario counts and reports where the
+condensed path stops winning.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .tree_qp import TreeQP
+
+__all__ = ["DENSE_WORK_LIMIT", "MAX_CONDENSED_VARIABLES", "condensed_size", "prefers_condensed"]
+
+#: Largest :math:`n_w (n_w + m)` routed to the condensed path (see the module docstring).
+DENSE_WORK_LIMIT = 40_000
+
+#: Largest number of condensed variables routed to the condensed path.
+MAX_CONDENSED_VARIABLES = 300
+
+
+def condensed_size(qp: TreeQP) -> tuple[int, int]:
+    """``(n_w, m)`` of the condensed form of ``qp``, counted without condensing."""
+    idx = qp.index
+    n_x_rows = idx.initial_rows.size + idx.dynamics_rows.size
+    n_ties = qp.n_equalities - n_x_rows
+    n_w = idx.u.size - n_ties + idx.slack.size + (idx.epigraph is not None)
+    x = idx.x.ravel()
+    bounded = int(np.count_nonzero(np.isfinite(qp.lb[x]) | np.isfinite(qp.ub[x])))
+    return int(n_w), int(qp.n_inequalities + bounded)
+
+
+def prefers_condensed(qp: TreeQP) -> bool:
+    """The size and structure part of the rule (before the Hessian check)."""
+    from .active_set import daqp_available
+    from .equilibrate import is_well_scaled
+
+    n_w, m = condensed_size(qp)
+    if n_w > MAX_CONDENSED_VARIABLES or n_w * (n_w + m) > DENSE_WORK_LIMIT:
+        return False
+    if qp.index.slack.size or qp.index.epigraph is not None:
+        return False  # a singular Hessian: no need to condense to know
+    return daqp_available() and is_well_scaled(qp)
