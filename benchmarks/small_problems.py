@@ -335,8 +335,9 @@ def rule_rows(repeat: int) -> list[dict]:
     from msmpc.solver_rule import DENSE_WORK_LIMIT, condensed_size
 
     rows = []
-    sweep = [("spring-mass", N, 1) for N in (10, 40, 99, 150, 250)]
+    sweep = [("spring-mass", N, 1) for N in (10, 40, 99, 250, 500, 1000)]
     sweep += [("oscillating coupling", N, r) for N in (7, 15, 30) for r in (1, 3)]
+    sweep += [("oscillating coupling", N, 1) for N in (60, 120)]
     sweep += [("SASA grid", N, S) for N, S in ((20, 4), (40, 4), (99, 4), (20, 16))]
     for family, N, r in sweep:
         if family == "spring-mass":

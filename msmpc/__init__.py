@@ -4,11 +4,17 @@ Data flow: :class:`LinearSystem` → :meth:`~LinearSystem.discretize` → per-sc
 :class:`DiscreteSystem` (from the vertices of a :class:`Box` / :class:`Polytope`) →
 :class:`MultiStageProblem` (with its :class:`ScenarioTree`) → :func:`assemble` → :func:`solve`
 → :class:`Plan`; :class:`MPC` and :func:`closed_loop` run it in receding or shrinking horizon.
+Small trees are solved condensed (:func:`condense_qp`, :class:`DAQPWorkspace`), large ones
+sparse (:class:`PIQPWorkspace`); ``solver="auto"`` picks (:mod:`msmpc.solver_rule`).
 Plotting lives in :mod:`msmpc.plotting` and is not imported here.
 """
 
+from .active_set import CondensedSolution as CondensedSolution
+from .active_set import DAQPWorkspace as DAQPWorkspace
 from .condense import prediction_matrices as prediction_matrices
 from .condense import terminal_map as terminal_map
+from .condensed import CondensedQP as CondensedQP
+from .condensed import condense_qp as condense_qp
 from .errors import InfeasibleError as InfeasibleError
 from .errors import MSMPCError as MSMPCError
 from .errors import OutputError as OutputError
@@ -48,6 +54,9 @@ __all__ = [
     "MPC",
     "Box",
     "ClosedLoopResult",
+    "CondensedQP",
+    "CondensedSolution",
+    "DAQPWorkspace",
     "DiscreteSystem",
     "InfeasibleError",
     "LinearConstraint",
@@ -74,6 +83,7 @@ __all__ = [
     "assemble",
     "available_solvers",
     "closed_loop",
+    "condense_qp",
     "prediction_matrices",
     "solve",
     "solve_qp",

@@ -44,6 +44,10 @@ _DAQP_STATUS = {1: "optimal", 2: "optimal", -1: "infeasible", -3: "unbounded", -
 #: Defaults msmpc sets (DAQP's primal tolerance 1e-6 would equal the certificate's).
 DAQP_DEFAULTS = {"primal_tol": 1e-9}
 
+#: Sets of QP matrices a workspace keeps condensed (a shrinking controller needs one per
+#: horizon length).
+MAX_ENTRIES = 2048
+
 _ACTIVE, _LOWER = 1, 2
 
 
@@ -211,7 +215,15 @@ def affine_data(
             raise ValidationError("internal: the probed QPs must share their matrices")
         col = np.concatenate(cq.step_vectors(qp_j, qp_j.b))
         gain[finite, j] = col[finite] - base[finite]
-    return AffineData(qp=qp0, offset=base, gain=gain, n_variables=cq.n_variables)
+    nw = cq.n_variables
+    m = (base.size - nw) // 2
+    both = finite[nw : nw + m] & finite[nw + m :]  # one-sided rows cannot become empty
+    spread = gain[nw + m :][both] - gain[nw : nw + m][both]
+    if np.abs(spread).max(initial=0.0) > 1e-12 * max(1.0, np.abs(gain).max(initial=0.0)):
+        raise ValidationError("internal: the bounds' spread must not depend on the data")
+    if (base[nw : nw + m] > base[nw + m :]).any():  # empty for every p, as the spread is fixed
+        _raise_empty(qp0, cq, base[nw : nw + m], base[nw + m :])
+    return AffineData(qp=qp0, offset=base, gain=gain, n_variables=nw)
 
 
 class _Entry:
@@ -271,6 +283,8 @@ class DAQPWorkspace:
             if not isinstance(qp, TreeQP):
                 raise ValidationError(f"qp must be a TreeQP, got {type(qp).__name__}")
             entry = _Entry(qp, condense_qp(qp))
+            if len(self._entries) >= MAX_ENTRIES:  # the oldest set of matrices goes first
+                self._entries.pop(next(iter(self._entries)))
             self._entries[key] = entry
             self.n_setups += 1
         return entry
@@ -318,13 +332,16 @@ class DAQPWorkspace:
         nw = data.n_variables
         m = (out.size - nw) // 2
         f, lower, upper = out[:nw], out[nw : nw + m], out[nw + m :]
-        return self._run(entry, data.qp, f, lower, upper, warm_start, x0, t0)
+        return self._run(entry, data.qp, f, lower, upper, warm_start, x0, t0, checked=True)
 
-    def _run(self, entry, qp, f, lower, upper, warm_start, rhs, t0) -> CondensedSolution:
+    def _run(
+        self, entry, qp, f, lower, upper, warm_start, rhs, t0, checked=False
+    ) -> CondensedSolution:
+        """Warm start, update, solve (and a cold retry); ``checked``: bounds known non-empty."""
         if warm_start not in WARM_STARTS:
             raise UnknownOptionError(f"warm_start must be one of {WARM_STARTS}, got {warm_start!r}")
         cq = entry.condensed
-        if (lower > upper).any():
+        if not checked and (lower > upper).any():
             _raise_empty(qp, cq, lower, upper)
         sense = self._warm_sense(cq, warm_start)
         self._load(entry, f, upper, lower, sense)

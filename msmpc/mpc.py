@@ -405,8 +405,10 @@ class MPC:
              sol.iterations, fallback, max_slack, path)
         )  # fmt: skip
         self._stage += 1
-        lo, up = (bnd[0] for bnd in prob.input_bounds)
-        if data is not None:
+        if data is None:
+            u_lo, u_up = prob.input_bounds
+            lo, up = u_lo[0], u_up[0]
+        else:
             lo, up = data.u_min[0], data.u_max[0]
         # certified within tol: clip the rounding
         u = np.minimum(np.maximum(_values(sol, qp.index.u[0, 0]), lo), up)

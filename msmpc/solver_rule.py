@@ -11,9 +11,10 @@ horizon.  The rule picks the condensed path when
   DAQP's tolerances are absolute) and
 * :math:`n_w (n_w + m) \le` :data:`DENSE_WORK_LIMIT` and :math:`n_w \le`
   :data:`MAX_CONDENSED_VARIABLES`, and
-* the condensed Hessian is positive definite (checked after condensing: soft constraints'
-  slacks, an epigraph variable or a terminal-only cost make it singular, and those go to
-  PIQP, whose per-step cost does not depend on it).
+* the condensed Hessian is positive definite — soft constraints' slacks, an epigraph
+  variable or a cost of rank below :math:`n_w` (fewer nonzero diagonal entries of
+  :math:`P` than condensed inputs, e.g. a terminal-only cost) make it singular and are sent
+  to PIQP before condensing; the rest is checked by a Cholesky factorisation after it.
 
 The limits are calibrated on this machine by ``benchmarks/small_problems.py --table rule``,
 which times both paths on a sweep of horizons and scenario counts and reports where the
@@ -29,10 +30,14 @@ from .tree_qp import TreeQP
 __all__ = ["DENSE_WORK_LIMIT", "MAX_CONDENSED_VARIABLES", "condensed_size", "prefers_condensed"]
 
 #: Largest :math:`n_w (n_w + m)` routed to the condensed path (see the module docstring).
-DENSE_WORK_LIMIT = 40_000
+#: Measured here: strictly convex trees are faster condensed at every size swept, up to
+#: ``n_w (n_w + m) = 2e6`` (spring–mass N = 1000: 2.2 ms against PIQP's 3.3 ms per step);
+#: the limit keeps a margin of 2, since a cold first step's active-set changes cost
+#: :math:`O(n_w^2)` each and their number grows with the horizon.
+DENSE_WORK_LIMIT = 1_000_000
 
 #: Largest number of condensed variables routed to the condensed path.
-MAX_CONDENSED_VARIABLES = 300
+MAX_CONDENSED_VARIABLES = 1_000
 
 
 def condensed_size(qp: TreeQP) -> tuple[int, int]:
@@ -56,4 +61,8 @@ def prefers_condensed(qp: TreeQP) -> bool:
         return False
     if qp.index.slack.size or qp.index.epigraph is not None:
         return False  # a singular Hessian: no need to condense to know
+    # rank(T' P T) <= rank(P) <= the number of nonzero diagonal entries of the PSD matrix P:
+    # fewer than n_w (a terminal-only cost, like the paper's) is singular without condensing
+    if np.count_nonzero(qp.P.diagonal()) < n_w:
+        return False
     return daqp_available() and is_well_scaled(qp)

@@ -170,10 +170,16 @@ def test_rank_deficient_terminal_cost_is_routed_to_piqp_and_solved_when_forced()
 
 
 def test_rule_sends_large_trees_to_piqp(sasa_problem):
-    big = msmpc.assemble(sasa_problem())  # the paper's MSC tree: 4 scenarios, N = 99
-    assert not prefers_condensed(big)
+    big, x0 = random_problem(0, horizon=200)  # 1196 condensed inputs
+    assert not prefers_condensed(msmpc.assemble(big))
+    ctrl = msmpc.MPC(big)
+    ctrl.step(x0)
+    assert ctrl.records[-1].solver == "piqp"
     small, x0 = random_problem(0)
     assert prefers_condensed(msmpc.assemble(small))
+    paper = msmpc.MPC(sasa_problem(), mode="shrinking")  # the paper's MSC tree: singular H
+    paper.step(np.zeros(2))
+    assert paper.records[-1].solver == "piqp"
 
 
 def test_forced_condensing_of_a_huge_tree_is_refused_clearly():

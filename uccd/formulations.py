@@ -322,9 +322,13 @@ class MSCEvaluator:
         )
         N = self.nt - 1
         true = sasa_system(mu_k, self.true_J).discretize(self.plant.tf / N, "zoh")
+        # the sparse path with PIQP workspaces shared across designs: the paper's terminal-only
+        # cost leaves the condensed Hessian singular, so "auto" would choose it too (bar the
+        # last few tail problems, which would then be condensed anew for every design)
         ctrl = msmpc.MPC(
-            problem, mode="shrinking", on_infeasible="soften", workspaces=self.workspaces
-        )
+            problem, mode="shrinking", solver="piqp", on_infeasible="soften",
+            workspaces=self.workspaces,
+        )  # fmt: skip
         x0 = np.array([0.0, self.true_xi20])
         first = None
         if keep_plan:
