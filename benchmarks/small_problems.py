@@ -9,9 +9,9 @@ Tables (all ratios are of times measured side by side in this one process):
   the textbook prediction matrices (``x_k = A^k x0 + sum_j A^(k-1-j) B u_j``), updating only
   ``f`` and the state-row bounds per step.  All three must give the same closed loop (1e-6).
 * ``oscillating`` — do-mpc's linear example with an uncertain coupling stiffness
-  (c in {0.8, 1.0, 1.2} times the nominal coupling of ``A``), robust horizon 1, 2, 3,
-  50 steps: msmpc ``auto`` against do-mpc 5 (IPOPT, tol 1e-12) after both reach the same
-  closed loop to 1e-6.
+  (c in {0.8, 1.0, 1.2} times the nominal coupling of ``A``), robust horizon 1, 2, 3 on
+  do-mpc's stagewise tree (3, 9, 27 scenarios), 50 steps: msmpc ``auto`` against do-mpc 5
+  (IPOPT, tol 1e-12) after both reach the same closed loop to 1e-6.
 * ``existing`` — the cases of ``vs_dompc.py`` (paper MSC shrinking loop, receding 20,
   16-scenario grid) and the oscillating masses: ``auto`` against the better of ``piqp``
   and ``daqp`` (``auto`` must be within 10 %).
@@ -188,7 +188,7 @@ def coupled_A(c: float) -> np.ndarray:
 def oscillating_problem(robust_horizon: int) -> msmpc.MultiStageProblem:
     return msmpc.MultiStageProblem(
         systems=[msmpc.DiscreteSystem(coupled_A(c), om.B) for c in COUPLINGS],
-        horizon=om.HORIZON, robust_horizon=robust_horizon,
+        horizon=om.HORIZON, robust_horizon=robust_horizon, branching="stagewise",
         stage_cost=msmpc.QuadraticCost(Q=2 * np.eye(4), R_delta=[[2 * om.RTERM]]),
         terminal_cost=msmpc.QuadraticCost(Q=2 * np.eye(4)),
         u_min=-0.5, u_max=0.5, x_min=-om.X_MAX, x_max=om.X_MAX,

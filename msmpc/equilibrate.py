@@ -325,20 +325,23 @@ def _sweep(Pm, Am, Gm, groups, geometric):
     return dd, _exponent(*Am.row_range(), geometric), _exponent(*Gm.row_range(), geometric)
 
 
-def is_well_scaled(qp: Any) -> bool:
+def is_well_scaled(qp: Any, *, cost_limit: float = SMALL_COST) -> bool:
     """Whether PIQP gets ``qp`` as it is: one pass over its entries and bounds.
 
     True when one geometric sweep moves no row or column by more than
-    :data:`WELL_SCALED`, the cost factor is at most :data:`SMALL_COST`, every state and
-    input component with a finite nonzero bound has its largest one in
-    ``[SMALL_BOUND, LARGE_BOUND]``.
+    :data:`WELL_SCALED`, the cost factor is at most ``cost_limit`` (default
+    :data:`SMALL_COST`; an active-set method, indifferent to the cost's scale up to its
+    dual tolerance, is judged with a larger one), every state and input component with a
+    finite nonzero bound has its largest one in ``[SMALL_BOUND, LARGE_BOUND]``.
     """
     _check_qp(qp)
+    if not isinstance(cost_limit, (int, float)) or not cost_limit >= 1.0:
+        raise ValidationError(f"cost_limit must be a number >= 1, got {cost_limit!r}")
     Pm, Am, Gm = _LogMagnitudes(qp.P), _LogMagnitudes(qp.A), _LogMagnitudes(qp.G)
     steps = _sweep(Pm, Am, Gm, _unit_groups(qp), True)
     if max(np.abs(x).max(initial=0.0) for x in steps) > np.log2(WELL_SCALED):
         return False
-    if _cost_factor(qp.P, qp.q) > SMALL_COST:
+    if _cost_factor(qp.P, qp.q) > cost_limit:
         return False
     for idx in _unit_groups(qp):
         flat = idx.reshape(-1, idx.shape[-1])  # (scenarios x stages, components)

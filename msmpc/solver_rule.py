@@ -7,8 +7,8 @@ inequality rows and the bounded state entries).  A dual active-set step on it co
 a sparse interior-point step costs the factorisation of a banded KKT system, linear in the
 horizon.  The rule picks the condensed path when
 
-* ``daqp`` is installed, the QP is well scaled (:func:`~msmpc.equilibrate.is_well_scaled`,
-  DAQP's tolerances are absolute) and
+* ``daqp`` is installed, the QP is well scaled (:func:`~msmpc.equilibrate.is_well_scaled`
+  with the cost judged against :data:`COST_LIMIT`: DAQP's primal tolerance is absolute) and
 * :math:`n_w (n_w + m) \le` :data:`DENSE_WORK_LIMIT` and :math:`n_w \le`
   :data:`MAX_CONDENSED_VARIABLES`, and
 * the condensed Hessian is positive definite — soft constraints' slacks, an epigraph
@@ -27,7 +27,13 @@ import numpy as np
 
 from .tree_qp import TreeQP
 
-__all__ = ["DENSE_WORK_LIMIT", "MAX_CONDENSED_VARIABLES", "condensed_size", "prefers_condensed"]
+__all__ = [
+    "COST_LIMIT",
+    "DENSE_WORK_LIMIT",
+    "MAX_CONDENSED_VARIABLES",
+    "condensed_size",
+    "prefers_condensed",
+]
 
 #: Largest :math:`n_w (n_w + m)` routed to the condensed path (see the module docstring).
 #: Measured here: strictly convex trees are faster condensed at every size swept, up to
@@ -35,6 +41,11 @@ __all__ = ["DENSE_WORK_LIMIT", "MAX_CONDENSED_VARIABLES", "condensed_size", "pre
 #: the limit keeps a margin of 2, since a cold first step's active-set changes cost
 #: :math:`O(n_w^2)` each and their number grows with the horizon.
 DENSE_WORK_LIMIT = 1_000_000
+
+#: Largest cost factor (``1 / max |P|``) of a QP routed to the condensed path: DAQP is
+#: indifferent to the cost's scale up to its dual tolerance (1e-12), unlike PIQP's
+#: absolute 1e-8 — probability weights of 27 scenarios are fine, a cost of 1e-8 is not.
+COST_LIMIT = 2.0**20
 
 #: Largest number of condensed variables routed to the condensed path.
 MAX_CONDENSED_VARIABLES = 1_000
@@ -65,4 +76,4 @@ def prefers_condensed(qp: TreeQP) -> bool:
     # fewer than n_w (a terminal-only cost, like the paper's) is singular without condensing
     if np.count_nonzero(qp.P.diagonal()) < n_w:
         return False
-    return daqp_available() and is_well_scaled(qp)
+    return daqp_available() and is_well_scaled(qp, cost_limit=COST_LIMIT)
