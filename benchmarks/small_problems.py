@@ -59,7 +59,7 @@ def spring_mass(N: int) -> tuple[msmpc.MultiStageProblem, np.ndarray, int]:
 
 
 def four_state(N: int = 30) -> tuple[msmpc.MultiStageProblem, np.ndarray, int]:
-    """The oscillating masses, nominal (S = 1), quadratic input cost instead of R_delta."""
+    """Build the nominal oscillating masses (S = 1), quadratic input cost instead of R_delta."""
     prob = msmpc.MultiStageProblem(
         systems=[msmpc.DiscreteSystem(om.A, om.B)], horizon=N,
         stage_cost=msmpc.QuadraticCost(Q=2 * np.eye(4), R=[[0.02]]),
@@ -77,7 +77,7 @@ NOMINAL = {
 
 
 def floor_controller(prob: msmpc.MultiStageProblem):
-    """A bare condensed DAQP loop, condensed here from the textbook prediction matrices."""
+    """Build a bare condensed DAQP loop from the textbook prediction matrices."""
     import daqp
 
     A, B = prob.A[0, 0], prob.B[0, 0]
@@ -153,11 +153,12 @@ def nominal_rows(repeat: int) -> list[dict]:
     for name, build in NOMINAL.items():
         prob, x0, steps = build()
         plant = (prob.A[0, 0], prob.B[0, 0])
-        t_floor, xs_floor, _ = run_controller(lambda: floor_controller(prob), x0, steps, plant,
-                                              repeat)  # fmt: skip
-        t_auto, xs_auto, auto = run_controller(lambda: msmpc.MPC(prob), x0, steps, plant, repeat)
+        t_floor, xs_floor, _ = run_controller(lambda p=prob: floor_controller(p), x0, steps,
+                                              plant, repeat)  # fmt: skip
+        t_auto, xs_auto, auto = run_controller(lambda p=prob: msmpc.MPC(p), x0, steps, plant,
+                                               repeat)  # fmt: skip
         t_piqp, xs_piqp, _ = run_controller(
-            lambda: msmpc.MPC(prob, solver="piqp"), x0, steps, plant, repeat
+            lambda p=prob: msmpc.MPC(p, solver="piqp"), x0, steps, plant, repeat
         )
         diff = max(np.abs(xs_auto - xs_floor).max(), np.abs(xs_auto - xs_piqp).max())
         if diff > 1e-6:
@@ -178,7 +179,7 @@ OM_STEPS = 50
 
 
 def coupled_A(c: float) -> np.ndarray:
-    """``A`` with its off-diagonal (coupling) blocks scaled by ``c``."""
+    """Return ``A`` with its off-diagonal (coupling) blocks scaled by ``c``."""
     A = om.A.copy()
     A[:2, 2:] *= c
     A[2:, :2] *= c
@@ -236,10 +237,10 @@ def oscillating_rows(repeat: int) -> list[dict]:
     for r in (1, 2, 3):
         prob = oscillating_problem(r)
         t_ms, xs_ms, ctrl = run_controller(
-            lambda: msmpc.MPC(prob, initial_input=np.zeros(1)), x0, OM_STEPS, plant, repeat
+            lambda p=prob: msmpc.MPC(p, initial_input=np.zeros(1)), x0, OM_STEPS, plant, repeat
         )
         t_piqp, _, _ = run_controller(
-            lambda: msmpc.MPC(prob, initial_input=np.zeros(1), solver="piqp"), x0, OM_STEPS,
+            lambda p=prob: msmpc.MPC(p, initial_input=np.zeros(1), solver="piqp"), x0, OM_STEPS,
             plant, repeat,
         )  # fmt: skip
         dm_times, xs_dm = timed_loop(dompc_controller(r), x0, OM_STEPS, plant)
@@ -269,8 +270,14 @@ def existing_cases() -> dict:
                                      mode == "shrinking" else 99, (P.A, P.B), None)  # fmt: skip
     cases["oscillating (gain)"] = (om.build_problem(), "receding", om.initial_state(), 50,
                                    (om.A, om.B), np.zeros(1))  # fmt: skip
-    cases["oscillating (coupling) r=1"] = (oscillating_problem(1), "receding",
-                                           om.initial_state(), 50, (om.A, om.B), np.zeros(1))
+    cases["oscillating (coupling) r=1"] = (
+        oscillating_problem(1),
+        "receding",
+        om.initial_state(),
+        50,
+        (om.A, om.B),
+        np.zeros(1),
+    )
     return cases
 
 
@@ -279,8 +286,9 @@ def existing_rows(repeat: int) -> list[dict]:
     for name, (prob, mode, x0, steps, plant, u0) in existing_cases().items():
         times, paths = {}, {}
         for solver in ("auto", "piqp", "daqp"):
-            t, xs, ctrl = run_controller(
-                lambda s=solver: msmpc.MPC(prob, mode=mode, solver=s, initial_input=u0),
+            t, _, ctrl = run_controller(
+                lambda s=solver, p=prob, m=mode, u=u0: msmpc.MPC(p, mode=m, solver=s,
+                                                                 initial_input=u),
                 x0, steps, plant, repeat,
             )  # fmt: skip
             times[solver] = t
@@ -305,16 +313,18 @@ def breakdown_rows(repeat: int) -> list[dict]:
     for name, (prob, x0, steps) in cases.items():
         u0 = np.zeros(1) if prob.stage_cost.R_delta is not None else None
         plant = (prob.A[0, 0], prob.B[0, 0])
-        t_step, _, ctrl = run_controller(lambda: msmpc.MPC(prob, initial_input=u0), x0, steps,
-                                         plant, repeat)  # fmt: skip
+        t_step, _, ctrl = run_controller(lambda p=prob, u=u0: msmpc.MPC(p, initial_input=u), x0,
+                                         steps, plant, repeat)  # fmt: skip
         recs = ctrl.records
-        plan_t = _median_time(lambda: ctrl.last_plan, 20)
+        plan_t = _median_time(lambda c=ctrl: c.last_plan, 20)
+        qp = ctrl._qps[(prob.horizon, False)][1]
+        in_solver = float(np.median([r.setup_time + r.solve_time for r in recs]))
         rows.append({
-            "case": name, "n_w": ctrl._daqp.condensed(ctrl._qps[(prob.horizon, False)][1]).n_variables
-            if ctrl._daqp else None, "step_us": 1e6 * t_step,
+            "case": name, "step_us": 1e6 * t_step,
+            "n_w": ctrl.daqp_workspace.condensed(qp).n_variables if ctrl.daqp_workspace else None,
             "data_us": 1e6 * float(np.median([r.setup_time for r in recs])),
             "solve_us": 1e6 * float(np.median([r.solve_time for r in recs])),
-            "rest_us": 1e6 * (t_step - float(np.median([r.setup_time + r.solve_time for r in recs]))),
+            "rest_us": 1e6 * (t_step - in_solver),
             "iterations": float(np.mean([r.iterations for r in recs])),
             "plan_recovery_us": 1e6 * plan_t,
         })  # fmt: skip
@@ -354,8 +364,9 @@ def rule_rows(repeat: int) -> list[dict]:
         times = {}
         for solver in ("piqp", "daqp"):
             times[solver], _, ctrl = run_controller(
-                lambda s=solver: msmpc.MPC(prob, mode=mode, solver=s, initial_input=u0), x0,
-                steps, plant, repeat,
+                lambda s=solver, p=prob, m=mode, u=u0: msmpc.MPC(p, mode=m, solver=s,
+                                                                 initial_input=u),
+                x0, steps, plant, repeat,
             )  # fmt: skip
         qp = ctrl._qps[(prob.horizon, False)][1]
         n_w, m = condensed_size(qp)
@@ -374,13 +385,16 @@ def rule_rows(repeat: int) -> list[dict]:
 COLUMNS = {
     "nominal": [("case", "case", ""), ("path", "auto path", ""), ("floor_us", "floor µs", ".1f"),
                 ("auto_us", "auto µs", ".1f"), ("piqp_us", "PIQP µs", ".1f"),
-                ("auto_over_floor", "auto / floor", ".2f"), ("piqp_over_auto", "PIQP / auto", ".1f"),
+                ("auto_over_floor", "auto / floor", ".2f"),
+                ("piqp_over_auto", "PIQP / auto", ".1f"),
                 ("piqp_over_floor", "PIQP / floor", ".1f")],
     "oscillating": [("robust_horizon", "r", ""), ("scenarios", "S", ""), ("path", "path", ""),
                     ("msmpc_us", "msmpc µs", ".1f"), ("piqp_us", "PIQP µs", ".1f"),
-                    ("dompc_ms", "do-mpc ms", ".2f"), ("dompc_over_msmpc", "do-mpc / msmpc", ".0f"),
+                    ("dompc_ms", "do-mpc ms", ".2f"),
+                    ("dompc_over_msmpc", "do-mpc / msmpc", ".0f"),
                     ("max_state_diff", "max Δx", ".1e")],
-    "existing": [("case", "case", ""), ("auto_path", "auto path", ""), ("auto_ms", "auto ms", ".3f"),
+    "existing": [("case", "case", ""), ("auto_path", "auto path", ""),
+                 ("auto_ms", "auto ms", ".3f"),
                  ("piqp_ms", "PIQP ms", ".3f"), ("daqp_ms", "DAQP ms", ".3f"),
                  ("auto_over_best", "auto / best", ".2f")],
     "breakdown": [("case", "case", ""), ("n_w", "n_w", ""), ("step_us", "step µs", ".1f"),

@@ -118,7 +118,7 @@ class CondensedSolution:
         return self.w[self.condensed.group[indices]]
 
     def certified(self, tol: float) -> CondensedSolution:
-        """This answer, or demoted to ``"inaccurate"`` when a bound or row is off by > tol.
+        """Return this answer, or it demoted to ``"inaccurate"`` if a bound or row is off by > tol.
 
         Simple bounds of ``w`` within ``tol * max(1, |bound|)`` are clipped onto the bound
         (as :func:`~msmpc.certificate.certify` does for the sparse QP); bounded states are
@@ -144,7 +144,7 @@ class CondensedSolution:
         return self if np.array_equal(w, self.w) else replace(self, w=w)
 
     def _judged(self, v: np.ndarray, tol: float) -> CondensedSolution:
-        """The relative check: bounds by ``max(1, |bound|)``, G rows by the size of ``h``."""
+        """Judge relatively: bounds by ``max(1, |bound|)``, G rows by the size of ``h``."""
         from dataclasses import replace
 
         cq = self.condensed
@@ -196,9 +196,7 @@ class AffineData:
     n_variables: int
 
 
-def affine_data(
-    workspace: DAQPWorkspace, qp_at: Any, n_parameters: int
-) -> AffineData:
+def affine_data(workspace: DAQPWorkspace, qp_at: Any, n_parameters: int) -> AffineData:
     """Probe ``qp_at(p)`` (a stepped QP for data vector ``p``) at 0 and the unit vectors.
 
     The columns of the gain are differences of the condensed vectors at ``e_j`` and at 0;
@@ -273,7 +271,7 @@ class DAQPWorkspace:
         self.n_updates = 0
 
     def condensed(self, qp: TreeQP) -> CondensedQP:
-        """The condensed form of ``qp``'s matrices (built on first use, then cached)."""
+        """Return the condensed form of ``qp``'s matrices (built on first use, then cached)."""
         return self._entry(qp).condensed
 
     def _entry(self, qp: TreeQP) -> _Entry:
@@ -299,7 +297,9 @@ class DAQPWorkspace:
         Parameters
         ----------
         qp : TreeQP
+            The assembled (and stepped) tree QP.
         b : ndarray, shape (n_equalities,)
+            Its equality right-hand side.
         warm_start : {"keep", "shift", "cold"}
             Start from the last solve's working set as it is, shifted by one stage, or
             from an empty one (module docstring).

@@ -114,9 +114,7 @@ class CondensedQP:
         )
 
     # ---- per-solve data ------------------------------------------------------------------
-    def step_vectors(
-        self, qp: TreeQP, b: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def step_vectors(self, qp: TreeQP, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         r"""Linear term and bounds of the condensed QP for the data of ``qp`` and ``b``.
 
         Returns ``(f, lower, upper)``: :math:`f = T^\top q + T^\top P Z b`, and the simple
@@ -126,7 +124,7 @@ class CondensedQP:
         """
         key = (qp.q, qp.lb, qp.ub, qp.h)
         base = self._cache.get("base")
-        if base is None or any(a is not c for a, c in zip(base[0], key)):
+        if base is None or any(a is not c for a, c in zip(base[0], key, strict=True)):
             base = (key, self.T.T @ qp.q, *self._base_bounds(qp))
             self._cache["base"] = base
             self._cache.pop("b", None)
@@ -145,7 +143,7 @@ class CondensedQP:
         """
         key = (qp.q, qp.lb, qp.ub, qp.h, qp.b)
         base = self._cache.get("x0")
-        if base is None or any(a is not c for a, c in zip(base[0], key)):
+        if base is None or any(a is not c for a, c in zip(base[0], key, strict=True)):
             b0 = qp.b[: self.Z.shape[1]].copy()
             b0[: self.n_init] = 0.0
             f_q = self.T.T @ qp.q
@@ -392,7 +390,7 @@ def condense_qp(qp: TreeQP) -> CondensedQP:
 
 
 def constraint_keys(cqp: CondensedQP) -> list[tuple[Any, ...]]:
-    """A key per condensed constraint (simple bounds, then rows) that names its stage.
+    """Name each condensed constraint (simple bounds, then rows) with a key holding its stage.
 
     Keys are ``(kind, scenario, stage, component)``; the warm start of a receding or
     shrinking step maps the constraint of stage k to the last step's constraint of stage
@@ -403,7 +401,7 @@ def constraint_keys(cqp: CondensedQP) -> list[tuple[Any, ...]]:
     where = {}
     for name, arr in (("x", idx.x), ("u", idx.u)):
         s, k, j = np.indices(arr.shape)
-        for v, ss, kk, jj in zip(arr.ravel(), s.ravel(), k.ravel(), j.ravel()):
+        for v, ss, kk, jj in zip(arr.ravel(), s.ravel(), k.ravel(), j.ravel(), strict=True):
             where[int(v)] = (name, int(ss), int(kk), int(jj))
     for i, v in enumerate(idx.slack):
         s, k, c, side = (int(a) for a in idx.slack_owner[i])

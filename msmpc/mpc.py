@@ -24,19 +24,19 @@ from typing import Any
 import numpy as np
 
 from ._validation import as_array, check_choice, check_finite
+from .active_set import CondensedSolution, DAQPWorkspace, affine_data, daqp_available
 from .certificate import FEASIBILITY_TOL, certify
 from .equilibrate import is_well_scaled
 from .errors import (
     InfeasibleError,
-    UnknownOptionError,
     MSMPCError,
     ShapeError,
     SolverError,
     SolverNotFoundError,
+    UnknownOptionError,
     ValidationError,
 )
 from .online import step_data, step_qp
-from .active_set import CondensedSolution, DAQPWorkspace, affine_data, daqp_available
 from .plan import Plan
 from .problem import MultiStageProblem
 from .solve import PIQPWorkspace, _raise_for, available_solvers, solve_qp
@@ -229,7 +229,7 @@ class MPC:
         return prob, qp, b, sol, data, path
 
     def _solve_affine(self, remaining, soft, prob, qp, x, u_prev) -> Any:
-        """The condensed solve from the affine map of (x, u_prev), warm-started, shifted."""
+        """Solve condensed from the affine map of (x, u_prev), warm-started and shifted."""
         key = (remaining, soft, u_prev is not None)
         aff = self._affine.get(key)
         if aff is None:
@@ -255,7 +255,7 @@ class MPC:
         return self.solver_options if path in self._candidates else {}
 
     def _path_for(self, remaining: int, soft: bool, qp: TreeQP) -> str:
-        """The backend of one horizon length: fixed, or chosen by the ``auto`` rule once."""
+        """Return the backend of one horizon length: fixed, or chosen once by ``auto``."""
         key = (remaining, soft)
         path = self._paths.get(key)
         if path is not None:

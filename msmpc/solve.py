@@ -525,7 +525,7 @@ def solve_qp(
 
 
 def _solve_condensed(qp, b, options, workspace):
-    """The condensed DAQP path; a verdict other than optimal is confirmed by sparse PIQP."""
+    """Solve on the condensed DAQP path; a non-optimal verdict is PIQP's (sparse)."""
     from .active_set import DAQPWorkspace
 
     ws = workspace if isinstance(workspace, DAQPWorkspace) else DAQPWorkspace(**options)

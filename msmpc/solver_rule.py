@@ -63,7 +63,7 @@ def condensed_size(qp: TreeQP) -> tuple[int, int]:
 
 
 def prefers_condensed(qp: TreeQP) -> bool:
-    """The size and structure part of the rule (before the Hessian check)."""
+    """Apply the size and structure part of the rule (before the Hessian check)."""
     from .active_set import daqp_available
     from .equilibrate import is_well_scaled
 

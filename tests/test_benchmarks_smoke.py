@@ -49,3 +49,10 @@ def test_scaling_benchmark_tiny(tmp_path):
     assert (chain["coupling"], star["coupling"]) == ("chain", "star")
     assert chain["status"] == star["status"] == "optimal"
     assert chain["variables"] == star["variables"] and chain["peak_rss_mb"] > 0
+
+
+def test_small_problems_benchmark_nominal(tmp_path):
+    rows = run_benchmark("small_problems.py", tmp_path, "--table", "nominal", "--repeat", "1")
+    rows = rows["tables"]["nominal"]
+    assert [r["path"] for r in rows] == ["daqp"] * 3  # auto condenses the nominal set
+    assert all(r["max_state_diff"] <= 1e-6 for r in rows)  # floor, auto, PIQP: one loop

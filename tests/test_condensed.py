@@ -184,7 +184,7 @@ def test_rule_sends_large_trees_to_piqp(sasa_problem):
 
 def test_forced_condensing_of_a_huge_tree_is_refused_clearly():
     problem, _, data = random_instance(0, "full", "stagewise")
-    with pytest.raises(ValidationError, match="GiB of dense matrices.*solver='piqp'"):
+    with pytest.raises(ValidationError, match=r"GiB of dense matrices.*solver='piqp'"):
         msmpc.solve(problem, **data, solver="daqp")
 
 
