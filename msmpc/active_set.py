@@ -267,6 +267,7 @@ class DAQPWorkspace:
         self._settings = {**DAQP_DEFAULTS, **settings}
         self._entries: dict[tuple[int, int, int], _Entry] = {}
         self._last: tuple[CondensedQP, np.ndarray] | None = None
+        self._signs: dict[int, np.ndarray] = {}
         self.n_setups = 0
         self.n_updates = 0
 
@@ -390,7 +391,9 @@ class DAQPWorkspace:
             if old is cq:
                 return None
             return np.zeros(m, dtype=np.int32)
-        lam_ext = np.zeros(lam.size + 1)  # -1 (no predecessor) reads the appended 0
-        lam_ext[:-1] = lam
+        signs = self._signs.get(lam.size)
+        if signs is None:  # one buffer per size; its last entry stays 0 (no predecessor)
+            signs = self._signs[lam.size] = np.zeros(lam.size + 1)
+        np.sign(lam, out=signs[:-1])
         # sign -1 / 0 / +1 as int32 is ...11 / 0 / 1: "& 3" gives ACTIVE|LOWER, 0, ACTIVE
-        return np.sign(lam_ext[shift_map(cq, old)]).astype(np.int32) & (_ACTIVE | _LOWER)
+        return signs[shift_map(cq, old)].astype(np.int32) & (_ACTIVE | _LOWER)
