@@ -197,34 +197,15 @@ def oscillating_problem(robust_horizon: int) -> msmpc.MultiStageProblem:
 
 
 def dompc_controller(robust_horizon: int):
-    import casadi as ca
-    import do_mpc
+    """do-mpc's controller of the coupling case (``vs_dompc``'s set-up, another parameter)."""
+    import vs_dompc
 
-    model = do_mpc.model.Model("discrete")
-    x = model.set_variable("_x", "x", shape=(4, 1))
-    u = model.set_variable("_u", "u", shape=(1, 1))
-    c = model.set_variable("_p", "c")
     A_off = np.zeros((4, 4))
     A_off[:2, 2:], A_off[2:, :2] = om.A[:2, 2:], om.A[2:, :2]
-    model.set_rhs("x", (om.A - A_off) @ x + c * (A_off @ x) + om.B @ u)
-    model.setup()
-    mpc = do_mpc.controller.MPC(model)
-    mpc.settings.n_horizon = om.HORIZON
-    mpc.settings.n_robust = robust_horizon
-    mpc.settings.t_step = 0.5
-    mpc.settings.store_full_solution = False
-    mpc.settings.nlpsol_opts = {
-        "ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes", "ipopt.tol": 1e-12,
-    }  # fmt: skip
-    cost = ca.sum1(x**2)
-    mpc.set_objective(mterm=cost, lterm=cost)
-    mpc.set_rterm(u=om.RTERM)
-    mpc.bounds["lower", "_x", "x"] = -om.X_MAX
-    mpc.bounds["upper", "_x", "x"] = om.X_MAX
-    mpc.bounds["lower", "_u", "u"] = -0.5
-    mpc.bounds["upper", "_u", "u"] = 0.5
-    mpc.set_uncertainty_values(c=np.array(COUPLINGS))
-    mpc.setup()
+    mpc = vs_dompc.build_dompc_oscillating(
+        rhs=lambda x, u, c: (om.A - A_off) @ x + c * (A_off @ x) + om.B @ u,
+        values=COUPLINGS, robust_horizon=robust_horizon,
+    )  # fmt: skip
     mpc.x0 = om.initial_state().reshape(-1, 1)
     mpc.u0 = np.zeros((1, 1))
     mpc.set_initial_guess()

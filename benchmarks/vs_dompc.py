@@ -221,19 +221,25 @@ def _timed_loop(step, x0, steps, plant):
     return np.array(cpu), np.array(wall), np.array(xs)
 
 
-def build_dompc_oscillating():
+def build_dompc_oscillating(rhs=None, values=om.GAINS, robust_horizon: int = 1):
+    """do-mpc's oscillating-masses MPC with one uncertain parameter ``p``.
+
+    ``rhs(x, u, p)`` is the model's right-hand side (default: uncertain input gain,
+    ``A x + p B u``); ``values`` the parameter's scenario values; ``robust_horizon`` do-mpc's
+    ``n_robust`` (its stagewise tree).
+    """
     import casadi as ca
     import do_mpc
 
     model = do_mpc.model.Model("discrete")
     x = model.set_variable("_x", "x", shape=(4, 1))
     u = model.set_variable("_u", "u", shape=(1, 1))
-    gain = model.set_variable("_p", "gain")
-    model.set_rhs("x", om.A @ x + gain * (om.B @ u))
+    p = model.set_variable("_p", "p")
+    model.set_rhs("x", (rhs or (lambda x, u, p: om.A @ x + p * (om.B @ u)))(x, u, p))
     model.setup()
     mpc = do_mpc.controller.MPC(model)
     mpc.settings.n_horizon = om.HORIZON
-    mpc.settings.n_robust = 1
+    mpc.settings.n_robust = robust_horizon
     mpc.settings.t_step = 0.5
     mpc.settings.store_full_solution = False
     mpc.settings.nlpsol_opts = {
@@ -249,7 +255,7 @@ def build_dompc_oscillating():
     mpc.bounds["upper", "_x", "x"] = om.X_MAX
     mpc.bounds["lower", "_u", "u"] = -0.5
     mpc.bounds["upper", "_u", "u"] = 0.5
-    mpc.set_uncertainty_values(gain=np.array(om.GAINS))
+    mpc.set_uncertainty_values(p=np.array(values))
     mpc.setup()
     return mpc
 
