@@ -6,7 +6,9 @@ Data flow: :class:`LinearSystem` → :meth:`~LinearSystem.discretize` → per-sc
 → :class:`Plan`; :class:`MPC` and :func:`closed_loop` run it in receding or shrinking horizon.
 Small trees are solved condensed (:func:`condense_qp`, :class:`DAQPWorkspace`), large ones
 sparse (:class:`PIQPWorkspace`); ``solver="auto"`` picks (:mod:`msmpc.solver_rule`).
-Plotting lives in :mod:`msmpc.plotting` and is not imported here.
+Plotting lives in :mod:`msmpc.plotting` and is not imported here; campaigns of many closed
+loops and robust-horizon comparisons in :mod:`msmpc.experiments`; ``result.save(path)`` /
+:func:`load` store results (:mod:`msmpc.storage`).
 """
 
 from .active_set import CondensedSolution as CondensedSolution
@@ -39,6 +41,7 @@ from .solve import PIQPWorkspace as PIQPWorkspace
 from .solve import available_solvers as available_solvers
 from .solve import solve as solve
 from .solve import solve_qp as solve_qp
+from .storage import load as load
 from .systems import DiscreteSystem as DiscreteSystem
 from .systems import LinearSystem as LinearSystem
 from .tree import ScenarioTree as ScenarioTree
@@ -84,6 +87,7 @@ __all__ = [
     "available_solvers",
     "closed_loop",
     "condense_qp",
+    "load",
     "prediction_matrices",
     "solve",
     "solve_qp",

@@ -26,6 +26,7 @@ import numpy as np
 
 from ._validation import short_repr
 from .problem import MultiStageProblem
+from .storage import register
 from .tree_qp import TreeQP
 
 __all__ = ["Plan", "kkt_residuals"]
@@ -58,6 +59,7 @@ def kkt_residuals(
     return primal, dual, complementarity
 
 
+@register
 @dataclass(frozen=True, eq=False)
 class Plan:
     """Optimal scenario trajectories of a :class:`~msmpc.problem.MultiStageProblem`.
@@ -156,6 +158,12 @@ class Plan:
         return (
             self.is_feasible(tol) and max(self.dual_residual, self.complementarity) <= tol * scale
         )
+
+    def save(self, path: Any):
+        """Write to ``path`` (``.npz``, see :mod:`msmpc.storage`); :func:`msmpc.load` reads it."""
+        from .storage import save
+
+        return save(self, path)
 
     def plot(self, path: Any = None, **kwargs: Any):
         """Scenario fan of states and controls (see :func:`msmpc.plotting.plot_plan`)."""

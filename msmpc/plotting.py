@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["plot_closed_loop", "plot_plan", "plot_tree"]
+__all__ = ["plot_campaign", "plot_closed_loop", "plot_comparison", "plot_plan", "plot_tree"]
 
 
 def _figure(nrows: int, ncols: int = 1, **kwargs: Any):
@@ -116,6 +116,75 @@ def plot_closed_loop(
     ax.set_xlabel(xlabel)
     ax.legend(fontsize="small")
     ax.grid(alpha=0.3)
+    _save(fig, path)
+    return fig
+
+
+def plot_campaign(result: Any, *, percentiles=(5, 50, 95), path: Any = None):
+    """Plot a campaign: state and input fans with percentile bands, cost, violation, time."""
+    ok = np.array([s == "ok" for s in result.status])
+    x, u = result.x[ok], result.u[ok]
+    nx, nu = result.x.shape[2], result.u.shape[2]
+    fig, axes = _figure(nx + nu + 1, 2, figsize=(10, 1.8 * (nx + nu + 1)))
+    lo, mid, hi = percentiles
+    for i, (data, label) in enumerate(
+        [(x[:, :, j], f"$x_{{{j + 1}}}$") for j in range(nx)]
+        + [(u[:, :, j], f"$u_{{{j + 1}}}$") for j in range(nu)]
+    ):
+        ax = axes[i, 0]
+        k = np.arange(data.shape[1])
+        if data.size:
+            ax.plot(k, data.T, color="C0", lw=0.3, alpha=0.15)
+            p = np.percentile(data, [lo, mid, hi], axis=0)
+            ax.fill_between(k, p[0], p[2], color="C1", alpha=0.3, label=f"{lo}–{hi} %")
+            ax.plot(k, p[1], color="C1", label="median")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize="small", loc="upper right")
+    axes[-1, 0].axis("off")
+    axes[-2 if nx + nu > 1 else -1, 0].set_xlabel("step k")
+    panels = [
+        (result.cost[np.isfinite(result.cost)], "closed-loop cost"),
+        (result.violation[np.isfinite(result.violation)], "max constraint violation"),
+        (1e3 * result.step_time[np.isfinite(result.step_time)], "step time [ms]"),
+    ]
+    for i, (vals, label) in enumerate(panels):
+        ax = axes[i, 1]
+        if vals.size:
+            ax.hist(vals, bins=min(40, max(5, vals.size // 5)), color=f"C{i + 2}")
+        ax.set_xlabel(label)
+        ax.grid(alpha=0.3)
+    for ax in axes[len(panels) :, 1]:
+        ax.axis("off")
+    failed = int((~ok).sum())
+    fig.suptitle(f"{result.n} closed loops, {failed} failed")
+    _save(fig, path)
+    return fig
+
+
+def plot_comparison(result: Any, *, path: Any = None):
+    """Closed-loop cost, violation and step time per robust horizon of a comparison."""
+    rows = [r for r in result.rows if r.get("status") == "ok"]
+    labels = [str(r["robust_horizon"]) for r in rows]
+    fig, axes = _figure(1, 3, figsize=(11, 3.2))
+    panels = (
+        (("cost_mean", "cost_max"), "closed-loop cost"),
+        (("violation_max",), "max violation"),
+        (("step_time_median", "step_time_p95"), "step time [ms]"),
+    )
+    pos = np.arange(len(rows))
+    for ax, (keys, title) in zip(axes[0], panels, strict=True):
+        for j, key in enumerate(keys):
+            vals = np.array([r[key] for r in rows], dtype=float)
+            if "time" in key:
+                vals = 1e3 * vals
+            ax.bar(pos + 0.4 * j, vals, width=0.4, label=key, color=f"C{j}")
+        ax.set_xticks(pos + 0.2 * (len(keys) - 1), labels)
+        ax.set_xlabel("robust horizon")
+        ax.set_title(title)
+        ax.grid(alpha=0.3)
+        if len(keys) > 1:
+            ax.legend(fontsize="small")
     _save(fig, path)
     return fig
 

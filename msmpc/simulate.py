@@ -18,11 +18,13 @@ import numpy as np
 
 from ._validation import as_array, check_finite, positive_int, short_repr
 from .errors import ShapeError, ValidationError
+from .storage import register
 from .systems import DiscreteSystem
 
 __all__ = ["ClosedLoopResult", "closed_loop"]
 
 
+@register
 @dataclass(frozen=True, eq=False)
 class ClosedLoopResult:
     """Trajectories and per-step solver records of a closed-loop run.
@@ -77,6 +79,12 @@ class ClosedLoopResult:
     def n_fallbacks(self) -> int:
         """Number of steps solved with the soft-constraint fallback."""
         return int(np.sum(self.fallback))
+
+    def save(self, path: Any):
+        """Write to ``path`` (``.npz``, see :mod:`msmpc.storage`); :func:`msmpc.load` reads it."""
+        from .storage import save
+
+        return save(self, path)
 
     def plot(self, path: Any = None, **kwargs: Any):
         """States and controls over time (see :func:`msmpc.plotting.plot_closed_loop`)."""

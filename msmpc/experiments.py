@@ -1,0 +1,510 @@
+r"""Closed-loop campaigns: one controller design on many true plants; robust-horizon comparisons.
+
+:func:`run_closed_loops` runs :func:`~msmpc.simulate.closed_loop` for every (plant, initial
+state, disturbance sequence) of a campaign.  The loops are split into batches; each batch
+builds its controller once with ``make_controller()`` and reuses it — its assembled QPs and
+solver workspaces — across the batch (only data change between loops).  Batches run
+in-process, on local processes or on a Dask cluster (any
+:class:`concurrent.futures.Executor`, :func:`msmpc.executors.executor_for`); results come
+back in input order, so every executor gives the serial run's numbers.  Random disturbance
+sequences are drawn per loop from ``numpy.random.default_rng([seed, i])`` — the same
+whatever the batching or the number of workers.  A loop that fails (an infeasible step
+without a fallback, a solver error) is kept with its status and NaN trajectories, never
+dropped.
+
+Metrics per loop, from the realised trajectory and the controller's own problem:
+
+* ``cost`` — the problem's stage cost summed over the steps plus its terminal cost at the
+  last state, :math:`\sum_{k<T} \ell(x_k, u_k) + V_f(x_T)` (``½`` factors as in
+  :class:`~msmpc.problem.QuadraticCost`, input changes against the previous applied input
+  from the second step on);
+* ``violation`` — the largest violation of the problem's stage-1 state bounds by
+  :math:`x_1..x_T` and of its input bounds by :math:`u_0..u_{T-1}` (absolute, 0 if none), and
+  ``violation_steps`` the number of steps violating by more than :data:`VIOLATION_TOL`;
+* ``fallback_steps`` (soft-constraint re-solves), ``step_time`` per step, and the
+  ``settling_step``: the first step after which :math:`\|x_k\|_\infty` stays within
+  :data:`SETTLING_BAND` of its largest value (regulation to the origin; -1 when the loop
+  has not settled by its last step, or failed).
+
+:func:`compare_robust_horizons` runs one campaign per robust horizon of a problem and tables
+them with the open-loop tree objective, the number of scenarios and the QP size.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ._validation import as_array, check_finite, positive_int
+from .errors import MSMPCError, ShapeError, ValidationError
+from .storage import register
+
+__all__ = [
+    "SETTLING_BAND",
+    "VIOLATION_TOL",
+    "CampaignResult",
+    "ComparisonResult",
+    "compare_robust_horizons",
+    "run_closed_loops",
+    "trajectory_cost",
+]
+
+#: Violations above this (absolute) count as a violating step.
+VIOLATION_TOL = 1e-6
+
+#: Settling band, relative to the largest :math:`\|x_k\|_\infty` of the loop.
+SETTLING_BAND = 0.02
+
+
+@register
+@dataclass(frozen=True, eq=False)
+class CampaignResult:
+    """Many closed loops of one controller design.
+
+    Attributes
+    ----------
+    x : ndarray, shape (n, steps+1, nx)
+    u : ndarray, shape (n, steps, nu)
+        Trajectories (NaN from the step a failed loop stopped at).
+    cost, violation : ndarray, shape (n,)
+    violation_steps, fallback_steps, settling_step : ndarray of int, shape (n,)
+    step_time : ndarray, shape (n, steps)
+        Wall time of each controller step (s).
+    status : tuple of str
+        ``"ok"``, or ``"failed: <reason>"``.
+    seed : int
+    settings : dict
+        Campaign settings (steps, number of loops, batch size, executor kind).
+    """
+
+    x: np.ndarray
+    u: np.ndarray
+    cost: np.ndarray
+    violation: np.ndarray
+    violation_steps: np.ndarray
+    fallback_steps: np.ndarray
+    settling_step: np.ndarray
+    step_time: np.ndarray
+    status: tuple[str, ...]
+    seed: int
+    settings: dict = field(default_factory=dict)
+
+    def __repr__(self) -> str:
+        failed = sum(not s.startswith("ok") for s in self.status)
+        return (
+            f"CampaignResult(loops={self.n}, steps={self.u.shape[1]}, failed={failed}, "
+            f"cost_mean={np.nanmean(self.cost) if self.n > failed else float('nan'):.6g}, "
+            f"violation_max={np.nanmax(self.violation, initial=0.0):.3g})"
+        )
+
+    @property
+    def n(self) -> int:
+        """Number of closed loops."""
+        return self.x.shape[0]
+
+    def table(self) -> list[dict[str, Any]]:
+        """One row per loop: index, status, cost, violation, fallbacks, settling, step time."""
+        return [
+            {
+                "loop": i,
+                "status": self.status[i],
+                "cost": float(self.cost[i]),
+                "violation": float(self.violation[i]),
+                "violation_steps": int(self.violation_steps[i]),
+                "fallback_steps": int(self.fallback_steps[i]),
+                "settling_step": int(self.settling_step[i]),
+                "step_time_median": float(np.nanmedian(self.step_time[i]))
+                if np.isfinite(self.step_time[i]).any()
+                else float("nan"),
+            }
+            for i in range(self.n)
+        ]
+
+    def summary(self) -> dict[str, Any]:
+        """Campaign statistics (the row :func:`compare_robust_horizons` tables)."""
+        return _summary(self)
+
+    def to_markdown(self) -> str:
+        """Return the :meth:`table` as a Markdown table."""
+        return _markdown(self.table())
+
+    def to_csv(self, path: Any) -> Any:
+        """Write the :meth:`table` as CSV (atomically); returns the path."""
+        return _write_csv(self.table(), path)
+
+    def plot(self, path: Any = None, **kwargs: Any):
+        """Trajectory fan with percentile bands, cost and violation histograms, step times."""
+        from .plotting import plot_campaign
+
+        return plot_campaign(self, path=path, **kwargs)
+
+    def save(self, path: Any):
+        """Write to ``path`` (``.npz``, see :mod:`msmpc.storage`); :func:`msmpc.load` reads it."""
+        from .storage import save
+
+        return save(self, path)
+
+
+@register
+@dataclass(frozen=True, eq=False)
+class ComparisonResult:
+    """One campaign per robust horizon: ``rows`` (list of dicts) and the settings."""
+
+    rows: list
+    settings: dict = field(default_factory=dict)
+
+    def __repr__(self) -> str:
+        settings = [r["robust_horizon"] for r in self.rows]
+        return f"ComparisonResult({len(self.rows)} robust horizons: {settings})"
+
+    def table(self) -> list[dict[str, Any]]:
+        """Return the rows (one per robust horizon)."""
+        return [dict(r) for r in self.rows]
+
+    def to_markdown(self) -> str:
+        """Return the rows as a Markdown table."""
+        return _markdown(self.rows)
+
+    def to_csv(self, path: Any) -> Any:
+        """Write the rows as CSV (atomically); returns the path."""
+        return _write_csv(self.rows, path)
+
+    def plot(self, path: Any = None, **kwargs: Any):
+        """Closed-loop cost, violation and step time against the robust horizon."""
+        from .plotting import plot_comparison
+
+        return plot_comparison(self, path=path, **kwargs)
+
+    def save(self, path: Any):
+        """Write to ``path`` (``.npz``, see :mod:`msmpc.storage`); :func:`msmpc.load` reads it."""
+        from .storage import save
+
+        return save(self, path)
+
+
+# ---- metrics -------------------------------------------------------------------------------
+def trajectory_cost(problem: Any, x: np.ndarray, u: np.ndarray, u_prev: Any = None) -> float:
+    r"""Cost of a realised trajectory under ``problem``'s stage and terminal costs.
+
+    :math:`\sum_{k<T} \tfrac12 x_k^\top Q x_k + \tfrac12 u_k^\top R u_k + x_k^\top S u_k +
+    q^\top x_k + r^\top u_k + \tfrac12 \Delta u_k^\top R_\Delta \Delta u_k` plus
+    :math:`\tfrac12 x_T^\top Q_N x_T + q_N^\top x_T` (output terms folded in, as the QP sees
+    them; the change at k = 0 against ``u_prev`` only when given).  NaN for a trajectory
+    with NaN (a failed loop) or a controller without a problem.
+    """
+    from .problem import MultiStageProblem
+
+    if not isinstance(problem, MultiStageProblem) or not np.isfinite(x).all():
+        return float("nan")
+    T = u.shape[0]
+    xs, total = x[:T], 0.0
+    sc, tc = problem.stage_cost, problem.terminal_cost
+    if sc is not None:
+        e = sc.expanded(problem.nx, problem.nu)
+        terms = (
+            (e["Q"], lambda M: 0.5 * np.einsum("ki,ij,kj->", xs, M, xs)),
+            (e["R"], lambda M: 0.5 * np.einsum("ki,ij,kj->", u, M, u)),
+            (e["S"], lambda M: np.einsum("ki,ij,kj->", xs, M, u)),
+            (e["q"], lambda v: float(np.sum(xs @ v))),
+            (e["r"], lambda v: float(np.sum(u @ v))),
+        )
+        total += sum(fn(M) for M, fn in terms if M is not None)
+        if sc.R_delta is not None:
+            du = np.diff(u, axis=0)
+            if u_prev is not None:
+                du = np.vstack([u[0] - np.ravel(u_prev), du])
+            total += 0.5 * np.einsum("ki,ij,kj->", du, sc.R_delta, du)
+    if tc is not None:
+        e = tc.expanded(problem.nx, None)
+        if e["Q"] is not None:
+            total += 0.5 * x[T] @ e["Q"] @ x[T]
+        if e["q"] is not None:
+            total += x[T] @ e["q"]
+    return float(total)
+
+
+def _violation(problem: Any, x: np.ndarray, u: np.ndarray) -> tuple[float, int]:
+    """Largest bound violation and the number of violating steps (module docstring)."""
+    if not np.isfinite(x).all():
+        return float("nan"), -1
+    x_lo, x_up = (b[0, 0] for b in problem.state_bounds)
+    u_lo, u_up = (b[0] for b in problem.input_bounds)
+    vx = np.maximum(x[1:] - x_up, x_lo - x[1:]).max(axis=1)
+    vu = np.maximum(u - u_up, u_lo - u).max(axis=1)
+    per_step = np.maximum(np.maximum(vx, vu), 0.0)
+    return float(per_step.max(initial=0.0)), int(np.count_nonzero(per_step > VIOLATION_TOL))
+
+
+def _settling_step(x: np.ndarray) -> int:
+    """First step after which ``|x_k|_inf`` stays within the band (module docstring)."""
+    if not np.isfinite(x).all():
+        return -1
+    size = np.abs(x).max(axis=1)
+    outside = np.flatnonzero(size > SETTLING_BAND * size.max(initial=0.0))
+    if outside.size and outside[-1] == size.size - 1:
+        return -1  # still outside the band at the last step: not settled
+    return int(outside[-1] + 1) if outside.size else 0
+
+
+# ---- running -------------------------------------------------------------------------------
+def _run_batch(task: tuple[Any, ...]) -> list[dict[str, Any]]:
+    """Run the loops of one batch with one controller (a pure function for any worker)."""
+    from .simulate import closed_loop
+
+    make_controller, loops, steps = task
+    controller = make_controller()
+    problem = getattr(controller, "problem", None)
+    out = []
+    for plant, x0, w in loops:
+        try:
+            res = closed_loop(plant, controller, x0, steps, disturbance=w)
+        except MSMPCError as exc:
+            out.append({"status": f"failed: {exc}"})
+            continue
+        cost = trajectory_cost(problem, res.x, res.u, getattr(controller, "initial_input", None))
+        viol, n_viol = _violation(problem, res.x, res.u) if problem is not None else (np.nan, -1)
+        out.append({
+            "status": "ok", "x": res.x, "u": res.u, "cost": cost, "violation": viol,
+            "violation_steps": n_viol, "fallback_steps": res.n_fallbacks,
+            "settling_step": _settling_step(res.x), "step_time": res.step_time,
+        })  # fmt: skip
+    return out
+
+
+def _loops(plants, x0s, steps, disturbances, seed):
+    """Validate the campaign's inputs and pair them per loop: (plant, x0, w)."""
+    if isinstance(plants, (str, bytes)) or not isinstance(plants, Sequence) or not plants:
+        raise ValidationError("plants must be a non-empty list of DiscreteSystem or callables")
+    n = len(plants)
+    x0s = check_finite("x0s", as_array("x0s", x0s))
+    if x0s.ndim == 1:
+        x0s = np.broadcast_to(x0s, (n, x0s.size))
+    if x0s.ndim != 2 or x0s.shape[0] != n:
+        raise ShapeError(f"x0s must have shape (nx,) or ({n}, nx), got {x0s.shape}")
+    if disturbances is None:
+        ws = [None] * n
+    elif callable(disturbances):
+        ws = [disturbances(i, np.random.default_rng([seed, i])) for i in range(n)]
+    else:
+        arr = check_finite("disturbances", as_array("disturbances", disturbances))
+        if arr.ndim == 2:
+            arr = np.broadcast_to(arr, (n, *arr.shape))
+        if arr.ndim != 3 or arr.shape[:2] != (n, steps):
+            raise ShapeError(
+                f"disturbances must have shape ({steps}, nw) or ({n}, {steps}, nw), got "
+                f"{arr.shape}; or pass a callable (i, rng) -> ({steps}, nw)"
+            )
+        ws = list(arr)
+    return [(plants[i], x0s[i].copy(), ws[i]) for i in range(n)]
+
+
+def run_closed_loops(
+    make_controller: Callable[[], Any],
+    plants: Sequence[Any],
+    x0s: Any,
+    steps: int,
+    *,
+    disturbances: Any = None,
+    executor: Any = None,
+    seed: int = 0,
+    batch_size: int | None = None,
+    progress: bool = False,
+) -> CampaignResult:
+    """Run one closed loop per plant (module docstring).
+
+    Parameters
+    ----------
+    make_controller : callable
+        ``make_controller()`` returns a fresh controller (e.g. ``functools.partial(MPC,
+        problem)``); it must be picklable for a process pool or a Dask cluster.
+    plants : list of DiscreteSystem or callable
+        The true plants (as :func:`~msmpc.simulate.closed_loop` takes them).
+    x0s : array_like, shape (nx,) or (n, nx)
+        Initial states (one for all, or one per plant).
+    steps : int
+        Steps of every loop.
+    disturbances : array_like (steps, nw) or (n, steps, nw), or callable, optional
+        Disturbance sequences; a callable ``disturbances(i, rng)`` draws loop ``i``'s from
+        the generator ``numpy.random.default_rng([seed, i])``.
+    executor : concurrent.futures.Executor, optional
+        Where the batches run (default in-process).
+    seed : int
+        Seed of the random disturbance sequences (recorded in the result).
+    batch_size : int, optional
+        Loops per batch (one controller each, reused across the batch); default: the loops
+        in at most 8 batches.
+    progress : bool
+        Periodic progress lines on stderr.
+    """
+    steps = positive_int("steps", steps)
+    if not callable(make_controller):
+        raise ValidationError("make_controller must be a callable returning a controller")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValidationError(f"seed must be a non-negative integer, got {seed!r}")
+    loops = _loops(plants, x0s, steps, disturbances, int(seed))
+    n = len(loops)
+    size = positive_int("batch_size", batch_size) if batch_size is not None else -(-n // 8)
+    batches = [loops[i : i + size] for i in range(0, n, size)]
+    from .executors import ordered_map
+    from .progress import Progress
+
+    bar = Progress(len(batches), "[campaign]", enabled=progress, every=5.0)
+    bar.start(f"{n} closed loops of {steps} steps in {len(batches)} batches")
+    parts = ordered_map(_run_batch, [(make_controller, b, steps) for b in batches], executor, bar)
+    bar.finish(f"{n} closed loops done")
+    kind = type(executor).__name__ if executor is not None else "in-process"
+    settings = {"steps": steps, "loops": n, "batch_size": size, "executor": kind}
+    return _assemble([r for part in parts for r in part], loops, steps, int(seed), settings)
+
+
+def _assemble(rows, loops, steps, seed, settings) -> CampaignResult:
+    """Stack the per-loop rows (NaN for failed loops) into a :class:`CampaignResult`."""
+    n = len(rows)
+    nx = loops[0][1].size
+    nu = next((r["u"].shape[1] for r in rows if "u" in r), 1)
+    x = np.full((n, steps + 1, nx), np.nan)
+    u = np.full((n, steps, nu), np.nan)
+    step_time = np.full((n, steps), np.nan)
+    stats = {k: np.full(n, np.nan) for k in ("cost", "violation")}
+    ints = {k: np.full(n, -1) for k in ("violation_steps", "fallback_steps", "settling_step")}
+    for i, r in enumerate(rows):
+        if "x" not in r:
+            continue
+        x[i], u[i], step_time[i] = r["x"], r["u"], r["step_time"]
+        for k in stats:
+            stats[k][i] = r[k]
+        for k in ints:
+            ints[k][i] = r[k]
+    return CampaignResult(
+        x=x, u=u, step_time=step_time, status=tuple(r["status"] for r in rows), seed=seed,
+        settings=settings, **stats, **ints,
+    )  # fmt: skip
+
+
+def _summary(c: CampaignResult) -> dict[str, Any]:
+    ok = np.array([s == "ok" for s in c.status])
+    times = c.step_time[ok].ravel()
+
+    def stat(fn, arr):
+        arr = arr[np.isfinite(arr)]
+        return float(fn(arr)) if arr.size else float("nan")
+
+    return {
+        "loops": c.n,
+        "failed": int((~ok).sum()),
+        "cost_mean": stat(np.mean, c.cost),
+        "cost_max": stat(np.max, c.cost),
+        "violation_max": stat(np.max, c.violation),
+        "violating_steps": int(c.violation_steps[ok].sum()),
+        "fallback_steps": int(c.fallback_steps[ok].sum()),
+        "settling_step_median": stat(np.median, c.settling_step[ok].astype(float)),
+        "step_time_median": stat(np.median, times),
+        "step_time_p95": stat(functools.partial(np.percentile, q=95), times),
+        "step_time_max": stat(np.max, times),
+    }
+
+
+# ---- robust-horizon comparison ---------------------------------------------------------------
+def _make_mpc(problem: Any, mode: str, initial_input: Any) -> Any:
+    from .mpc import MPC
+
+    return MPC(problem, mode=mode, on_infeasible="soften", initial_input=initial_input)
+
+
+def compare_robust_horizons(
+    problem: Any,
+    robust_horizons: Sequence[Any],
+    plants: Sequence[Any],
+    x0s: Any,
+    steps: int,
+    *,
+    mode: str = "receding",
+    executor: Any = None,
+    disturbances: Any = None,
+    initial_input: Any = None,
+    seed: int = 0,
+) -> ComparisonResult:
+    """Run the same campaign for every robust horizon of ``problem`` (module docstring).
+
+    Every setting gets ``MPC(problem.with_options(robust_horizon=r), mode=mode,
+    on_infeasible="soften")``.  Rows: ``robust_horizon``, ``n_scenarios``, ``qp_variables``,
+    ``open_loop_objective`` (the tree objective from the first initial state),
+    ``cost_mean``, ``cost_max``, ``violation_max``, ``infeasible_steps`` (steps that needed
+    the fallback), ``failed`` loops, ``step_time_median`` / ``_p95`` / ``_max`` and the
+    median settling step.  A setting the controller cannot run (several scenarios without a
+    shared first control: ``None`` or 0) is kept as a row with its ``status``.
+    """
+    from .problem import MultiStageProblem
+    from .solve import solve
+    from .tree_qp import assemble
+
+    if not isinstance(problem, MultiStageProblem):
+        raise ValidationError(f"problem must be a MultiStageProblem, got {type(problem).__name__}")
+    if isinstance(robust_horizons, (str, bytes)) or not robust_horizons:
+        raise ValidationError("robust_horizons must be a non-empty list, e.g. [1, 2, 'full']")
+    x_first = check_finite("x0s", as_array("x0s", x0s)).reshape(-1, problem.nx)[0]
+    rows = []
+    for r in robust_horizons:
+        label = r if r is None or isinstance(r, str) else int(r)
+        try:
+            prob = problem.with_options(robust_horizon=r)
+        except MSMPCError as exc:  # e.g. a stagewise tree without a robust horizon
+            rows.append({"robust_horizon": label, "status": f"not applicable: {exc}"})
+            continue
+        row: dict[str, Any] = {"robust_horizon": label, "n_scenarios": prob.n_scenarios,
+                               "qp_variables": assemble(prob).n_variables}  # fmt: skip
+        if prob.n_scenarios > 1 and prob.tree.shared_stages < 1:
+            note = "not applicable: no shared first control (MPC needs r >= 1)"
+            rows.append(row | {"status": note})
+            continue
+        row["open_loop_objective"] = _open_loop(solve, prob, x_first)
+        make = functools.partial(_make_mpc, prob, mode, initial_input)
+        camp = run_closed_loops(make, plants, x0s, steps, disturbances=disturbances,
+                                executor=executor, seed=seed)  # fmt: skip
+        s = camp.summary()
+        rows.append(row | {"status": "ok", "infeasible_steps": s.pop("fallback_steps")} | s)
+    settings = {"mode": mode, "steps": positive_int("steps", steps), "loops": len(plants),
+                "seed": int(seed)}  # fmt: skip
+    return ComparisonResult(rows=rows, settings=settings)
+
+
+def _open_loop(solve, prob, x0) -> float:
+    try:
+        return float(solve(prob, x0).objective)
+    except MSMPCError:
+        return math.nan
+
+
+# ---- tables --------------------------------------------------------------------------------
+def _markdown(rows: list[dict[str, Any]]) -> str:
+    if not rows:
+        return ""
+    keys = list(dict.fromkeys(k for r in rows for k in r))
+
+    def cell(v):
+        if isinstance(v, float):
+            return f"{v:.6g}"
+        return str(v).replace("|", "\\|")
+
+    lines = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
+    lines += ["| " + " | ".join(cell(r.get(k, "")) for k in keys) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def _write_csv(rows: list[dict[str, Any]], path: Any) -> Any:
+    import csv
+    import io as _io
+
+    from .io import atomic_write_text
+
+    keys = list(dict.fromkeys(k for r in rows for k in r))
+    buf = _io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=keys)
+    writer.writeheader()
+    writer.writerows(rows)
+    return atomic_write_text(path, buf.getvalue())

@@ -1,0 +1,168 @@
+"""Saving and loading msmpc's result objects: one portable ``.npz`` file per result.
+
+A file holds every array field of the result as an ``.npz`` entry and one JSON document
+(entry ``__msmpc__``) with the result's type, the format version, the scalar, string and
+tuple fields, and the versions of msmpc, numpy and Python that wrote it.  Arrays round-trip
+bitwise (dtype and shape kept); ``None`` fields stay ``None``.  Writing is atomic
+(:func:`msmpc.io.atomic_path`): an interrupted save leaves the old file or none, never a
+truncated one.  :func:`load` refuses, with a :class:`~msmpc.errors.ValidationError` naming
+the path, a file that is not an msmpc result, is corrupted, or was written by a newer
+format.
+
+Registered types: :class:`~msmpc.plan.Plan`, :class:`~msmpc.simulate.ClosedLoopResult`, and
+the campaign results of :mod:`msmpc.experiments`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import ValidationError
+
+__all__ = ["FORMAT_VERSION", "load", "register", "save"]
+
+#: Version of the file layout; files of a newer version are refused.
+FORMAT_VERSION = 1
+
+_META = "__msmpc__"
+_TYPES: dict[str, type] = {}
+
+
+def register(cls: type) -> type:
+    """Make the frozen dataclass ``cls`` savable (class decorator); returns ``cls``."""
+    if not dataclasses.is_dataclass(cls):
+        raise TypeError(f"{cls.__name__} is not a dataclass")  # pragma: no cover
+    _TYPES[f"{cls.__module__}.{cls.__qualname__}"] = cls
+    return cls
+
+
+def _registered() -> dict[str, type]:
+    """Return the registry, msmpc's own result types imported (they register on import)."""
+    from . import experiments, plan, simulate  # noqa: F401
+
+    return _TYPES
+
+
+def _encode(value: Any, name: str, arrays: dict[str, np.ndarray]) -> Any:
+    """JSON description of one field; arrays (also inside lists) go to ``arrays``."""
+    if isinstance(value, np.ndarray):
+        if value.dtype.kind == "O":
+            raise ValidationError(f"field {name!r} holds Python objects; cannot be saved")
+        arrays[name] = value
+        return {"array": name}
+    if value is None or isinstance(value, (bool, str)):
+        return {"value": value}
+    if isinstance(value, (int, np.integer)):
+        return {"int": int(value)}
+    if isinstance(value, (float, np.floating)):
+        return {"float": repr(float(value))}  # repr: exact, and inf / nan survive
+    if isinstance(value, (tuple, list)):
+        kind = "tuple" if isinstance(value, tuple) else "list"
+        return {kind: [_encode(v, f"{name}.{i}", arrays) for i, v in enumerate(value)]}
+    if isinstance(value, dict):
+        return {"dict": {str(k): _encode(v, f"{name}.{k}", arrays) for k, v in value.items()}}
+    raise ValidationError(
+        f"field {name!r} of type {type(value).__name__} cannot be saved (arrays, numbers, "
+        "strings, None and tuples / lists / dicts of them can)"
+    )
+
+
+def _decode(spec: Any, arrays: Any, path: Path) -> Any:
+    if not isinstance(spec, dict) or len(spec) != 1:
+        raise ValidationError(f"{path}: corrupted msmpc file (bad field description {spec!r})")
+    ((kind, val),) = spec.items()
+    if kind == "array":
+        if val not in arrays:
+            raise ValidationError(f"{path}: corrupted msmpc file (array {val!r} missing)")
+        return arrays[val]
+    if kind == "value":
+        return val
+    if kind == "int":
+        return int(val)
+    if kind == "float":
+        return float(val)
+    if kind in ("tuple", "list"):
+        items = [_decode(v, arrays, path) for v in val]
+        return tuple(items) if kind == "tuple" else items
+    if kind == "dict":
+        return {k: _decode(v, arrays, path) for k, v in val.items()}
+    raise ValidationError(f"{path}: corrupted msmpc file (unknown field kind {kind!r})")
+
+
+def save(obj: Any, path: Any) -> Path:
+    """Write the result ``obj`` to ``path`` (``.npz`` appended if missing), atomically.
+
+    Returns the path written.
+    """
+    from . import __version__
+    from .io import atomic_path, check_writable
+
+    key = f"{type(obj).__module__}.{type(obj).__qualname__}"
+    if key not in _registered():
+        raise ValidationError(
+            f"cannot save a {type(obj).__name__}: savable types are "
+            f"{sorted(k.rsplit('.', 1)[1] for k in _TYPES)}"
+        )
+    path = Path(path)
+    if path.suffix != ".npz":
+        path = path.with_name(path.name + ".npz")
+    check_writable(path)
+    arrays: dict[str, np.ndarray] = {}
+    fields = {
+        f.name: _encode(getattr(obj, f.name), f.name, arrays) for f in dataclasses.fields(obj)
+    }
+    meta = {
+        "type": key,
+        "format": FORMAT_VERSION,
+        "fields": fields,
+        "versions": {
+            "msmpc": __version__,
+            "numpy": np.__version__,
+            "python": sys.version.split()[0],
+        },
+    }
+    payload = {_META: np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)}
+    payload.update({f"a/{k}": v for k, v in arrays.items()})
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        np.savez(fh, **payload)
+    return path
+
+
+def load(path: Any) -> Any:
+    """Read a result written by :func:`save`; the same type, arrays bitwise equal."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValidationError(f"{path}: no such file (msmpc.load reads files written by .save)")
+    try:
+        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as data:  # fh: closed
+            if _META not in data.files:  # also when np.load fails half-way
+                raise ValidationError(f"{path}: not an msmpc result file (no {_META} entry)")
+            meta = json.loads(data[_META].tobytes().decode())
+            arrays = {k[2:]: data[k] for k in data.files if k.startswith("a/")}
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError, KeyError, UnicodeDecodeError) as exc:
+        raise ValidationError(f"{path}: not a readable msmpc result file ({exc})") from exc
+    if not isinstance(meta, dict) or not isinstance(meta.get("fields"), dict):
+        raise ValidationError(f"{path}: corrupted msmpc file (no field table)")
+    if not isinstance(meta.get("format"), int) or meta["format"] > FORMAT_VERSION:
+        raise ValidationError(
+            f"{path}: written in msmpc file format {meta.get('format')!r}, this msmpc reads "
+            f"up to {FORMAT_VERSION}; upgrade msmpc"
+        )
+    cls = _registered().get(meta.get("type"))
+    if cls is None:
+        raise ValidationError(f"{path}: unknown result type {meta.get('type')!r}")
+    values = {name: _decode(spec, arrays, path) for name, spec in meta["fields"].items()}
+    expected = {f.name for f in dataclasses.fields(cls)}
+    if set(values) != expected:
+        raise ValidationError(
+            f"{path}: the fields {sorted(set(values) ^ expected)} do not match "
+            f"{cls.__name__}; the file is corrupted or from another msmpc"
+        )
+    return cls(**values)

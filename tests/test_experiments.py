@@ -1,0 +1,215 @@
+"""Closed-loop campaigns, robust-horizon comparisons and saved results."""
+
+import dataclasses
+import functools
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import msmpc
+from msmpc import experiments as ex
+from msmpc.errors import ShapeError, ValidationError
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
+import oscillating_masses as om
+
+PLANTS = [msmpc.DiscreteSystem(om.A, g * om.B) for g in np.linspace(0.8, 1.2, 6)]
+MAKE = functools.partial(msmpc.MPC, om.build_problem(), initial_input=np.zeros(1))
+STEPS = 15
+
+
+def _draw_w(i, rng):  # module level: picklable for the process pool and Dask
+    return 0.01 * rng.standard_normal((STEPS, 4))
+
+
+def _disturbed_make():
+    prob = om.build_problem()
+    return msmpc.MPC(prob, initial_input=np.zeros(1))
+
+
+def _plants_with_e():
+    return [msmpc.DiscreteSystem(om.A, g * om.B, E=np.eye(4)) for g in np.linspace(0.8, 1.2, 6)]
+
+
+def _assert_same(a, b):
+    for f in dataclasses.fields(a):
+        va, vb = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(va, np.ndarray):
+            assert va.dtype == vb.dtype and va.shape == vb.shape, f.name
+            np.testing.assert_array_equal(va, vb, err_msg=f.name)
+        elif f.name != "settings":
+            assert va == vb, f.name
+
+
+def test_campaign_equals_loop_by_loop_closed_loops():
+    camp = ex.run_closed_loops(MAKE, PLANTS, om.initial_state(), STEPS, batch_size=4)
+    assert camp.x.shape == (6, STEPS + 1, 4) and camp.u.shape == (6, STEPS, 1)
+    for i, plant in enumerate(PLANTS):
+        ref = msmpc.closed_loop(plant, MAKE(), om.initial_state(), STEPS)
+        # a reused controller (reset, its workspaces kept) gives the fresh one's loop, up to
+        # the rounding of a DAQP update against a set-up
+        np.testing.assert_allclose(camp.x[i], ref.x, rtol=0, atol=1e-12)
+        cost = ex.trajectory_cost(MAKE().problem, camp.x[i], camp.u[i], np.zeros(1))
+        assert camp.cost[i] == pytest.approx(cost, rel=1e-12)
+    assert camp.status == ("ok",) * 6 and np.all(camp.violation == 0.0)
+
+
+def test_trajectory_cost_of_an_open_loop_plan_is_its_objective():
+    prob = om.build_problem(gains=(1.0,))  # S = 1: the plan is one trajectory
+    x0 = om.initial_state()
+    plan = msmpc.solve(prob, x0, u_prev=np.zeros(1))
+    cost = ex.trajectory_cost(prob, plan.x[0], plan.u[0], np.zeros(1))
+    assert cost == pytest.approx(plan.objective, rel=1e-9)
+
+
+def test_results_do_not_depend_on_batching_or_executor():
+    plants = _plants_with_e()
+    kwargs = dict(disturbances=_draw_w, seed=7)
+    serial = ex.run_closed_loops(_disturbed_make, plants, om.initial_state(), STEPS, **kwargs)
+    batched = ex.run_closed_loops(
+        _disturbed_make, plants, om.initial_state(), STEPS, batch_size=1, **kwargs
+    )
+    with ProcessPoolExecutor(2) as pool:
+        parallel = ex.run_closed_loops(
+            _disturbed_make, plants, om.initial_state(), STEPS, executor=pool, **kwargs
+        )
+    np.testing.assert_array_equal(serial.x, parallel.x)  # same batches: bitwise the same
+    np.testing.assert_array_equal(serial.cost, parallel.cost)
+    np.testing.assert_allclose(serial.x, batched.x, rtol=0, atol=1e-12)  # same disturbances
+    again = ex.run_closed_loops(_disturbed_make, plants, om.initial_state(), STEPS, **kwargs)
+    np.testing.assert_array_equal(serial.x, again.x)  # the seed fixes the disturbances
+    other_seed = ex.run_closed_loops(
+        _disturbed_make, plants, om.initial_state(), STEPS, disturbances=_draw_w, seed=8
+    )
+    assert not np.array_equal(serial.x, other_seed.x)
+
+
+def test_dask_local_cluster_gives_the_serial_campaign():
+    distributed = pytest.importorskip("distributed")
+    serial = ex.run_closed_loops(MAKE, PLANTS, om.initial_state(), STEPS)
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+    ) as cluster:
+        from msmpc.executors import executor_for
+
+        with executor_for(scheduler=cluster.scheduler_address) as pool:
+            dist = ex.run_closed_loops(MAKE, PLANTS, om.initial_state(), STEPS, executor=pool)
+    np.testing.assert_array_equal(serial.x, dist.x)
+    assert dist.settings["executor"] != "in-process"
+
+
+def _strict_make():
+    prob = om.build_problem().with_options(x_max=[0.5, 10.0, 4.0, 10.0])
+    return msmpc.MPC(prob)  # on_infeasible="raise"
+
+
+def test_failed_loops_are_kept_and_reported():
+    x0s = np.array([[0.1, 0, 0, 0], [3.0, 0, 0, 0], [0.0, 0.2, 0, 0]])  # the second: infeasible
+    camp = ex.run_closed_loops(_strict_make, PLANTS[:3], x0s, 5)
+    assert camp.status[0] == "ok" and camp.status[2] == "ok"
+    assert camp.status[1].startswith("failed:") and "infeasib" in camp.status[1].lower()
+    assert np.isnan(camp.x[1]).all() and np.isfinite(camp.x[0]).all()
+    assert camp.summary()["failed"] == 1 and camp.table()[1]["status"] == camp.status[1]
+
+
+def test_compare_robust_horizons_rows_and_theory():
+    prob = om.build_problem()
+    res = ex.compare_robust_horizons(
+        prob, [None, 1, 2, "full"], PLANTS[:3], om.initial_state(), 10, initial_input=np.zeros(1)
+    )
+    rows = {r["robust_horizon"]: r for r in res.rows}
+    assert rows[None]["status"].startswith("not applicable")
+    keys = {"robust_horizon", "n_scenarios", "cost_mean", "cost_max", "violation_max",
+            "infeasible_steps", "step_time_median"}  # fmt: skip
+    for r in (1, 2, "full"):
+        assert keys <= set(rows[r]) and rows[r]["status"] == "ok"
+    # sharing more controls can only raise the optimal open-loop tree objective
+    objs = [rows[r]["open_loop_objective"] for r in (1, 2, "full")]
+    assert objs[0] <= objs[1] + 1e-9 <= objs[2] + 2e-9
+    assert "| robust_horizon |" in res.to_markdown()
+
+
+def test_results_round_trip_bitwise(tmp_path):
+    prob, _, data = _soft_instance()
+    plan = msmpc.solve(prob, **data)
+    loop = msmpc.closed_loop(
+        msmpc.DiscreteSystem(om.A, om.B, E=np.eye(4)), MAKE(), om.initial_state(), 5,
+        disturbance=np.full((5, 4), 0.01), reference=np.zeros(4),
+    )  # fmt: skip
+    camp = ex.run_closed_loops(MAKE, PLANTS[:2], om.initial_state(), 4)
+    cmp_ = ex.compare_robust_horizons(om.build_problem(), [1], PLANTS[:2], om.initial_state(), 3)
+    for i, obj in enumerate((plan, loop, camp, cmp_)):
+        path = obj.save(tmp_path / f"r{i}")
+        assert path.suffix == ".npz"
+        back = msmpc.load(path)
+        assert type(back) is type(obj)
+        _assert_same(obj, back)
+    assert msmpc.load(tmp_path / "r3.npz").settings == cmp_.settings
+
+
+def _soft_instance():
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from test_vocabulary import random_instance
+
+    return random_instance(2, 1)  # with a soft constraint: slacks in the plan
+
+
+def test_load_refuses_bad_files_clearly(tmp_path):
+    with pytest.raises(ValidationError, match="no such file"):
+        msmpc.load(tmp_path / "absent.npz")
+    junk = tmp_path / "junk.npz"
+    junk.write_text("not a zip")
+    with pytest.raises(ValidationError, match="not a readable msmpc result"):
+        msmpc.load(junk)
+    good = ex.run_closed_loops(MAKE, PLANTS[:1], om.initial_state(), 3).save(tmp_path / "ok")
+    cut = tmp_path / "cut.npz"
+    cut.write_bytes(good.read_bytes()[:200])  # truncated: an interrupted copy
+    with pytest.raises(ValidationError):
+        msmpc.load(cut)
+    plain = tmp_path / "plain.npz"
+    np.savez(plain, a=np.zeros(3))
+    with pytest.raises(ValidationError, match="not an msmpc result"):
+        msmpc.load(plain)
+    with pytest.raises(ValidationError, match="cannot save"):
+        msmpc.storage.save(object(), tmp_path / "x")
+
+
+def test_bad_campaign_input_raises():
+    with pytest.raises(ValidationError, match="non-empty list"):
+        ex.run_closed_loops(MAKE, [], om.initial_state(), 3)
+    with pytest.raises(ShapeError, match="x0s"):
+        ex.run_closed_loops(MAKE, PLANTS, np.zeros((2, 4)), 3)
+    with pytest.raises(ShapeError, match="disturbances"):
+        ex.run_closed_loops(MAKE, PLANTS, om.initial_state(), 3, disturbances=np.zeros((6, 2, 4)))
+    with pytest.raises(ValidationError, match="seed"):
+        ex.run_closed_loops(MAKE, PLANTS, om.initial_state(), 3, seed=-1)
+    with pytest.raises(ValidationError, match="robust_horizons"):
+        ex.compare_robust_horizons(om.build_problem(), [], PLANTS, om.initial_state(), 3)
+
+
+def test_campaign_and_comparison_figures(tmp_path):
+    camp = ex.run_closed_loops(MAKE, PLANTS, om.initial_state(), 8)
+    camp.plot(tmp_path / "campaign.png")
+    cmp_ = ex.compare_robust_horizons(om.build_problem(), [1, 2], PLANTS[:2], om.initial_state(), 4)
+    cmp_.plot(tmp_path / "comparison.png")
+    camp.to_csv(tmp_path / "campaign.csv")
+    assert (tmp_path / "campaign.png").stat().st_size > 10_000
+    assert (tmp_path / "comparison.png").stat().st_size > 5_000
+    assert (tmp_path / "campaign.csv").read_text().startswith("loop,status,cost")
+
+
+def test_experiments_page_code_runs(tmp_path, monkeypatch):
+    import re
+    import runpy
+
+    page = (Path(__file__).resolve().parents[1] / "docs" / "experiments.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", page, flags=re.S)
+    assert blocks
+    monkeypatch.chdir(tmp_path)
+    script = tmp_path / "page.py"
+    script.write_text("\n".join(blocks))
+    runpy.run_path(str(script), run_name="__main__")
+    assert (tmp_path / "comparison.png").exists() and (tmp_path / "comparison.npz").exists()
