@@ -45,14 +45,19 @@ from .errors import MSMPCError, ShapeError, ValidationError
 from .storage import register
 
 __all__ = [
+    "SAMPLING_METHODS",
     "SETTLING_BAND",
     "VIOLATION_TOL",
     "CampaignResult",
     "ComparisonResult",
     "compare_robust_horizons",
     "run_closed_loops",
+    "sample_parameters",
     "trajectory_cost",
 ]
+
+#: How :func:`sample_parameters` draws points of an uncertainty set.
+SAMPLING_METHODS = ("vertices", "uniform", "sobol", "gaussian")
 
 #: Violations above this (absolute) count as a violating step.
 VIOLATION_TOL = 1e-6
@@ -76,7 +81,8 @@ class CampaignResult:
     step_time : ndarray, shape (n, steps)
         Wall time of each controller step (s).
     status : tuple of str
-        ``"ok"``, or ``"failed: <reason>"``.
+        ``"ok"``, ``"failed: <reason>"``, or ``"interrupted"`` (not run: Ctrl-C stopped the
+        campaign, which keeps the finished loops).
     seed : int
     settings : dict
         Campaign settings (steps, number of loops, batch size, executor kind).
@@ -185,6 +191,87 @@ class ComparisonResult:
         from .storage import save
 
         return save(self, path)
+
+
+# ---- sampling --------------------------------------------------------------------------------
+def sample_parameters(
+    uncertainty: Any, n: int | None = None, *, method: str = "uniform", seed: int = 0,
+    std: Any = None,
+) -> np.ndarray:  # fmt: skip
+    r"""Points of a :class:`~msmpc.uncertainty.Box` or :class:`~msmpc.uncertainty.Polytope`.
+
+    Parameters
+    ----------
+    uncertainty : Box or Polytope
+        The set the points lie in.
+    n : int
+        Number of points (not used by ``"vertices"``).
+    method : {"vertices", "uniform", "sobol", "gaussian"}
+        The vertices; independent uniform points; a scrambled Sobol sequence on the bounding
+        box (rejected outside a polytope, drawn on until ``n`` are inside); or a Gaussian
+        around the centre, standard deviation ``std`` (default a sixth of the bounding box's
+        width per dimension), truncated to the set by redrawing the points outside it.
+    seed : int
+        Seed of every random draw (the same points for the same seed).
+    std : array_like, shape (d,), optional
+        Standard deviation of ``"gaussian"`` per dimension.
+
+    Returns
+    -------
+    ndarray, shape (n, d)
+    """
+    from .uncertainty import Box, Polytope
+
+    if not isinstance(uncertainty, (Box, Polytope)):
+        raise ValidationError(
+            f"uncertainty must be a Box or a Polytope, got {type(uncertainty).__name__}"
+        )
+    if method not in SAMPLING_METHODS:
+        raise ValidationError(f"method must be one of {SAMPLING_METHODS}, got {method!r}")
+    if method == "vertices":
+        return uncertainty.vertices()
+    n = positive_int("n", n)
+    if method == "uniform":
+        return uncertainty.sample(n, seed=seed)
+    box = uncertainty if isinstance(uncertainty, Box) else uncertainty.bounding_box()
+    lo, width = box.lower, box.upper - box.lower
+    rng = np.random.default_rng(seed)
+    if method == "sobol":
+        from scipy.stats import qmc
+
+        engine = qmc.Sobol(d=lo.size, scramble=True, rng=rng)
+
+        drawn = [0]
+
+        def draw(m):  # doubling keeps every total a power of two: the sequence stays balanced
+            k = max(int(np.ceil(np.log2(m))), int(np.log2(drawn[0])) if drawn[0] else 0)
+            drawn[0] += 2**k
+            return lo + width * engine.random_base2(k)
+    else:
+        sd = width / 6.0 if std is None else check_finite("std", as_array("std", std))
+        centre = lo + width / 2.0
+
+        def draw(m):
+            return centre + sd * rng.standard_normal((m, lo.size))
+
+    return _draw_inside(uncertainty, draw, n)
+
+
+def _draw_inside(uncertainty: Any, draw: Callable[[int], np.ndarray], n: int) -> np.ndarray:
+    """Return the first ``n`` points of ``draw`` inside the set (at most 1000 rounds)."""
+    points: list[np.ndarray] = []
+    count = 0
+    for _ in range(1000):
+        batch = draw(max(n, 64))
+        batch = batch[np.asarray(uncertainty.contains(batch), dtype=bool)]
+        points.append(batch)
+        count += batch.shape[0]
+        if count >= n:
+            return np.concatenate(points)[:n]
+    raise ValidationError(
+        f"could not draw {n} points inside the set in 1000 rounds (it is very thin against "
+        "its bounding box or the Gaussian is far too wide); use method='uniform'"
+    )
 
 
 # ---- metrics -------------------------------------------------------------------------------
@@ -340,6 +427,9 @@ def run_closed_loops(
         in at most 8 batches.
     progress : bool
         Periodic progress lines on stderr.
+
+    Ctrl-C stops the campaign cleanly: the finished batches are returned, the others have
+    status ``"interrupted"``.
     """
     steps = positive_int("steps", steps)
     if not callable(make_controller):
@@ -350,16 +440,45 @@ def run_closed_loops(
     n = len(loops)
     size = positive_int("batch_size", batch_size) if batch_size is not None else -(-n // 8)
     batches = [loops[i : i + size] for i in range(0, n, size)]
-    from .executors import ordered_map
     from .progress import Progress
 
     bar = Progress(len(batches), "[campaign]", enabled=progress, every=5.0)
     bar.start(f"{n} closed loops of {steps} steps in {len(batches)} batches")
-    parts = ordered_map(_run_batch, [(make_controller, b, steps) for b in batches], executor, bar)
-    bar.finish(f"{n} closed loops done")
+    parts = _run_batches([(make_controller, b, steps) for b in batches], executor, bar)
+    done = sum(len(p) for p in parts if p is not None)
+    bar.finish(f"{done} of {n} closed loops done")
+    parts = [p if p is not None else [{"status": "interrupted"}] * len(b)
+             for p, b in zip(parts, batches, strict=True)]  # fmt: skip
     kind = type(executor).__name__ if executor is not None else "in-process"
     settings = {"steps": steps, "loops": n, "batch_size": size, "executor": kind}
     return _assemble([r for part in parts for r in part], loops, steps, int(seed), settings)
+
+
+def _run_batches(tasks: list, executor: Any, bar: Any) -> list:
+    """Results per batch; on Ctrl-C the finished batches are kept (the rest are ``None``)."""
+    parts: list = [None] * len(tasks)
+    try:
+        if executor is None:
+            for i, task in enumerate(tasks):
+                parts[i] = _run_batch(task)
+                bar.update()
+            return parts
+        from concurrent.futures import as_completed
+
+        futures = {executor.submit(_run_batch, t): i for i, t in enumerate(tasks)}
+        try:
+            for fut in as_completed(futures):
+                parts[futures[fut]] = fut.result()
+                bar.update()
+        except KeyboardInterrupt:
+            for fut in futures:
+                fut.cancel()
+            raise
+    except KeyboardInterrupt:
+        import sys
+
+        print("[campaign] interrupted: keeping the finished loops", file=sys.stderr)
+    return parts
 
 
 def _assemble(rows, loops, steps, seed, settings) -> CampaignResult:

@@ -213,3 +213,39 @@ def test_experiments_page_code_runs(tmp_path, monkeypatch):
     script.write_text("\n".join(blocks))
     runpy.run_path(str(script), run_name="__main__")
     assert (tmp_path / "comparison.png").exists() and (tmp_path / "comparison.npz").exists()
+
+
+@pytest.mark.parametrize("method", ex.SAMPLING_METHODS)
+def test_sampled_parameters_lie_in_the_set_and_follow_the_seed(method):
+    box = msmpc.Box([0.8, 1.5], [1.5, 2.5])
+    tri = msmpc.Polytope(H=np.array([[1.0, 1.0], [-1.0, 0.0], [0.0, -1.0]]), h=[1.0, 0.0, 0.0])
+    for unc in (box, tri):
+        pts = ex.sample_parameters(unc, 64, method=method, seed=5)
+        assert np.all(unc.contains(pts))
+        np.testing.assert_array_equal(pts, ex.sample_parameters(unc, 64, method=method, seed=5))
+        if method != "vertices":
+            assert pts.shape == (64, 2)
+            other = ex.sample_parameters(unc, 64, method=method, seed=6)
+            assert not np.array_equal(pts, other)
+    with pytest.raises(ValidationError, match="method"):
+        ex.sample_parameters(box, 3, method="latin")
+
+
+class _Interrupting:
+    """A controller factory that is 'interrupted' (Ctrl-C) at its second call."""
+
+    def __init__(self):
+        self.calls = 0
+
+    def __call__(self):
+        self.calls += 1
+        if self.calls == 2:
+            raise KeyboardInterrupt
+        return MAKE()
+
+
+def test_ctrl_c_keeps_the_finished_loops():
+    camp = ex.run_closed_loops(_Interrupting(), PLANTS, om.initial_state(), 5, batch_size=2)
+    assert camp.status[:2] == ("ok", "ok")
+    assert set(camp.status[2:]) == {"interrupted"}
+    assert np.isfinite(camp.x[:2]).all() and np.isnan(camp.x[2:]).all()
