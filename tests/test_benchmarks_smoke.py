@@ -56,3 +56,9 @@ def test_small_problems_benchmark_nominal(tmp_path):
     rows = rows["tables"]["nominal"]
     assert [r["path"] for r in rows] == ["daqp"] * 3  # auto condenses the nominal set
     assert all(r["max_state_diff"] <= 1e-6 for r in rows)  # floor, auto, PIQP: one loop
+
+
+def test_campaigns_benchmark_tiny(tmp_path):
+    rows = run_benchmark("campaigns.py", tmp_path, "--tiny")["rows"]
+    assert {r["runner"].split(",")[0] for r in rows} == {"bare closed_loop", "campaign"}
+    assert all(r["loops"] in (4, 8) for r in rows)
