@@ -423,8 +423,8 @@ def run_closed_loops(
     seed : int
         Seed of the random disturbance sequences (recorded in the result).
     batch_size : int, optional
-        Loops per batch (one controller each, reused across the batch); default: the loops
-        in at most 8 batches.
+        Loops per batch (one controller each, reused across the batch); default: at most 8
+        batches, whatever the executor (so every executor gives the same numbers).
     progress : bool
         Periodic progress lines on stderr.
 
@@ -438,6 +438,9 @@ def run_closed_loops(
         raise ValidationError(f"seed must be a non-negative integer, got {seed!r}")
     loops = _loops(plants, x0s, steps, disturbances, int(seed))
     n = len(loops)
+    # at most 8 batches by default whatever the executor: the same batches give bitwise the
+    # same loops in-process, on processes and on Dask (a reused controller's solver updates
+    # round differently from a fresh one's set-ups)
     size = positive_int("batch_size", batch_size) if batch_size is not None else -(-n // 8)
     batches = [loops[i : i + size] for i in range(0, n, size)]
     from .progress import Progress
