@@ -48,6 +48,8 @@ DAQP_DEFAULTS = {"primal_tol": 1e-9}
 #: horizon length).
 MAX_ENTRIES = 2048
 
+_FLAG_TEXT = {flag: f"DAQP exitflag {flag}" for flag in range(-8, 3)}
+
 _ACTIVE, _LOWER = 1, 2
 
 
@@ -127,7 +129,7 @@ class CondensedSolution:
         if self.status != "optimal":
             return self
         w = self.w
-        v = np.concatenate((w, self.condensed.C @ w))
+        v = self.condensed.D @ w
         excess = max((v - self.upper).max(), (self.lower - v).max())
         if excess <= 1e-12:  # rounding of the row products: nothing to clip
             return self
@@ -356,10 +358,11 @@ class DAQPWorkspace:
         t2 = time.perf_counter()
         lam = info["lam"]
         status = _DAQP_STATUS.get(flag, "failed")
+        text = _FLAG_TEXT.get(flag) or f"DAQP exitflag {flag}"
         self._last = (cq, lam) if flag >= 1 else None
         nw = cq.n_variables
         return CondensedSolution(
-            w, lam[:nw], lam[nw:], cq, qp, rhs, lower, upper, status, f"DAQP exitflag {flag}",
+            w, lam[:nw], lam[nw:], cq, qp, rhs, lower, upper, status, text,
             t2 - t1, t1 - t0, iterations,
         )  # fmt: skip
 

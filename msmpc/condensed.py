@@ -97,6 +97,16 @@ class CondensedQP:
     qp: TreeQP = field(repr=False)
     _cache: dict = field(default_factory=dict, repr=False)
 
+    @cached_property
+    def D(self) -> np.ndarray:
+        """``[I; C]``: every condensed constraint's value is ``D @ w`` (the certificate's)."""
+        return np.vstack([np.eye(self.n_variables), self.C])
+
+    @cached_property
+    def first_input(self) -> np.ndarray:
+        """Positions in ``w`` of the applied control :math:`u^0_0` (shared by the scenarios)."""
+        return self.group[self.qp.index.u[0, 0]]
+
     @property
     def n_variables(self) -> int:
         """Number of condensed variables ``nw``."""

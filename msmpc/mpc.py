@@ -411,7 +411,11 @@ class MPC:
         else:
             lo, up = data.u_min[0], data.u_max[0]
         # certified within tol: clip the rounding
-        u = np.minimum(np.maximum(_values(sol, qp.index.u[0, 0]), lo), up)
+        if isinstance(sol, CondensedSolution):
+            u = sol.w[sol.condensed.first_input]
+        else:
+            u = sol.z[qp.index.u[0, 0]]
+        u = np.minimum(np.maximum(u, lo), up)
         self._u_applied = u
         return u
 
