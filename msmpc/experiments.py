@@ -437,6 +437,7 @@ def run_closed_loops(
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValidationError(f"seed must be a non-negative integer, got {seed!r}")
     loops = _loops(plants, x0s, steps, disturbances, int(seed))
+    _check_campaign(make_controller, loops, steps, executor)
     n = len(loops)
     # at most 8 batches by default whatever the executor: the same batches give bitwise the
     # same loops in-process, on processes and on Dask (a reused controller's solver updates
@@ -455,6 +456,47 @@ def run_closed_loops(
     kind = type(executor).__name__ if executor is not None else "in-process"
     settings = {"steps": steps, "loops": n, "batch_size": size, "executor": kind}
     return _assemble([r for part in parts for r in part], loops, steps, int(seed), settings)
+
+
+def _check_campaign(make_controller, loops, steps: int, executor: Any) -> None:
+    """Bad input raises here, before any loop runs (a failed loop is a solver's verdict)."""
+    import pickle
+
+    from .systems import DiscreteSystem
+
+    if executor is not None:
+        try:
+            pickle.dumps(make_controller)
+        except (pickle.PicklingError, AttributeError, TypeError) as exc:
+            raise ValidationError(
+                "make_controller must be picklable to run on worker processes or a Dask "
+                f"cluster ({exc}): use a module-level function or functools.partial, not a "
+                "lambda or a local function"
+            ) from exc
+    probe = make_controller()
+    if not callable(getattr(probe, "step", None)):
+        raise ValidationError(
+            f"make_controller() must return a controller with step(x), got {type(probe).__name__}"
+        )
+    problem = getattr(probe, "problem", None)
+    nx = loops[0][1].size
+    if problem is not None and nx != problem.nx:
+        raise ShapeError(f"x0s have {nx} states, the controller's problem {problem.nx}")
+    if getattr(probe, "mode", None) == "shrinking" and steps > problem.horizon:
+        raise ValidationError(
+            f"steps={steps} exceeds the shrinking horizon {problem.horizon} of the controller"
+        )
+    for i, (plant, _, _) in enumerate(loops):
+        if isinstance(plant, DiscreteSystem):
+            if plant.nx != nx or (problem is not None and plant.nu != problem.nu):
+                raise ShapeError(
+                    f"plants[{i}] has nx={plant.nx}, nu={plant.nu}; the campaign needs "
+                    f"nx={nx}" + (f", nu={problem.nu}" if problem is not None else "")
+                )
+        elif not callable(plant):
+            raise ValidationError(
+                f"plants[{i}] must be a DiscreteSystem or a callable, got {type(plant).__name__}"
+            )
 
 
 def _run_batches(tasks: list, executor: Any, bar: Any) -> list:

@@ -186,6 +186,15 @@ def test_bad_campaign_input_raises():
         ex.run_closed_loops(MAKE, PLANTS, om.initial_state(), 3, disturbances=np.zeros((6, 2, 4)))
     with pytest.raises(ValidationError, match="seed"):
         ex.run_closed_loops(MAKE, PLANTS, om.initial_state(), 3, seed=-1)
+    with pytest.raises(ShapeError, match="plants\\[1\\]"):
+        ex.run_closed_loops(MAKE, [PLANTS[0], msmpc.DiscreteSystem(np.eye(2), np.ones((2, 1)))],
+                            om.initial_state(), 3)  # fmt: skip
+    with pytest.raises(ValidationError, match="picklable"):
+        with ProcessPoolExecutor(1) as pool:
+            ex.run_closed_loops(lambda: MAKE(), PLANTS, om.initial_state(), 3, executor=pool)
+    with pytest.raises(ValidationError, match="shrinking horizon"):
+        shrink = functools.partial(msmpc.MPC, om.build_problem(), mode="shrinking")
+        ex.run_closed_loops(shrink, PLANTS, om.initial_state(), 30)
     with pytest.raises(ValidationError, match="robust_horizons"):
         ex.compare_robust_horizons(om.build_problem(), [], PLANTS, om.initial_state(), 3)
 
@@ -232,14 +241,15 @@ def test_sampled_parameters_lie_in_the_set_and_follow_the_seed(method):
 
 
 class _Interrupting:
-    """A controller factory that is 'interrupted' (Ctrl-C) at its second call."""
+    """A controller factory 'interrupted' (Ctrl-C) at its third call: the campaign's probe,
+    batch 1, then batch 2."""
 
     def __init__(self):
         self.calls = 0
 
     def __call__(self):
         self.calls += 1
-        if self.calls == 2:
+        if self.calls == 3:
             raise KeyboardInterrupt
         return MAKE()
 
