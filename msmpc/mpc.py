@@ -2,8 +2,12 @@
 
 At every step the controller solves the tree problem from the measured state and applies the
 shared first control :math:`u_0` (all scenarios agree on it when the robust horizon is at
-least one stage).  The QP of each horizon length is assembled once; a step only writes the
-measured state into the initial-state rows of ``b`` and calls PIQP's ``update()`` + ``solve()``.
+least one stage).  The QP of each horizon length is assembled once and its solver set up once:
+sparse PIQP (a step writes the measured state into ``b`` and calls ``update()`` +
+``solve()``), or — ``solver="auto"`` on a small, strictly convex tree, or ``"daqp"`` — the
+condensed QP with DAQP (:mod:`msmpc.active_set`: the step's vectors from an exact affine map
+of the measured state and the previous input, the last working set shifted by one stage as
+warm start).
 
 * ``mode="receding"`` — the same N-stage problem every step.
 * ``mode="shrinking"`` — step t solves the tail problem over stages t..N-1
