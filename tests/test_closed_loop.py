@@ -91,3 +91,33 @@ def test_stats_and_bad_input(det_ref):
         simulate_tracking(det_ref, [3.0, 2.0], [1.0], [0.0])
     with pytest.raises(msmpc.ValidationError, match="dt"):
         simulate_tracking(det_ref, [3.0], [1.0], [0.0], dt=0.0)
+
+
+def _bdf2_by_the_formulas(ref, k, J, xi20, dt, t_end, k_d=1e6):
+    """The BDF2 step written out from the module's formulas (no buffers, no skipped terms)."""
+    x1, x2 = np.zeros_like(k), xi20.copy()
+    p1, p2 = x1.copy(), x2.copy()
+    for step in range(1, round(t_end / dt) + 1):
+        t = step * dt
+        a1, a2, c = (
+            (x1, x2, dt) if step == 1 else ((4 * x1 - p1) / 3, (4 * x2 - p2) / 3, 2 * dt / 3)
+        )
+        hold = t > 1.0
+        g1 = k if hold else np.zeros_like(k)
+        g0 = 0.0 if hold else sum(np.multiply((1.0, k_d), ref.at(t)))
+        c_j = c / J
+        free = (a2 + c_j * g0 + c_j * (g1 - k) * a1) / (1.0 + c * c_j * (k - g1) + c_j * k_d)
+        u = g0 + g1 * (a1 + c * free) - k_d * free
+        sat = (a2 - c_j * k * a1) / (1.0 + c * c_j * k)
+        shift = c_j / (1.0 + c * c_j * k)
+        new2 = np.where(u < -1, sat - shift, np.where(u > 1, sat + shift, free))
+        p1, p2, x1, x2 = x1, x2, a1 + c * new2, new2
+    return np.stack([x1, x2], axis=-1)
+
+
+def test_in_place_integrator_equals_the_formulas(det_ref):
+    rng = np.random.default_rng(3)
+    k, J, xi20 = rng.uniform(2.4, 3.6, 50), rng.uniform(0.55, 1.45, 50), rng.uniform(-0.1, 0.1, 50)
+    _, x = simulate_tracking(det_ref, k, J, xi20, dt=1e-3, t_end=2.0)
+    np.testing.assert_allclose(x[-1], _bdf2_by_the_formulas(det_ref, k, J, xi20, 1e-3, 2.0),
+                               rtol=1e-12, atol=1e-15)  # fmt: skip

@@ -99,36 +99,91 @@ def simulate_tracking(
     if not (dt > 0 and t_end > 0):
         raise msmpc.ValidationError(f"dt and t_end must be > 0, got dt={dt}, t_end={t_end}")
     n_steps = round(t_end / dt)
+    g0_track = _reference_terms(ref, np.arange(1, n_steps + 1) * dt, t_hold, k_d)
     x1, x2 = np.zeros_like(k), xi20.copy()
     p1, p2 = x1.copy(), x2.copy()  # previous step for BDF2
     out_t, out_x = [0.0], [np.stack([x1, x2], axis=-1)]
     coeffs = None
+    a1, a2, n1, n2, u, buf = (np.empty_like(k) for _ in range(6))
     for step in range(1, n_steps + 1):
         t = step * dt
         if step == 1:  # implicit Euler start: y+ = y + c f(y+), c = dt
-            a1, a2, c = x1, x2, dt
+            a1[:], a2[:], c = x1, x2, dt
         else:  # BDF2: y+ = 4/3 y - 1/3 y- + c f(y+), c = 2/3 dt
-            a1, a2, c = (4.0 * x1 - p1) / 3.0, (4.0 * x2 - p2) / 3.0, 2.0 * dt / 3.0
+            _bdf_history(x1, p1, a1)
+            _bdf_history(x2, p2, a2)
+            c = 2.0 * dt / 3.0
         hold = t > t_hold
         if coeffs is None or coeffs[0] != (c, hold):
             coeffs = ((c, hold), *_bdf_coefficients(c, k, J, k_d, u_max, hold))
-        _, c_j, free_a1, inv_free, inv_sat, sat_shift, g1 = coeffs
-        g0 = 0.0
-        if not hold:
-            ur, vr = ref.at(t)
-            g0 = ur + k_d * vr
-        # x1+ = a1 + c x2+ ;  x2+ = a2 + c (-k x1+ + u) / J, u = g0 + g1 x1+ - k_d x2+
-        x2_free = (a2 + c_j * g0 + free_a1 * a1) * inv_free
-        u_free = g0 + g1 * (a1 + c * x2_free) - k_d * x2_free
-        x2_sat = (a2 - c_j * k * a1) * inv_sat
-        x2_new = np.where(u_free < -u_max, x2_sat - sat_shift, x2_free)
-        x2_new = np.where(u_free > u_max, x2_sat + sat_shift, x2_new)
-        x1_new = a1 + c * x2_new
-        p1, p2, x1, x2 = x1, x2, x1_new, x2_new
+        g0 = 0.0 if hold else g0_track[step - 1]
+        _implicit_step(a1, a2, c, g0, hold, coeffs[1:], k_d, u_max, (n1, n2, u, buf))
+        # n1, n2 hold the new state; the oldest buffers become the next step's outputs
+        p1, p2, x1, x2, n1, n2 = x1, x2, n1, n2, p1, p2
         if step % record_every == 0 or step == n_steps:
             out_t.append(t)
             out_x.append(np.stack([x1, x2], axis=-1))
     return np.array(out_t), np.array(out_x)
+
+
+def _reference_terms(ref: Reference, times: np.ndarray, t_hold: float, k_d: float) -> list:
+    r""":math:`g_0 = u_{ref}(t) + K_d\,\xi_{2,ref}(t)` for the steps of the tracking phase.
+
+    The numbers :meth:`Reference.at` gives step by step (``np.interp`` is elementwise; zero
+    past the reference grid), as Python floats.
+    """
+    tracking = times[times <= t_hold]
+    ur = np.interp(tracking, ref.t, ref.u)
+    vr = np.interp(tracking, ref.t, ref.xi2)
+    beyond = tracking > ref.t[-1]
+    ur[beyond], vr[beyond] = 0.0, 0.0
+    return [float(a) + k_d * float(b) for a, b in zip(ur, vr, strict=True)]
+
+
+def _bdf_history(x: np.ndarray, prev: np.ndarray, out: np.ndarray) -> None:
+    """``out = (4 x - prev) / 3`` in place (the BDF2 history term)."""
+    np.multiply(x, 4.0, out=out)
+    out -= prev
+    out /= 3.0
+
+
+def _implicit_step(a1, a2, c, g0, hold, coeffs, k_d, u_max, buffers) -> None:
+    r"""Write the exact implicit step into ``buffers[0:2]`` (module doc; in place).
+
+    The expressions of :func:`_bdf_coefficients` evaluated in the same order; terms that
+    are exactly zero — the reference :math:`g_0` in the hold phase, :math:`g_1` before it —
+    are skipped (adding or multiplying by them changes no number).
+    """
+    c_j, free_a1, inv_free, inv_sat, sat_shift, g1, c_j_k = coeffs
+    n1, n2, u, buf = buffers
+    # unsaturated x2+ = (a2 + c_j g0 + free_a1 a1) inv_free
+    if g0 != 0.0:
+        np.multiply(c_j, g0, out=n2)
+        n2 += a2
+    else:
+        n2[:] = a2
+    np.multiply(free_a1, a1, out=buf)
+    n2 += buf
+    n2 *= inv_free
+    # u = g0 + g1 (a1 + c x2+) - k_d x2+
+    if hold:
+        np.multiply(n2, c, out=u)
+        u += a1
+        u *= g1
+    else:
+        u.fill(g0)
+    np.multiply(n2, k_d, out=buf)
+    u -= buf
+    # saturated x2+ = (a2 - c_j k a1) inv_sat -+ shift where |u| > u_max
+    np.multiply(c_j_k, a1, out=buf)
+    np.subtract(a2, buf, out=buf)
+    buf *= inv_sat
+    low, high = u < -u_max, u > u_max
+    n2[low] = buf[low] - sat_shift[low]
+    n2[high] = buf[high] + sat_shift[high]
+    # x1+ = a1 + c x2+
+    np.multiply(n2, c, out=n1)
+    n1 += a1
 
 
 def _bdf_coefficients(c, k, J, k_d, u_max, hold):
@@ -140,13 +195,13 @@ def _bdf_coefficients(c, k, J, k_d, u_max, hold):
     g_1) + \tfrac{c}{J} K_d)` and a saturated one
     :math:`x_2^+ = (a_2 - \tfrac{c}{J} k a_1 \pm \tfrac{c}{J} u_{max}) / (1 + \tfrac{c^2}{J} k)`.
     Returns ``c/J``, the :math:`a_1` factor, both inverse denominators, the saturation
-    shift and :math:`g_1`.
+    shift, :math:`g_1` and :math:`\tfrac{c}{J} k`.
     """
     g1 = k if hold else np.zeros_like(k)
     c_j = c / J
     inv_free = 1.0 / (1.0 + c * c_j * (k - g1) + c_j * k_d)
     inv_sat = 1.0 / (1.0 + c * c_j * k)
-    return c_j, c_j * (g1 - k), inv_free, inv_sat, c_j * u_max * inv_sat, g1
+    return c_j, c_j * (g1 - k), inv_free, inv_sat, c_j * u_max * inv_sat, g1, c_j * k
 
 
 def settling_time(t: np.ndarray, velocity: np.ndarray, band: float) -> np.ndarray:
