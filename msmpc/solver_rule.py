@@ -53,6 +53,10 @@ MAX_CONDENSED_VARIABLES = 1_000
 
 def condensed_size(qp: TreeQP) -> tuple[int, int]:
     """``(n_w, m)`` of the condensed form of ``qp``, counted without condensing."""
+    if not isinstance(qp, TreeQP):
+        from .errors import ValidationError
+
+        raise ValidationError(f"qp must be a TreeQP (msmpc.assemble), got {type(qp).__name__}")
     idx = qp.index
     n_x_rows = idx.initial_rows.size + idx.dynamics_rows.size
     n_ties = qp.n_equalities - n_x_rows

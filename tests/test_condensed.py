@@ -211,3 +211,18 @@ def test_options_choose_and_validate_the_backend():
     assert daqp_only.records[-1].solver == "daqp"
     with pytest.raises(UnknownOptionError, match="warm_start"):
         DAQPWorkspace().solve(msmpc.assemble(prob), msmpc.assemble(prob).b, warm_start="hot")
+
+
+def test_bad_input_to_the_condensed_path_raises():
+    with pytest.raises(ValidationError, match="TreeQP"):
+        condense_qp("not a qp")
+    with pytest.raises(ValidationError, match="TreeQP"):
+        prefers_condensed(np.zeros(3))
+    from msmpc.equilibrate import is_well_scaled
+
+    qp = msmpc.assemble(random_problem(0)[0])
+    with pytest.raises(ValidationError, match="cost_limit"):
+        is_well_scaled(qp, cost_limit=0.5)
+    with pytest.raises(UnknownOptionError, match="DAQP has no setting"):
+        msmpc.solve(random_problem(0)[0], random_problem(0)[1], solver="daqp",
+                    solver_options={"max_iter": 5})  # fmt: skip

@@ -259,3 +259,11 @@ def test_ctrl_c_keeps_the_finished_loops():
     assert camp.status[:2] == ("ok", "ok")
     assert set(camp.status[2:]) == {"interrupted"}
     assert np.isfinite(camp.x[:2]).all() and np.isnan(camp.x[2:]).all()
+
+
+def test_bad_sampling_input_raises():
+    with pytest.raises(ValidationError, match="Box or a Polytope"):
+        ex.sample_parameters([0.0, 1.0], 5)
+    with pytest.raises(ValidationError, match="n"):
+        ex.sample_parameters(msmpc.Box([0.0], [1.0]), 0)
+    assert np.isnan(ex.trajectory_cost(None, np.zeros((3, 2)), np.zeros((2, 1))))
