@@ -312,15 +312,6 @@ class DAQPWorkspace:
         f, lower, upper = entry.condensed.step_vectors(qp, b)
         return self._run(entry, qp, f, lower, upper, warm_start, b, t0)
 
-    def solve_initial_state(
-        self, qp: TreeQP, x0: np.ndarray, *, warm_start: str = "keep"
-    ) -> CondensedSolution:
-        """:meth:`solve` for ``b = qp.with_initial_state(x0)`` (the controller's fast path)."""
-        t0 = time.perf_counter()
-        entry = self._entry(qp)
-        f, lower, upper = entry.condensed.initial_state_vectors(qp, x0)
-        return self._run(entry, qp, f, lower, upper, warm_start, np.asarray(x0, float), t0)
-
     def solve_affine(
         self, data: AffineData, p: np.ndarray, x0: np.ndarray, *, warm_start: str = "keep"
     ) -> CondensedSolution:

@@ -144,36 +144,6 @@ class CondensedQP:
         shift = out[nw:]
         return f_q + out[:nw], lower0 - shift, upper0 - shift
 
-    def initial_state_vectors(
-        self, qp: TreeQP, x0: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """:meth:`step_vectors` for ``b = qp.with_initial_state(x0)``, x0 of shape (nx,).
-
-        One matrix-vector product with ``K`` summed over the scenarios' initial rows.
-        """
-        key = (qp.q, qp.lb, qp.ub, qp.h, qp.b)
-        base = self._cache.get("x0")
-        if base is None or any(a is not c for a, c in zip(base[0], key, strict=True)):
-            b0 = qp.b[: self.Z.shape[1]].copy()
-            b0[: self.n_init] = 0.0
-            f_q = self.T.T @ qp.q
-            lower0, upper0 = self._base_bounds(qp)
-            out0 = self.K @ b0
-            nw = self.n_variables
-            base = (key, f_q + out0[:nw], lower0 - out0[nw:], upper0 - out0[nw:])
-            self._cache["x0"] = base
-        _, f0, lower0, upper0 = base
-        out = self.K_x0 @ x0
-        nw = self.n_variables
-        shift = out[nw:]
-        return f0 + out[:nw], lower0 - shift, upper0 - shift
-
-    def bounds(self, qp: TreeQP, b: np.ndarray) -> tuple[np.ndarray, ...]:
-        """``(w_lower, w_upper, row_lower, row_upper)`` for the data of ``qp`` and ``b``."""
-        _, lower, upper = self.step_vectors(qp, b)
-        nw = self.n_variables
-        return lower[:nw], upper[:nw], lower[nw:], upper[nw:]
-
     def _base_bounds(self, qp: TreeQP) -> tuple[np.ndarray, np.ndarray]:
         """Intersected group bounds and row bounds before the ``b`` shift (stacked)."""
         g = self.group
