@@ -85,10 +85,8 @@ def test_workspace_updates_instead_of_setup(sasa_problem):
     s3 = ws.solve(other, other.with_initial_state([0.0, 0.0]))
     assert ws.n_setups == 1 and ws.n_updates == 2 and s3.status == "optimal"
     # a different structure triggers a new setup
-    ws.solve(
-        msmpc.assemble(sasa_problem(robust_horizon=2, horizon=15)),
-        np.zeros(0) + 0 if False else msmpc.assemble(sasa_problem(robust_horizon=2, horizon=15)).b,
-    )
+    other = msmpc.assemble(sasa_problem(robust_horizon=2, horizon=15))
+    ws.solve(other, other.b)
     assert ws.n_setups == 2
 
 
