@@ -6,9 +6,13 @@ Data flow: :class:`LinearSystem` → :meth:`~LinearSystem.discretize` → per-sc
 → :class:`Plan`; :class:`MPC` and :func:`closed_loop` run it in receding or shrinking horizon.
 Small trees are solved condensed (:func:`condense_qp`, :class:`DAQPWorkspace`), large ones
 sparse (:class:`PIQPWorkspace`); ``solver="auto"`` picks (:mod:`msmpc.solver_rule`).
-Plotting lives in :mod:`msmpc.plotting` and is not imported here; campaigns of many closed
-loops and robust-horizon comparisons in :mod:`msmpc.experiments`; ``result.save(path)`` /
-:func:`load` store results (:mod:`msmpc.storage`).
+Nonlinear models enter as :class:`NonlinearSystem` (linearised per scenario, and every step
+by :class:`SuccessiveLinearizationMPC`), true plants as :class:`ContinuousPlant`; state
+estimation by :class:`KalmanFilter` / :class:`ExtendedKalmanFilter`, offset-free tracking
+by :class:`OffsetFreeMPC`.  Plotting lives in :mod:`msmpc.plotting` and is not imported
+here; campaigns of many closed loops and robust-horizon comparisons in
+:mod:`msmpc.experiments`; ``result.save(path)`` / :func:`load` store results
+(:mod:`msmpc.storage`).
 """
 
 from .active_set import CondensedSolution as CondensedSolution
@@ -18,6 +22,7 @@ from .condense import terminal_map as terminal_map
 from .condensed import CondensedQP as CondensedQP
 from .condensed import condense_qp as condense_qp
 from .errors import InfeasibleError as InfeasibleError
+from .errors import ModelError as ModelError
 from .errors import MSMPCError as MSMPCError
 from .errors import OutputError as OutputError
 from .errors import ShapeError as ShapeError
@@ -26,8 +31,15 @@ from .errors import SolverNotFoundError as SolverNotFoundError
 from .errors import UnboundedError as UnboundedError
 from .errors import UnknownOptionError as UnknownOptionError
 from .errors import ValidationError as ValidationError
+from .estimation import ExtendedKalmanFilter as ExtendedKalmanFilter
+from .estimation import KalmanFilter as KalmanFilter
+from .estimation import LinearMeasurement as LinearMeasurement
 from .mpc import MPC as MPC
 from .mpc import StepRecord as StepRecord
+from .nonlinear import ContinuousPlant as ContinuousPlant
+from .nonlinear import NonlinearSystem as NonlinearSystem
+from .nonlinear_mpc import SuccessiveLinearizationMPC as SuccessiveLinearizationMPC
+from .offset_free import OffsetFreeMPC as OffsetFreeMPC
 from .online import StepData as StepData
 from .online import step_data as step_data
 from .online import step_qp as step_qp
@@ -59,13 +71,20 @@ __all__ = [
     "ClosedLoopResult",
     "CondensedQP",
     "CondensedSolution",
+    "ContinuousPlant",
     "DAQPWorkspace",
     "DiscreteSystem",
+    "ExtendedKalmanFilter",
     "InfeasibleError",
+    "KalmanFilter",
     "LinearConstraint",
+    "LinearMeasurement",
     "LinearSystem",
     "MSMPCError",
+    "ModelError",
     "MultiStageProblem",
+    "NonlinearSystem",
+    "OffsetFreeMPC",
     "OutputError",
     "PIQPWorkspace",
     "Plan",
@@ -78,6 +97,7 @@ __all__ = [
     "SolverNotFoundError",
     "StepData",
     "StepRecord",
+    "SuccessiveLinearizationMPC",
     "TreeQP",
     "UnboundedError",
     "UnknownOptionError",

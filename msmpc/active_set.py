@@ -290,6 +290,10 @@ class DAQPWorkspace:
             self.n_setups += 1
         return entry
 
+    def forget_matrices(self) -> None:
+        """Drop the cached condensations (e.g. after the system matrices changed)."""
+        self._entries.clear()
+
     def forget_warm_start(self) -> None:
         """Drop the working set kept from the last solve (the next solve starts cold)."""
         self._last = None

@@ -133,6 +133,31 @@ class Equilibration:
         )
         return scaled, self.e * b / sigma
 
+    def rescaled(self, qp: Any, source: Any = None) -> Equilibration:
+        """Return these factors applied to the matrices of ``qp`` (same shapes, new values).
+
+        Any positive diagonal scaling is an exact transformation of the QP, so factors found
+        for one set of matrices stay valid for another (only the conditioning differs).
+        ``source`` — the QP these factors were computed for: its matrices that ``qp`` shares
+        (the same objects) keep their scaled form.
+        """
+        if qp.P.shape != self.P.shape or qp.A.shape != self.A.shape or qp.G.shape != self.G.shape:
+            raise ValidationError("rescaled needs a QP of the same shapes")
+        d_exp, e_exp, f_exp = (np.log2(x) for x in (self.d, self.e, self.f))
+
+        def same(name: str) -> bool:
+            return source is not None and getattr(qp, name) is getattr(source, name)
+
+        P = self.P
+        if not same("P"):
+            P = _scaled(qp.P, d_exp, d_exp)
+            P = sp.csc_matrix((self.cost * P.data, P.indices, P.indptr), shape=P.shape)
+        return Equilibration(
+            d=self.d, e=self.e, f=self.f, cost=self.cost, P=P,
+            A=self.A if same("A") else _scaled(qp.A, e_exp, d_exp),
+            G=self.G if same("G") else _scaled(qp.G, f_exp, d_exp),
+        )  # fmt: skip
+
     def unscale(self, sol: Any, sigma: float) -> Any:
         """Map a :class:`~msmpc.solve.QPSolution` of the scaled QP back to the original units."""
         from dataclasses import replace

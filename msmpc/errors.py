@@ -11,6 +11,7 @@ from __future__ import annotations
 __all__ = [
     "InfeasibleError",
     "MSMPCError",
+    "ModelError",
     "OutputError",
     "ShapeError",
     "SolverError",
@@ -68,3 +69,11 @@ class InfeasibleError(SolverError):
 
 class UnboundedError(SolverError):
     """The solver reported the QP unbounded (dual infeasible): the cost can decrease forever."""
+
+
+class ModelError(MSMPCError, ValueError):
+    """A user model failed.
+
+    ``f`` returned the wrong shape or a non-finite value, a Jacobian is not finite, or the
+    simulation of a continuous plant did not succeed.
+    """

@@ -136,6 +136,7 @@ class MPC:
         self.workspaces: dict[Any, PIQPWorkspace] = {} if workspaces is None else workspaces
         self._well_scaled: dict[bool, bool] = {}  # per soft flag, from the first QP solved
         self._qps: dict[tuple[int, bool], tuple[MultiStageProblem, TreeQP]] = {}
+        self._previous_qps: dict[tuple[int, bool], TreeQP] = {}  # patterns for update_systems
         self._stage = 0
         self._last: tuple[Any, ...] | None = None
         self._records: list[StepRecord] = []
@@ -186,6 +187,36 @@ class MPC:
         if self._daqp is not None:
             self._daqp.forget_warm_start()  # every run starts from the same state
 
+    def update_systems(self, systems: Any) -> None:
+        """Replace the problem's systems by others of the same structure (same count, sizes).
+
+        The next steps' QPs are re-assembled with the new matrices only (the pattern is
+        kept), so the PIQP workspaces are updated in place, not set up again; the
+        condensed path condenses the new matrices.  Used by successive linearisation
+        (:class:`~msmpc.nonlinear_mpc.SuccessiveLinearizationMPC`).
+        """
+        new = self.problem.with_systems(systems)
+        old = self.problem
+        if (new.n_scenarios, new.nx, new.nu, new.n_controls) != (
+            old.n_scenarios,
+            old.nx,
+            old.nu,
+            old.n_controls,
+        ):
+            raise ValidationError(
+                "update_systems needs systems of the same structure: (S, nx, nu, controls) "
+                f"{(new.n_scenarios, new.nx, new.nu, new.n_controls)} != "
+                f"{(old.n_scenarios, old.nx, old.nu, old.n_controls)}"
+            )
+        self.problem = new
+        self._previous_qps.update({key: qp for key, (_, qp) in self._qps.items()})
+        self._qps.clear()
+        self._affine.clear()
+        if self._daqp is not None:
+            self._daqp.forget_matrices()
+        for ws in self.workspaces.values():
+            ws.keep_scaling = True  # the first scaling stays exact for the new matrices
+
     def _qp_for(self, remaining: int, soft: bool) -> tuple[MultiStageProblem, TreeQP]:
         key = (remaining, soft)
         if key not in self._qps:
@@ -195,7 +226,7 @@ class MPC:
             if soft:
                 prob = prob.with_options(soft_state=True, soft_terminal=True)
             ws = self.workspaces.get(key)
-            like = ws.last_qp if ws is not None else None
+            like = self._previous_qps.get(key) or (ws.last_qp if ws is not None else None)
             self._qps[key] = (prob, assemble(prob, like=like))
         return self._qps[key]
 
@@ -292,7 +323,15 @@ class MPC:
         return not self._well_scaled[soft]
 
     def _online(
-        self, remaining: int, u_prev, x_ref, u_ref, bounds, disturbance_bounds, y_ref=None
+        self,
+        remaining: int,
+        u_prev,
+        x_ref,
+        u_ref,
+        bounds,
+        disturbance_bounds,
+        y_ref=None,
+        dynamics_offset=None,
     ) -> dict:
         """Keyword data of this step; references are sliced to the remaining horizon."""
         online: dict[str, Any] = {}
@@ -303,6 +342,7 @@ class MPC:
             and bounds is None
             and disturbance_bounds is None
             and y_ref is None
+            and dynamics_offset is None
         ):  # the common step: only the controller's own last input
             if self._needs_data and self._u_applied is not None:
                 online["u_prev"] = self._u_applied
@@ -336,6 +376,8 @@ class MPC:
             online["bounds"] = _slice_bounds(bounds, start) if self.mode == "shrinking" else bounds
         if disturbance_bounds is not None:
             online["disturbance_bounds"] = disturbance_bounds
+        if dynamics_offset is not None:
+            online["dynamics_offset"] = dynamics_offset
         return online
 
     def step(
@@ -348,6 +390,7 @@ class MPC:
         bounds: dict[str, Any] | None = None,
         disturbance_bounds: Any = None,
         y_ref: Any = None,
+        dynamics_offset: Any = None,
     ) -> np.ndarray:
         """Solve from measured state ``x`` and return the first control, shape (nu,).
 
@@ -367,6 +410,9 @@ class MPC:
             New bounds of a Box disturbance set.
         y_ref : array_like, optional
             Output reference, (ny,) or (N+1, ny), of the output costs.
+        dynamics_offset : array_like, optional
+            Added to the dynamics' affine terms, (nx,), (S, nx) or (S, N, nx) for the
+            current horizon (see :func:`~msmpc.online.step_data`).
 
         All of these are written into the cached QP's vectors (no re-assembly).  The
         returned input always lies within the stage-0 input bounds.
@@ -381,7 +427,9 @@ class MPC:
             remaining = N - self._stage
         else:
             remaining = N
-        online = self._online(remaining, u_prev, x_ref, u_ref, bounds, disturbance_bounds, y_ref)
+        online = self._online(
+            remaining, u_prev, x_ref, u_ref, bounds, disturbance_bounds, y_ref, dynamics_offset
+        )
         try:
             try:
                 prob, qp, b, sol, data, path = self._solve(remaining, False, x, online)

@@ -138,6 +138,7 @@ def step_data(
     bounds: dict[str, Any] | None = None,
     disturbance_bounds: Any = None,
     y_ref: Any = None,
+    dynamics_offset: Any = None,
 ) -> StepData:
     """Validate the data of one solve and broadcast it to full shapes.
 
@@ -160,6 +161,10 @@ def step_data(
         New bounds of a :class:`~msmpc.uncertainty.Box` disturbance set.
     y_ref : array_like, shape (ny,) or (N+1, ny), optional
         Output reference of the output costs (``QuadraticCost(C=..., D=..., Q_y=...)``).
+    dynamics_offset : array_like, shape (nx,), (S, nx) or (S, N, nx), optional
+        Added to the affine term of every dynamics row, :math:`x_{k+1} = A x_k + B u_k + c^s_k +
+        d^s_k` — a measured disturbance, an estimated one (offset-free tracking), or a
+        linearisation offset.
     """
     S, N, nx, nu = problem.n_scenarios, problem.horizon, problem.nx, problem.nu
     x0 = check_finite("x0", as_array("x0", x0))
@@ -180,14 +185,30 @@ def step_data(
             raise ValidationError("y_ref was given but no cost of the problem has outputs (Q_y)")
         yr = _reference("y_ref", y_ref, N + 1, ny)
     b = _online_bounds(problem, bounds)
+    c = problem.affine_terms(_disturbance_vertices(problem, disturbance_bounds))
+    if dynamics_offset is not None:
+        c = c + _dynamics_offset(dynamics_offset, S, N, nx)
     return StepData(
         x0=np.broadcast_to(x0, (S, nx)),
         u_prev=u_prev,
         x_ref=xr,
         u_ref=ur,
-        c=problem.affine_terms(_disturbance_vertices(problem, disturbance_bounds)),
+        c=c,
         y_ref=yr,
         **b,
+    )
+
+
+def _dynamics_offset(value: Any, S: int, N: int, nx: int) -> np.ndarray:
+    arr = check_finite("dynamics_offset", as_array("dynamics_offset", value))
+    if arr.shape == (nx,):
+        return arr
+    if arr.shape == (S, nx):
+        return arr[:, None, :]
+    if arr.shape == (S, N, nx):
+        return arr
+    raise ShapeError(
+        f"dynamics_offset must have shape ({nx},), ({S}, {nx}) or ({S}, {N}, {nx}); got {arr.shape}"
     )
 
 

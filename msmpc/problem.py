@@ -19,6 +19,7 @@ terminal constraints add non-negative slacks with an exact L1 penalty :math:`w`.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import functools
 from collections.abc import Sequence
@@ -889,6 +890,29 @@ class MultiStageProblem:
     def with_options(self, **changes: Any) -> MultiStageProblem:
         """Return a copy with some constructor arguments changed (validated again)."""
         return replace(self, **changes)
+
+    def with_systems(self, systems: Any) -> MultiStageProblem:
+        """Return a copy with other systems of the same sizes; only the dynamics are resolved.
+
+        ``systems`` must have the count, ``nx``, ``nu`` and ``nw`` of the problem's and the
+        same kind of hold (a trapezoidal ``B_next`` or not): then nothing but the
+        per-scenario arrays ``A, B, B_next, c`` can change, and the rest of the validated
+        problem is shared (the per-step path of successive linearisation).  Anything else
+        goes through :meth:`with_options`.
+        """
+        seqs = _stage_sequences(systems, self.horizon)
+        if len(seqs) != len(self.systems):
+            return self.with_options(systems=systems)
+        A_sys, B_sys, Bn_sys, c_sys, E_sys = _stack_systems(seqs, self.horizon)
+        if A_sys.shape[2] != self.nx or B_sys.shape[3] != self.nu or E_sys.shape[3] != self.nw:
+            return self.with_options(systems=systems)
+        if bool(np.any(Bn_sys)) != (self.n_controls == self.horizon + 1):
+            return self.with_options(systems=systems)
+        new = copy.copy(self)
+        object.__setattr__(new, "systems", systems)
+        w_vert = _disturbance_vertices(self.disturbance, self.nw)
+        new._resolve_dynamics(A_sys, B_sys, Bn_sys, c_sys, E_sys, w_vert)
+        return new
 
     def scenario(self, s: int) -> MultiStageProblem:
         """Return the single-scenario problem of scenario ``s`` (weight 1)."""

@@ -27,7 +27,7 @@ __all__ = ["ClosedLoopResult", "closed_loop"]
 @register
 @dataclass(frozen=True, eq=False)
 class ClosedLoopResult:
-    """Trajectories and per-step solver records of a closed-loop run.
+    r"""Trajectories and per-step solver records of a closed-loop run.
 
     Attributes
     ----------
@@ -49,6 +49,11 @@ class ClosedLoopResult:
         controller), when a reference drove the loop.
     disturbance : ndarray, shape (steps, nw), or None
         The disturbance applied to the plant at each step.
+    x_estimate : ndarray, shape (steps, nx), or None
+        With an estimator: the estimate :math:`\hat x_k` the controller was given (``x``
+        stays the true state).
+    y : ndarray, shape (steps, ny), or None
+        With an estimator: the measurements :math:`y_k`.
     """
 
     x: np.ndarray
@@ -62,6 +67,8 @@ class ClosedLoopResult:
     dt: float | None = None
     x_ref: np.ndarray | None = None
     disturbance: np.ndarray | None = None
+    x_estimate: np.ndarray | None = None
+    y: np.ndarray | None = None
 
     def __repr__(self) -> str:
         return short_repr(self, ("steps", "n_fallbacks", "dt", "x", "u"))
@@ -139,8 +146,10 @@ def closed_loop(
     input_reference: Any = None,
     disturbance: Any = None,
     dt: float | None = None,
+    estimator: Any = None,
+    measurement: Any = None,
 ) -> ClosedLoopResult:
-    """Run ``controller`` on ``plant`` for ``steps`` steps from ``x0``.
+    r"""Run ``controller`` on ``plant`` for ``steps`` steps from ``x0``.
 
     Parameters
     ----------
@@ -166,6 +175,16 @@ def closed_loop(
         Disturbance applied to the plant, ``w_k`` (``disturbance(k)`` for a callable).
     dt : float, optional
         Sampling time to record (default: the plant's own, if it has one).
+    estimator : object with ``correct(y, u)`` and ``predict(u)``, optional
+        E.g. :class:`~msmpc.estimation.KalmanFilter`.  At step k: :math:`y_k` =
+        ``measurement(x_k, u_{k-1}, k)`` (the input held when it is sampled; the
+        controller's ``initial_input`` or 0 at k = 0), :math:`\hat x_k` =
+        ``estimator.correct(y_k, u_{k-1})`` goes to the controller, then
+        ``estimator.predict(u_k)``.  Its ``reset()`` is called first.
+    measurement : callable, optional
+        ``measurement(x, u, k)`` (or ``(x, k)``, or ``(x)``) -> y; default: the
+        controller's ``measurement`` attribute if it has one, else the estimator's
+        noiseless ``C x + D u``.  Only used with an estimator.
     """
     steps = positive_int("steps", steps)
     x0 = check_finite("x0", as_array("x0", x0))
@@ -186,6 +205,7 @@ def closed_loop(
     if disturbance is not None and not callable(disturbance):
         disturbance = check_finite("disturbance", as_array("disturbance", disturbance))
         disturbance = disturbance.reshape(disturbance.shape[0], -1)
+    feed = _StateFeed(estimator, measurement, controller, problem)
     if hasattr(controller, "reset"):
         controller.reset()
     xs, us, refs, ws = [x0], [], [], []
@@ -200,9 +220,11 @@ def closed_loop(
             refs.append(window[0] if window.ndim == 2 else window)
         if input_reference is not None:
             kwargs["u_ref"] = _reference_window(input_reference, k, rows)
+        x_seen = feed.observe(x, k)
         t0 = time.perf_counter()
-        u = np.asarray(controller.step(x, **kwargs), dtype=float).ravel()
+        u = np.asarray(controller.step(x_seen, **kwargs), dtype=float).ravel()
         step_time[k] = time.perf_counter() - t0
+        feed.applied(u)
         w = _disturbance_at(disturbance, k)
         x_next = advance(x, u, k) if w is None else advance(x, u, k, w)
         x = _checked_state(x_next, x0.shape, k)
@@ -210,7 +232,71 @@ def closed_loop(
         xs.append(x)
         if w is not None:
             ws.append(w)
-    return _result(controller, xs, us, step_time, steps, plant_dt, refs, ws)
+    result = _result(controller, xs, us, step_time, steps, plant_dt, refs, ws)
+    return feed.recorded(result)
+
+
+class _StateFeed:
+    """What the controller sees: the true state, or an estimator's estimate from outputs."""
+
+    def __init__(self, estimator: Any, measurement: Any, controller: Any, problem: Any) -> None:
+        self.estimator = estimator
+        self.x_hat: list[np.ndarray] = []
+        self.y: list[np.ndarray] = []
+        if estimator is None:
+            if measurement is not None:
+                raise ValidationError(
+                    "measurement was given without an estimator: pass estimator= (e.g. a "
+                    "msmpc.KalmanFilter) to turn measurements into the controller's state"
+                )
+            return
+        if not (
+            callable(getattr(estimator, "correct", None))
+            and callable(getattr(estimator, "predict", None))
+        ):
+            raise ValidationError(
+                "estimator must have correct(y, u) and predict(u) methods (e.g. "
+                f"msmpc.KalmanFilter), got {type(estimator).__name__}"
+            )
+        from .estimation import LinearMeasurement, measurement_function
+
+        if measurement is None:  # the controller's own (an augmented-model one), or C x + D u
+            measurement = getattr(controller, "measurement", None)
+        if measurement is None:
+            if getattr(estimator, "C", None) is None:
+                raise ValidationError("pass measurement=: the estimator has no C matrix")
+            measurement = LinearMeasurement(estimator.C, getattr(estimator, "D", None))
+        self.measure = measurement_function(measurement)
+        nu = getattr(problem, "nu", None) or getattr(estimator, "nu", None)
+        held = getattr(controller, "initial_input", None)
+        self.u_held = np.zeros(nu) if held is None else np.asarray(held, dtype=float)
+        if hasattr(estimator, "reset"):
+            estimator.reset()
+
+    def observe(self, x: np.ndarray, k: int) -> np.ndarray:
+        if self.estimator is None:
+            return x
+        y = np.asarray(self.measure(x, self.u_held, k), dtype=float).ravel()
+        if not np.all(np.isfinite(y)):
+            raise ValidationError(f"the measurement at step {k} is not finite: {y}")
+        x_hat = np.asarray(self.estimator.correct(y, self.u_held), dtype=float).ravel()
+        if not np.all(np.isfinite(x_hat)):
+            raise ValidationError(f"the state estimate at step {k} is not finite: {x_hat}")
+        self.y.append(y)
+        self.x_hat.append(x_hat)
+        return x_hat
+
+    def applied(self, u: np.ndarray) -> None:
+        if self.estimator is not None:
+            self.estimator.predict(u)
+            self.u_held = u
+
+    def recorded(self, result: ClosedLoopResult) -> ClosedLoopResult:
+        if self.estimator is None:
+            return result
+        from dataclasses import replace
+
+        return replace(result, x_estimate=np.array(self.x_hat), y=np.array(self.y))
 
 
 def _plant_function(plant: Any, x0: np.ndarray, with_w: bool):
@@ -240,7 +326,7 @@ def _plant_function(plant: Any, x0: np.ndarray, with_w: bool):
 
         return advance, plant.dt
     if callable(plant):
-        return plant, None
+        return plant, getattr(plant, "dt", None)
     raise ValidationError(
         f"plant must be a DiscreteSystem or a callable, got {type(plant).__name__}"
     )

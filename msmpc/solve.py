@@ -210,6 +210,10 @@ class PIQPWorkspace:
         self._equilibrations: dict[tuple[int, int, int], tuple[Any, ...]] = {}
         self._last_scaled: tuple[Any, float, Any] | None = None
         self._last_equilibration: Any = None
+        #: Reuse the first scaling decision and factors for new matrices of the same pattern
+        #: (set by :meth:`msmpc.mpc.MPC.update_systems`; exact, see ``Equilibration.rescaled``).
+        self.keep_scaling = False
+        self._scaling_decision: tuple[Any, Any] | None = None
         self._wanted: dict[str, float] = {}
         self._applied: dict[str, float] = {}
         self._defaults: dict[str, float] = {}
@@ -585,11 +589,17 @@ def _equilibration(qp: TreeQP, ws: PIQPWorkspace | None, *, always: bool) -> Equ
         return None  # the backend's data check reports it
     if always:
         return _equilibrate.equilibrate(qp)
-    scaling = None
-    if not _equilibrate.is_well_scaled(qp):
-        scaling = _equilibrate.equilibrate(qp, like=ws._last_equilibration if ws else None)
+    if ws is not None and ws.keep_scaling and ws._scaling_decision is not None:
+        first, source = ws._scaling_decision
+        scaling = None if first is None else first.rescaled(qp, source)
+    else:
+        scaling = None
+        if not _equilibrate.is_well_scaled(qp):
+            scaling = _equilibrate.equilibrate(qp, like=ws._last_equilibration if ws else None)
+            if ws is not None:
+                ws._last_equilibration = scaling
         if ws is not None:
-            ws._last_equilibration = scaling
+            ws._scaling_decision = (scaling, qp)
     if len(cache) >= 4:
         cache.pop(next(iter(cache)))
     cache[key] = (scaling, qp)  # qp keeps the matrices (and so their ids) alive

@@ -125,6 +125,22 @@ class DiscreteSystem:
         object.__setattr__(self, "nx", a.shape[0])
         object.__setattr__(self, "nu", b.shape[1])
 
+    @classmethod
+    def _trusted(cls, A, B, c, dt: float | None, method: str) -> DiscreteSystem:
+        """Build from arrays already checked (finite, shapes (nx, nx), (nx, nu), (nx,)).
+
+        Internal fast path of batched linearisation: skips the constructor's validation.
+        """
+        obj = object.__new__(cls)
+        values = {
+            "A": _frozen(A), "B": _frozen(B), "B_next": None,
+            "c": _frozen(c) if c is not None and np.any(c) else None, "E": None,
+            "dt": dt, "method": method, "nx": A.shape[0], "nu": B.shape[1],
+        }  # fmt: skip
+        for name, val in values.items():
+            object.__setattr__(obj, name, val)
+        return obj
+
     @property
     def nw(self) -> int:
         """Number of disturbance inputs (0 without ``E``)."""

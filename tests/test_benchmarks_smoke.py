@@ -62,3 +62,10 @@ def test_campaigns_benchmark_tiny(tmp_path):
     rows = run_benchmark("campaigns.py", tmp_path, "--tiny")["rows"]
     assert {r["runner"].split(",")[0] for r in rows} == {"bare closed_loop", "campaign"}
     assert all(r["loops"] in (4, 8) for r in rows)
+
+
+def test_nonlinear_benchmark_short(tmp_path):
+    data = run_benchmark("nonlinear.py", tmp_path, "--steps", "3", "--repeat", "1")
+    tools = {r["tool"] for r in data["rows"]}
+    assert tools == {"msmpc SL", "msmpc LTI", "do-mpc"}
+    assert all(r["cost"] > 0 for r in data["rows"]) and len(data["breakdown"]) == 2
