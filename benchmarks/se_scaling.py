@@ -1,7 +1,8 @@
 """OLMC-SE inner solves: per-LP cost of each backend, and scaling over workers / Dask.
 
 1. Per-LP time (nt = 100) of the sparse tree LP (PIQP workspace), the state-eliminated LP with
-   PIQP's dense solver, and the state-eliminated LP with warm-started HiGHS.
+   PIQP's dense solver, with warm-started HiGHS, and by its exact closed form ("dual",
+   ``uccd.stochastic.solve_two_row_lps``, what the outer searches use).
 2. One design evaluation with 10⁴ Monte Carlo samples: in-process, 1 and 2 local processes,
    and a 2-worker Dask LocalCluster (overhead versus local processes).
 
@@ -34,7 +35,7 @@ def main() -> None:
     args = parser.parse_args()
     blas = limit_blas_threads()
     z, _ = se_nodes("mcs", n_samples=args.samples, seed=0)
-    obj = SEObjective(z, None)
+    obj = SEObjective(z, None, search="backend")  # the executor table: HiGHS batches
     k, J, xi = obj.realisations(2.5)
     m = min(500, args.samples)
     lp = InnerLP(100)
@@ -48,10 +49,10 @@ def main() -> None:
     try:
         import highspy  # noqa: F401
 
-        backends = ("piqp-dense", "highs")
+        backends = ("piqp-dense", "highs", "dual")
     except ImportError:
         print("highspy not installed (extra 'highs'): skipping the HiGHS row")
-        backends = ("piqp-dense",)
+        backends = ("piqp-dense", "dual")
     for backend in backends:
         t = (
             seconds(
@@ -70,7 +71,7 @@ def main() -> None:
     rows.append({"executor": "in-process", "workers": 1, "time_s": base, "speedup": 1.0})
     for w in (1, 2):
         with ProcessPoolExecutor(w) as ex:
-            o = SEObjective(z, None, executor=ex)
+            o = SEObjective(z, None, executor=ex, search="backend")
             o.solve(2.5)  # start the workers
             t = seconds(lambda o=o: o.solve(2.5), args.repeat)
         rows.append({"executor": "local processes", "workers": w, "time_s": t, "speedup": base / t})
@@ -81,7 +82,7 @@ def main() -> None:
             n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
         ) as cl:
             with distributed.Client(cl) as client:
-                o = SEObjective(z, None, executor=client.get_executor())
+                o = SEObjective(z, None, executor=client.get_executor(), search="backend")
                 o.solve(2.5)
                 t = seconds(lambda: o.solve(2.5), args.repeat)
         rows.append(

@@ -22,7 +22,7 @@ import numpy as np
 from .errors import ValidationError
 from .problem import MultiStageProblem
 
-__all__ = ["prediction_matrices", "terminal_map"]
+__all__ = ["prediction_matrices", "stacked_terminal_map", "terminal_map"]
 
 
 def _recursion(problem: MultiStageProblem, keep_all: bool):
@@ -73,6 +73,61 @@ def terminal_map(problem: MultiStageProblem) -> tuple[np.ndarray, np.ndarray]:
     """
     if not isinstance(problem, MultiStageProblem):
         raise ValidationError(f"problem must be a MultiStageProblem, got {type(problem).__name__}")
-    Sx, Su = _recursion(problem, keep_all=False)
-    S, nx = Sx.shape[:2]
-    return Sx, Su.reshape(S, nx, -1)
+    B_next = problem.B_next if problem.n_controls == problem.horizon + 1 else None
+    return _backward_terminal(problem.A, problem.B, B_next)
+
+
+def stacked_terminal_map(
+    A: np.ndarray, B: np.ndarray, B_next: np.ndarray | None = None, *, horizon: int
+) -> tuple[np.ndarray, np.ndarray]:
+    r""":func:`terminal_map` of S systems given as stacked arrays (no problem object).
+
+    Parameters
+    ----------
+    A : ndarray, shape (S, nx, nx) or (S, N, nx, nx)
+        Time-invariant (one matrix per system) or per stage.
+    B, B_next : ndarray, shape (S, nx, nu) or (S, N, nx, nu)
+        ``B_next`` (trapezoidal :math:`u_{k+1}` term) optional; with it the controls are
+        :math:`u_0 \dots u_N`.
+    horizon : int
+        N.
+
+    Returns
+    -------
+    Phi, Gamma : as :func:`terminal_map`.
+    """
+    N = int(horizon)
+    if N < 1:
+        raise ValidationError(f"horizon must be >= 1, got {horizon!r}")
+
+    def staged(M, name):
+        M = np.asarray(M, dtype=float)
+        if M.ndim == 3:
+            return np.broadcast_to(M[:, None], (M.shape[0], N, *M.shape[1:]))
+        if M.ndim != 4 or M.shape[1] != N:
+            raise ValidationError(f"{name} must have shape (S, nx, .) or (S, {N}, nx, .)")
+        return M
+
+    return _backward_terminal(
+        staged(A, "A"), staged(B, "B"), None if B_next is None else staged(B_next, "B_next")
+    )
+
+
+def _backward_terminal(A, B, B_next):
+    r"""Terminal map by the backward products :math:`M_k = A_{N-1} \cdots A_{k+1}`.
+
+    :math:`x_N = M_{-1} x_0 + \sum_k M_k (B_k u_k + B^+_k u_{k+1})` with :math:`M_{N-1} = I`,
+    :math:`M_{k-1} = M_k A_k`: O(N) small products instead of the forward recursion's
+    O(N·n_controls).
+    """
+    S, N, nx, _ = A.shape
+    nu = B.shape[-1]
+    nc = N + 1 if B_next is not None else N
+    M = np.broadcast_to(np.eye(nx), (S, nx, nx)).copy()
+    Gamma = np.zeros((S, nx, nc, nu))
+    for k in range(N - 1, -1, -1):
+        Gamma[:, :, k, :] += M @ B[:, k]
+        if B_next is not None:
+            Gamma[:, :, k + 1, :] += M @ B_next[:, k]
+        M = M @ A[:, k]
+    return M, Gamma.reshape(S, nx, nc * nu)

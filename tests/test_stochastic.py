@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+import msmpc
 from uccd.inner import InnerLP
 from uccd.sasa import SASAPlant
 from uccd.stochastic import SEObjective, olmc_se, se_nodes, solve_samples
@@ -108,3 +109,67 @@ def test_olmc_se_outer_loop_small():
     assert 1.5 < res.mu_k < 4.0 and 0.25 < res.evaluation.mean < 0.35
     assert res.evaluation.mean_se is not None and res.evaluation.n_failed == 0
     assert res.settings["seed"] == 0 and res.settings["n_nodes"] == 200
+
+
+def test_two_row_lp_closed_form_matches_an_lp_solver():
+    """The exact dual closed form against HiGHS (scipy.linprog) on random two-row LPs."""
+    from scipy.optimize import linprog
+
+    from uccd.stochastic import solve_two_row_lps
+
+    rng = np.random.default_rng(0)
+    n, m = 200, 10
+    g, a = rng.standard_normal((n, m)), rng.standard_normal((n, m))
+    beta, gamma = 2 * rng.standard_normal(n), 2 * rng.standard_normal(n)
+    a[:5, 3] = 0.0  # variables outside the equality
+    g[5:8] = 0.7 * a[5:8]  # every breakpoint tied
+    beta[8] = 20.0  # infeasible equality
+    value, u, ok = solve_two_row_lps(g, a, beta, gamma, 1.0)
+    n_binding = 0
+    for i in range(n):
+        lp = linprog(-g[i], A_ub=g[i : i + 1], b_ub=[gamma[i]], A_eq=a[i : i + 1],
+                     b_eq=[beta[i]], bounds=[(-1, 1)] * m, method="highs")  # fmt: skip
+        assert ok[i] == (lp.status == 0), i
+        if lp.status == 0:
+            assert abs(-lp.fun - value[i]) <= 1e-9 * (1 + abs(value[i])), i
+            assert abs(a[i] @ u[i] - beta[i]) <= 1e-9 and g[i] @ u[i] <= gamma[i] + 1e-9
+            assert np.all(np.abs(u[i]) <= 1 + 1e-12)
+            n_binding += bool(abs(value[i] - gamma[i]) < 1e-12)
+    assert not ok[8] and n_binding > 10  # both regimes are exercised
+
+
+def test_stacked_terminal_map_matches_the_forward_recursion():
+    from msmpc.condense import _recursion, stacked_terminal_map
+
+    rng = np.random.default_rng(1)
+    for method in ("zoh", "trapezoidal"):
+        systems = [
+            msmpc.LinearSystem(
+                0.4 * rng.standard_normal((3, 3)), rng.standard_normal((3, 2))
+            ).discretize(0.1, method)
+            for _ in range(3)
+        ]
+        problem = msmpc.MultiStageProblem(systems, 9)
+        Sx, Su = _recursion(problem, keep_all=False)
+        Phi, Gamma = msmpc.terminal_map(problem)
+        np.testing.assert_allclose(Phi, Sx, atol=1e-14)
+        np.testing.assert_allclose(Gamma, Su.reshape(Gamma.shape), atol=1e-14)
+        bn = np.array([s.B_next for s in systems]) if method == "trapezoidal" else None
+        P2, G2 = stacked_terminal_map(
+            np.array([s.A for s in systems]), np.array([s.B for s in systems]), bn, horizon=9
+        )
+        np.testing.assert_array_equal(P2, Phi)
+        np.testing.assert_array_equal(G2, Gamma)
+
+
+def test_dual_search_finds_the_design_of_the_lp_search():
+    from uccd.stochastic import SEObjective, olmc_se, se_nodes
+
+    z, w = se_nodes("mcs", n_samples=400, sampling="independent", seed=2)
+    dual, lp = SEObjective(z, w, search="dual"), SEObjective(z, w, search="backend")
+    for mu_k in (0.7, 1.8, 3.5, 5.5):
+        assert abs(dual(mu_k) - lp(mu_k)) <= 1e-9
+    a = olmc_se("mcs", n_samples=400, seed=2, xatol=1e-3)
+    b = olmc_se("mcs", n_samples=400, seed=2, xatol=1e-3, search="backend")
+    assert abs(a.mu_k - b.mu_k) <= 1e-6 and abs(a.evaluation.mean - b.evaluation.mean) <= 1e-9
+    assert a.settings["search"] == "dual"

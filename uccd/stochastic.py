@@ -10,10 +10,11 @@ For a design :math:`\mu_k` every sample / quadrature node :math:`z` defines a re
 (the stationary condition uses the mean :math:`\mu_k`).  The outer loop maximises the estimated
 mean :math:`\mathbb E[\xi_1(t_f)]` over :math:`\mu_k \ge k_s\sigma_k`.
 
-Inner LPs are solved in batches: the samples of a batch form one OLMC
-:class:`msmpc.MultiStageProblem` whose states :func:`msmpc.terminal_map` eliminates in one
-vectorised pass, leaving per sample an LP in the ``nt`` controls with two rows; a warm-started
-HiGHS model (``highspy``, extra ``highs``) or, without it, PIQP's dense solver solves them.
+Inner LPs are solved in batches: the samples of a batch are stacked trapezoidal systems whose
+states :func:`msmpc.condense.stacked_terminal_map` eliminates in one vectorised pass, leaving
+per sample an LP in the ``nt`` controls with two rows; a warm-started HiGHS model
+(``highspy``, extra ``highs``) or, without it, PIQP's dense solver solves them, and the outer
+search's objective-only evaluations use their exact closed form (:func:`solve_two_row_lps`).
 Batches go to any :class:`concurrent.futures.Executor` (processes, a Dask cluster) and come
 back in order, so the result does not depend on where it ran.  A failed sample is counted
 and reported, never dropped: the design's objective is then ``-inf``.
@@ -30,6 +31,7 @@ from typing import Any
 import numpy as np
 
 import msmpc
+from msmpc.condense import stacked_terminal_map
 from msmpc.executors import ordered_map
 
 from .outer import OuterResult, evaluate_fixed, maximize_scalar
@@ -52,6 +54,7 @@ __all__ = [
     "olmc_se",
     "se_nodes",
     "solve_samples",
+    "solve_two_row_lps",
 ]
 
 SAMPLINGS = ("independent", "sobol", "lhs", "paper-correlated")
@@ -77,8 +80,12 @@ def _new_highs():
     return hs
 
 
-def _tr_systems(k: np.ndarray, J: np.ndarray, h: float) -> list[msmpc.DiscreteSystem]:
-    """Trapezoidal discretisation of many SASA plants at once (same formula as msmpc)."""
+def _tr_matrices(k: np.ndarray, J: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """Discretise many SASA plants at once by the trapezoidal rule.
+
+    The formula of :meth:`msmpc.LinearSystem.discretize`; returns ``A_d`` (n, 2, 2) and
+    ``B_d = B_next`` (n, 2, 1).
+    """
     n = k.size
     A = np.zeros((n, 2, 2))
     A[:, 0, 1] = 1.0
@@ -87,12 +94,7 @@ def _tr_systems(k: np.ndarray, J: np.ndarray, h: float) -> list[msmpc.DiscreteSy
     B[:, 1, 0] = 1.0 / J
     eye = np.eye(2)
     M = eye - 0.5 * h * A
-    Ad = np.linalg.solve(M, eye + 0.5 * h * A)
-    Bd = np.linalg.solve(M, 0.5 * h * B)
-    return [
-        msmpc.DiscreteSystem(Ad[i], Bd[i], B_next=Bd[i], dt=h, method="trapezoidal")
-        for i in range(n)
-    ]
+    return np.linalg.solve(M, eye + 0.5 * h * A), np.linalg.solve(M, 0.5 * h * B)
 
 
 @dataclass(frozen=True, eq=False)
@@ -118,18 +120,92 @@ def _switch_times(t: np.ndarray, u: np.ndarray) -> np.ndarray:
     return np.where(has, ts, np.nan)
 
 
+def _box_equality_max(g: np.ndarray, a: np.ndarray, beta: np.ndarray, U: float):
+    r"""Row-wise :math:`\max g^\top u` s.t. :math:`a^\top u = \beta`, :math:`|u| \le U`.
+
+    Through the one-dimensional dual :math:`\min_\lambda D(\lambda) = U \sum_j |g_j -
+    \lambda a_j| + \lambda \beta`, convex and piecewise linear with breakpoints
+    :math:`\lambda_j = g_j / a_j` at which its slope rises by :math:`2U|a_j|` from
+    :math:`\beta - U\sum_j |a_j|`: the minimiser :math:`\lambda^*` is the first sorted
+    breakpoint where the slope turns non-negative.  The primal optimum is
+    :math:`u_j = U \operatorname{sign}(g_j - \lambda^* a_j)` off the tie set
+    :math:`T = \{j : g_j = \lambda^* a_j\}` and, on it, the share of the remaining
+    :math:`a^\top u = \beta` (:math:`g_T = \lambda^* a_T`, so the objective does not depend
+    on how it is shared).  Vectorised over rows (sorting).
+
+    Returns ``(value, u, feasible)``; infeasible rows (:math:`|\beta| > U \sum |a_j|`) have
+    value ``-inf``.
+    """
+    n = g.shape[0]
+    absa = np.abs(a)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lam = np.where(absa > 0, g / np.where(absa > 0, a, 1.0), np.inf)
+    order = np.argsort(lam, axis=1)
+    rows = np.arange(n)[:, None]
+    slope = (
+        beta[:, None]
+        - U * absa.sum(axis=1, keepdims=True)
+        + np.cumsum(2.0 * U * absa[rows, order], axis=1)
+    )
+    scale = U * absa.sum(axis=1)
+    feasible = np.abs(beta) <= scale * (1.0 + 1e-12) + 1e-300
+    first = np.argmax(slope >= -1e-14 * scale[:, None], axis=1)
+    lam_star = lam[np.arange(n), order[np.arange(n), first]]
+    lam_star = np.where(np.isfinite(lam_star), lam_star, 0.0)
+    resid = g - lam_star[:, None] * a
+    tie = np.abs(resid) <= 1e-13 * (np.abs(g) + np.abs(lam_star[:, None] * a) + 1e-300)
+    u = U * np.sign(resid)
+    u[tie] = 0.0
+    need = beta - np.einsum("ij,ij->i", a, u)  # what the tie set must produce
+    cap = U * np.where(tie, absa, 0.0).sum(axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        theta = np.clip(np.where(cap > 0, np.abs(need) / cap, 0.0), 0.0, 1.0)
+    u = np.where(tie, U * np.sign(a) * (np.sign(need) * theta)[:, None], u)
+    value = np.einsum("ij,ij->i", g, u)
+    return np.where(feasible, value, -np.inf), u, feasible
+
+
+def solve_two_row_lps(g, a, beta, gamma, U: float):
+    r"""Row-wise exact solution of the SE inner LP in its eliminated form.
+
+    .. math::  \max_u\ g^\top u \ \text{s.t.}\ a^\top u = \beta,\ g^\top u \le
+               \gamma,\ |u| \le U.
+
+    Without the inequality the optimum is :func:`_box_equality_max`'s :math:`v_{max}`; the
+    values :math:`g^\top u` over the (convex) equality-and-box set fill
+    :math:`[v_{min}, v_{max}]`, so the LP's optimum is :math:`\min(v_{max}, \gamma)`, and it
+    is infeasible when :math:`\gamma < v_{min}`.  When :math:`\gamma` binds, the returned
+    plan is the convex combination of the two extreme plans with value :math:`\gamma` (the
+    optimal plan is then not unique).  Returns ``(value, u, ok)``.
+    """
+    v_max, u_max, ok_max = _box_equality_max(g, a, beta, U)
+    v_neg, u_min, _ = _box_equality_max(-g, a, beta, U)
+    v_min = np.where(ok_max, -v_neg, 0.0)  # infeasible rows: any finite value, masked below
+    tol = 1e-12 * (np.abs(gamma) + np.abs(v_min) + 1.0)
+    ok = ok_max & (gamma >= v_min - tol)
+    binds = ok & (v_max > gamma)
+    v_max_ok = np.where(ok_max, v_max, 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        theta = np.clip(np.where(v_max_ok > v_min, (gamma - v_min) / (v_max_ok - v_min), 1.0), 0, 1)
+    u = np.where(binds[:, None], theta[:, None] * u_max + (1 - theta[:, None]) * u_min, u_max)
+    value = np.where(binds, gamma, v_max)
+    return np.where(ok, value, -np.inf), u, ok
+
+
 def solve_samples(task: tuple[Any, ...]) -> SampleSolutions:
     """Solve the inner LPs of one batch (a pure function: safe to run in any worker).
 
-    ``task = (mu_k, k, J, xi20, nt, u_max, backend, trajectories)``.
+    ``task = (mu_k, k, J, xi20, nt, u_max, backend, trajectories)``; ``backend`` is
+    ``"highs"``, ``"piqp-dense"`` or ``"dual"`` (:func:`solve_two_row_lps`, exact and
+    vectorised, for objective-only evaluations).
     """
     mu_k, k, J, xi20, nt, u_max, backend, trajectories = task
     k, J, xi20 = (np.asarray(a, dtype=float) for a in (k, J, xi20))
     n = k.size
     N = nt - 1
     h = 1.0 / N
-    problem = msmpc.MultiStageProblem(systems=_tr_systems(k, J, h), horizon=N)
-    Phi, Gamma = msmpc.terminal_map(problem)  # x_N = Phi x0 + Gamma u
+    Ad, Bd = _tr_matrices(k, J, h)
+    Phi, Gamma = stacked_terminal_map(Ad, Bd, Bd, horizon=N)  # x_N = Phi x0 + Gamma u
     x0 = np.column_stack([np.zeros(n), xi20])
     free = np.einsum("sij,sj->si", Phi, x0)
     nc = Gamma.shape[2]
@@ -137,7 +213,13 @@ def solve_samples(task: tuple[Any, ...]) -> SampleSolutions:
     u_all = np.full((n, nc), np.nan)
     ok = np.zeros(n, dtype=bool)
     ub1 = u_max / mu_k
-    if backend == "highs":
+    if backend == "dual":
+        value, u, ok = solve_two_row_lps(
+            Gamma[:, 0], Gamma[:, 1], -free[:, 1], ub1 - free[:, 0], u_max
+        )
+        obj = np.where(ok, value + free[:, 0], np.nan)
+        u_all = np.where(ok[:, None], u, np.nan)
+    elif backend == "highs":
         import highspy
 
         hs = _new_highs()
@@ -216,10 +298,8 @@ def solve_samples(task: tuple[Any, ...]) -> SampleSolutions:
         x = np.zeros((n, nt, 2))
         x[:, 0] = x0
         for kk in range(N):
-            x[:, kk + 1] = (
-                np.einsum("sij,sj->si", problem.A[:, kk], x[:, kk])
-                + problem.B[:, kk, :, 0] * u_all[:, kk, None]
-                + problem.B_next[:, kk, :, 0] * u_all[:, kk + 1, None]
+            x[:, kk + 1] = np.einsum("sij,sj->si", Ad, x[:, kk]) + Bd[:, :, 0] * (
+                u_all[:, kk, None] + u_all[:, kk + 1, None]
             )
     return SampleSolutions(obj, ts, ok, u_all if trajectories else None, x)
 
@@ -287,7 +367,11 @@ class SEObjective:
         executor: Executor | None = None,
         batch_size: int = 500,
         backend: str = "auto",
+        search: str = "dual",
     ) -> None:
+        if search not in ("dual", "backend"):
+            raise msmpc.ValidationError(f"search must be 'dual' or 'backend', got {search!r}")
+        self.search = search
         if backend == "auto":
             backend = "highs" if _has_highs() else "piqp-dense"
         if backend not in ("highs", "piqp-dense"):
@@ -316,7 +400,13 @@ class SEObjective:
         )
 
     def solve(self, mu_k: float, trajectories: bool = False) -> SampleSolutions:
-        """Inner LPs of every node, batched over the executor, results in node order."""
+        """Inner LPs of every node, batched over the executor, results in node order.
+
+        With ``trajectories`` (the reported evaluation) the LPs go to ``backend``; the
+        objective-only evaluations of the outer search use the exact closed form
+        :func:`solve_two_row_lps` when ``search="dual"`` (the same optimal values; the
+        plans may differ only where the terminal bound makes them non-unique).
+        """
         k, J, xi = self.realisations(mu_k)
         n = k.size
         tasks = [
@@ -327,7 +417,7 @@ class SEObjective:
                 xi[a : a + self.batch_size],
                 self.nt,
                 self.plant.u_max,
-                self.backend,
+                self.backend if trajectories or self.search == "backend" else "dual",
                 trajectories,
             )
             for a in range(0, n, self.batch_size)
@@ -395,12 +485,17 @@ def olmc_se(
     bounds: tuple[float, float] = (0.6, 6.0),
     progress: bool = False,
     uncertainty: SASAUncertainty | None = None,
+    search: str = "dual",
 ) -> SEResult:
     """Solve OLMC-SE-UCCD with Monte Carlo (``"mcs"``) or polynomial chaos (``"gpc"``).
 
     For gPC the mean is the chaos coefficient :math:`c_0` of ``degree`` (tensor truncation,
     as the paper: :math:`r_i = 8`, :math:`M = 9^3`) fitted on a ``q``-node tensor grid
     (:math:`Q = 10^3`); with Gauss quadrature this equals the quadrature mean.
+    ``search="dual"`` (default) evaluates the outer search's designs with the exact closed
+    form of the inner LPs (:func:`solve_two_row_lps`); the design found is then evaluated
+    once more with ``backend``, which gives every reported number (``"backend"`` searches
+    with it too).
     """
     t0 = time.perf_counter()
     z, w = se_nodes(method, n_samples=n_samples, sampling=sampling, seed=seed, q=q)
@@ -412,6 +507,7 @@ def olmc_se(
         executor=executor,
         batch_size=batch_size,
         backend=backend,
+        search=search,
     )
     if mu_k is None:
         outer = maximize_scalar(
@@ -448,6 +544,7 @@ def olmc_se(
         "q": q if method == "gpc" else None,
         "degree": degree if method == "gpc" else None,
         "backend": obj.backend,
+        "search": search,
         "batch_size": batch_size,
         "time_s": time.perf_counter() - t0,
     }
