@@ -9,9 +9,10 @@ the uncertainty box (seeded).  Rows:
 * ``campaign`` — ``msmpc.experiments.run_closed_loops`` in-process, on 2 local processes, and
   on a Dask ``LocalCluster`` of 2 worker processes; loops per second and the overhead per loop
   over ``bare``; peak RSS of this process after each run (memory must stay flat from 100 to
-  1000 loops).
+  1000 loops).  ``bare`` and the in-process campaign run ``--repeat`` times, interleaved, and
+  the fastest of each is kept (this machine's speed drifts by 10–20 % within minutes).
 
-    python benchmarks/campaigns.py [--loops 1000] [--small 100] [--json PATH] [--tiny]
+    python benchmarks/campaigns.py [--loops 1000] [--small 100] [--repeat 2] [--json PATH] [--tiny]
 """
 
 from __future__ import annotations
@@ -68,6 +69,10 @@ def main() -> None:
     parser.add_argument("--small", type=int, default=100)
     parser.add_argument("--horizon", type=int, default=99)
     parser.add_argument("--tiny", action="store_true", help="8 / 4 loops, horizon 20 (CI)")
+    parser.add_argument(
+        "--repeat", type=int, default=2,
+        help="bare and in-process runs, interleaved; the fastest of each is reported",
+    )  # fmt: skip
     parser.add_argument("--json", type=Path, default=Path("results/benchmarks/campaigns.json"))
     args = parser.parse_args()
     if args.tiny:
@@ -78,10 +83,13 @@ def main() -> None:
     rows = []
     for n in (args.small, args.loops):
         plants = true_plants(n, args.horizon)
-        t_bare, x_bare = bare(plants, args.horizon)
+        t_bare, t = float("inf"), float("inf")
+        for _ in range(max(1, args.repeat)):  # interleaved: both see the same machine state
+            tb, x_bare = bare(plants, args.horizon)
+            tc, x = campaign(plants, args.horizon, None)
+            t_bare, t = min(t_bare, tb), min(t, tc)
         rows.append({"loops": n, "runner": "bare closed_loop", "seconds": t_bare,
                      "rss_mb": peak_rss_mb()})  # fmt: skip
-        t, x = campaign(plants, args.horizon, None)
         diff = float(np.abs(x - x_bare).max())
         print(f"[campaigns] {n} loops: max |x_campaign - x_bare| = {diff:.1e}", file=sys.stderr)
         # not asserted: the MSC problem's terminal-only cost leaves its optimal inputs
