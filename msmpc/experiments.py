@@ -54,6 +54,7 @@ __all__ = [
     "run_closed_loops",
     "sample_parameters",
     "trajectory_cost",
+    "tree_size",
 ]
 
 #: How :func:`sample_parameters` draws points of an uncertainty set.
@@ -574,6 +575,23 @@ def _summary(c: CampaignResult) -> dict[str, Any]:
 
 
 # ---- robust-horizon comparison ---------------------------------------------------------------
+def tree_size(problem: Any) -> dict[str, int]:
+    """Return the scenarios and assembled QP size of a tree problem.
+
+    Keys ``n_scenarios``, ``qp_variables`` and ``qp_constraints`` (equality plus inequality
+    rows; simple bounds are not counted).  Used by :func:`compare_robust_horizons` and by
+    uccd's robust-horizon study.
+    """
+    from .tree_qp import assemble
+
+    qp = assemble(problem)
+    return {
+        "n_scenarios": problem.n_scenarios,
+        "qp_variables": qp.n_variables,
+        "qp_constraints": qp.n_equalities + qp.n_inequalities,
+    }
+
+
 def _make_mpc(problem: Any, mode: str, initial_input: Any) -> Any:
     from .mpc import MPC
 
@@ -597,6 +615,7 @@ def compare_robust_horizons(
 
     Every setting gets ``MPC(problem.with_options(robust_horizon=r), mode=mode,
     on_infeasible="soften")``.  Rows: ``robust_horizon``, ``n_scenarios``, ``qp_variables``,
+    ``qp_constraints`` (:func:`tree_size`),
     ``open_loop_objective`` (the tree objective from the first initial state),
     ``cost_mean``, ``cost_max``, ``violation_max``, ``infeasible_steps`` (steps that needed
     the fallback), ``failed`` loops, ``step_time_median`` / ``_p95`` / ``_max`` and the
@@ -605,7 +624,6 @@ def compare_robust_horizons(
     """
     from .problem import MultiStageProblem
     from .solve import solve
-    from .tree_qp import assemble
 
     if not isinstance(problem, MultiStageProblem):
         raise ValidationError(f"problem must be a MultiStageProblem, got {type(problem).__name__}")
@@ -620,8 +638,7 @@ def compare_robust_horizons(
         except MSMPCError as exc:  # e.g. a stagewise tree without a robust horizon
             rows.append({"robust_horizon": label, "status": f"not applicable: {exc}"})
             continue
-        row: dict[str, Any] = {"robust_horizon": label, "n_scenarios": prob.n_scenarios,
-                               "qp_variables": assemble(prob).n_variables}  # fmt: skip
+        row: dict[str, Any] = {"robust_horizon": label, **tree_size(prob)}
         if prob.n_scenarios > 1 and prob.tree.shared_stages < 1:
             note = "not applicable: no shared first control (MPC needs r >= 1)"
             rows.append(row | {"status": note})

@@ -256,3 +256,33 @@ def test_successive_linearisation_bad_setup():
         ),
         "linearization must be",
     )  # fmt: skip
+
+
+def test_successive_linearisation_agrees_across_solver_paths():
+    """Sparse PIQP, condensed DAQP and auto give the same nonlinear closed loop."""
+    Ac = np.array([[0.0, 1.0], [-2.0, -0.3]])
+
+    def f(x, u, p):
+        return Ac @ x + np.array([0.0, p[0]]) * u[0] + np.array([0.0, 0.1 * np.sin(x[0])])
+
+    gains = np.array([[0.8], [1.2]])
+    model = msmpc.NonlinearSystem(f, 2, 1, 1)
+    kw = dict(
+        horizon=10, robust_horizon=1, u_min=-1.0, u_max=1.0,
+        stage_cost=msmpc.QuadraticCost(Q=np.eye(2), R=[[0.1]], R_delta=[[0.05]]),
+        terminal_cost=msmpc.QuadraticCost(Q=np.eye(2)),
+    )  # fmt: skip
+    plant = msmpc.ContinuousPlant(model, 0.1, p=[1.0])
+    inputs = {}
+    for solver in ("piqp", "daqp", "auto"):
+        problem = msmpc.MultiStageProblem(
+            model.linearize_scenarios([1.0, 1.0], [0.3], gains, dt=0.1), **kw
+        )
+        ctrl = msmpc.SuccessiveLinearizationMPC(
+            model, problem, parameters=gains, dt=0.1, initial_input=[0.0], solver=solver
+        )
+        res = msmpc.closed_loop(plant, ctrl, [1.0, 0.0], 15)
+        assert set(res.status) == {"optimal"}
+        inputs[solver] = res.u
+    np.testing.assert_allclose(inputs["daqp"], inputs["piqp"], atol=1e-6)
+    np.testing.assert_allclose(inputs["auto"], inputs["piqp"], atol=1e-6)

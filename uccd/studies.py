@@ -19,6 +19,7 @@ import numpy as np
 
 import msmpc
 from msmpc.executors import ordered_map
+from msmpc.experiments import tree_size
 
 from .formulations import (
     MSCEvaluator,
@@ -270,17 +271,16 @@ def _robust_horizon_row(args: tuple[Any, str, int, bool]) -> dict[str, Any]:
 
     out = maximize_scalar(f, 0.6 + 1e-9, 8.0, n_scan=25, xatol=1e-5)
     plan = _open_loop_tree(out.x, nt, r, branching)
-    prob = msc_wcr_problem(out.x, nt=nt, robust_horizon=r, branching=branching)
-    qp = msmpc.assemble(prob)
+    size = tree_size(msc_wcr_problem(out.x, nt=nt, robust_horizon=r, branching=branching))
     row: dict[str, Any] = {
         "robust_horizon": "OLMC" if r is None else r,
         "branching": branching,
-        "scenarios": prob.n_scenarios,
+        "scenarios": size["n_scenarios"],
         "objective": out.f,
         "mu_k": out.x,
         "worst_terminal_velocity": float(np.max(np.abs(plan.x[:, -1, 1]))),
-        "qp_variables": qp.n_variables,
-        "qp_constraints": qp.n_equalities + qp.n_inequalities,
+        "qp_variables": size["qp_variables"],
+        "qp_constraints": size["qp_constraints"],
         "time_s": time.perf_counter() - t0,
     }
     if closed:
