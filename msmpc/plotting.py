@@ -180,6 +180,9 @@ def plot_comparison(result: Any, *, path: Any = None):
                 vals = 1e3 * vals
             ax.bar(pos + 0.4 * j, vals, width=0.4, label=key, color=f"C{j}")
         ax.set_xticks(pos + 0.2 * (len(keys) - 1), labels)
+        if keys == ("violation_max",):  # never negative; an all-zero panel shows 0 at the base
+            top = float(np.nanmax([r["violation_max"] for r in rows], initial=0.0))
+            ax.set_ylim(0.0, max(1.1 * top, 1e-6))
         ax.set_xlabel("robust horizon")
         ax.set_title(title)
         ax.grid(alpha=0.3)

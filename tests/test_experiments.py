@@ -267,3 +267,25 @@ def test_bad_sampling_input_raises():
     with pytest.raises(ValidationError, match="n"):
         ex.sample_parameters(msmpc.Box([0.0], [1.0]), 0)
     assert np.isnan(ex.trajectory_cost(None, np.zeros((3, 2)), np.zeros((2, 1))))
+
+
+def test_uccd_robust_horizon_campaign_is_msmpcs_comparison():
+    """uccd's robust-horizon campaign is compare_robust_horizons on the MSC-WCR problem."""
+    from uccd.formulations import msc_wcr_problem
+    from uccd.sasa import SASAPlant, SASAUncertainty, sasa_system
+    from uccd.studies import CAMPAIGN_SEED, robust_horizon_campaign
+
+    nt, mu_k = 12, 3.35
+    got = robust_horizon_campaign(mu_k, nt, fast=True)
+    unc, N = SASAUncertainty(), nt - 1
+    kj = unc.kj_offsets() + np.array([mu_k, 0.0])
+    box = msmpc.Box(lower=kj.min(axis=0), upper=kj.max(axis=0))
+    samples = ex.sample_parameters(box, 8, method="uniform", seed=CAMPAIGN_SEED)
+    plants = [sasa_system(k, J).discretize(SASAPlant().tf / N, "zoh") for k, J in samples]
+    want = ex.compare_robust_horizons(
+        msc_wcr_problem(mu_k, unc, nt), [1, "full"], plants, [0.0, unc.mu_xi20], N,
+        mode="shrinking", seed=CAMPAIGN_SEED,
+    )  # fmt: skip
+    keys = ("robust_horizon", "n_scenarios", "cost_mean", "cost_max", "violation_max")
+    assert [[r[k] for k in keys] for r in got["rows"]] == [[r[k] for k in keys] for r in want.rows]
+    assert [r["status"] for r in got["rows"]] == ["ok", "ok"] and got["plants"] == 8

@@ -239,7 +239,20 @@ def fig_robust_horizon(result: Any, out: Path) -> list[str]:
     axes[1].set_ylabel(r"optimal $\mu_k$")
     axes[1].grid(alpha=0.3)
     axes[1].legend(fontsize=8)
-    return _save(fig, out, "robust_horizon_tradeoff")
+    paths = _save(fig, out, "robust_horizon_tradeoff")
+    campaign = result.data.get("campaign")
+    if campaign:
+        from msmpc.experiments import ComparisonResult
+        from msmpc.plotting import plot_comparison
+
+        comparison = ComparisonResult(rows=campaign["rows"], settings=campaign["settings"])
+        fig = plot_comparison(comparison)
+        fig.suptitle(
+            f"robust horizons at the MSC-WCR design $\\mu_k$ = {campaign['design_mu_k']:.3f}, "
+            f"{campaign['plants']} sampled true plants"
+        )
+        paths += _save(fig, out, "robust_horizon_campaign")
+    return paths
 
 
 def fig_uncertainty_scale(result: Any, out: Path) -> list[str]:

@@ -9,6 +9,25 @@ from .paper import PAPER
 __all__ = ["comparison_rows", "format_study", "write_report"]
 
 
+def _campaign_lines(c: dict[str, Any]) -> list[str]:
+    """Format the robust-horizon campaign table (msmpc.experiments.compare_robust_horizons)."""
+    rows = [r for r in c["rows"] if r.get("status") == "ok"]
+    table = _markdown(
+        ["robust horizon", "S", "QP vars", "cost mean", "cost max", "max violation",
+         "fallback steps", "median step [ms]"],
+        [[r["robust_horizon"], r["n_scenarios"], r["qp_variables"], r["cost_mean"],
+          r["cost_max"], r["violation_max"], r["infeasible_steps"],
+          1e3 * r["step_time_median"]] for r in rows],
+    )  # fmt: skip
+    return [
+        f"\nClosed-loop campaign at the MSC-WCR design μk = {c['design_mu_k']:.4f}: "
+        f"{c['plants']} true plants, (k, J) {c['sampling']} (seed {c['seed']}), by "
+        "`msmpc.experiments.compare_robust_horizons`; cost = the problem's expected "
+        "-ξ1(tf) + 100 ξ2(tf)² on the realised trajectory (lower is better).\n",
+        table,
+    ]
+
+
 def _fmt(v: Any) -> str:
     if v is None:
         return "—"
@@ -154,6 +173,8 @@ def format_study(data: dict[str, Any], level: int = 2) -> str:
             )
         )
         lines.append(f"\nopen-loop objective monotone OLMC → OLSC: {data['open_loop_monotone']}")
+        if data.get("campaign"):
+            lines += _campaign_lines(data["campaign"])
         multi = [r for r in data["rows"] if r.get("closed_loop_multimodal")]
         if multi:
             lines.append(

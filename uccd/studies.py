@@ -33,7 +33,7 @@ from .formulations import (
 from .inner import InnerLP
 from .outer import maximize_scalar
 from .paper import PAPER
-from .sasa import SASAUncertainty
+from .sasa import SASAPlant, SASAUncertainty, sasa_system
 
 __all__ = ["ALL_ORDER", "STUDIES", "StudyResult", "run_all", "run_study"]
 
@@ -318,6 +318,47 @@ def _robust_horizon_row(args: tuple[Any, str, int, bool]) -> dict[str, Any]:
     return row
 
 
+#: Seed of the robust-horizon campaign's sampled true plants.
+CAMPAIGN_SEED = 0
+
+
+def robust_horizon_campaign(
+    mu_k: float, nt: int, *, fast: bool = False, executor: Any = None
+) -> dict[str, Any]:
+    r"""Closed-loop Monte Carlo check of each robust horizon at one design.
+
+    :func:`msmpc.experiments.compare_robust_horizons` on the MSC-WCR problem at ``mu_k``:
+    the shrinking-horizon MSC controller for r = 1, 2, 5 and "full" (1 and "full" with
+    ``fast``) on true plants with (k, J) drawn uniformly in the uncertainty box around the
+    design (:func:`msmpc.experiments.sample_parameters`, seeded), from ξ = (0, μ_ξ2,0).  The
+    cost column is the problem's own expected cost :math:`-\xi_1(t_f) + 100\,\xi_2(t_f)^2`
+    (lower is better).
+    """
+    from msmpc.experiments import compare_robust_horizons, sample_parameters
+
+    unc, plant = SASAUncertainty(), SASAPlant()
+    N = nt - 1
+    kj = unc.kj_offsets() + np.array([mu_k, 0.0])
+    box = msmpc.Box(lower=kj.min(axis=0), upper=kj.max(axis=0))
+    n = 8 if fast else 12
+    samples = sample_parameters(box, n, method="uniform", seed=CAMPAIGN_SEED)
+    plants = [sasa_system(k, J).discretize(plant.tf / N, "zoh") for k, J in samples]
+    problem = msc_wcr_problem(mu_k, unc, nt, robust_horizon=1)
+    horizons = [1, "full"] if fast else [1, 2, 5, "full"]
+    comparison = compare_robust_horizons(
+        problem, horizons, plants, [0.0, unc.mu_xi20], N, mode="shrinking", executor=executor,
+        seed=CAMPAIGN_SEED,
+    )  # fmt: skip
+    return {
+        "design_mu_k": float(mu_k),
+        "plants": n,
+        "seed": CAMPAIGN_SEED,
+        "sampling": "uniform in the (k, J) box around the design",
+        "rows": comparison.rows,
+        "settings": comparison.settings,
+    }
+
+
 def study_robust_horizon(
     *,
     mu_k: float | None = None,
@@ -352,6 +393,12 @@ def study_robust_horizon(
     open_objs = [row["objective"] for row in delayed]
     monotone = all(b <= a + 1e-6 for a, b in itertools.pairwise(open_objs))
     best = max(rows, key=lambda row: row["closed_loop_objective"] or -math.inf)
+    msc = next(r for r in delayed if r["robust_horizon"] == 1)
+    _log(progress, "[robust-horizon] campaign: every robust horizon on sampled true plants ...")
+    from msmpc.executors import executor_for
+
+    with executor_for(workers, scheduler) as ex:
+        campaign = robust_horizon_campaign(msc["closed_loop_mu_k"], nt, fast=fast, executor=ex)
     data = {
         "study": "robust-horizon",
         "objective": best["closed_loop_objective"],
@@ -363,6 +410,7 @@ def study_robust_horizon(
         "open_loop_monotone": monotone,
         "time_s": time.perf_counter() - t0,
         "rows": rows,
+        "campaign": campaign,
         "settings": _settings(nt, "zoh", terminal_penalty=100.0, mode="shrinking"),
         "paper": {"msc-wcr (r = 1)": PAPER["msc-wcr"]},
     }
