@@ -173,8 +173,6 @@ def format_study(data: dict[str, Any], level: int = 2) -> str:
             )
         )
         lines.append(f"\nopen-loop objective monotone OLMC → OLSC: {data['open_loop_monotone']}")
-        if data.get("campaign"):
-            lines += _campaign_lines(data["campaign"])
         multi = [r for r in data["rows"] if r.get("closed_loop_multimodal")]
         if multi:
             lines.append(
@@ -186,6 +184,8 @@ def format_study(data: dict[str, Any], level: int = 2) -> str:
                     for r in multi
                 )
             )
+        if data.get("campaign"):
+            lines += _campaign_lines(data["campaign"])
     elif study == "closed-loop":
         paper = {(r["system"], r["samples"]): r for r in data["paper"]["rows"]}
         table_rows = []
