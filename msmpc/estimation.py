@@ -296,7 +296,12 @@ class LinearMeasurement:
         if self.C.ndim != 2:
             raise ShapeError(f"C must have shape (ny, nx), got {np.shape(C)}")
         ny = self.C.shape[0]
-        self.D = None if D is None else check_finite("D", as_array("D", D)).reshape(ny, -1)
+        self.D = None
+        if D is not None:
+            self.D = check_finite("D", as_array("D", D))
+            self.D = self.D.reshape(1, -1) if self.D.ndim == 1 and ny == 1 else self.D
+            if self.D.ndim != 2 or self.D.shape[0] != ny:
+                raise ShapeError(f"D must have shape ({ny}, nu), got {np.shape(D)}")
         self.noise = None
         if noise is not None:
             noise = check_finite("noise", as_array("noise", noise))
@@ -316,7 +321,12 @@ class LinearMeasurement:
             )
         y = self.C @ x
         if self.D is not None and u is not None:
-            y = y + self.D @ np.asarray(u, dtype=float)
+            u = np.asarray(u, dtype=float).reshape(-1)
+            if u.shape != (self.D.shape[1],):
+                raise ShapeError(
+                    f"the measurement takes u of shape ({self.D.shape[1]},), got {u.shape}"
+                )
+            y = y + self.D @ u
         if self.noise is None:
             return y
         rng = np.random.default_rng([self.seed, int(k)])

@@ -361,8 +361,8 @@ class NonlinearSystem:
         """
         check_choice("method", method, LINEARIZATION_METHODS)
         h = self._step_dt(dt)
-        X = check_finite("x", as_array("x", x)).reshape(-1, self.nx)
-        U = check_finite("u", as_array("u", u)).reshape(-1, self.nu)
+        X = _points("x", x, self.nx)
+        U = _points("u", u, self.nu)
         n = X.shape[0]
         P = [self._parameters(p) for p in _broadcast_parameters(parameters, self.n_params, n)]
         if U.shape[0] != n:
@@ -429,6 +429,16 @@ class NonlinearSystem:
         """One :meth:`linearize` per parameter realisation (see :func:`parameter_values`)."""
         values = parameter_values(parameters, self.n_params)
         return [self.linearize(x, u, None if p is None else p, **kwargs) for p in values]
+
+
+def _points(name: str, value: Any, width: int) -> np.ndarray:
+    """Points as rows (n, width); a single (width,) point is one row."""
+    arr = check_finite(name, as_array(name, value))
+    if arr.ndim == 1 and arr.size == width:
+        arr = arr[None, :]
+    if arr.ndim != 2 or arr.shape[1] != width or arr.shape[0] == 0:
+        raise ShapeError(f"{name} must have shape (n, {width}), got {arr.shape}")
+    return arr
 
 
 def _broadcast_parameters(parameters: Any, n_params: int, n: int) -> list:
@@ -593,7 +603,10 @@ class ContinuousPlant:
         f, p = self.f, self.p
 
         def rhs(t, x):
-            out = np.asarray(f(x, u, p), dtype=float).reshape(-1)
+            try:
+                out = np.asarray(f(x, u, p), dtype=float).reshape(-1)
+            except Exception as exc:  # the user's function: report it as the plant's failure
+                raise ModelError(f"f(x, u, p) raised {type(exc).__name__}: {exc}") from exc
             if out.shape != x.shape or not np.all(np.isfinite(out)):
                 # a NaN right-hand side would make solve_ivp shrink its step forever
                 raise ModelError(f"f(x, u, p) returned {out} at x={x}, u={u} (t={t:.3g})")
@@ -626,8 +639,13 @@ class ContinuousPlant:
         return x_next
 
     def _noise(self, k: int, n: int) -> np.ndarray:
-        rng = np.random.default_rng([self.seed, int(k)])
         noise = self.process_noise
+        if noise.shape not in ((), (1,), (n,), (n, n)):
+            raise ShapeError(
+                f"process_noise has shape {noise.shape}, the state has {n} components: give "
+                f"({n},) standard deviations or an ({n}, {n}) covariance"
+            )
+        rng = np.random.default_rng([self.seed, int(k)])
         if noise.ndim == 2:
             return rng.multivariate_normal(np.zeros(n), noise)
         return rng.standard_normal(n) * np.broadcast_to(noise, (n,))

@@ -108,8 +108,14 @@ def disturbance_model(
         )  # fmt: skip
     elif Bd is None or Cd is None:
         raise ValidationError("give both Bd and Cd, or neither (then kind= chooses)")
-    Bd = check_finite("Bd", as_array("Bd", Bd)).reshape(nx, -1)
-    Cd = check_finite("Cd", as_array("Cd", Cd)).reshape(ny, -1)
+    Bd = check_finite("Bd", as_array("Bd", Bd))
+    Cd = check_finite("Cd", as_array("Cd", Cd))
+    Bd = Bd[:, None] if Bd.ndim == 1 else Bd
+    Cd = Cd[:, None] if Cd.ndim == 1 else Cd
+    if Bd.ndim != 2 or Bd.shape[0] != nx:
+        raise ShapeError(f"Bd must have shape ({nx}, nd), got {Bd.shape}")
+    if Cd.ndim != 2 or Cd.shape[0] != ny:
+        raise ShapeError(f"Cd must have shape ({ny}, nd), got {Cd.shape}")
     if Bd.shape[1] != Cd.shape[1]:
         raise ShapeError(f"Bd {Bd.shape} and Cd {Cd.shape} must have the same columns nd")
     nd = Bd.shape[1]
@@ -142,8 +148,12 @@ def steady_state_target(
     r = check_finite("reference", as_array("reference", reference)).reshape(-1)
     if r.shape != (C.shape[0],):
         raise ShapeError(f"reference must have shape ({C.shape[0]},), got {r.shape}")
-    d = np.asarray(d, dtype=float).reshape(model.nd)
-    u_ref = np.zeros(nu) if u_ref is None else np.asarray(u_ref, dtype=float).reshape(nu)
+    d = check_finite("d", as_array("d", d)).reshape(-1)
+    if d.shape != (model.nd,):
+        raise ShapeError(f"d must have shape ({model.nd},) (the disturbance states), got {d.shape}")
+    u_ref = np.zeros(nu) if u_ref is None else check_finite("u_ref", as_array("u_ref", u_ref))
+    if u_ref.shape != (nu,):
+        raise ShapeError(f"u_ref must have shape ({nu},), got {u_ref.shape}")
     lo = np.full(nu, -np.inf) if u_min is None else np.broadcast_to(u_min, (nu,)).astype(float)
     up = np.full(nu, np.inf) if u_max is None else np.broadcast_to(u_max, (nu,)).astype(float)
     c = np.zeros(nx) if sysm.c is None else sysm.c

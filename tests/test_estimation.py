@@ -171,6 +171,10 @@ def test_bad_estimation_input_gives_clear_errors():
     _bad(lambda: kf.update([0.0, 1.0], [0.0]), r"y must have shape \(1,\)")
     _bad(lambda: disturbance_model(msmpc.DiscreteSystem(np.eye(2), np.eye(2)), C, kind="input"),
          "not detectable")  # fmt: skip
+    _bad(lambda: disturbance_model(SYS, C, Bd=np.ones((3, 1)), Cd=[[0.0]]), r"Bd must have")
+    _bad(lambda: steady_state_target(disturbance_model(SYS, C), [1.0], [1.0, 2.0]), "d must have")
+    _bad(lambda: msmpc.LinearMeasurement(C, D=[[1.0], [2.0]]), "D must have shape")
+    _bad(lambda: msmpc.LinearMeasurement(C, D=[[1.0]])([0.0, 0.0], [1.0, 2.0]), "takes u")
     _bad(lambda: msmpc.closed_loop(SYS, msmpc.MPC(msmpc.MultiStageProblem([SYS], 3)), [0, 0], 2,
                                    measurement=lambda x: x), "without an estimator")  # fmt: skip
     _bad(lambda: msmpc.closed_loop(SYS, msmpc.MPC(msmpc.MultiStageProblem([SYS], 3)), [0, 0], 2,

@@ -220,6 +220,8 @@ def test_bad_models_give_clear_errors():
     _bad(lambda: msmpc.NonlinearSystem(lambda x, u, p: x, 0, 1), "nx must be")
     _bad(lambda: ok.evaluate([0, 0], [0], p=[1.0]), "n_params = 0")
     _bad(lambda: msmpc.NonlinearSystem(_f, 2, 2, 1).evaluate(X, U), "pass p")
+    _bad(lambda: ok.linearize_many(np.zeros((3, 3)), np.zeros((3, 1)), dt=0.1), r"\(n, 2\)")
+    _bad(lambda: ok.linearize_many(np.zeros((3, 2)), np.zeros((2, 1)), dt=0.1), "3 points")
 
 
 def test_failed_ode_solve_is_a_model_error():
@@ -230,6 +232,10 @@ def test_failed_ode_solve_is_a_model_error():
     _bad(lambda: msmpc.ContinuousPlant(lambda x, u, p: x, 0.1, rtol=0), "rtol")
     nan_plant = msmpc.ContinuousPlant(lambda x, u, p: np.array([np.nan]), 0.1)
     _bad(lambda: nan_plant([1.0], [0.0], 0), "ContinuousPlant step 0", msmpc.ModelError)
+    wrong_u = msmpc.ContinuousPlant(lambda x, u, p: np.array([x[1], u[1]]), 0.1)
+    _bad(lambda: wrong_u([0.0, 0.0], [1.0], 0), "IndexError", msmpc.ModelError)
+    noisy = msmpc.ContinuousPlant(lambda x, u, p: -x, 0.1, process_noise=[1.0, 2.0, 3.0])
+    _bad(lambda: noisy([0.0, 0.0], [0.0], 0), "process_noise has shape", msmpc.ShapeError)
 
 
 def test_successive_linearisation_bad_setup():
