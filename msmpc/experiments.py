@@ -16,15 +16,16 @@ Metrics per loop, from the realised trajectory and the controller's own problem:
 
 * ``cost`` — the problem's stage cost summed over the steps plus its terminal cost at the
   last state, :math:`\sum_{k<T} \ell(x_k, u_k) + V_f(x_T)` (``½`` factors as in
-  :class:`~msmpc.problem.QuadraticCost`, input changes against the previous applied input
+  :class:`~msmpc.problem.QuadraticCost`, in deviations from the campaign's ``reference`` /
+  ``input_reference`` when given, input changes against the previous applied input
   from the second step on);
 * ``violation`` — the largest violation of the problem's stage-1 state bounds by
   :math:`x_1..x_T` and of its input bounds by :math:`u_0..u_{T-1}` (absolute, 0 if none), and
   ``violation_steps`` the number of steps violating by more than :data:`VIOLATION_TOL`;
 * ``fallback_steps`` (soft-constraint re-solves), ``step_time`` per step, and the
-  ``settling_step``: the first step after which :math:`\|x_k\|_\infty` stays within
-  :data:`SETTLING_BAND` of its largest value (regulation to the origin; -1 when the loop
-  has not settled by its last step, or failed).
+  ``settling_step``: the first step after which :math:`\|x_k - x_{ref,k}\|_\infty` stays
+  within :data:`SETTLING_BAND` of its largest value (the origin without a reference; -1
+  when the loop has not settled by its last step, or failed).
 
 :func:`compare_robust_horizons` runs one campaign per robust horizon of a problem and tables
 them with the open-loop tree objective, the number of scenarios and the QP size.
@@ -276,20 +277,35 @@ def _draw_inside(uncertainty: Any, draw: Callable[[int], np.ndarray], n: int) ->
 
 
 # ---- metrics -------------------------------------------------------------------------------
-def trajectory_cost(problem: Any, x: np.ndarray, u: np.ndarray, u_prev: Any = None) -> float:
+def trajectory_cost(
+    problem: Any, x: np.ndarray, u: np.ndarray, u_prev: Any = None, *, x_ref: Any = None,
+    u_ref: Any = None,
+) -> float:  # fmt: skip
     r"""Cost of a realised trajectory under ``problem``'s stage and terminal costs.
 
-    :math:`\sum_{k<T} \tfrac12 x_k^\top Q x_k + \tfrac12 u_k^\top R u_k + x_k^\top S u_k +
-    q^\top x_k + r^\top u_k + \tfrac12 \Delta u_k^\top R_\Delta \Delta u_k` plus
-    :math:`\tfrac12 x_T^\top Q_N x_T + q_N^\top x_T` (output terms folded in, as the QP sees
-    them; the change at k = 0 against ``u_prev`` only when given).  NaN for a trajectory
-    with NaN (a failed loop) or a controller without a problem.
+    :math:`\sum_{k<T} \tfrac12 \tilde x_k^\top Q \tilde x_k + \tfrac12 \tilde u_k^\top R
+    \tilde u_k + \tilde x_k^\top S \tilde u_k + q^\top \tilde x_k + r^\top \tilde u_k +
+    \tfrac12 \Delta u_k^\top R_\Delta \Delta u_k` plus :math:`\tfrac12 \tilde x_T^\top Q_N
+    \tilde x_T + q_N^\top \tilde x_T`, with :math:`\tilde x_k = x_k - x_{ref,k}`,
+    :math:`\tilde u_k = u_k - u_{ref,k}` (references as the QP applies them; zero when not
+    given; ``x_ref`` (nx,), (T, nx) — the terminal state then uses the last row — or
+    (T+1, nx); ``u_ref`` (nu,) or (T, nu)); output terms folded in, as the QP sees them; the
+    change at k = 0 against ``u_prev`` only when given.  NaN for a trajectory with NaN (a
+    failed loop) or a controller without a problem.
     """
     from .problem import MultiStageProblem
 
     if not isinstance(problem, MultiStageProblem) or not np.isfinite(x).all():
         return float("nan")
     T = u.shape[0]
+    if x_ref is not None:
+        ref = np.asarray(x_ref, dtype=float)
+        ref = np.broadcast_to(ref, (T + 1, x.shape[1])) if ref.ndim == 1 else ref
+        ref = np.vstack([ref, ref[-1:]]) if ref.shape[0] == T else ref[: T + 1]
+        x = x - ref
+    applied = u  # input changes are of the applied inputs, whatever the reference
+    if u_ref is not None:
+        u = u - np.broadcast_to(np.asarray(u_ref, dtype=float), u.shape)
     xs, total = x[:T], 0.0
     sc, tc = problem.stage_cost, problem.terminal_cost
     if sc is not None:
@@ -303,9 +319,9 @@ def trajectory_cost(problem: Any, x: np.ndarray, u: np.ndarray, u_prev: Any = No
         )
         total += sum(fn(M) for M, fn in terms if M is not None)
         if sc.R_delta is not None:
-            du = np.diff(u, axis=0)
+            du = np.diff(applied, axis=0)
             if u_prev is not None:
-                du = np.vstack([u[0] - np.ravel(u_prev), du])
+                du = np.vstack([applied[0] - np.ravel(u_prev), du])
             total += 0.5 * np.einsum("ki,ij,kj->", du, sc.R_delta, du)
     if tc is not None:
         e = tc.expanded(problem.nx, None)
@@ -328,10 +344,14 @@ def _violation(problem: Any, x: np.ndarray, u: np.ndarray) -> tuple[float, int]:
     return float(per_step.max(initial=0.0)), int(np.count_nonzero(per_step > VIOLATION_TOL))
 
 
-def _settling_step(x: np.ndarray) -> int:
-    """First step after which ``|x_k|_inf`` stays within the band (module docstring)."""
+def _settling_step(x: np.ndarray, x_ref: np.ndarray | None = None) -> int:
+    """First step after which ``|x_k - x_ref,k|_inf`` stays within the band (module docstring)."""
     if not np.isfinite(x).all():
         return -1
+    if x_ref is not None:
+        ref = np.asarray(x_ref, dtype=float)
+        ref = np.broadcast_to(ref, x.shape) if ref.ndim == 1 else np.vstack([ref, ref[-1:]])
+        x = x - ref[: x.shape[0]]
     size = np.abs(x).max(axis=1)
     outside = np.flatnonzero(size > SETTLING_BAND * size.max(initial=0.0))
     if outside.size and outside[-1] == size.size - 1:
@@ -344,24 +364,42 @@ def _run_batch(task: tuple[Any, ...]) -> list[dict[str, Any]]:
     """Run the loops of one batch with one controller (a pure function for any worker)."""
     from .simulate import closed_loop
 
-    make_controller, loops, steps = task
+    make_controller, loops, steps, refs = task
     controller = make_controller()
-    problem = getattr(controller, "problem", None)
     out = []
     for plant, x0, w in loops:
         try:
-            res = closed_loop(plant, controller, x0, steps, disturbance=w)
+            res = closed_loop(plant, controller, x0, steps, disturbance=w, **refs)
         except MSMPCError as exc:
             out.append({"status": f"failed: {exc}"})
             continue
-        cost = trajectory_cost(problem, res.x, res.u, getattr(controller, "initial_input", None))
+        problem = getattr(controller, "problem", None)  # (re-linearised ones change)
+        u_ref = _input_references(refs.get("input_reference"), steps)
+        cost = trajectory_cost(
+            problem, res.x, res.u, getattr(controller, "initial_input", None), x_ref=res.x_ref,
+            u_ref=u_ref,
+        )  # fmt: skip
         viol, n_viol = _violation(problem, res.x, res.u) if problem is not None else (np.nan, -1)
         out.append({
             "status": "ok", "x": res.x, "u": res.u, "cost": cost, "violation": viol,
             "violation_steps": n_viol, "fallback_steps": res.n_fallbacks,
-            "settling_step": _settling_step(res.x), "step_time": res.step_time,
+            "settling_step": _settling_step(res.x, res.x_ref), "step_time": res.step_time,
         })  # fmt: skip
     return out
+
+
+def _input_references(input_reference: Any, steps: int) -> np.ndarray | None:
+    """Return the input reference of each step (first row of its window), or None."""
+    if input_reference is None:
+        return None
+    rows = []
+    for k in range(steps):
+        r = input_reference(k) if callable(input_reference) else input_reference
+        r = np.asarray(r, dtype=float)
+        if not callable(input_reference) and r.ndim == 2:
+            r = r[min(k, r.shape[0] - 1)]
+        rows.append(r[0] if r.ndim == 2 else r)
+    return np.array(rows)
 
 
 def _loops(plants, x0s, steps, disturbances, seed):
@@ -402,6 +440,8 @@ def run_closed_loops(
     seed: int = 0,
     batch_size: int | None = None,
     progress: bool = False,
+    reference: Any = None,
+    input_reference: Any = None,
 ) -> CampaignResult:
     """Run one closed loop per plant (module docstring).
 
@@ -428,6 +468,10 @@ def run_closed_loops(
         batches, whatever the executor (so every executor gives the same numbers).
     progress : bool
         Periodic progress lines on stderr.
+    reference, input_reference : optional
+        The state / input references of every loop, as :func:`~msmpc.simulate.closed_loop`
+        takes them (constant, a (T, n) schedule, or a picklable callable of the step).  The
+        cost and the settling step are then measured from the references.
 
     Ctrl-C stops the campaign cleanly: the finished batches are returned, the others have
     status ``"interrupted"``.
@@ -449,13 +493,20 @@ def run_closed_loops(
 
     bar = Progress(len(batches), "[campaign]", enabled=progress, every=5.0)
     bar.start(f"{n} closed loops of {steps} steps in {len(batches)} batches")
-    parts = _run_batches([(make_controller, b, steps) for b in batches], executor, bar)
+    refs = {k: v for k, v in (("reference", reference), ("input_reference", input_reference))
+            if v is not None}  # fmt: skip
+    if executor is not None and refs:
+        _check_picklable(refs)
+    parts = _run_batches([(make_controller, b, steps, refs) for b in batches], executor, bar)
     done = sum(len(p) for p in parts if p is not None)
     bar.finish(f"{done} of {n} closed loops done")
     parts = [p if p is not None else [{"status": "interrupted"}] * len(b)
              for p, b in zip(parts, batches, strict=True)]  # fmt: skip
     kind = type(executor).__name__ if executor is not None else "in-process"
-    settings = {"steps": steps, "loops": n, "batch_size": size, "executor": kind}
+    settings = {
+        "steps": steps, "loops": n, "batch_size": size, "executor": kind,
+        "reference": reference is not None, "input_reference": input_reference is not None,
+    }  # fmt: skip
     return _assemble([r for part in parts for r in part], loops, steps, int(seed), settings)
 
 
@@ -498,6 +549,19 @@ def _check_campaign(make_controller, loops, steps: int, executor: Any) -> None:
             raise ValidationError(
                 f"plants[{i}] must be a DiscreteSystem or a callable, got {type(plant).__name__}"
             )
+
+
+def _check_picklable(refs: dict[str, Any]) -> None:
+    import pickle
+
+    for name, value in refs.items():
+        try:
+            pickle.dumps(value)
+        except (pickle.PicklingError, AttributeError, TypeError) as exc:
+            raise ValidationError(
+                f"{name} must be picklable to run on worker processes or a Dask cluster "
+                f"({exc}): pass an array, or a module-level function"
+            ) from exc
 
 
 def _run_batches(tasks: list, executor: Any, bar: Any) -> list:

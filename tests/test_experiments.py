@@ -289,3 +289,42 @@ def test_uccd_robust_horizon_campaign_is_msmpcs_comparison():
     keys = ("robust_horizon", "n_scenarios", "cost_mean", "cost_max", "violation_max")
     assert [[r[k] for k in keys] for r in got["rows"]] == [[r[k] for k in keys] for r in want.rows]
     assert [r["status"] for r in got["rows"]] == ["ok", "ok"] and got["plants"] == 8
+
+
+def test_campaign_with_references_tracks_and_measures_from_them():
+    """A setpoint campaign equals closed_loop with that reference; cost from the math."""
+    h = 0.2
+    A, B = np.array([[1.0, h], [0.0, 1.0]]), np.array([[h * h / 2], [h]])
+    Q, R = np.diag([1.0, 0.1]), np.array([[0.1]])
+    problem = msmpc.MultiStageProblem(
+        [msmpc.DiscreteSystem(A, g * B) for g in (0.8, 1.2)], 10, robust_horizon=1,
+        stage_cost=msmpc.QuadraticCost(Q=Q, R=R), terminal_cost=msmpc.QuadraticCost(Q=10 * Q),
+        u_min=-1.0, u_max=1.0,
+    )  # fmt: skip
+    plants = [msmpc.DiscreteSystem(A, g * B) for g in (0.9, 1.1)]
+    ref, uref = np.array([1.0, 0.0]), np.array([0.05])
+    make = functools.partial(msmpc.MPC, problem)
+    camp = ex.run_closed_loops(make, plants, [0.0, 0.0], 25, reference=ref, input_reference=uref)
+    for i, plant in enumerate(plants):
+        res = msmpc.closed_loop(plant, make(), [0.0, 0.0], 25, reference=ref,
+                                input_reference=uref)  # fmt: skip
+        np.testing.assert_array_equal(camp.x[i], res.x)
+        e, v = res.x - ref, res.u - uref
+        cost = 0.5 * sum(e[k] @ Q @ e[k] + v[k] @ R @ v[k] for k in range(25))
+        cost += 0.5 * e[25] @ (10 * Q) @ e[25]
+        assert camp.cost[i] == pytest.approx(cost, rel=1e-12)
+    assert np.all(camp.settling_step > 0) and camp.settings["reference"]
+    regulation = ex.run_closed_loops(make, plants, [0.0, 0.0], 25)
+    assert np.all(regulation.cost == 0.0)  # from the origin, no reference: nothing to do
+
+
+def test_campaign_reference_must_be_picklable_for_workers():
+    from concurrent.futures import ThreadPoolExecutor
+
+    problem = msmpc.MultiStageProblem([msmpc.DiscreteSystem([[1.0]], [[1.0]])], 3)
+    make = functools.partial(msmpc.MPC, problem)
+    with ThreadPoolExecutor(1) as pool, pytest.raises(msmpc.ValidationError, match="picklable"):
+        ex.run_closed_loops(
+            make, [msmpc.DiscreteSystem([[1.0]], [[1.0]])], [0.0], 2, executor=pool,
+            reference=lambda k: np.array([1.0]),
+        )  # fmt: skip
