@@ -674,6 +674,8 @@ def compare_robust_horizons(
     disturbances: Any = None,
     initial_input: Any = None,
     seed: int = 0,
+    reference: Any = None,
+    input_reference: Any = None,
 ) -> ComparisonResult:
     """Run the same campaign for every robust horizon of ``problem`` (module docstring).
 
@@ -685,6 +687,7 @@ def compare_robust_horizons(
     the fallback), ``failed`` loops, ``step_time_median`` / ``_p95`` / ``_max`` and the
     median settling step.  A setting the controller cannot run (several scenarios without a
     shared first control: ``None`` or 0) is kept as a row with its ``status``.
+    ``reference`` / ``input_reference`` drive every loop (:func:`run_closed_loops`).
     """
     from .problem import MultiStageProblem
     from .solve import solve
@@ -707,22 +710,39 @@ def compare_robust_horizons(
             note = "not applicable: no shared first control (MPC needs r >= 1)"
             rows.append(row | {"status": note})
             continue
-        row["open_loop_objective"] = _open_loop(solve, prob, x_first)
+        row["open_loop_objective"] = _open_loop(
+            solve, prob, x_first, _first_window(reference, prob.horizon + 1),
+            _first_window(input_reference, prob.horizon),
+        )  # fmt: skip
         make = functools.partial(_make_mpc, prob, mode, initial_input)
-        camp = run_closed_loops(make, plants, x0s, steps, disturbances=disturbances,
-                                executor=executor, seed=seed)  # fmt: skip
+        camp = run_closed_loops(
+            make, plants, x0s, steps, disturbances=disturbances, executor=executor, seed=seed,
+            reference=reference, input_reference=input_reference,
+        )  # fmt: skip
         s = camp.summary()
         rows.append(row | {"status": "ok", "infeasible_steps": s.pop("fallback_steps")} | s)
     settings = {"mode": mode, "steps": positive_int("steps", steps), "loops": len(plants),
-                "seed": int(seed)}  # fmt: skip
+                "seed": int(seed), "reference": reference is not None}  # fmt: skip
     return ComparisonResult(rows=rows, settings=settings)
 
 
-def _open_loop(solve, prob, x0) -> float:
+def _open_loop(solve, prob, x0, x_ref=None, u_ref=None) -> float:
     try:
-        return float(solve(prob, x0).objective)
+        return float(solve(prob, x0, x_ref=x_ref, u_ref=u_ref).objective)
     except MSMPCError:
         return math.nan
+
+
+def _first_window(reference: Any, rows: int) -> Any:
+    """Return the reference the controller gets at step 0 (as ``closed_loop`` windows it)."""
+    if reference is None:
+        return None
+    if callable(reference):
+        return reference(0)
+    ref = np.asarray(reference, dtype=float)
+    if ref.ndim == 1:
+        return ref
+    return ref[np.minimum(np.arange(rows), ref.shape[0] - 1)]
 
 
 # ---- tables --------------------------------------------------------------------------------

@@ -328,3 +328,19 @@ def test_campaign_reference_must_be_picklable_for_workers():
             make, [msmpc.DiscreteSystem([[1.0]], [[1.0]])], [0.0], 2, executor=pool,
             reference=lambda k: np.array([1.0]),
         )  # fmt: skip
+
+
+def test_comparison_with_a_reference_drives_loops_and_open_loop():
+    h = 0.2
+    A, B = np.array([[1.0, h], [0.0, 1.0]]), np.array([[h * h / 2], [h]])
+    problem = msmpc.MultiStageProblem(
+        [msmpc.DiscreteSystem(A, g * B) for g in (0.8, 1.2)], 8, robust_horizon=1,
+        stage_cost=msmpc.QuadraticCost(Q=np.eye(2), R=[[0.1]]),
+        terminal_cost=msmpc.QuadraticCost(Q=np.eye(2)), u_min=-1.0, u_max=1.0,
+    )  # fmt: skip
+    plants = [msmpc.DiscreteSystem(A, B)]
+    ref = np.array([1.0, 0.0])
+    cmp_ = ex.compare_robust_horizons(problem, [1, "full"], plants, [0.0, 0.0], 15, reference=ref)
+    plan = msmpc.solve(problem, [0.0, 0.0], x_ref=ref)
+    assert cmp_.rows[0]["open_loop_objective"] == pytest.approx(plan.objective, rel=1e-9)
+    assert all(r["cost_mean"] > 0 for r in cmp_.rows) and cmp_.settings["reference"]
