@@ -364,12 +364,16 @@ def _run_batch(task: tuple[Any, ...]) -> list[dict[str, Any]]:
     """Run the loops of one batch with one controller (a pure function for any worker)."""
     from .simulate import closed_loop
 
-    make_controller, loops, steps, refs = task
+    make_controller, loops, steps, refs, feedback = task
     controller = make_controller()
+    loop_options = dict(refs)
+    if feedback["make_estimator"] is not None:
+        loop_options["estimator"] = feedback["make_estimator"](controller)
+        loop_options["measurement"] = feedback["measurement"]
     out = []
     for plant, x0, w in loops:
         try:
-            res = closed_loop(plant, controller, x0, steps, disturbance=w, **refs)
+            res = closed_loop(plant, controller, x0, steps, disturbance=w, **loop_options)
         except MSMPCError as exc:
             out.append({"status": f"failed: {exc}"})
             continue
@@ -442,6 +446,8 @@ def run_closed_loops(
     progress: bool = False,
     reference: Any = None,
     input_reference: Any = None,
+    make_estimator: Callable[[Any], Any] | None = None,
+    measurement: Any = None,
 ) -> CampaignResult:
     """Run one closed loop per plant (module docstring).
 
@@ -472,6 +478,15 @@ def run_closed_loops(
         The state / input references of every loop, as :func:`~msmpc.simulate.closed_loop`
         takes them (constant, a (T, n) schedule, or a picklable callable of the step).  The
         cost and the settling step are then measured from the references.
+    make_estimator : callable, optional
+        Output feedback: ``make_estimator(controller)`` returns the estimator of a batch's
+        controller (a fresh :class:`~msmpc.estimation.KalmanFilter`, or
+        ``operator.attrgetter("estimator")`` for an :class:`~msmpc.offset_free.OffsetFreeMPC`);
+        it is reset at the start of every loop.
+    measurement : callable, optional
+        ``measurement(x, u, k)`` of the loops (default: the controller's or the estimator's
+        own, as :func:`~msmpc.simulate.closed_loop` chooses); e.g. a seeded
+        :class:`~msmpc.estimation.LinearMeasurement`.
 
     Ctrl-C stops the campaign cleanly: the finished batches are returned, the others have
     status ``"interrupted"``.
@@ -495,9 +510,15 @@ def run_closed_loops(
     bar.start(f"{n} closed loops of {steps} steps in {len(batches)} batches")
     refs = {k: v for k, v in (("reference", reference), ("input_reference", input_reference))
             if v is not None}  # fmt: skip
-    if executor is not None and refs:
-        _check_picklable(refs)
-    parts = _run_batches([(make_controller, b, steps, refs) for b in batches], executor, bar)
+    feedback = {"make_estimator": make_estimator, "measurement": measurement}
+    if make_estimator is not None and not callable(make_estimator):
+        raise ValidationError("make_estimator must be a callable make_estimator(controller)")
+    if measurement is not None and make_estimator is None:
+        raise ValidationError("measurement was given without make_estimator")
+    if executor is not None:
+        _check_picklable({**refs, **{k: v for k, v in feedback.items() if v is not None}})
+    tasks = [(make_controller, b, steps, refs, feedback) for b in batches]
+    parts = _run_batches(tasks, executor, bar)
     done = sum(len(p) for p in parts if p is not None)
     bar.finish(f"{done} of {n} closed loops done")
     parts = [p if p is not None else [{"status": "interrupted"}] * len(b)
@@ -506,6 +527,7 @@ def run_closed_loops(
     settings = {
         "steps": steps, "loops": n, "batch_size": size, "executor": kind,
         "reference": reference is not None, "input_reference": input_reference is not None,
+        "estimator": make_estimator is not None,
     }  # fmt: skip
     return _assemble([r for part in parts for r in part], loops, steps, int(seed), settings)
 

@@ -344,3 +344,38 @@ def test_comparison_with_a_reference_drives_loops_and_open_loop():
     plan = msmpc.solve(problem, [0.0, 0.0], x_ref=ref)
     assert cmp_.rows[0]["open_loop_objective"] == pytest.approx(plan.objective, rel=1e-9)
     assert all(r["cost_mean"] > 0 for r in cmp_.rows) and cmp_.settings["reference"]
+
+
+def test_output_feedback_campaign_equals_closed_loops_with_the_estimator():
+    """make_estimator: each loop runs as closed_loop(..., estimator=, measurement=)."""
+    import operator
+
+    sys_ = msmpc.DiscreteSystem([[1.0, 0.1], [0.0, 0.95]], [[0.005], [0.1]])
+    problem = msmpc.MultiStageProblem(
+        [sys_], 10, stage_cost=msmpc.QuadraticCost(Q=np.eye(2), R=[[0.1]]),
+        terminal_cost=msmpc.QuadraticCost(Q=np.eye(2)), u_min=-1.0, u_max=1.0,
+    )  # fmt: skip
+    sensor = msmpc.LinearMeasurement([[1.0, 0.0]], noise=0.02, seed=3)
+    make_kf = functools.partial(_kalman_for, sys_)
+    plants = [sys_, msmpc.DiscreteSystem(sys_.A, 1.2 * sys_.B)]
+    camp = ex.run_closed_loops(
+        functools.partial(msmpc.MPC, problem), plants, [1.0, 0.0], 20, make_estimator=make_kf,
+        measurement=sensor,
+    )  # fmt: skip
+    for i, plant in enumerate(plants):
+        res = msmpc.closed_loop(plant, msmpc.MPC(problem), [1.0, 0.0], 20,
+                                estimator=make_kf(None), measurement=sensor)  # fmt: skip
+        np.testing.assert_array_equal(camp.x[i], res.x)
+    assert camp.settings["estimator"]
+    # an offset-free controller brings its own estimator
+    offset_free = functools.partial(msmpc.OffsetFreeMPC, problem, [[1.0, 0.0]], [0.5])
+    free = ex.run_closed_loops(offset_free, plants, [0.0, 0.0], 200,
+                               make_estimator=operator.attrgetter("estimator"))  # fmt: skip
+    assert free.status == ("ok", "ok") and np.all(np.abs(free.x[:, -1, 0] - 0.5) < 1e-3)
+    with pytest.raises(msmpc.ValidationError, match="without make_estimator"):
+        ex.run_closed_loops(functools.partial(msmpc.MPC, problem), plants, [1.0, 0.0], 2,
+                            measurement=sensor)  # fmt: skip
+
+
+def _kalman_for(system, controller):
+    return msmpc.KalmanFilter(system, 1e-4, 4e-4, [[1.0, 0.0]], steady_state=True)
