@@ -1,5 +1,6 @@
 """Nonlinear models: Jacobians, linearisation, continuous plants, successive linearisation MPC."""
 
+import functools
 import sys
 from pathlib import Path
 
@@ -25,6 +26,19 @@ def _analytic(x, u, p):
 
 
 X, U, P = np.array([0.3, 0.7]), np.array([0.2, -1.1]), np.array([1.5])
+
+OSC_A = np.array([[0.0, 1.0], [-2.0, -0.3]])
+OSC_GAINS = np.array([[0.8], [1.2]])
+OSC_PROBLEM = dict(
+    horizon=10, robust_horizon=1, u_min=-1.0, u_max=1.0,
+    stage_cost=msmpc.QuadraticCost(Q=np.eye(2), R=[[0.1]], R_delta=[[0.05]]),
+    terminal_cost=msmpc.QuadraticCost(Q=np.eye(2)),
+)  # fmt: skip
+
+
+def _oscillator(nonlinearity, x, u, p):
+    """An oscillator with uncertain input gain p, plus ``nonlinearity * sin(x_1)``."""
+    return OSC_A @ x + np.array([0.0, p[0]]) * u[0] + np.array([0.0, nonlinearity * np.sin(x[0])])
 
 
 @pytest.mark.parametrize(
@@ -99,18 +113,8 @@ def test_linear_f_gives_the_linear_system_exactly():
 
 def test_linear_f_through_successive_linearisation_gives_the_linear_plans():
     """A linear model run by SuccessiveLinearizationMPC = MPC on the linear problem."""
-    Ac = np.array([[0.0, 1.0], [-2.0, -0.3]])
-
-    def f(x, u, p):
-        return Ac @ x + np.array([0.0, p[0]]) * u[0]
-
-    gains = np.array([[0.8], [1.2]])
-    model = msmpc.NonlinearSystem(f, 2, 1, 1)
-    kwargs = dict(
-        horizon=10, robust_horizon=1, u_min=-1.0, u_max=1.0,
-        stage_cost=msmpc.QuadraticCost(Q=np.eye(2), R=[[0.1]], R_delta=[[0.05]]),
-        terminal_cost=msmpc.QuadraticCost(Q=np.eye(2)),
-    )  # fmt: skip
+    model = msmpc.NonlinearSystem(functools.partial(_oscillator, 0.0), 2, 1, 1)
+    gains, kwargs, Ac = OSC_GAINS, OSC_PROBLEM, OSC_A
     linear = [msmpc.LinearSystem(Ac, [[0.0], [g]]).discretize(0.1) for g in gains[:, 0]]
     reference = msmpc.MPC(msmpc.MultiStageProblem(linear, **kwargs), initial_input=[0.0])
     problem = msmpc.MultiStageProblem(
@@ -266,18 +270,8 @@ def test_successive_linearisation_bad_setup():
 
 def test_successive_linearisation_agrees_across_solver_paths():
     """Sparse PIQP, condensed DAQP and auto give the same nonlinear closed loop."""
-    Ac = np.array([[0.0, 1.0], [-2.0, -0.3]])
-
-    def f(x, u, p):
-        return Ac @ x + np.array([0.0, p[0]]) * u[0] + np.array([0.0, 0.1 * np.sin(x[0])])
-
-    gains = np.array([[0.8], [1.2]])
-    model = msmpc.NonlinearSystem(f, 2, 1, 1)
-    kw = dict(
-        horizon=10, robust_horizon=1, u_min=-1.0, u_max=1.0,
-        stage_cost=msmpc.QuadraticCost(Q=np.eye(2), R=[[0.1]], R_delta=[[0.05]]),
-        terminal_cost=msmpc.QuadraticCost(Q=np.eye(2)),
-    )  # fmt: skip
+    model = msmpc.NonlinearSystem(functools.partial(_oscillator, 0.1), 2, 1, 1)
+    gains, kw = OSC_GAINS, OSC_PROBLEM
     plant = msmpc.ContinuousPlant(model, 0.1, p=[1.0])
     inputs = {}
     for solver in ("piqp", "daqp", "auto"):
