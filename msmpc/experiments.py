@@ -394,16 +394,13 @@ def _run_batch(task: tuple[Any, ...]) -> list[dict[str, Any]]:
 
 def _input_references(input_reference: Any, steps: int) -> np.ndarray | None:
     """Return the input reference of each step (first row of its window), or None."""
+    from .simulate import _reference_window, _signal
+
     if input_reference is None:
         return None
-    rows = []
-    for k in range(steps):
-        r = input_reference(k) if callable(input_reference) else input_reference
-        r = np.asarray(r, dtype=float)
-        if not callable(input_reference) and r.ndim == 2:
-            r = r[min(k, r.shape[0] - 1)]
-        rows.append(r[0] if r.ndim == 2 else r)
-    return np.array(rows)
+    signal = _signal("input_reference", input_reference, None)
+    rows = [np.asarray(_reference_window(signal, k, None), dtype=float) for k in range(steps)]
+    return np.array([r[0] if r.ndim == 2 else r for r in rows])
 
 
 def _loops(plants, x0s, steps, disturbances, seed):
@@ -757,14 +754,11 @@ def _open_loop(solve, prob, x0, x_ref=None, u_ref=None) -> float:
 
 def _first_window(reference: Any, rows: int) -> Any:
     """Return the reference the controller gets at step 0 (as ``closed_loop`` windows it)."""
+    from .simulate import _reference_window, _signal
+
     if reference is None:
         return None
-    if callable(reference):
-        return reference(0)
-    ref = np.asarray(reference, dtype=float)
-    if ref.ndim == 1:
-        return ref
-    return ref[np.minimum(np.arange(rows), ref.shape[0] - 1)]
+    return _reference_window(_signal("reference", reference, None), 0, rows)
 
 
 # ---- tables --------------------------------------------------------------------------------

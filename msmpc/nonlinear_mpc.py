@@ -89,6 +89,7 @@ class SuccessiveLinearizationMPC:
             )
         self.model = model
         self.parameters = parameter_values(parameters, model.n_params)
+        self._parameter_array = None if model.n_params == 0 else np.array(self.parameters)
         self.dt = model._step_dt(dt) if model.is_continuous else None
         self._lin = {"dt": self.dt, "method": method, "substeps": substeps}
         self.linearization = linearization
@@ -146,14 +147,14 @@ class SuccessiveLinearizationMPC:
         self.linearize_time = []
 
     def _systems_at(self, x: np.ndarray, u: np.ndarray) -> list:
+        """One linearisation per realisation at (x, u): batched unless RK4 sub-stepping."""
+        if self._lin["method"] == "rk4":
+            return [self.model.linearize(x, u, p, **self._lin) for p in self.parameters]
         n = len(self.parameters)
-        params = None if self.parameters[0] is None else np.array(self.parameters)
         return self.model.linearize_many(
-            np.broadcast_to(x, (n, x.size)), np.broadcast_to(u, (n, u.size)), params,
-            dt=self._lin["dt"], method=self._lin["method"],
-        ) if self._lin["method"] != "rk4" else [
-            self.model.linearize(x, u, p, **self._lin) for p in self.parameters
-        ]  # fmt: skip
+            np.broadcast_to(x, (n, x.size)), np.broadcast_to(u, (n, u.size)),
+            self._parameter_array, dt=self._lin["dt"], method=self._lin["method"],
+        )  # fmt: skip
 
     def _systems_along_plan(self) -> list:
         prob, qp, _, sol, *_ = self.mpc._last
