@@ -19,7 +19,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import ValidationError
+from ._validation import as_array, check_finite, positive_int
+from .errors import ShapeError, ValidationError
 from .problem import MultiStageProblem
 
 __all__ = ["prediction_matrices", "stacked_terminal_map", "terminal_map"]
@@ -96,21 +97,26 @@ def stacked_terminal_map(
     -------
     Phi, Gamma : as :func:`terminal_map`.
     """
-    N = int(horizon)
-    if N < 1:
-        raise ValidationError(f"horizon must be >= 1, got {horizon!r}")
+    N = positive_int("horizon", horizon)
 
     def staged(M, name):
-        M = np.asarray(M, dtype=float)
+        M = check_finite(name, as_array(name, M))
         if M.ndim == 3:
             return np.broadcast_to(M[:, None], (M.shape[0], N, *M.shape[1:]))
         if M.ndim != 4 or M.shape[1] != N:
             raise ValidationError(f"{name} must have shape (S, nx, .) or (S, {N}, nx, .)")
         return M
 
-    return _backward_terminal(
-        staged(A, "A"), staged(B, "B"), None if B_next is None else staged(B_next, "B_next")
-    )
+    A, B = staged(A, "A"), staged(B, "B")
+    B_next = None if B_next is None else staged(B_next, "B_next")
+    S, _, nx, _ = A.shape
+    if A.shape[2:] != (nx, nx) or B.shape[:3] != (S, N, nx):
+        raise ShapeError(
+            f"A {A.shape} must be (S, nx, nx) per stage and B (S, nx, nu); got B {B.shape}"
+        )
+    if B_next is not None and B_next.shape != B.shape:
+        raise ShapeError(f"B_next must have the shape of B {B.shape}, got {B_next.shape}")
+    return _backward_terminal(A, B, B_next)
 
 
 def _backward_terminal(A, B, B_next):

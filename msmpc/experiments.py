@@ -665,8 +665,11 @@ def tree_size(problem: Any) -> dict[str, int]:
     rows; simple bounds are not counted).  Used by :func:`compare_robust_horizons` and by
     uccd's robust-horizon study.
     """
+    from .problem import MultiStageProblem
     from .tree_qp import assemble
 
+    if not isinstance(problem, MultiStageProblem):
+        raise ValidationError(f"problem must be a MultiStageProblem, got {type(problem).__name__}")
     qp = assemble(problem)
     return {
         "n_scenarios": problem.n_scenarios,

@@ -9,6 +9,7 @@ import pytest
 import scipy.linalg
 
 import msmpc
+import msmpc.experiments
 from msmpc.nonlinear import _batch_expm
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
@@ -286,3 +287,56 @@ def test_successive_linearisation_agrees_across_solver_paths():
         inputs[solver] = res.u
     np.testing.assert_allclose(inputs["daqp"], inputs["piqp"], atol=1e-6)
     np.testing.assert_allclose(inputs["auto"], inputs["piqp"], atol=1e-6)
+
+
+def test_dynamics_offset_against_the_independent_formulation():
+    """Per-scenario offsets of one solve = the Clarabel reference QP with those affine terms."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from reference_qp import Spec, solve_reference
+
+    rng = np.random.default_rng(5)
+    A = [np.eye(2) + 0.1 * rng.standard_normal((2, 2)) for _ in range(2)]
+    B = [rng.standard_normal((2, 1)) for _ in range(2)]
+    offset = 0.1 * rng.standard_normal((2, 2))
+    N, Q, R = 6, np.eye(2), np.array([[0.5]])
+    problem = msmpc.MultiStageProblem(
+        [msmpc.DiscreteSystem(A[i], B[i]) for i in range(2)], N, robust_horizon=1,
+        stage_cost=msmpc.QuadraticCost(Q=Q, R=R), terminal_cost=msmpc.QuadraticCost(Q=Q),
+        u_min=-0.4, u_max=0.4,
+    )  # fmt: skip
+    x0 = np.array([1.0, -0.5])
+    u = msmpc.MPC(problem, solver="piqp").step(x0, dynamics_offset=offset)
+    spec = Spec(A=A, B=B, c=list(offset), E=None, W=None, N=N, r=1, Q=Q, R=R, QN=Q,
+                u_min=np.full((N, 1), -0.4), u_max=np.full((N, 1), 0.4))  # fmt: skip
+    _, u_ref, _ = solve_reference(spec, x0)
+    np.testing.assert_allclose(u, u_ref[0, 0], atol=1e-6)
+
+
+def test_bad_input_to_the_new_problem_and_condensing_helpers():
+    from msmpc.condense import stacked_terminal_map
+    from msmpc.equilibrate import equilibrate
+    from msmpc.nonlinear import parameter_values
+
+    one = msmpc.DiscreteSystem([[1.0]], [[1.0]])
+    mpc = msmpc.MPC(msmpc.MultiStageProblem([one], 3))
+    _bad(lambda: mpc.update_systems([msmpc.DiscreteSystem(np.eye(2), [[1.0], [0.0]])]),
+         "same structure")  # fmt: skip
+    _bad(lambda: mpc.update_systems([one, one]), "same structure")
+    _bad(lambda: msmpc.MultiStageProblem([one], 3).with_systems("x"), "sequence")
+    _bad(lambda: stacked_terminal_map(np.zeros((2, 2, 2)), np.zeros((2, 2, 1)), horizon=0),
+         "horizon")  # fmt: skip
+    _bad(lambda: stacked_terminal_map("a", np.zeros((2, 2, 1)), horizon=3), "A must be numeric")
+    _bad(lambda: stacked_terminal_map(np.zeros((2, 2, 2)), np.zeros((3, 2, 1)), horizon=3),
+         "B")  # fmt: skip
+    _bad(lambda: parameter_values([[1.0, 2.0, 3.0]], 2), r"n_params=2")
+    _bad(lambda: parameter_values(None, 2), "pass parameters")
+    _bad(lambda: msmpc.experiments.tree_size("p"), "MultiStageProblem")
+    small = msmpc.assemble(msmpc.MultiStageProblem([one], 3))
+    other = msmpc.assemble(msmpc.MultiStageProblem([one], 4))
+    _bad(lambda: equilibrate(small).rescaled(other), "same shapes")
+    model = msmpc.NonlinearSystem(lambda x, u, p: -x, 1, 1)
+    _bad(lambda: msmpc.ExtendedKalmanFilter(model, 1e-3, 1e-2, [[1.0]]), "pass dt")
+    _bad(lambda: msmpc.ExtendedKalmanFilter(model, 1e-3, 1e-2, [[1.0]], dt=0.1, method="x"),
+         "method")  # fmt: skip
+    _bad(lambda: msmpc.ExtendedKalmanFilter("m", 1e-3, 1e-2, [[1.0]]), "NonlinearSystem")
+    _bad(lambda: msmpc.ExtendedKalmanFilter(model, 1e-3, 0.0, [[1.0]], dt=0.1), "definite")
