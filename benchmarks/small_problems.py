@@ -1,6 +1,8 @@
 """The small-problem path: condensed DAQP against sparse PIQP, a bare floor, and do-mpc.
 
-Tables (all ratios are of times measured side by side in this one process):
+Tables (all ratios are of times measured side by side in this one process; the nominal and
+existing tables interleave their ``--repeat`` rounds over the controllers and keep each one's
+fastest per-step median, as this machine's speed drifts by 10-40 % within minutes):
 
 * ``nominal`` — S = 1 regulation loops: spring–mass (m = 1, k = 2, c = 0.4, h = 0.1,
   |u| <= 2, |v| <= 1.5) with N = 20 and N = 99, and the 4-state oscillating masses with
@@ -153,21 +155,22 @@ def nominal_rows(repeat: int) -> list[dict]:
     for name, build in NOMINAL.items():
         prob, x0, steps = build()
         plant = (prob.A[0, 0], prob.B[0, 0])
-        t_floor, xs_floor, _ = run_controller(lambda p=prob: floor_controller(p), x0, steps,
-                                              plant, repeat)  # fmt: skip
-        t_auto, xs_auto, auto = run_controller(lambda p=prob: msmpc.MPC(p), x0, steps, plant,
-                                               repeat)  # fmt: skip
-        t_piqp, xs_piqp, _ = run_controller(
-            lambda p=prob: msmpc.MPC(p, solver="piqp"), x0, steps, plant, repeat
-        )
-        diff = max(np.abs(xs_auto - xs_floor).max(), np.abs(xs_auto - xs_piqp).max())
+        makers = {
+            "floor": lambda p=prob: floor_controller(p),
+            "auto": lambda p=prob: msmpc.MPC(p),
+            "piqp": lambda p=prob: msmpc.MPC(p, solver="piqp"),
+        }
+        fresh = {k: m() for k, m in makers.items()}  # the loops compared before any timing
+        xs = {k: timed_loop(getattr(c, "step", c), x0, steps, plant)[1] for k, c in fresh.items()}
+        diff = max(np.abs(xs["auto"] - xs["floor"]).max(), np.abs(xs["auto"] - xs["piqp"]).max())
         if diff > 1e-6:
             raise SystemExit(f"{name}: the loops disagree ({diff:.2e}); not timing")
+        t, paths = interleaved_medians(makers, x0, steps, plant, repeat)
         rows.append({
-            "case": name, "path": auto.records[-1].solver, "floor_us": 1e6 * t_floor,
-            "auto_us": 1e6 * t_auto, "piqp_us": 1e6 * t_piqp, "auto_over_floor": t_auto / t_floor,
-            "piqp_over_auto": t_piqp / t_auto, "piqp_over_floor": t_piqp / t_floor,
-            "max_state_diff": diff,
+            "case": name, "path": "+".join(paths["auto"]), "floor_us": 1e6 * t["floor"],
+            "auto_us": 1e6 * t["auto"], "piqp_us": 1e6 * t["piqp"],
+            "auto_over_floor": t["auto"] / t["floor"], "piqp_over_auto": t["piqp"] / t["auto"],
+            "piqp_over_floor": t["piqp"] / t["floor"], "max_state_diff": diff,
         })  # fmt: skip
         print(f"[nominal] {name}: {rows[-1]['auto_us']:.1f} us auto", file=sys.stderr)
     return rows
@@ -263,17 +266,15 @@ def existing_cases() -> dict:
 
 
 def existing_rows(repeat: int) -> list[dict]:
+    """``auto`` against both forced paths, interleaved: this machine drifts by 10-40 %."""
     rows = []
     for name, (prob, mode, x0, steps, plant, u0) in existing_cases().items():
-        times, paths = {}, {}
-        for solver in ("auto", "piqp", "daqp"):
-            t, _, ctrl = run_controller(
-                lambda s=solver, p=prob, m=mode, u=u0: msmpc.MPC(p, mode=m, solver=s,
-                                                                 initial_input=u),
-                x0, steps, plant, repeat,
-            )  # fmt: skip
-            times[solver] = t
-            paths[solver] = sorted({r.solver for r in ctrl.records})
+        times, paths = interleaved_medians(
+            {s: (lambda s=s, p=prob, m=mode, u=u0: msmpc.MPC(p, mode=m, solver=s,
+                                                              initial_input=u))
+             for s in ("auto", "piqp", "daqp")},
+            x0, steps, plant, repeat,
+        )  # fmt: skip
         best = min(times["piqp"], times["daqp"])
         rows.append({
             "case": name, "auto_path": "+".join(paths["auto"]), "auto_ms": 1e3 * times["auto"],
@@ -282,6 +283,24 @@ def existing_rows(repeat: int) -> list[dict]:
         })  # fmt: skip
         print(f"[existing] {name}: auto/best = {rows[-1]['auto_over_best']:.2f}", file=sys.stderr)
     return rows
+
+
+def interleaved_medians(makers: dict, x0, steps, plant, repeat) -> tuple[dict, dict]:
+    """Per controller, the fastest of ``repeat`` per-step medians, the rounds interleaved."""
+    ctrls = {name: make() for name, make in makers.items()}
+    steppers = {name: getattr(c, "step", c) for name, c in ctrls.items()}  # the floor: a function
+    for step in steppers.values():
+        timed_loop(step, x0, steps, plant)  # set-up and warm-up
+    best = dict.fromkeys(ctrls, np.inf)
+    for _ in range(repeat):
+        for name, ctrl in ctrls.items():
+            if hasattr(ctrl, "reset"):
+                ctrl.reset()
+            times = timed_loop(steppers[name], x0, steps, plant)[0]
+            best[name] = min(best[name], float(np.median(times)))
+    paths = {name: sorted({r.solver for r in c.records}) for name, c in ctrls.items()
+             if hasattr(c, "records")}  # fmt: skip
+    return best, paths
 
 
 # ---- breakdown ------------------------------------------------------------------------------

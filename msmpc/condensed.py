@@ -186,44 +186,69 @@ class CondensedQP:
         multipliers of the simple bounds of ``w`` (positive at an upper bound), ``lam_c``
         those of the rows of ``C``.
         """
-        n = qp.n_variables
-        lam = lam_c[: self.n_g].copy()
-        mu = np.zeros(n)
-        mu[self.state_rows] = lam_c[self.n_g :]
-        mu += self._group_bound_multipliers(qp, lam_w)
-        grad = qp.P @ z + qp.q + mu
-        if lam.size:
-            grad += qp.G.T @ lam
-        y = self._equality_multipliers(grad)
-        return y, lam, mu
-
-    def _group_bound_multipliers(self, qp: TreeQP, lam_w: np.ndarray) -> np.ndarray:
-        """Each group's bound multiplier, placed on a member whose own bound is tight."""
-        mu = np.zeros(qp.n_variables)
-        for j in np.flatnonzero(lam_w):
-            members = np.flatnonzero(self.group == j)
-            bound = qp.ub[members] if lam_w[j] > 0 else qp.lb[members]
-            target = members[np.argmin(bound) if lam_w[j] > 0 else np.argmax(bound)]
-            mu[target] = lam_w[j]
-        return mu
-
-    def _equality_multipliers(self, grad: np.ndarray) -> np.ndarray:
-        r"""Solve :math:`A_D^\top y = -\nabla_D` on the eliminated variables (states, copies)."""
-        lu, dep = self._dependent_factor
-        y = np.zeros(self.qp.n_equalities)
-        if dep.size:
-            y[:] = lu.solve(-grad[dep], trans="T")
-        return y
+        return map_multipliers(
+            qp, self.group, self.state_rows, self.n_g, self._dependent_factor, z, lam_w, lam_c
+        )
 
     @cached_property
     def _dependent_factor(self):
         """LU factor of the equality block of the eliminated variables (square, nonsingular)."""
-        qp = self.qp
-        is_free = np.zeros(qp.n_variables, dtype=bool)
-        is_free[self.free] = True
-        dep = np.flatnonzero(~is_free)
-        A_D = qp.A[:, dep].tocsc()
-        return spla.splu(A_D), dep
+        return dependent_factor(self.qp, self.free)
+
+
+def dependent_factor(qp: TreeQP, free: np.ndarray) -> tuple[Any, np.ndarray]:
+    """LU of :math:`A_D` (the equality columns of the states and copies) and ``D``."""
+    is_free = np.zeros(qp.n_variables, dtype=bool)
+    is_free[free] = True
+    dep = np.flatnonzero(~is_free)
+    return spla.splu(qp.A[:, dep].tocsc()), dep
+
+
+def map_multipliers(
+    qp: TreeQP, group, state_rows, n_g: int, factor, z: np.ndarray, lam_w, lam_c
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    r"""``(y, lam, mu)`` of the tree QP from multipliers of eliminated forms (module doc).
+
+    ``lam_w``: of the free variables' simple bounds (positive at an upper bound); ``lam_c``:
+    of the ``n_g`` rows of ``G`` then of the bounded states ``state_rows``; ``factor``:
+    :func:`dependent_factor`.  The equality multipliers solve
+    :math:`A_D^	op y = -(Pz + q + G^	op\lambda + \mu)_D`.
+    """
+    lam = lam_c[:n_g].copy()
+    mu = np.zeros(qp.n_variables)
+    mu[state_rows] = lam_c[n_g:]
+    mu += _group_bound_multipliers(qp, group, lam_w)
+    grad = qp.P @ z + qp.q + mu
+    if lam.size:
+        grad += qp.G.T @ lam
+    lu, dep = factor
+    y = np.zeros(qp.n_equalities)
+    if dep.size:
+        y[:] = lu.solve(-grad[dep], trans="T")
+    return y, lam, mu
+
+
+def _group_bound_multipliers(qp: TreeQP, group: np.ndarray, lam_w: np.ndarray) -> np.ndarray:
+    """Each group's bound multiplier, placed on a member whose own bound is tight.
+
+    The member is the one with the tightest bound on the multiplier's side (the smallest
+    upper bound for a positive multiplier, the largest lower bound for a negative one), the
+    lowest index among equals.
+    """
+    mu = np.zeros(qp.n_variables)
+    members = np.flatnonzero(group >= 0)
+    g = group[members]
+    sign = lam_w[g]
+    on = sign != 0
+    members, g, sign = members[on], g[on], sign[on]
+    if not members.size:
+        return mu
+    key = np.where(sign > 0, qp.ub[members], -qp.lb[members])
+    order = np.lexsort((members, key, g))  # by group, then tightness, then index
+    g_sorted = g[order]
+    first = order[np.concatenate([[True], g_sorted[1:] != g_sorted[:-1]])]
+    mu[members[first]] = lam_w[g[first]]
+    return mu
 
 
 def _tie_groups(qp: TreeQP, n_x_rows: int) -> np.ndarray:
@@ -249,10 +274,10 @@ def _free_variables(qp: TreeQP) -> tuple[np.ndarray, np.ndarray]:
     n_x_rows = idx.initial_rows.size + idx.dynamics_rows.size
     label = _tie_groups(qp, n_x_rows)
     u_vars = np.sort(idx.u.ravel())
-    first = {}
-    for v in u_vars:  # ascending: the first member of each group is its smallest index
-        first.setdefault(label[v], v)
-    reps = np.array(sorted(first.values()), dtype=int)
+    # the first member of each group is its smallest index (u_vars ascending)
+    labels, first_at = np.unique(label[u_vars], return_index=True)
+    reps_of_label = u_vars[first_at]
+    reps = np.sort(reps_of_label)
     others = [idx.slack.astype(int)]
     if idx.epigraph is not None:
         others.append(np.array([idx.epigraph]))
@@ -260,7 +285,7 @@ def _free_variables(qp: TreeQP) -> tuple[np.ndarray, np.ndarray]:
     position = np.full(n, -1)
     position[free] = np.arange(free.size)
     group = np.full(n, -1)
-    group[u_vars] = position[np.array([first[label[v]] for v in u_vars])]
+    group[u_vars] = position[reps_of_label[np.searchsorted(labels, label[u_vars])]]
     group[free[reps.size :]] = np.arange(reps.size, free.size)
     return free, group
 

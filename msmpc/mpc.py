@@ -7,7 +7,11 @@ sparse PIQP (a step writes the measured state into ``b`` and calls ``update()`` 
 ``solve()``), or — ``solver="auto"`` on a small, strictly convex tree, or ``"daqp"`` — the
 condensed QP with DAQP (:mod:`msmpc.active_set`: the step's vectors from an exact affine map
 of the measured state and the previous input, the last working set shifted by one stage as
-warm start).
+warm start).  Once a horizon length has been solved that way, a step whose only data are the
+measured state (and the controller's own last input) runs on that horizon's
+:class:`~msmpc.affine_kernel.AffineKernel` — the same solve on preallocated buffers with the
+certificate in absolute terms — and takes the general path whenever the kernel cannot
+certify the answer, so the kernel changes a step's time, never its result.
 
 * ``mode="receding"`` — the same N-stage problem every step.
 * ``mode="shrinking"`` — step t solves the tail problem over stages t..N-1
@@ -28,7 +32,8 @@ from typing import Any
 import numpy as np
 
 from ._validation import as_array, check_choice, check_finite
-from .active_set import CondensedSolution, DAQPWorkspace, affine_data, daqp_available
+from .active_set import _FLAG_TEXT, CondensedSolution, DAQPWorkspace, affine_data, daqp_available
+from .affine_kernel import AffineKernel
 from .certificate import FEASIBILITY_TOL, certify
 from .equilibrate import is_well_scaled
 from .errors import (
@@ -43,8 +48,9 @@ from .errors import (
 from .online import step_data, step_qp
 from .plan import Plan
 from .problem import MultiStageProblem
+from .reduced import ReducedWorkspace, reduce_qp
 from .solve import PIQPWorkspace, _raise_for, available_solvers, solve_qp
-from .solver_rule import prefers_condensed
+from .solver_rule import prefers_condensed, prefers_reduced, reduction_pays
 from .tree_qp import TreeQP, assemble
 
 __all__ = ["MODES", "MPC", "StepRecord"]
@@ -132,6 +138,8 @@ class MPC:
         self._paths: dict[tuple[int, bool], str] = {}
         self._daqp: DAQPWorkspace | None = None
         self._affine: dict[tuple[int, bool, bool], Any] = {}
+        self._kernels: dict[tuple[int, bool], AffineKernel] = {}  # (remaining, has u_prev)
+        self._reductions: dict[tuple[int, bool], tuple[Any, ...]] = {}
         self.on_infeasible = on_infeasible
         self.workspaces: dict[Any, PIQPWorkspace] = {} if workspaces is None else workspaces
         self._well_scaled: dict[bool, bool] = {}  # per soft flag, from the first QP solved
@@ -212,6 +220,8 @@ class MPC:
         self._previous_qps.update({key: qp for key, (_, qp) in self._qps.items()})
         self._qps.clear()
         self._affine.clear()
+        self._kernels.clear()
+        self._reductions.clear()
         if self._daqp is not None:
             self._daqp.forget_matrices()
         for ws in self.workspaces.values():
@@ -245,7 +255,8 @@ class MPC:
                 qp = stepped  # else: the cached object, so the workspace updates b alone
         else:
             data, b = None, qp.with_initial_state(x)
-        if path == "daqp":
+        verdict = path == "daqp"
+        if verdict:
             sol = self._daqp.solve(qp, b, warm_start="shift").certified(self.feasibility_tol)
             if sol.status == "optimal":
                 return prob, qp, b, sol, data, path
@@ -256,12 +267,37 @@ class MPC:
             if key not in self.workspaces:
                 self.workspaces[key] = PIQPWorkspace(**self._options_for("piqp"))
             ws = self.workspaces[key]
+            sol = None if verdict else self._solve_reduced(key, qp, b, ws)
+            if sol is not None:
+                return prob, qp, b, sol, data, path
         sol = solve_qp(
             qp, b, solver=path, solver_options=self._options_for(path), workspace=ws,
             equilibrate=self._needs_scaling(qp, soft, path),
         )  # fmt: skip
         sol = certify(qp, b, sol, self.feasibility_tol)
         return prob, qp, b, sol, data, path
+
+    def _solve_reduced(self, key, qp: TreeQP, b: np.ndarray, ws: PIQPWorkspace) -> Any:
+        """Solve ``auto``'s PIQP step on the reduced QP; None: the full sparse QP decides.
+
+        Only an answer certified optimal on the tree QP is returned; any other outcome
+        (another status, a certificate that fails, a QP whose vectors observe an eliminated
+        state) is left to the full sparse QP, which gives every verdict.
+        """
+        if self.solver != "auto" or self._needs_scaling(qp, key[1], "piqp"):
+            return None
+        ids = (id(qp.P), id(qp.A), id(qp.G))
+        hit = self._reductions.get(key)
+        if hit is None or hit[0] != ids:  # hit[1] keeps those matrices (and ids) alive
+            hit = self._reductions[key] = (ids, qp, _reduced_workspace(qp, ws))
+        red = hit[2]
+        if red is None or not red.reduced.applies_to(qp):
+            return None
+        sol = red.solve(qp, b)[0]
+        if sol.status != "optimal":
+            return None
+        sol = certify(qp, b, sol, self.feasibility_tol)
+        return sol if sol.status == "optimal" else None
 
     def _solve_affine(self, remaining, soft, prob, qp, x, u_prev) -> Any:
         """Solve condensed from the affine map of (x, u_prev), warm-started and shifted."""
@@ -284,7 +320,12 @@ class MPC:
                 raise ShapeError(f"u_prev must have shape ({prob.nu},), got {u_prev.shape}")
             p = np.concatenate([x, u_prev])
         sol = self._daqp.solve_affine(aff, p, x, warm_start="shift")
-        return sol.certified(self.feasibility_tol)
+        sol = sol.certified(self.feasibility_tol)
+        key = (remaining, u_prev is not None)
+        if not soft and sol.status == "optimal" and key not in self._kernels:
+            u_lo, u_up = prob.input_bounds
+            self._kernels[key] = AffineKernel(self._daqp, aff, u_lo[0], u_up[0])
+        return sol
 
     def _options_for(self, path: str) -> dict[str, Any]:
         return self.solver_options if path in self._candidates else {}
@@ -417,6 +458,19 @@ class MPC:
         All of these are written into the cached QP's vectors (no re-assembly).  The
         returned input always lies within the stage-0 input bounds.
         """
+        if (
+            self._kernels
+            and u_prev is None
+            and x_ref is None
+            and u_ref is None
+            and bounds is None
+            and disturbance_bounds is None
+            and y_ref is None
+            and dynamics_offset is None
+        ):  # the common step of a small controller: its condensed kernel, if it certifies
+            u = self._kernel_step(x)
+            if u is not None:
+                return u
         x = _measured_state(x, self.problem.nx)
         N = self.problem.horizon
         if self.mode == "shrinking":
@@ -471,12 +525,73 @@ class MPC:
         self._u_applied = u
         return u
 
+    def _kernel_step(self, x: Any) -> np.ndarray | None:
+        """Take the step on its horizon's :class:`AffineKernel` (None: the general path).
+
+        Everything not certified here (an unusual ``x``, a DAQP flag other than optimal, a
+        violation above the tolerance) goes to the general path, which validates, solves
+        the same QP from the same warm start and judges as ever.
+        """
+        prob = self.problem
+        if not (
+            type(x) is np.ndarray
+            and x.dtype == np.float64
+            and x.shape == (prob.nx,)
+            and math.isfinite(x.dot(x))
+        ):
+            return None
+        remaining = prob.horizon if self.mode == "receding" else prob.horizon - self._stage
+        u_prev = self._u_applied if self._needs_data else None
+        kernel = self._kernels.get((remaining, u_prev is not None))
+        if kernel is None:
+            return None
+        nx = prob.nx
+        p = np.empty(kernel.n_parameters + 1)  # [x, (u_prev,) 1]: also the step's record
+        p[:nx] = x
+        if u_prev is not None:
+            p[nx:-1] = u_prev
+        p[-1] = 1.0
+        result = kernel.run(p, self.feasibility_tol)
+        if result is None:
+            return None
+        w, _, flag, iterations, setup_time, solve_time, inside = result
+        self._last = (kernel, remaining, p, result)
+        slack = kernel.slack_w
+        self._pending.append(
+            (self._stage, "optimal", _FLAG_TEXT[flag], solve_time, setup_time, iterations,
+             False, 0.0 if slack is None else float(np.max(w[slack])), "daqp")
+        )  # fmt: skip
+        self._stage += 1
+        u = w[kernel.first_input]
+        if not inside:  # certified within tol: clip the rounding
+            np.maximum(u, kernel.u_min, out=u)
+            np.minimum(u, kernel.u_max, out=u)
+        self._u_applied = u
+        return u
+
+    def _from_kernel(self, kernel: AffineKernel, remaining: int, p, result) -> tuple:
+        """Build the general path's ``_last`` of a kernel step (its solution made now)."""
+        w, lam, flag, iterations, setup_time, solve_time, _ = result
+        prob, qp = self._qps[(remaining, False)]
+        x = p[: prob.nx].copy()
+        lower, upper = kernel.bounds_at(p)
+        nw = kernel.condensed.n_variables
+        sol = CondensedSolution(
+            w, lam[:nw], lam[nw:], kernel.condensed, kernel.data.qp, x, lower, upper,
+            "optimal", _FLAG_TEXT[flag], solve_time, setup_time, iterations,
+        ).certified(self.feasibility_tol)  # fmt: skip
+        online = {"u_prev": p[prob.nx : -1].copy()} if p.size > prob.nx + 1 else {}
+        return prob, qp, None, sol, None, "daqp", x, online
+
     @property
     def last_plan(self) -> Plan | None:
         """The certified :class:`Plan` of the last step (built on demand), or ``None``."""
         if self._last is None:
             return None
-        prob, qp, b, sol, data, path, x, online = self._last
+        last = self._last
+        if isinstance(last[0], AffineKernel):
+            last = self._last = self._from_kernel(*last)
+        prob, qp, b, sol, data, path, x, online = last
         if isinstance(sol, CondensedSolution) and data is None and (online or self._needs_data):
             # the affine fast path skipped the stepped QP: build it for the certificates
             from dataclasses import replace
@@ -488,6 +603,16 @@ class MPC:
         elif b is None:
             b = sol.b
         return Plan.from_solution(prob, qp, b, sol, path, data=data)
+
+
+def _reduced_workspace(qp: TreeQP, ws: PIQPWorkspace) -> ReducedWorkspace | None:
+    """Set PIQP up on ``qp`` reduced, if the rule of :mod:`msmpc.solver_rule` says so."""
+    if not prefers_reduced(qp):
+        return None
+    reduced = reduce_qp(qp)
+    if not reduction_pays(qp, reduced):
+        return None
+    return ReducedWorkspace(reduced, ws.settings)
 
 
 def _measured_state(x: Any, nx: int) -> np.ndarray:

@@ -219,6 +219,11 @@ class PIQPWorkspace:
         self._defaults: dict[str, float] = {}
 
     @property
+    def settings(self) -> dict[str, Any]:
+        """The PIQP settings of this workspace (validated; a copy)."""
+        return dict(self._settings)
+
+    @property
     def last_qp(self) -> TreeQP | None:
         """The QP this workspace solved last (a template for :func:`assemble` ``like=``)."""
         return self._qp

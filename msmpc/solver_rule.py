@@ -19,6 +19,14 @@ horizon.  The rule picks the condensed path when
 The limits are calibrated on this machine by ``benchmarks/small_problems.py --table rule``,
 which times both paths on a sweep of horizons and scenario counts and reports where the
 condensed path stops winning.
+
+A tree QP that goes to PIQP is solved *reduced* (:mod:`msmpc.reduced`: the states that enter
+no cost, bound or row eliminated) when at most half of its states are observed
+(:func:`prefers_reduced`, counted without building anything) and the reduced matrices have
+no more nonzeros than the tree QP's (:func:`reduction_pays`) — the paper's terminal-only
+problems (4 of 396 states observed per scenario) are the case it is for; a problem with a
+stage cost on every state is never reduced.  Only ``solver="auto"`` reduces, and only a
+QP that needs no equilibration; ``solver="piqp"`` solves the tree QP as assembled.
 """
 
 from __future__ import annotations
@@ -31,8 +39,11 @@ __all__ = [
     "COST_LIMIT",
     "DENSE_WORK_LIMIT",
     "MAX_CONDENSED_VARIABLES",
+    "MAX_OBSERVED_FRACTION",
     "condensed_size",
     "prefers_condensed",
+    "prefers_reduced",
+    "reduction_pays",
 ]
 
 #: Largest :math:`n_w (n_w + m)` routed to the condensed path (see the module docstring).
@@ -49,6 +60,9 @@ COST_LIMIT = 2.0**20
 
 #: Largest number of condensed variables routed to the condensed path.
 MAX_CONDENSED_VARIABLES = 1_000
+
+#: Largest fraction of observed states (in a cost, bound or row) of a QP solved reduced.
+MAX_OBSERVED_FRACTION = 0.5
 
 
 def condensed_size(qp: TreeQP) -> tuple[int, int]:
@@ -81,3 +95,19 @@ def prefers_condensed(qp: TreeQP) -> bool:
     if np.count_nonzero(qp.P.diagonal()) < n_w:
         return False
     return daqp_available() and is_well_scaled(qp, cost_limit=COST_LIMIT)
+
+
+def prefers_reduced(qp: TreeQP) -> bool:
+    """Whether at most :data:`MAX_OBSERVED_FRACTION` of ``qp``'s states are observed."""
+    from .reduced import observed_states
+
+    n_states = qp.index.x.size
+    return n_states > 0 and observed_states(qp).size <= MAX_OBSERVED_FRACTION * n_states
+
+
+def reduction_pays(qp: TreeQP, reduced) -> bool:
+    """Whether the reduced QP has no more nonzeros than ``qp`` (``P`` upper, ``A``, ``G``)."""
+    import scipy.sparse as sp
+
+    full = sp.triu(qp.P).nnz + qp.A.nnz + qp.G.nnz
+    return reduced.nnz <= full

@@ -1,0 +1,332 @@
+r"""The tree QP without its unobserved states: a smaller sparse QP for PIQP.
+
+Many tree problems look at few of their states: the paper's MSC problem has no stage cost,
+no state bounds and a terminal cost and bound only, so of its :math:`S N n_x` states only
+the :math:`S n_x` terminal ones enter the cost or a constraint.  A state that appears in no
+cost term (no entry of :math:`P` or :math:`q`), no bound and no row of :math:`G` is
+*unobserved*; eliminating it changes nothing but the size of the QP.
+
+With the free inputs, slacks and epigraph stacked in :math:`w` (the tie groups of
+:mod:`msmpc.condensed`) and the observed states in :math:`s`, every state is
+:math:`x = A_x^{-1}(b_x - A_w w)`, so the observed ones satisfy
+:math:`s = T_s w + Z_s b_x` with :math:`T_s = -S^\top A_x^{-1} A_w` and
+:math:`Z_s = S^\top A_x^{-1}` (:math:`S` selecting the observed states; one sparse LU of
+:math:`A_x` and one transposed solve per observed state).  The *reduced QP* in
+:math:`v = (w, s)`,
+
+.. math::  \min_v \tfrac12 v^\top M^\top P M v + (M^\top q)^\top v \quad\text{s.t.}\quad
+           s - T_s w = Z_s b_x,\quad G M v \le h,\quad \ell_v \le v \le \upsilon_v,
+
+(:math:`M` placing :math:`v` into :math:`z`: each free variable onto its group, each observed
+state onto itself; :math:`\ell_v, \upsilon_v` the groups' intersected bounds and the observed
+states' bounds) has the same minimisers as the tree QP, and its KKT system is a few dense
+rows instead of :math:`S N` dynamics blocks: on the paper's MSC problem (N = 99) 8 equality
+rows in 401 variables instead of 792 in 1188, and PIQP's solve takes a third of the time.
+
+Answers map back exactly: the states by one solve with the LU of :math:`A_x`, row and bound
+multipliers as they are (a group's bound multiplier on the member whose bound is tight), the
+equality multipliers from the stationarity of the eliminated variables
+(:meth:`msmpc.condensed.CondensedQP.multipliers`' rule) — so a reduced answer is a full
+:class:`~msmpc.solve.QPSolution` of the tree QP, certified like any other.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from .condensed import _free_variables, dependent_factor, map_multipliers
+from .errors import ValidationError
+from .solve import _PIQP_STATUS, QPSolution
+from .tree_qp import TreeQP
+
+__all__ = ["ReducedQP", "ReducedWorkspace", "observed_states", "reduce_qp"]
+
+
+def observed_states(qp: TreeQP) -> np.ndarray:
+    """QP indices of the states that enter the cost, a bound or a row of ``G`` (sorted)."""
+    if not isinstance(qp, TreeQP):
+        raise ValidationError(f"qp must be a TreeQP (msmpc.assemble), got {type(qp).__name__}")
+    x_vars = qp.index.x.ravel()
+    seen = np.zeros(qp.n_variables, dtype=bool)
+    P = qp.P.tocoo()
+    seen[P.row[P.data != 0]] = True
+    seen |= qp.q != 0
+    seen |= np.isfinite(qp.lb) | np.isfinite(qp.ub)
+    if qp.n_inequalities:
+        G = qp.G.tocoo()
+        seen[G.col[G.data != 0]] = True
+    return np.sort(x_vars[seen[x_vars]])
+
+
+@dataclass(frozen=True, eq=False)
+class ReducedQP:
+    r"""The reduced form of one set of tree-QP matrices (module docstring).
+
+    Attributes
+    ----------
+    P, A, G : scipy.sparse.csc_matrix
+        Reduced Hessian :math:`M^\top P M` (upper triangle), equality rows
+        :math:`[-T_s,\ I]` and inequality rows :math:`G M`.
+    vindex : ndarray of int, shape (n,)
+        Reduced variable of each QP variable (-1 for an eliminated state): :math:`M`.
+    Z_s : ndarray, shape (n_s, n_x)
+        Map of the state rows of ``b`` onto the equality right-hand side.
+    free, group : ndarray of int
+        As in :class:`~msmpc.condensed.CondensedQP`.
+    observed : ndarray of int
+        QP indices of the observed states (the last ``n_s`` reduced variables).
+    eliminated : ndarray of int
+        QP indices of the eliminated states.
+    state_rows : ndarray of int
+        The bounded states (a subset of ``observed``).
+    """
+
+    P: sp.csc_matrix
+    A: sp.csc_matrix
+    G: sp.csc_matrix
+    vindex: np.ndarray
+    Z_s: np.ndarray
+    free: np.ndarray
+    group: np.ndarray
+    observed: np.ndarray
+    eliminated: np.ndarray
+    state_rows: np.ndarray
+    n_g: int
+    qp: TreeQP = field(repr=False)
+    _x_factor: Any = field(repr=False)
+    _A_w: sp.csr_matrix = field(repr=False)
+    _cache: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def n_variables(self) -> int:
+        """Number of reduced variables, :math:`n_w + n_s`."""
+        return self.free.size + self.observed.size
+
+    @property
+    def n_w(self) -> int:
+        """Number of free variables (inputs of the tie groups, slacks, epigraph)."""
+        return self.free.size
+
+    def __repr__(self) -> str:
+        return (
+            f"ReducedQP(n_w={self.n_w}, observed={self.observed.size}, "
+            f"eliminated={self.eliminated.size}, nnz={self.nnz})"
+        )
+
+    @property
+    def nnz(self) -> int:
+        """Nonzeros of the reduced QP's matrices (``P`` upper triangle, ``A``, ``G``)."""
+        return int(self.P.nnz + self.A.nnz + self.G.nnz)
+
+    def applies_to(self, qp: TreeQP) -> bool:
+        """Whether ``qp``'s vectors keep the eliminated states unobserved (``q`` zero there)."""
+        return not np.any(qp.q[self.eliminated])
+
+    def vectors(self, qp: TreeQP, b: np.ndarray) -> dict[str, np.ndarray | None]:
+        """PIQP's vectors of the reduced QP for the data of ``qp`` and right-hand side ``b``."""
+        key = (qp.q, qp.lb, qp.ub, qp.h)
+        base = self._cache.get("base")
+        if base is None or any(a is not c for a, c in zip(base[0], key, strict=True)):
+            base = (key, self._base_vectors(qp))
+            self._cache["base"] = base
+        out = dict(base[1])
+        out["b"] = self.Z_s @ b[: self.Z_s.shape[1]]
+        return out
+
+    def _base_vectors(self, qp: TreeQP) -> dict[str, np.ndarray | None]:
+        g, nw = self.group, self.n_w
+        copies = np.flatnonzero(g >= 0)
+        w_lo, w_up = np.full(nw, -np.inf), np.full(nw, np.inf)
+        np.maximum.at(w_lo, g[copies], qp.lb[copies])
+        np.minimum.at(w_up, g[copies], qp.ub[copies])
+        m = self.n_g
+        return {
+            "c": self._gathered(qp.q),
+            "h_l": np.full(m, -np.inf) if m else None,
+            "h_u": qp.h.copy() if m else None,
+            "x_l": np.concatenate([w_lo, qp.lb[self.observed]]),
+            "x_u": np.concatenate([w_up, qp.ub[self.observed]]),
+        }
+
+    def _gathered(self, q: np.ndarray) -> np.ndarray:
+        r"""Return :math:`M^\top q`: each reduced variable's sum of its QP variables' entries."""
+        on = self.vindex >= 0
+        return np.bincount(self.vindex[on], weights=q[on], minlength=self.n_variables)
+
+    def primal(self, v: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """QP variables of a reduced solution: the states by one solve with ``A_x``."""
+        qp = self.qp
+        w = v[: self.n_w]
+        z = np.empty(qp.n_variables)
+        members = self.group >= 0
+        z[members] = w[self.group[members]]
+        n_x = self.Z_s.shape[1]
+        z[qp.index.x.ravel()] = self._x_factor.solve(b[:n_x] - self._A_w @ w)
+        return z
+
+    def solution(self, qp: TreeQP, b: np.ndarray, v, lam_g, mu_v, **info: Any) -> QPSolution:
+        """Map a reduced answer to the :class:`~msmpc.solve.QPSolution` of ``qp``."""
+        z = self.primal(v, b)
+        nw = self.n_w
+        # bounded states are observed; the other observed states have infinite bounds
+        position = np.searchsorted(self.observed, self.state_rows)
+        lam_c = np.concatenate([lam_g, mu_v[nw:][position]])
+        y, lam, mu = map_multipliers(
+            qp, self.group, self.state_rows, self.n_g, self._dependent, z, mu_v[:nw], lam_c
+        )
+        return QPSolution(z=z, y=y, lam=lam, mu=mu, **info)
+
+    @property
+    def _dependent(self):
+        hit = self._cache.get("dependent")
+        if hit is None:
+            hit = self._cache["dependent"] = dependent_factor(self.qp, self.free)
+        return hit
+
+
+def reduce_qp(qp: TreeQP) -> ReducedQP:
+    """Eliminate the unobserved states of ``qp`` (module docstring).
+
+    Parameters
+    ----------
+    qp : TreeQP
+        An assembled tree QP; its matrices and the pattern of its vectors (which entries of
+        ``q`` are nonzero, which bounds finite) decide what is observed.
+
+    Returns
+    -------
+    ReducedQP
+    """
+    observed = observed_states(qp)
+    idx = qp.index
+    n = qp.n_variables
+    x_vars = idx.x.ravel()
+    free, group = _free_variables(qp)
+    nw, n_s = free.size, observed.size
+    n_x = idx.initial_rows.size + idx.dynamics_rows.size
+    # v-index of each QP variable: its group for inputs/slacks/epigraph, nw + position for
+    # observed states, -1 for eliminated states
+    vindex = group.copy()
+    vindex[observed] = nw + np.arange(n_s)
+    position = np.full(n, -1)
+    position[x_vars] = np.arange(x_vars.size)
+    A_w = _mapped(qp.A[:n_x], None, group, (n_x, nw), "csr")
+    factor = spla.splu(_mapped(qp.A[:n_x], None, position, (n_x, x_vars.size), "csc"))
+    select = np.zeros((x_vars.size, n_s))
+    select[position[observed], np.arange(n_s)] = 1.0
+    Y = factor.solve(select, trans="T") if n_s else select  # A_x^-T S
+    T_s = (A_w.T @ Y).T  # = -T_s of the module docstring
+    bounded = np.isfinite(qp.lb[x_vars]) | np.isfinite(qp.ub[x_vars])
+    return ReducedQP(
+        P=_mapped(qp.P, vindex, vindex, (nw + n_s, nw + n_s), "csc", upper=True),
+        A=sp.csc_matrix(np.hstack([T_s, np.eye(n_s)])),
+        G=_mapped(qp.G, None, vindex, (qp.n_inequalities, nw + n_s), "csc"),
+        vindex=vindex,
+        Z_s=np.ascontiguousarray(Y.T),
+        free=free,
+        group=group,
+        observed=observed,
+        eliminated=np.setdiff1d(x_vars, observed),
+        state_rows=x_vars[bounded],
+        n_g=qp.n_inequalities,
+        qp=qp,
+        _x_factor=factor,
+        _A_w=A_w,
+    )
+
+
+def _mapped(mat, rows, cols, shape, fmt: str, upper: bool = False):
+    """``mat`` with its row and column indices mapped (-1: dropped), duplicates summed."""
+    coo = mat.tocoo()
+    r = coo.row if rows is None else rows[coo.row]
+    c = cols[coo.col]
+    keep = (r >= 0) & (c >= 0) & (coo.data != 0)
+    if upper:
+        keep &= r <= c
+    out = sp.coo_matrix((coo.data[keep], (r[keep], c[keep])), shape=shape)
+    out = out.tocsc() if fmt == "csc" else out.tocsr()
+    out.sum_duplicates()
+    out.eliminate_zeros()
+    return out
+
+
+class ReducedWorkspace:
+    """PIQP set up once on a :class:`ReducedQP`, then only updated (vectors that changed).
+
+    Parameters
+    ----------
+    reduced : ReducedQP
+    settings : dict
+        PIQP settings (validated by the caller, as for :class:`~msmpc.solve.PIQPWorkspace`).
+    """
+
+    def __init__(self, reduced: ReducedQP, settings: dict[str, Any]) -> None:
+        self.reduced = reduced
+        self._settings = {"verbose": False, **settings}
+        self._solver: Any = None
+        self._data: dict[str, Any] = {}
+        self.n_setups = 0
+        self.n_updates = 0
+
+    def solve(self, qp: TreeQP, b: np.ndarray) -> tuple[QPSolution, np.ndarray]:
+        """Solve the reduced QP of ``qp``, ``b``: the full-QP answer (optimal) or the raw one.
+
+        Returns ``(solution, v)``: for a status other than ``"optimal"`` the solution has no
+        meaningful ``z`` (the caller asks the full sparse QP for its verdict).
+        """
+        t0 = time.perf_counter()
+        red = self.reduced
+        vec = red.vectors(qp, b)
+        if self._solver is None:
+            self._setup(vec)
+        else:
+            changed = {k: v for k, v in vec.items() if v is not None and not
+                       np.array_equal(v, self._data[k])}  # fmt: skip
+            if "h_u" in changed:
+                changed["h_l"] = vec["h_l"]
+            if changed:
+                self._solver.update(**changed)
+                self.n_updates += 1
+        self._data = vec
+        t1 = time.perf_counter()
+        status = self._solver.solve()
+        t2 = time.perf_counter()
+        res = self._solver.result
+        v = np.array(res.x)
+        raw = status.name
+        info = {
+            "status": _PIQP_STATUS.get(raw, "failed"),
+            "solver_status": raw,
+            "solve_time": t2 - t1,
+            "setup_time": t1 - t0,
+            "iterations": int(res.info.iter),
+        }
+        if info["status"] != "optimal":
+            n = qp.n_variables
+            empty = QPSolution(np.full(n, np.nan), np.zeros(qp.n_equalities),
+                               np.zeros(qp.n_inequalities), np.zeros(n), **info)  # fmt: skip
+            return empty, v
+        lam_g = np.asarray(res.z_u) - np.asarray(res.z_l) if red.n_g else np.zeros(0)
+        mu_v = np.asarray(res.z_bu) - np.asarray(res.z_bl)
+        return red.solution(qp, b, v, lam_g, mu_v, **info), v
+
+    def _setup(self, vec: dict[str, Any]) -> None:
+        import piqp
+
+        red = self.reduced
+        solver = piqp.SparseSolver()
+        for key, val in self._settings.items():
+            setattr(solver.settings, key, val)
+        m = red.n_g
+        solver.setup(
+            P=red.P, c=vec["c"], A=red.A, b=vec["b"], G=red.G if m else None,
+            h_l=vec["h_l"], h_u=vec["h_u"], x_l=vec["x_l"], x_u=vec["x_u"],
+        )  # fmt: skip
+        self._solver = solver
+        self.n_setups += 1

@@ -1,0 +1,170 @@
+"""The reduced QP (unobserved states eliminated) against the tree QP and an independent one."""
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from reference_qp import Spec, solve_reference
+
+import msmpc
+from msmpc.certificate import certify
+from msmpc.errors import InfeasibleError, SolverError, ValidationError
+from msmpc.online import step_data, step_qp
+from msmpc.plan import Plan
+from msmpc.reduced import ReducedWorkspace, observed_states, reduce_qp
+from msmpc.solver_rule import prefers_reduced, reduction_pays
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+from sasa_closed_loop import build as msc_problem
+
+
+def terminal_instance(seed, robust_horizon=1, branching="delayed", N=6, soft=False):
+    """A random terminal-cost tree (input costs, rates, rows on inputs only), and its Spec."""
+    rng = np.random.default_rng(seed)
+    nx, nu, n_sys = 3, 2, 2
+    A, B, c, E = [], [], [], []
+    for _ in range(n_sys):
+        a = rng.normal(size=(nx, nx))
+        A.append(0.9 * a / max(1.0, np.max(np.abs(np.linalg.eigvals(a)))))
+        B.append(rng.normal(size=(nx, nu)))
+        c.append(0.1 * rng.normal(size=nx))
+        E.append(0.2 * rng.normal(size=(nx, 1)))
+    R = np.eye(nu) * rng.uniform(0.05, 0.3)
+    Rd = 0.2 * np.eye(nu)
+    rl = 0.1 * rng.normal(size=nu)
+    M = rng.normal(size=(nx, nx))
+    QN = M @ M.T + np.eye(nx)
+    u_max = np.tile([1.0, 1.2], (N, 1))
+    G_in = rng.normal(size=(1, nu))
+    H = np.vstack([np.eye(nx), -np.eye(nx)])
+    h = np.full(2 * nx, 1.5)
+    du = np.array([0.5, 0.7])
+    spec = Spec(
+        A=A, B=B, c=c, E=E, W=np.array([[-1.0], [1.0]]), N=N,
+        r={None: 0, "full": N}.get(robust_horizon, robust_horizon),
+        stagewise=branching == "stagewise", Q=np.zeros((nx, nx)), R=R, Rd=Rd, rl=rl, QN=QN,
+        u_min=-u_max, u_max=u_max,
+        rows=[(np.zeros((1, nx)), G_in, np.array([-1.0]), np.array([1.0]), False)],
+        terminal_H=H, terminal_h=h, du_min=-du, du_max=du,
+    )  # fmt: skip
+    problem = msmpc.MultiStageProblem(
+        systems=[msmpc.DiscreteSystem(A[i], B[i], c=c[i], E=E[i]) for i in range(n_sys)],
+        horizon=N, robust_horizon=robust_horizon, branching=branching,
+        stage_cost=msmpc.QuadraticCost(R=R, R_delta=Rd, r=rl),
+        terminal_cost=msmpc.QuadraticCost(Q=QN), u_min=-u_max, u_max=u_max,
+        disturbance=msmpc.Box([-1.0], [1.0]),
+        constraints=[msmpc.LinearConstraint(None, G_in, lower=[-1.0], upper=[1.0])],
+        terminal_set=msmpc.Polytope(H, h), du_min=-du, du_max=du, soft_terminal=soft,
+    )  # fmt: skip
+    return problem, spec, 0.4 * rng.normal(size=nx), 0.2 * rng.normal(size=nu)
+
+
+CASES = [(1, "delayed"), (2, "delayed"), ("full", "delayed"), (1, "stagewise"), (2, "stagewise")]
+
+
+@pytest.mark.parametrize("seed", range(3))
+@pytest.mark.parametrize("robust_horizon, branching", CASES)
+@pytest.mark.parametrize("soft", [False, True])
+def test_reduced_solution_matches_the_independent_formulation(
+    seed, robust_horizon, branching, soft
+):
+    N = 4 if branching == "stagewise" else 6
+    problem, spec, x0, u_prev = terminal_instance(seed, robust_horizon, branching, N, soft)
+    qp = step_qp(msmpc.assemble(problem), step_data(problem, x0, u_prev=u_prev))
+    red = reduce_qp(qp)
+    assert red.applies_to(qp) and prefers_reduced(qp)
+    assert red.observed.size == qp.index.x.shape[0] * 3  # the terminal states
+    sol, _ = ReducedWorkspace(red, {}).solve(qp, qp.b)
+    plan = Plan.from_solution(problem, qp, qp.b, certify(qp, qp.b, sol, 1e-6), "piqp")
+    assert plan.is_optimal(1e-6)
+    assert plan.dual_residual < 1e-7 and plan.complementarity < 1e-6  # the tree QP's own KKT
+    obj, u, _ = solve_reference(spec, x0, u_prev=u_prev)
+    assert plan.objective == pytest.approx(obj, rel=1e-6, abs=1e-6)
+    np.testing.assert_allclose(plan.u, u, atol=2e-5)
+
+
+@pytest.mark.parametrize("soft", [False, True])
+def test_auto_solves_the_paper_msc_tree_reduced_with_the_same_closed_loop(soft):
+    problem, plant = msc_problem(30)
+    problem = problem.with_options(soft_terminal=soft)
+    runs, ctrls = {}, {}
+    for solver in ("auto", "piqp"):
+        ctrls[solver] = ctrl = msmpc.MPC(problem, mode="shrinking", solver=solver)
+        runs[solver] = msmpc.closed_loop(plant, ctrl, [0.0, 0.0], 30)
+        assert ctrl.last_plan.is_optimal(1e-6)
+    np.testing.assert_allclose(runs["auto"].x, runs["piqp"].x, atol=1e-6)
+    np.testing.assert_allclose(runs["auto"].u, runs["piqp"].u, atol=1e-5)
+    reduced = [k for k, v in ctrls["auto"]._reductions.items() if v[2] is not None]
+    assert len(reduced) >= 20  # the long tails; the short ones are condensed
+    assert {r.solver for r in ctrls["auto"].records} <= {"piqp", "daqp"}
+    assert not ctrls["piqp"]._reductions  # solver="piqp" solves the tree QP as assembled
+
+
+def test_the_paper_msc_tree_keeps_its_terminal_states():
+    problem, _ = msc_problem(30)
+    qp = msmpc.assemble(problem)
+    assert observed_states(qp).size == 4 * 2  # the terminal states of the 4 scenarios
+    red = reduce_qp(qp)
+    assert prefers_reduced(qp) and reduction_pays(qp, red)
+    assert red.eliminated.size == 4 * 30 * 2 - 8 + 4 * 2  # x_0..x_{N-1} per scenario
+    assert red.n_variables == red.n_w + 8
+
+
+def test_reduced_answer_maps_back_to_a_full_solution():
+    problem, _ = msc_problem(20)
+    qp = msmpc.assemble(problem)
+    b = qp.with_initial_state(np.array([0.05, -0.1]))
+    sol, v = ReducedWorkspace(reduce_qp(qp), {}).solve(qp, b)
+    full = msmpc.solve_qp(qp, b, solver="clarabel",
+                          solver_options={"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10})  # fmt: skip
+    assert sol.status == "optimal"
+    assert qp.objective(sol.z) == pytest.approx(qp.objective(full.z), rel=1e-7, abs=1e-9)
+    np.testing.assert_allclose(qp.A @ sol.z, b, atol=1e-9)  # the states are the dynamics'
+    plan = Plan.from_solution(problem, qp, b, sol, "piqp")
+    assert plan.primal_residual < 1e-9 and plan.dual_residual < 1e-7
+    np.testing.assert_allclose(v[-8:], sol.z[np.sort(qp.index.x[:, -1].ravel())], atol=1e-7)
+
+
+def test_fully_observed_problems_are_not_reduced():
+    prob, _ = msc_problem(10)
+    staged = prob.with_options(stage_cost=msmpc.QuadraticCost(Q=np.eye(2), R=[[0.1]]))
+    qp = msmpc.assemble(staged)
+    assert observed_states(qp).size == qp.index.x.size  # a stage cost on x_0..x_N
+    assert not prefers_reduced(qp)
+
+
+def test_an_eliminated_state_with_a_linear_term_is_left_to_the_full_qp():
+    problem, _ = msc_problem(10)
+    qp = msmpc.assemble(problem)
+    red = reduce_qp(qp)
+    assert red.applies_to(qp)
+    q = qp.q.copy()
+    q[red.eliminated[3]] = 1.0
+    from dataclasses import replace
+
+    assert not red.applies_to(replace(qp, q=q))
+
+
+def test_infeasible_and_unbounded_verdicts_come_from_the_full_qp():
+    problem, _ = msc_problem(20)
+    x0 = np.array([0.0, 0.0])
+    tight = problem.with_options(terminal_x_max=np.full((4, 2), -0.5))  # x_N <= -0.5: no
+    for solver in ("auto", "piqp"):
+        with pytest.raises(InfeasibleError):
+            msmpc.MPC(tight, solver=solver).step(x0)
+    soft = msmpc.MPC(tight, on_infeasible="soften")
+    soft.step(x0)
+    assert soft.records[-1].fallback
+    free = problem.with_options(u_min=None, u_max=None, terminal_x_max=None,
+                                terminal_cost=msmpc.QuadraticCost(q=[1.0, 0.0]))  # fmt: skip
+    for solver in ("auto", "piqp"):
+        with pytest.raises(SolverError, match="unbounded"):
+            msmpc.MPC(free, solver=solver).step(x0)
+
+
+def test_bad_input_to_the_reduction_raises():
+    with pytest.raises(ValidationError, match="TreeQP"):
+        observed_states("not a qp")
+    with pytest.raises(ValidationError, match="TreeQP"):
+        reduce_qp(np.zeros(3))
