@@ -298,9 +298,15 @@ def interleaved_medians(makers: dict, x0, steps, plant, repeat) -> tuple[dict, d
                 ctrl.reset()
             times = timed_loop(steppers[name], x0, steps, plant)[0]
             best[name] = min(best[name], float(np.median(times)))
-    paths = {name: sorted({r.solver for r in c.records}) for name, c in ctrls.items()
-             if hasattr(c, "records")}  # fmt: skip
+    paths = {name: sorted({_path_name(r.solver, c) for r in c.records})
+             for name, c in ctrls.items() if hasattr(c, "records")}  # fmt: skip
     return best, paths
+
+
+def _path_name(solver: str, ctrl) -> str:
+    """``"piqp (reduced)"`` for ``auto``'s PIQP steps on reduced QPs (msmpc.reduced)."""
+    reduced = any(hit[2] is not None for hit in getattr(ctrl, "_reductions", {}).values())
+    return "piqp (reduced)" if solver == "piqp" and reduced else solver
 
 
 # ---- breakdown ------------------------------------------------------------------------------
@@ -361,22 +367,20 @@ def rule_rows(repeat: int) -> list[dict]:
             prob = sasa_grid_problem(r, N)
             x0, u0, mode, steps = np.zeros(2), None, "receding", 30
         plant = (prob.A[0, 0], prob.B[0, 0])
-        times = {}
-        for solver in ("piqp", "daqp"):
-            times[solver], _, ctrl = run_controller(
-                lambda s=solver, p=prob, m=mode, u=u0: msmpc.MPC(p, mode=m, solver=s,
-                                                                 initial_input=u),
-                x0, steps, plant, repeat,
-            )  # fmt: skip
-        qp = ctrl._qps[(prob.horizon, False)][1]
+        times, paths = interleaved_medians(
+            {s: (lambda s=s, p=prob, m=mode, u=u0: msmpc.MPC(p, mode=m, solver=s,
+                                                              initial_input=u))
+             for s in ("piqp", "daqp", "auto")},
+            x0, steps, plant, repeat,
+        )  # fmt: skip
+        qp = msmpc.assemble(prob)
         n_w, m = condensed_size(qp)
-        auto = msmpc.MPC(prob, mode=mode, initial_input=u0)
-        auto.step(x0)
         rows.append({
             "family": family, "N": N, "S or r": r, "n_w": n_w, "m": m, "work": n_w * (n_w + m),
             "piqp_us": 1e6 * times["piqp"], "daqp_us": 1e6 * times["daqp"],
+            "auto_us": 1e6 * times["auto"],
             "faster": "daqp" if times["daqp"] < times["piqp"] else "piqp",
-            "auto": auto.records[-1].solver, "limit": DENSE_WORK_LIMIT,
+            "auto": "+".join(paths["auto"]), "limit": DENSE_WORK_LIMIT,
         })  # fmt: skip
         print(f"[rule] {family} N={N} {r}: {rows[-1]['faster']}", file=sys.stderr)
     return rows
@@ -403,7 +407,8 @@ COLUMNS = {
                   ("plan_recovery_us", "Plan recovery µs", ".0f")],
     "rule": [("family", "family", ""), ("N", "N", ""), ("S or r", "S or r", ""), ("n_w", "n_w", ""),
              ("m", "m", ""), ("work", "n_w (n_w + m)", ""), ("piqp_us", "PIQP µs", ".1f"),
-             ("daqp_us", "DAQP µs", ".1f"), ("faster", "faster", ""), ("auto", "auto", "")],
+             ("daqp_us", "DAQP µs", ".1f"), ("faster", "faster", ""), ("auto", "auto", ""),
+             ("auto_us", "auto µs", ".1f")],
 }  # fmt: skip
 
 RUNNERS = {"nominal": nominal_rows, "oscillating": oscillating_rows, "existing": existing_rows,

@@ -4,8 +4,10 @@ Data flow: :class:`LinearSystem` → :meth:`~LinearSystem.discretize` → per-sc
 :class:`DiscreteSystem` (from the vertices of a :class:`Box` / :class:`Polytope`) →
 :class:`MultiStageProblem` (with its :class:`ScenarioTree`) → :func:`assemble` → :func:`solve`
 → :class:`Plan`; :class:`MPC` and :func:`closed_loop` run it in receding or shrinking horizon.
-Small trees are solved condensed (:func:`condense_qp`, :class:`DAQPWorkspace`), large ones
-sparse (:class:`PIQPWorkspace`); ``solver="auto"`` picks (:mod:`msmpc.solver_rule`).
+Small trees are solved condensed (:func:`condense_qp`, :class:`DAQPWorkspace`, a step on an
+:class:`AffineKernel`), large ones sparse (:class:`PIQPWorkspace`) — without their unobserved
+states when most states enter no cost or constraint (:func:`reduce_qp`);
+``solver="auto"`` picks (:mod:`msmpc.solver_rule`).
 Nonlinear models enter as :class:`NonlinearSystem` (linearised per scenario, and every step
 by :class:`SuccessiveLinearizationMPC`), true plants as :class:`ContinuousPlant`; state
 estimation by :class:`KalmanFilter` / :class:`ExtendedKalmanFilter`, offset-free tracking
@@ -17,6 +19,7 @@ here; campaigns of many closed loops and robust-horizon comparisons in
 
 from .active_set import CondensedSolution as CondensedSolution
 from .active_set import DAQPWorkspace as DAQPWorkspace
+from .affine_kernel import AffineKernel as AffineKernel
 from .condense import prediction_matrices as prediction_matrices
 from .condense import terminal_map as terminal_map
 from .condensed import CondensedQP as CondensedQP
@@ -47,6 +50,8 @@ from .plan import Plan as Plan
 from .problem import LinearConstraint as LinearConstraint
 from .problem import MultiStageProblem as MultiStageProblem
 from .problem import QuadraticCost as QuadraticCost
+from .reduced import ReducedQP as ReducedQP
+from .reduced import reduce_qp as reduce_qp
 from .simulate import ClosedLoopResult as ClosedLoopResult
 from .simulate import closed_loop as closed_loop
 from .solve import PIQPWorkspace as PIQPWorkspace
@@ -67,6 +72,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "MPC",
+    "AffineKernel",
     "Box",
     "ClosedLoopResult",
     "CondensedQP",
@@ -91,6 +97,7 @@ __all__ = [
     "Polytope",
     "QPIndex",
     "QuadraticCost",
+    "ReducedQP",
     "ScenarioTree",
     "ShapeError",
     "SolverError",
@@ -109,6 +116,7 @@ __all__ = [
     "condense_qp",
     "load",
     "prediction_matrices",
+    "reduce_qp",
     "solve",
     "solve_qp",
     "step_data",

@@ -293,7 +293,7 @@ class MPC:
         red = hit[2]
         if red is None or not red.reduced.applies_to(qp):
             return None
-        sol = red.solve(qp, b)[0]
+        sol = red.solve(qp, b)
         if sol.status != "optimal":
             return None
         sol = certify(qp, b, sol, self.feasibility_tol)
@@ -520,7 +520,7 @@ class MPC:
         if isinstance(sol, CondensedSolution):
             u = sol.w[sol.condensed.first_input]
         else:
-            u = sol.z[qp.index.u[0, 0]]
+            u = _values(sol, qp.index.u[0, 0])
         u = np.minimum(np.maximum(u, lo), up)
         self._u_applied = u
         return u
@@ -632,7 +632,7 @@ def _measured_state(x: Any, nx: int) -> np.ndarray:
 
 def _values(sol: Any, indices: Any) -> np.ndarray:
     """QP variable values of a solution (a condensed one without recovering every state)."""
-    if isinstance(sol, CondensedSolution):
+    if hasattr(sol, "variable"):  # condensed or reduced: no state recovery needed
         return sol.variable(indices)
     return sol.z[indices]
 

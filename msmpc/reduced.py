@@ -33,7 +33,8 @@ equality multipliers from the stationarity of the eliminated variables
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -42,10 +43,10 @@ import scipy.sparse.linalg as spla
 
 from .condensed import _free_variables, dependent_factor, map_multipliers
 from .errors import ValidationError
-from .solve import _PIQP_STATUS, QPSolution
+from .solve import _PIQP_STATUS
 from .tree_qp import TreeQP
 
-__all__ = ["ReducedQP", "ReducedWorkspace", "observed_states", "reduce_qp"]
+__all__ = ["ReducedQP", "ReducedSolution", "ReducedWorkspace", "observed_states", "reduce_qp"]
 
 
 def observed_states(qp: TreeQP) -> np.ndarray:
@@ -101,6 +102,7 @@ class ReducedQP:
     qp: TreeQP = field(repr=False)
     _x_factor: Any = field(repr=False)
     _A_w: sp.csr_matrix = field(repr=False)
+    _coupling: np.ndarray = field(repr=False)  # S^T A_x^-1 A_w: observed = Z_s b - this @ w
     _cache: dict = field(default_factory=dict, repr=False)
 
     @property
@@ -126,7 +128,10 @@ class ReducedQP:
 
     def applies_to(self, qp: TreeQP) -> bool:
         """Whether ``qp``'s vectors keep the eliminated states unobserved (``q`` zero there)."""
-        return not np.any(qp.q[self.eliminated])
+        hit = self._cache.get("applies")
+        if hit is None or hit[0] is not qp.q:
+            hit = self._cache["applies"] = (qp.q, not np.any(qp.q[self.eliminated]))
+        return hit[1]
 
     def vectors(self, qp: TreeQP, b: np.ndarray) -> dict[str, np.ndarray | None]:
         """PIQP's vectors of the reduced QP for the data of ``qp`` and right-hand side ``b``."""
@@ -170,17 +175,15 @@ class ReducedQP:
         z[qp.index.x.ravel()] = self._x_factor.solve(b[:n_x] - self._A_w @ w)
         return z
 
-    def solution(self, qp: TreeQP, b: np.ndarray, v, lam_g, mu_v, **info: Any) -> QPSolution:
-        """Map a reduced answer to the :class:`~msmpc.solve.QPSolution` of ``qp``."""
-        z = self.primal(v, b)
-        nw = self.n_w
+    def multipliers(self, qp: TreeQP, z: np.ndarray, lam_g, mu_v) -> tuple[np.ndarray, ...]:
+        """``(y, lam, mu)`` of the tree QP from the reduced multipliers (module docstring)."""
         # bounded states are observed; the other observed states have infinite bounds
         position = np.searchsorted(self.observed, self.state_rows)
-        lam_c = np.concatenate([lam_g, mu_v[nw:][position]])
-        y, lam, mu = map_multipliers(
-            qp, self.group, self.state_rows, self.n_g, self._dependent, z, mu_v[:nw], lam_c
-        )
-        return QPSolution(z=z, y=y, lam=lam, mu=mu, **info)
+        lam_c = np.concatenate([lam_g, mu_v[self.n_w :][position]])
+        return map_multipliers(
+            qp, self.group, self.state_rows, self.n_g, self._dependent, z, mu_v[: self.n_w],
+            lam_c,
+        )  # fmt: skip
 
     @property
     def _dependent(self):
@@ -188,6 +191,93 @@ class ReducedQP:
         if hit is None:
             hit = self._cache["dependent"] = dependent_factor(self.qp, self.free)
         return hit
+
+
+@dataclass(eq=False)
+class ReducedSolution:
+    r"""A reduced answer as a solution of the tree QP (``z, y, lam, mu`` on first use).
+
+    Treat it as immutable (not frozen, like :class:`~msmpc.active_set.CondensedSolution`,
+    to keep a controller step cheap).  :meth:`certified` judges it on the reduced rows,
+    with the observed states as the tree QP's states are recovered
+    (:math:`s = Z_s b_x - S^\top A_x^{-1} A_w w`, not the solver's own ``s``).
+    """
+
+    v: np.ndarray
+    lam_g: np.ndarray
+    mu_v: np.ndarray
+    reduced: ReducedQP = field(repr=False)
+    qp: TreeQP = field(repr=False)
+    b: np.ndarray = field(repr=False)
+    b_eq: np.ndarray = field(repr=False)
+    lower: np.ndarray = field(repr=False)
+    upper: np.ndarray = field(repr=False)
+    h: np.ndarray | None = field(repr=False)
+    status: str
+    solver_status: str
+    solve_time: float
+    setup_time: float
+    iterations: int
+
+    @property
+    def w(self) -> np.ndarray:
+        """The free variables (inputs of the tie groups, slacks, epigraph)."""
+        return self.v[: self.reduced.n_w]
+
+    def variable(self, indices: Any) -> np.ndarray:
+        """Values of QP variables that are inputs, slacks or the epigraph (not states)."""
+        return self.w[self.reduced.group[indices]]
+
+    @cached_property
+    def z(self) -> np.ndarray:
+        """QP variables: the free ones copied to their groups, the states by one LU solve."""
+        return self.reduced.primal(self.v, self.b)
+
+    @cached_property
+    def _multipliers(self):
+        return self.reduced.multipliers(self.qp, self.z, self.lam_g, self.mu_v)
+
+    @property
+    def y(self) -> np.ndarray:
+        """Equality multipliers of the tree QP."""
+        return self._multipliers[0]
+
+    @property
+    def lam(self) -> np.ndarray:
+        """Inequality-row multipliers of the tree QP."""
+        return self._multipliers[1]
+
+    @property
+    def mu(self) -> np.ndarray:
+        """Bound multipliers of the tree QP (positive at an upper bound)."""
+        return self._multipliers[2]
+
+    def certified(self, tol: float) -> ReducedSolution:
+        """Return this answer, ``w`` clipped within ``tol`` of its bounds, or demoted.
+
+        Bounds of ``w`` and of the observed states hold within ``tol`` (absolute), rows of
+        ``G`` within ``tol (1 + max|h|)``; anything else is ``"inaccurate"`` (the controller
+        then asks the tree QP).
+        """
+        if self.status != "optimal":
+            return self
+        red, nw = self.reduced, self.reduced.n_w
+        w, lo, up = self.w, self.lower, self.upper
+        s = self.b_eq - red._coupling.dot(w)
+        w_excess = max((w - up[:nw]).max(initial=-np.inf), (lo[:nw] - w).max(initial=-np.inf))
+        excess = max(w_excess, (s - up[nw:]).max(initial=-np.inf),
+                     (lo[nw:] - s).max(initial=-np.inf))  # fmt: skip
+        if red.n_g:
+            rows = red.G @ np.concatenate([w, s]) - self.h
+            excess = max(excess, rows.max() - tol * float(np.abs(self.h).max()))
+        if not excess <= tol:  # NaN fails too
+            detail = f"reduced bound or row violation {excess:.3g} (tolerance {tol:g})"
+            return replace(self, status="inaccurate",
+                           solver_status=f"{self.solver_status}; {detail}")  # fmt: skip
+        if w_excess <= 0.0:
+            return self
+        clipped = np.clip(w, lo[:nw], up[:nw])
+        return replace(self, v=np.concatenate([clipped, self.v[nw:]]))
 
 
 def reduce_qp(qp: TreeQP) -> ReducedQP:
@@ -238,6 +328,7 @@ def reduce_qp(qp: TreeQP) -> ReducedQP:
         qp=qp,
         _x_factor=factor,
         _A_w=A_w,
+        _coupling=np.ascontiguousarray(T_s),
     )
 
 
@@ -274,11 +365,11 @@ class ReducedWorkspace:
         self.n_setups = 0
         self.n_updates = 0
 
-    def solve(self, qp: TreeQP, b: np.ndarray) -> tuple[QPSolution, np.ndarray]:
-        """Solve the reduced QP of ``qp``, ``b``: the full-QP answer (optimal) or the raw one.
+    def solve(self, qp: TreeQP, b: np.ndarray) -> ReducedSolution:
+        """Solve the reduced QP of ``qp`` with right-hand side ``b`` (certify it next).
 
-        Returns ``(solution, v)``: for a status other than ``"optimal"`` the solution has no
-        meaningful ``z`` (the caller asks the full sparse QP for its verdict).
+        A status other than ``"optimal"`` is PIQP's on the reduced QP; verdicts belong to
+        the tree QP (the controller asks it).
         """
         t0 = time.perf_counter()
         red = self.reduced
@@ -286,8 +377,9 @@ class ReducedWorkspace:
         if self._solver is None:
             self._setup(vec)
         else:
-            changed = {k: v for k, v in vec.items() if v is not None and not
-                       np.array_equal(v, self._data[k])}  # fmt: skip
+            old = self._data
+            changed = {k: v for k, v in vec.items() if v is not None and v is not old[k]
+                       and not np.array_equal(v, old[k])}  # fmt: skip
             if "h_u" in changed:
                 changed["h_l"] = vec["h_l"]
             if changed:
@@ -298,23 +390,14 @@ class ReducedWorkspace:
         status = self._solver.solve()
         t2 = time.perf_counter()
         res = self._solver.result
-        v = np.array(res.x)
         raw = status.name
-        info = {
-            "status": _PIQP_STATUS.get(raw, "failed"),
-            "solver_status": raw,
-            "solve_time": t2 - t1,
-            "setup_time": t1 - t0,
-            "iterations": int(res.info.iter),
-        }
-        if info["status"] != "optimal":
-            n = qp.n_variables
-            empty = QPSolution(np.full(n, np.nan), np.zeros(qp.n_equalities),
-                               np.zeros(qp.n_inequalities), np.zeros(n), **info)  # fmt: skip
-            return empty, v
+        red = self.reduced
         lam_g = np.asarray(res.z_u) - np.asarray(res.z_l) if red.n_g else np.zeros(0)
-        mu_v = np.asarray(res.z_bu) - np.asarray(res.z_bl)
-        return red.solution(qp, b, v, lam_g, mu_v, **info), v
+        return ReducedSolution(
+            np.array(res.x), lam_g, np.asarray(res.z_bu) - np.asarray(res.z_bl), red, qp, b,
+            vec["b"], vec["x_l"], vec["x_u"], vec["h_u"], _PIQP_STATUS.get(raw, "failed"), raw,
+            t2 - t1, t1 - t0, int(res.info.iter),
+        )  # fmt: skip
 
     def _setup(self, vec: dict[str, Any]) -> None:
         import piqp

@@ -75,7 +75,7 @@ def test_reduced_solution_matches_the_independent_formulation(
     red = reduce_qp(qp)
     assert red.applies_to(qp) and prefers_reduced(qp)
     assert red.observed.size == qp.index.x.shape[0] * 3  # the terminal states
-    sol, _ = ReducedWorkspace(red, {}).solve(qp, qp.b)
+    sol = ReducedWorkspace(red, {}).solve(qp, qp.b)
     plan = Plan.from_solution(problem, qp, qp.b, certify(qp, qp.b, sol, 1e-6), "piqp")
     assert plan.is_optimal(1e-6)
     assert plan.dual_residual < 1e-7 and plan.complementarity < 1e-6  # the tree QP's own KKT
@@ -115,7 +115,8 @@ def test_reduced_answer_maps_back_to_a_full_solution():
     problem, _ = msc_problem(20)
     qp = msmpc.assemble(problem)
     b = qp.with_initial_state(np.array([0.05, -0.1]))
-    sol, v = ReducedWorkspace(reduce_qp(qp), {}).solve(qp, b)
+    sol = ReducedWorkspace(reduce_qp(qp), {}).solve(qp, b)
+    v = sol.v
     full = msmpc.solve_qp(qp, b, solver="clarabel",
                           solver_options={"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10})  # fmt: skip
     assert sol.status == "optimal"
@@ -168,3 +169,25 @@ def test_bad_input_to_the_reduction_raises():
         observed_states("not a qp")
     with pytest.raises(ValidationError, match="TreeQP"):
         reduce_qp(np.zeros(3))
+
+
+def test_reduced_certificate_judges_the_recovered_states_and_clips_rounding():
+    problem, _ = msc_problem(20)
+    qp = msmpc.assemble(problem)
+    b = qp.with_initial_state(np.array([0.0, 0.0]))
+    sol = ReducedWorkspace(reduce_qp(qp), {}).solve(qp, b)
+    assert sol.certified(1e-6).status == "optimal"
+    from dataclasses import replace
+
+    v = sol.v.copy()
+    v[0] = 1.0 + 5e-7  # an input 5e-7 above |u| <= 1: rounding, clipped onto the bound
+    near = replace(sol, v=v).certified(1e-6)
+    assert near.status == "optimal" and near.w[0] == 1.0
+    v[0] = 1.0 + 1e-3  # beyond the tolerance: demoted, the tree QP decides
+    assert replace(sol, v=v).certified(1e-6).status == "inaccurate"
+    v = sol.v.copy()
+    v[-1] += 1.0  # the solver's own terminal state is not what is judged
+    assert replace(sol, v=v).certified(1e-6).status == "optimal"
+    w_bad = sol.v.copy()
+    w_bad[1:20] = 1.0  # inputs that push x_N past its bound x1 <= 1/k
+    assert replace(sol, v=w_bad).certified(1e-6).status == "inaccurate"
