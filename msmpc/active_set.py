@@ -198,32 +198,52 @@ class AffineData:
     n_variables: int
 
 
-def affine_data(workspace: DAQPWorkspace, qp_at: Any, n_parameters: int) -> AffineData:
-    """Probe ``qp_at(p)`` (a stepped QP for data vector ``p``) at 0 and the unit vectors.
+def affine_data(
+    workspace: DAQPWorkspace,
+    qp_at: Any,
+    n_parameters: int,
+    *,
+    fixed_spread: bool = True,
+    at: np.ndarray | None = None,
+    steps: np.ndarray | None = None,
+) -> AffineData:
+    """Probe ``qp_at(p)`` (a stepped QP for data vector ``p``) at ``at`` and one step away.
 
-    The columns of the gain are differences of the condensed vectors at ``e_j`` and at 0;
-    infinite bounds stay infinite (their finiteness does not depend on the data).
+    The columns of the gain are differences of the condensed vectors at ``at + steps_j e_j``
+    and at ``at`` (default 0 and unit steps), divided by the step; the offset is the map at
+    0.  Infinite bounds stay infinite (their finiteness does not depend on the data).
+    ``fixed_spread``: the data move both bounds of a row together (states, inputs), so a
+    row empty for one ``p`` is empty for all — checked here; bound data (``False``) move
+    them apart, and their users check every ``p``.
     """
-    qp0 = qp_at(np.zeros(n_parameters))
+    at = np.zeros(n_parameters) if at is None else np.asarray(at, dtype=float)
+    steps = np.ones(n_parameters) if steps is None else np.asarray(steps, dtype=float)
+    qp0 = qp_at(at)
     cq = workspace.condensed(qp0)
     base = np.concatenate(cq.step_vectors(qp0, qp0.b))
     finite = np.isfinite(base)
     gain = np.zeros((base.size, n_parameters))
     for j in range(n_parameters):
-        qp_j = qp_at(np.eye(n_parameters)[j])
+        probe = at.copy()
+        probe[j] += steps[j]
+        qp_j = qp_at(probe)
         if workspace.condensed(qp_j) is not cq:
             raise ValidationError("internal: the probed QPs must share their matrices")
         col = np.concatenate(cq.step_vectors(qp_j, qp_j.b))
-        gain[finite, j] = col[finite] - base[finite]
+        gain[finite, j] = (col[finite] - base[finite]) / steps[j]
+    offset = base.copy()
+    offset[finite] -= gain[finite] @ at
     nw = cq.n_variables
     m = (base.size - nw) // 2
     both = finite[nw : nw + m] & finite[nw + m :]  # one-sided rows cannot become empty
     spread = gain[nw + m :][both] - gain[nw : nw + m][both]
-    if np.abs(spread).max(initial=0.0) > 1e-12 * max(1.0, np.abs(gain).max(initial=0.0)):
+    if fixed_spread and np.abs(spread).max(initial=0.0) > 1e-12 * max(
+        1.0, np.abs(gain).max(initial=0.0)
+    ):
         raise ValidationError("internal: the bounds' spread must not depend on the data")
-    if (base[nw : nw + m] > base[nw + m :]).any():  # empty for every p, as the spread is fixed
+    if fixed_spread and (base[nw : nw + m] > base[nw + m :]).any():  # empty for every p
         _raise_empty(qp0, cq, base[nw : nw + m], base[nw + m :])
-    return AffineData(qp=qp0, offset=base, gain=gain, n_variables=nw)
+    return AffineData(qp=qp0, offset=offset, gain=gain, n_variables=nw)
 
 
 class _Entry:

@@ -51,10 +51,20 @@ class AffineKernel:
     u_min, u_max : ndarray, shape (nu,)
         Stage-0 input bounds: the applied input is clipped onto them (the certificate
         admits ``tol`` of rounding; the plant never gets more).
+    moving_bounds : bool
+        The parameters include bounds (a data kernel): the bounds of every step are checked
+        for an empty row (then ``None``: the general path names it), and the applied input
+        is clipped onto the step's own stage-0 bounds.
     """
 
     def __init__(
-        self, workspace: DAQPWorkspace, data: AffineData, u_min: np.ndarray, u_max: np.ndarray
+        self,
+        workspace: DAQPWorkspace,
+        data: AffineData,
+        u_min: np.ndarray,
+        u_max: np.ndarray,
+        *,
+        moving_bounds: bool = False,
     ) -> None:
         entry = workspace._entry(data.qp)
         if entry.model is None:
@@ -89,6 +99,13 @@ class AffineKernel:
         slack = data.qp.index.slack
         self.slack_w = cq.group[slack] if slack.size else None
         self.u_min, self.u_max = np.array(u_min, dtype=float), np.array(u_max, dtype=float)
+        self.moving_bounds = moving_bounds
+
+    def input_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Stage-0 input bounds of the last run (the step's own when the bounds move)."""
+        if not self.moving_bounds:
+            return self.u_min, self.u_max
+        return self.lower[self.first_input], self.upper[self.first_input]
 
     def bounds_at(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Fresh ``(lower, upper)`` of the condensed QP for ``p = [x, (u_prev,) 1]``."""
@@ -107,6 +124,8 @@ class AffineKernel:
         """
         t0 = time.perf_counter()
         np.dot(p, self.map, out=self.out)
+        if self.moving_bounds and (self.lower > self.upper).any():
+            return None  # an empty row: the general path raises or softens, naming it
         ws, model = self.workspace, self.entry.model
         last = ws._last
         if last is not None and last[0] is self.condensed and last[1].dot(last[1]) == 0.0:

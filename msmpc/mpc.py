@@ -259,6 +259,9 @@ class MPC:
         if verdict:
             sol = self._daqp.solve(qp, b, warm_start="shift").certified(self.feasibility_tol)
             if sol.status == "optimal":
+                if not soft and set(online) - {"u_prev"}:
+                    self._add_data_kernel(remaining, prob, self._qp_for(remaining, soft)[1],
+                                          x, online)  # fmt: skip
                 return prob, qp, b, sol, data, path
             path = "piqp"  # a verdict other than optimal is PIQP's, certified as ever
         ws = None
@@ -460,15 +463,14 @@ class MPC:
         """
         if (
             self._kernels
-            and u_prev is None
-            and x_ref is None
-            and u_ref is None
-            and bounds is None
             and disturbance_bounds is None
             and y_ref is None
             and dynamics_offset is None
-        ):  # the common step of a small controller: its condensed kernel, if it certifies
-            u = self._kernel_step(x)
+        ):
+            if u_prev is None and x_ref is None and u_ref is None and bounds is None:
+                u = self._kernel_step(x)  # the common step, on the condensed kernel
+            else:
+                u = self._data_kernel_step(x, u_prev, x_ref, u_ref, bounds)
             if u is not None:
                 return u
         x = _measured_state(x, self.problem.nx)
@@ -554,8 +556,12 @@ class MPC:
         result = kernel.run(p, self.feasibility_tol)
         if result is None:
             return None
+        return self._kernel_record(kernel, remaining, p, result, None)
+
+    def _kernel_record(self, kernel, remaining, p, result, online) -> np.ndarray:
+        """Record a kernel step and return its clipped input (shared by both kernels)."""
         w, _, flag, iterations, setup_time, solve_time, inside = result
-        self._last = (kernel, remaining, p, result)
+        self._last = (kernel, remaining, p, result, online)
         slack = kernel.slack_w
         self._pending.append(
             (self._stage, "optimal", _FLAG_TEXT[flag], solve_time, setup_time, iterations,
@@ -564,12 +570,70 @@ class MPC:
         self._stage += 1
         u = w[kernel.first_input]
         if not inside:  # certified within tol: clip the rounding
-            np.maximum(u, kernel.u_min, out=u)
-            np.minimum(u, kernel.u_max, out=u)
+            u_min, u_max = kernel.input_bounds()
+            np.maximum(u, u_min, out=u)
+            np.minimum(u, u_max, out=u)
         self._u_applied = u
         return u
 
-    def _from_kernel(self, kernel: AffineKernel, remaining: int, p, result) -> tuple:
+    def _data_kernel_step(self, x, u_prev, x_ref, u_ref, bounds) -> np.ndarray | None:
+        """Take a step with references and bounds on a data kernel (None: general path).
+
+        Only float64 arrays (and float bounds) of a shape seen before on this horizon, all
+        finite, in receding mode; the parameter vector is ``[x, (u_prev,) x_ref, u_ref,
+        bounds..., 1]`` in :func:`_data_signature`'s order.
+        """
+        if self.mode != "receding" or type(x) is not np.ndarray or x.dtype != np.float64:
+            return None
+        if not self._needs_data:
+            if u_prev is not None:
+                return None  # validated (and otherwise unused) on the general path
+        elif u_prev is None:
+            u_prev = self._u_applied
+        signature, parts = _data_signature(x_ref, u_ref, bounds)
+        if signature is None:
+            return None
+        remaining = self.problem.horizon
+        kernel = self._kernels.get((remaining, u_prev is not None, signature))
+        if kernel is None or x.shape != (self.problem.nx,):
+            return None
+        head = [x] if u_prev is None else [x, np.asarray(u_prev, dtype=float).reshape(-1)]
+        p = np.concatenate([*head, *parts, _ONE])
+        if p.size != kernel.n_parameters + 1 or not math.isfinite(p.dot(p)):
+            return None
+        result = kernel.run(p, self.feasibility_tol)
+        if result is None:
+            return None
+        online = {"u_prev": u_prev, "x_ref": x_ref, "u_ref": u_ref, "bounds": bounds}
+        online = {k: v for k, v in online.items() if v is not None}
+        return self._kernel_record(kernel, remaining, p, result, online)
+
+    def _add_data_kernel(self, remaining, prob, qp, x, online) -> None:
+        """Probe the affine map of this step's kind of data and keep it as a kernel."""
+        u_prev = online.get("u_prev")
+        signature, parts = _data_signature(
+            online.get("x_ref"), online.get("u_ref"), online.get("bounds")
+        )
+        if signature is None or self.mode != "receding":
+            return
+        key = (remaining, u_prev is not None, signature)
+        head = [x] if u_prev is None else [x, u_prev]
+        at = np.concatenate([*head, *parts])
+        if key in self._kernels or at.size > MAX_DATA_PARAMETERS:
+            return
+        try:
+            aff = affine_data(
+                self._daqp, _data_probe(prob, qp, signature, [a.size for a in head]),
+                at.size, fixed_spread=False, at=at, steps=_probe_steps(signature, parts, at.size),
+            )  # fmt: skip
+        except MSMPCError:  # data that cannot be probed (e.g. a finiteness pattern)
+            return
+        u_lo, u_up = prob.input_bounds
+        self._kernels[key] = AffineKernel(
+            self._daqp, aff, u_lo[0], u_up[0], moving_bounds=bool(signature[2])
+        )
+
+    def _from_kernel(self, kernel: AffineKernel, remaining: int, p, result, online) -> tuple:
         """Build the general path's ``_last`` of a kernel step (its solution made now)."""
         w, lam, flag, iterations, setup_time, solve_time, _ = result
         prob, qp = self._qps[(remaining, False)]
@@ -580,7 +644,8 @@ class MPC:
             w, lam[:nw], lam[nw:], kernel.condensed, kernel.data.qp, x, lower, upper,
             "optimal", _FLAG_TEXT[flag], solve_time, setup_time, iterations,
         ).certified(self.feasibility_tol)  # fmt: skip
-        online = {"u_prev": p[prob.nx : -1].copy()} if p.size > prob.nx + 1 else {}
+        if online is None:  # the x-only kernel: u_prev is the rest of p
+            online = {"u_prev": p[prob.nx : -1].copy()} if p.size > prob.nx + 1 else {}
         return prob, qp, None, sol, None, "daqp", x, online
 
     @property
@@ -603,6 +668,78 @@ class MPC:
         elif b is None:
             b = sol.b
         return Plan.from_solution(prob, qp, b, sol, path, data=data)
+
+
+#: Largest parameter vector of a data kernel (one probe of the data path per entry).
+MAX_DATA_PARAMETERS = 256
+
+_ONE = np.ones(1)
+
+
+def _data_signature(x_ref, u_ref, bounds) -> tuple[Any, list[np.ndarray]]:
+    """Return the kind of a step's data (shapes, bound names) and its arrays, or (None, [])."""
+    parts = []
+    shapes = []
+    for arr in (x_ref, u_ref):
+        if arr is None:
+            shapes.append(None)
+            continue
+        if type(arr) is not np.ndarray or arr.dtype != np.float64:
+            return None, []
+        shapes.append(arr.shape)
+        parts.append(arr.ravel())
+    bound_sig = None
+    if bounds is not None:
+        if type(bounds) is not dict:
+            return None, []
+        items = []
+        for key in sorted(bounds):
+            val = bounds[key]
+            if type(val) is float:
+                val = np.array([val])
+                shape = ()
+            elif type(val) is np.ndarray and val.dtype == np.float64:
+                shape = val.shape
+            else:
+                return None, []
+            items.append((key, shape))
+            parts.append(val.ravel())
+        bound_sig = tuple(items)
+    return (shapes[0], shapes[1], bound_sig), parts
+
+
+def _data_probe(prob, qp: TreeQP, signature, head_sizes: list[int]):
+    """Return ``p ->`` the stepped QP of ``p = [x, (u_prev,) x_ref, u_ref, bounds...]``."""
+    x_shape, u_shape, bound_sig = signature
+    shapes = [(n,) for n in head_sizes] + [s for s in (x_shape, u_shape) if s is not None]
+    shapes += [s for _, s in bound_sig or ()]
+    offsets = np.cumsum([0, *(int(np.prod(s)) for s in shapes)])
+
+    def qp_at(p: np.ndarray) -> TreeQP:
+        chunks = iter(p[offsets[i] : offsets[i + 1]].reshape(s) for i, s in enumerate(shapes))
+        x = next(chunks)
+        data = {"u_prev": next(chunks)} if len(head_sizes) > 1 else {}
+        for name, shape in (("x_ref", x_shape), ("u_ref", u_shape)):
+            if shape is not None:
+                data[name] = next(chunks)
+        if bound_sig:
+            data["bounds"] = {name: next(chunks) for name, _ in bound_sig}
+        return step_qp(qp, step_data(prob, x, **data))
+
+    return qp_at
+
+
+def _probe_steps(signature, parts, n: int) -> np.ndarray:
+    """Probe steps: +1, but -1 for lower bounds (so every probe keeps its rows non-empty)."""
+    steps = np.ones(n)
+    bound_sig = signature[2] or ()
+    bound_parts = parts[len(parts) - len(bound_sig) :]
+    start = n - sum(part.size for part in bound_parts)
+    for (name, _), part in zip(bound_sig, bound_parts, strict=True):
+        if name.endswith("_min"):
+            steps[start : start + part.size] = -1.0
+        start += part.size
+    return steps
 
 
 def _reduced_workspace(qp: TreeQP, ws: PIQPWorkspace) -> ReducedWorkspace | None:

@@ -161,3 +161,66 @@ def test_update_systems_drops_the_kernels():
     u = ctrl.step(np.array([1.0, 0.0]))
     ref = msmpc.MPC(prob.with_systems([msmpc.DiscreteSystem(plant[0], 1.1 * plant[1])]))
     np.testing.assert_allclose(u, ref.step(np.array([1.0, 0.0])), atol=1e-10)
+
+
+def _data_twins(prob, plant, x0, steps, data_for, **kw):
+    """Step a controller with data on its kernels and a twin forced onto the general path."""
+    fast, general = msmpc.MPC(prob, **kw), msmpc.MPC(prob, **kw)
+    out = {"fast": [], "general": []}
+    for name, ctrl in (("fast", fast), ("general", general)):
+        x = np.array(x0, dtype=float)
+        for k in range(steps):
+            if name == "general":
+                ctrl._kernels.clear()
+            u = ctrl.step(x, **data_for(k))
+            out[name].append((u.copy(), ctrl.last_plan))
+            x = plant[0] @ x + plant[1] @ u
+    return fast, general, out
+
+
+def test_data_kernel_steps_equal_the_general_path():
+    prob = om.build_problem(robust_horizon=2)
+
+    def data_for(k):
+        ref = np.zeros((om.HORIZON + 1, 4))
+        ref[:, 0] = 0.3 * np.sin(0.3 * k)  # a moving reference window
+        u_max = np.full(1, 0.5 if k % 7 else 0.05)  # and a bound that tightens now and then
+        return {"x_ref": ref, "u_ref": np.zeros(1), "bounds": {"u_max": u_max, "u_min": -0.5}}
+
+    fast, general, out = _data_twins(
+        prob, (om.A, om.B), om.initial_state(), 30, data_for, initial_input=np.zeros(1)
+    )
+    _assert_twins(fast, general, out)
+    data_keys = [k for k in fast._kernels if len(k) == 3]
+    assert data_keys, "a data kernel was built"
+    for k, (u, _) in enumerate(out["fast"]):
+        assert -0.5 - 1e-15 <= u[0] <= (0.5 if k % 7 else 0.05)  # the step's own bound
+
+
+def test_data_kernel_leaves_empty_and_bad_data_to_the_general_path():
+    prob = om.build_problem()
+    ctrl = msmpc.MPC(prob, initial_input=np.zeros(1))
+    ref = np.zeros((om.HORIZON + 1, 4))
+    x = om.initial_state()
+    for _ in range(3):
+        u = ctrl.step(x, x_ref=ref, bounds={"u_max": np.full(1, 0.5)})
+        x = om.A @ x + om.B @ u
+    assert any(len(k) == 3 for k in ctrl._kernels)
+    with pytest.raises(ValidationError, match="lower bound exceeds"):
+        ctrl.step(x, x_ref=ref, bounds={"u_max": np.full(1, -0.6)})  # below u_min = -0.5
+    bad = ref.copy()
+    bad[2, 1] = np.nan
+    with pytest.raises(ValidationError, match="x_ref"):
+        ctrl.step(x, x_ref=bad, bounds={"u_max": np.full(1, 0.5)})
+    twin = msmpc.MPC(prob, initial_input=np.zeros(1))
+    twin._u_applied = ctrl._u_applied
+    u_list = ctrl.step(x, x_ref=ref.tolist(), bounds={"u_max": [0.5]})  # lists: general path
+    u_twin = twin.step(x, x_ref=ref, bounds={"u_max": np.full(1, 0.5)})
+    np.testing.assert_allclose(u_list, u_twin, atol=1e-10)
+    no_rates = msmpc.MPC(prob.with_options(stage_cost=msmpc.QuadraticCost(Q=2 * np.eye(4),
+                                                                          R=[[0.02]])))  # fmt: skip
+    for _ in range(2):
+        no_rates.step(x, x_ref=ref)
+    assert any(len(k) == 3 for k in no_rates._kernels)
+    with pytest.raises(ShapeError, match="u_prev"):  # unused without rate terms, still checked
+        no_rates.step(x, x_ref=ref, u_prev=np.zeros(3))
