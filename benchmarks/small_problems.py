@@ -270,11 +270,8 @@ def existing_rows(repeat: int) -> list[dict]:
     rows = []
     for name, (prob, mode, x0, steps, plant, u0) in existing_cases().items():
         times, paths = interleaved_medians(
-            {s: (lambda s=s, p=prob, m=mode, u=u0: msmpc.MPC(p, mode=m, solver=s,
-                                                              initial_input=u))
-             for s in ("auto", "piqp", "daqp")},
-            x0, steps, plant, repeat,
-        )  # fmt: skip
+            controllers(prob, mode, u0, ("auto", "piqp", "daqp")), x0, steps, plant, repeat
+        )
         best = min(times["piqp"], times["daqp"])
         rows.append({
             "case": name, "auto_path": "+".join(paths["auto"]), "auto_ms": 1e3 * times["auto"],
@@ -283,6 +280,12 @@ def existing_rows(repeat: int) -> list[dict]:
         })  # fmt: skip
         print(f"[existing] {name}: auto/best = {rows[-1]['auto_over_best']:.2f}", file=sys.stderr)
     return rows
+
+
+def controllers(prob, mode: str, u0, solvers) -> dict:
+    """Factories of ``MPC(prob, mode, solver=s, initial_input=u0)`` per solver name."""
+    return {s: (lambda s=s: msmpc.MPC(prob, mode=mode, solver=s, initial_input=u0))
+            for s in solvers}  # fmt: skip
 
 
 def interleaved_medians(makers: dict, x0, steps, plant, repeat) -> tuple[dict, dict]:
@@ -368,11 +371,8 @@ def rule_rows(repeat: int) -> list[dict]:
             x0, u0, mode, steps = np.zeros(2), None, "receding", 30
         plant = (prob.A[0, 0], prob.B[0, 0])
         times, paths = interleaved_medians(
-            {s: (lambda s=s, p=prob, m=mode, u=u0: msmpc.MPC(p, mode=m, solver=s,
-                                                              initial_input=u))
-             for s in ("piqp", "daqp", "auto")},
-            x0, steps, plant, repeat,
-        )  # fmt: skip
+            controllers(prob, mode, u0, ("piqp", "daqp", "auto")), x0, steps, plant, repeat
+        )
         qp = msmpc.assemble(prob)
         n_w, m = condensed_size(qp)
         rows.append({

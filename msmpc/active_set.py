@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from .condensed import CondensedQP, condense_qp, shift_map
+from .condensed import CondensedQP, LazyMultipliers, condense_qp, shift_map
 from .errors import SolverNotFoundError, UnknownOptionError, ValidationError
 from .tree_qp import TreeQP
 
@@ -63,7 +63,7 @@ def daqp_available() -> bool:
 
 
 @dataclass(eq=False)
-class CondensedSolution:
+class CondensedSolution(LazyMultipliers):
     """A condensed answer as a solution of the sparse QP (``z, y, lam, mu`` on demand).
 
     Treat it as immutable (it is not frozen only because a frozen dataclass costs a few
@@ -99,21 +99,6 @@ class CondensedSolution:
     @cached_property
     def _multipliers(self):
         return self.condensed.multipliers(self.qp, self.z, self.lam_w, self.lam_c)
-
-    @property
-    def y(self) -> np.ndarray:
-        """Equality multipliers of the sparse QP."""
-        return self._multipliers[0]
-
-    @property
-    def lam(self) -> np.ndarray:
-        """Inequality-row multipliers of the sparse QP."""
-        return self._multipliers[1]
-
-    @property
-    def mu(self) -> np.ndarray:
-        """Bound multipliers of the sparse QP (positive at an upper bound)."""
-        return self._multipliers[2]
 
     def variable(self, indices: Any) -> np.ndarray:
         """Values of QP variables that are inputs, slacks or the epigraph (not states)."""

@@ -196,6 +196,31 @@ class CondensedQP:
         return dependent_factor(self.qp, self.free)
 
 
+class LazyMultipliers:
+    """``y, lam, mu`` of the tree QP from a ``_multipliers`` triple computed on first use.
+
+    Shared by the answers of the eliminated forms (condensed, reduced), which map their own
+    multipliers back only when a plan or a certificate asks for them.
+    """
+
+    _multipliers: tuple[np.ndarray, np.ndarray, np.ndarray]
+
+    @property
+    def y(self) -> np.ndarray:
+        """Equality multipliers of the tree QP."""
+        return self._multipliers[0]
+
+    @property
+    def lam(self) -> np.ndarray:
+        """Inequality-row multipliers of the tree QP."""
+        return self._multipliers[1]
+
+    @property
+    def mu(self) -> np.ndarray:
+        """Bound multipliers of the tree QP (positive at an upper bound)."""
+        return self._multipliers[2]
+
+
 def dependent_factor(qp: TreeQP, free: np.ndarray) -> tuple[Any, np.ndarray]:
     """LU of :math:`A_D` (the equality columns of the states and copies) and ``D``."""
     is_free = np.zeros(qp.n_variables, dtype=bool)

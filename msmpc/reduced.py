@@ -41,7 +41,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from .condensed import _free_variables, dependent_factor, map_multipliers
+from .condensed import LazyMultipliers, _free_variables, dependent_factor, map_multipliers
 from .errors import ValidationError
 from .solve import _PIQP_STATUS
 from .tree_qp import TreeQP
@@ -194,7 +194,7 @@ class ReducedQP:
 
 
 @dataclass(eq=False)
-class ReducedSolution:
+class ReducedSolution(LazyMultipliers):
     r"""A reduced answer as a solution of the tree QP (``z, y, lam, mu`` on first use).
 
     Treat it as immutable (not frozen, like :class:`~msmpc.active_set.CondensedSolution`,
@@ -236,21 +236,6 @@ class ReducedSolution:
     @cached_property
     def _multipliers(self):
         return self.reduced.multipliers(self.qp, self.z, self.lam_g, self.mu_v)
-
-    @property
-    def y(self) -> np.ndarray:
-        """Equality multipliers of the tree QP."""
-        return self._multipliers[0]
-
-    @property
-    def lam(self) -> np.ndarray:
-        """Inequality-row multipliers of the tree QP."""
-        return self._multipliers[1]
-
-    @property
-    def mu(self) -> np.ndarray:
-        """Bound multipliers of the tree QP (positive at an upper bound)."""
-        return self._multipliers[2]
 
     def certified(self, tol: float) -> ReducedSolution:
         """Return this answer, ``w`` clipped within ``tol`` of its bounds, or demoted.

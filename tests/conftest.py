@@ -70,3 +70,15 @@ def random_problem(seed, n_scenarios=3, horizon=6, nx=3, nu=2, robust_horizon=1,
     return msmpc.MultiStageProblem(
         systems=systems, horizon=horizon, robust_horizon=robust_horizon, **opts
     ), rng.normal(size=nx) * 0.5
+
+
+def random_affine_systems(rng, n_sys: int, nx: int, nu: int, nw: int):
+    """Stable random (A, B, c, E) lists: spectral radius <= 0.9, small offsets and E."""
+    A, B, c, E = [], [], [], []
+    for _ in range(n_sys):
+        a = rng.normal(size=(nx, nx))
+        A.append(0.9 * a / max(1.0, np.max(np.abs(np.linalg.eigvals(a)))))
+        B.append(rng.normal(size=(nx, nu)))
+        c.append(0.1 * rng.normal(size=nx))
+        E.append(0.2 * rng.normal(size=(nx, nw)))
+    return A, B, c, E

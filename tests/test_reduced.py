@@ -5,6 +5,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import random_affine_systems
 from reference_qp import Spec, solve_reference
 
 import msmpc
@@ -23,13 +24,7 @@ def terminal_instance(seed, robust_horizon=1, branching="delayed", N=6, soft=Fal
     """A random terminal-cost tree (input costs, rates, rows on inputs only), and its Spec."""
     rng = np.random.default_rng(seed)
     nx, nu, n_sys = 3, 2, 2
-    A, B, c, E = [], [], [], []
-    for _ in range(n_sys):
-        a = rng.normal(size=(nx, nx))
-        A.append(0.9 * a / max(1.0, np.max(np.abs(np.linalg.eigvals(a)))))
-        B.append(rng.normal(size=(nx, nu)))
-        c.append(0.1 * rng.normal(size=nx))
-        E.append(0.2 * rng.normal(size=(nx, 1)))
+    A, B, c, E = random_affine_systems(rng, n_sys, nx, nu, 1)
     R = np.eye(nu) * rng.uniform(0.05, 0.3)
     Rd = 0.2 * np.eye(nu)
     rl = 0.1 * rng.normal(size=nu)

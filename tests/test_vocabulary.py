@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from conftest import random_affine_systems
 from reference_qp import Spec, solve_reference
 
 import msmpc
@@ -11,13 +12,7 @@ def random_instance(seed, robust_horizon=1, branching="delayed", n_sys=2, N=5, *
     """A random feasible problem with every feature on, as (msmpc problem, Spec, data)."""
     rng = np.random.default_rng(seed)
     nx, nu, nw = 3, 2, 1
-    A, B, c, E = [], [], [], []
-    for _ in range(n_sys):
-        a = rng.normal(size=(nx, nx))
-        A.append(0.9 * a / max(1.0, np.max(np.abs(np.linalg.eigvals(a)))))
-        B.append(rng.normal(size=(nx, nu)))
-        c.append(0.1 * rng.normal(size=nx))
-        E.append(0.2 * rng.normal(size=(nx, nw)))
+    A, B, c, E = random_affine_systems(rng, n_sys, nx, nu, nw)
     W = np.array([[-1.0], [1.0]]) if features.get("disturbance", True) else None
     M = rng.normal(size=(nx, nx))
     Q = M @ M.T + 0.2 * np.eye(nx)
