@@ -85,29 +85,44 @@ def ordered_map(
     items: Iterable[Any],
     executor: Executor | None = None,
     progress: Any = None,
+    *,
+    keep_finished: bool = False,
 ) -> list[Any]:
     """``[fn(x) for x in items]``, on ``executor`` if given (order preserved).
 
     ``progress`` (a :class:`~msmpc.progress.Progress`) is updated as results arrive, also
-    from a process pool or a Dask cluster.  On Ctrl-C pending work is cancelled.
+    from a process pool or a Dask cluster.  On Ctrl-C pending work is cancelled; with
+    ``keep_finished`` the finished results are returned (``None`` for the others) instead
+    of re-raising — what a campaign does to keep its finished loops.
     """
     items = list(items) if not isinstance(items, Sequence) else items
-    if executor is None:
-        out = []
-        for x in items:
-            out.append(fn(x))
-            if progress is not None:
-                progress.update()
+    out: list[Any] = [None] * len(items)
+    try:
+        if executor is None:
+            for i, x in enumerate(items):
+                out[i] = fn(x)
+                if progress is not None:
+                    progress.update()
+            return out
+        _gather(fn, items, executor, progress, out)
         return out
+    except KeyboardInterrupt:
+        if not keep_finished:
+            raise
+        return out
+
+
+def _gather(fn, items, executor: Executor, progress: Any, out: list) -> None:
+    """Submit every item, write each result into ``out`` as it arrives (cancel on error)."""
     from concurrent.futures import as_completed
 
-    futures = [executor.submit(fn, x) for x in items]
+    futures = {executor.submit(fn, x): i for i, x in enumerate(items)}
     try:
-        if progress is not None:
-            for _ in as_completed(futures):
+        for fut in as_completed(futures):
+            out[futures[fut]] = fut.result()
+            if progress is not None:
                 progress.update()
-        return [f.result() for f in futures]
     except BaseException:
-        for f in futures:
-            f.cancel()
+        for fut in futures:
+            fut.cancel()
         raise

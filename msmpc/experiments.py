@@ -585,25 +585,10 @@ def _check_picklable(refs: dict[str, Any]) -> None:
 
 def _run_batches(tasks: list, executor: Any, bar: Any) -> list:
     """Results per batch; on Ctrl-C the finished batches are kept (the rest are ``None``)."""
-    parts: list = [None] * len(tasks)
-    try:
-        if executor is None:
-            for i, task in enumerate(tasks):
-                parts[i] = _run_batch(task)
-                bar.update()
-            return parts
-        from concurrent.futures import as_completed
+    from .executors import ordered_map
 
-        futures = {executor.submit(_run_batch, t): i for i, t in enumerate(tasks)}
-        try:
-            for fut in as_completed(futures):
-                parts[futures[fut]] = fut.result()
-                bar.update()
-        except KeyboardInterrupt:
-            for fut in futures:
-                fut.cancel()
-            raise
-    except KeyboardInterrupt:
+    parts = ordered_map(_run_batch, tasks, executor, bar, keep_finished=True)
+    if any(part is None for part in parts):
         import sys
 
         print("[campaign] interrupted: keeping the finished loops", file=sys.stderr)

@@ -99,3 +99,20 @@ def test_suppress_stdout_silences_file_descriptor_one(capfd):
     print("ours")
     captured = capfd.readouterr()
     assert "banner" not in captured.out and "ours" in captured.out
+
+
+def test_ordered_map_keeps_finished_results_on_ctrl_c_when_asked():
+    from msmpc.executors import ordered_map
+
+    def fn(i):
+        if i == 2:
+            raise KeyboardInterrupt
+        return 10 * i
+
+    assert ordered_map(fn, range(4), keep_finished=True) == [0, 10, None, None]
+    with pytest.raises(KeyboardInterrupt):
+        ordered_map(fn, range(4))
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(2) as pool:
+        assert ordered_map(lambda i: i * i, range(5), pool) == [0, 1, 4, 9, 16]
