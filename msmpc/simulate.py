@@ -9,6 +9,7 @@ where :math:`\kappa` is a controller's ``step`` and :math:`f` the true plant: a
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -319,7 +320,7 @@ def _plant_function(plant: Any, x0: np.ndarray, with_w: bool):
                 raise ShapeError(
                     f"the controller returned u of shape {u.shape}, the plant takes ({nu},)"
                 )
-            out = A @ x + B @ u
+            out = A.dot(x) + B.dot(u)  # .dot: the faster call for these small shapes
             if c is not None:
                 out = out + c
             return out if w is None else out + plant.E @ w
@@ -344,6 +345,14 @@ def _check_against_controller(problem: Any, controller: Any, x0: np.ndarray, ste
 
 
 def _checked_state(x_next: Any, shape: tuple[int, ...], k: int) -> np.ndarray:
+    if (
+        type(x_next) is np.ndarray
+        and x_next.dtype == np.float64
+        and x_next.shape == shape
+        and x_next.ndim == 1
+        and math.isfinite(x_next.dot(x_next))  # NaN and inf propagate; overflow: full check
+    ):
+        return x_next
     if x_next is None:
         raise ValidationError(f"the plant returned None at step {k}; it must return the next state")
     x = np.asarray(x_next, dtype=float)
