@@ -391,11 +391,12 @@ class MPC:
             if self._needs_data and self._u_applied is not None:
                 online["u_prev"] = self._u_applied
             return online
+        given = u_prev is not None
         if u_prev is None:
             u_prev = self._u_applied
         if u_prev is not None and self._needs_data:  # only a problem with rate terms uses it
             online["u_prev"] = u_prev
-        elif u_prev is not None:
+        elif given:  # unused, still checked (the controller's own input needs no check)
             _check_input("u_prev", u_prev, self.problem.nu)
         start = self.problem.horizon - remaining
         refs = (

@@ -129,7 +129,7 @@ class ReducedQP:
     def applies_to(self, qp: TreeQP) -> bool:
         """Whether ``qp``'s vectors keep the eliminated states unobserved (``q`` zero there)."""
         hit = self._cache.get("applies")
-        if hit is None or hit[0] is not qp.q:
+        if hit is None or not (hit[0] is qp.q or np.array_equal(hit[0], qp.q)):
             hit = self._cache["applies"] = (qp.q, not np.any(qp.q[self.eliminated]))
         return hit[1]
 
@@ -137,7 +137,7 @@ class ReducedQP:
         """PIQP's vectors of the reduced QP for the data of ``qp`` and right-hand side ``b``."""
         key = (qp.q, qp.lb, qp.ub, qp.h)
         base = self._cache.get("base")
-        if base is None or any(a is not c for a, c in zip(base[0], key, strict=True)):
+        if base is None or not _same_vectors(base[0], key):
             base = (key, self._base_vectors(qp))
             self._cache["base"] = base
         out = dict(base[1])
@@ -263,6 +263,16 @@ class ReducedSolution(LazyMultipliers):
             return self
         clipped = np.clip(w, lo[:nw], up[:nw])
         return replace(self, v=np.concatenate([clipped, self.v[nw:]]))
+
+
+def _same_vectors(old: tuple, new: tuple) -> bool:
+    """Whether two ``(q, lb, ub, h)`` tuples hold the same values (same objects: at once).
+
+    A step with references or bounds builds new arrays, often with the values of the last
+    step; comparing them costs less than rebuilding the reduced vectors, and keeping the
+    cached ones lets the workspace see by identity that nothing changed.
+    """
+    return all(a is b or np.array_equal(a, b) for a, b in zip(old, new, strict=True))
 
 
 def reduce_qp(qp: TreeQP) -> ReducedQP:
