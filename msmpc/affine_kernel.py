@@ -37,6 +37,10 @@ __all__ = ["AffineKernel"]
 
 _max = np.maximum.reduce
 
+#: Slack (absolute) below which a row may be active: a last solve with every row further
+#: inside its bounds had an empty working set.
+CLEAR = 1e-7
+
 
 class AffineKernel:
     """One horizon length's condensed step on preallocated buffers (module docstring).
@@ -94,6 +98,7 @@ class AffineKernel:
         self._excess = np.empty(2 * m)
         self._sense = np.zeros(m, dtype=np.int32)
         self._sources: dict[int, tuple[Any, np.ndarray]] = {}
+        self._clear_lam: np.ndarray | None = None  # lam of a last run with no active row
         self._signs: dict[int, np.ndarray] = {}
         self.first_input = cq.first_input
         slack = data.qp.index.slack
@@ -128,9 +133,9 @@ class AffineKernel:
             return None  # an empty row: the general path raises or softens, naming it
         ws, model = self.workspace, self.entry.model
         last = ws._last
-        if last is not None and last[0] is self.condensed and last[1].dot(last[1]) == 0.0:
-            # this model solved last and nothing was active: the shifted working set is
-            # DAQP's own (empty) one, kept without refactoring
+        if last is not None and last[1] is self._clear_lam:
+            # this kernel solved last with every row strictly inside its bounds, so nothing
+            # was active: the shifted working set is DAQP's own (empty) one, kept as it is
             model.update(f=self.f, bupper=self.upper, blower=self.lower)
         else:
             sense = self._shifted_sense(last)
@@ -149,6 +154,8 @@ class AffineKernel:
         lam = info["lam"]
         ws._last = (self.condensed, lam)
         ws.n_updates += 1
+        # an active row has no slack; every row 1e-7 inside its bounds: none was active
+        self._clear_lam = lam if worst < -CLEAR else None
         return w, lam, flag, info["iterations"], t1 - t0, t2 - t1, worst <= 0.0
 
     def _shifted_sense(self, last: tuple[Any, np.ndarray] | None) -> np.ndarray:
