@@ -224,3 +224,21 @@ def test_data_kernel_leaves_empty_and_bad_data_to_the_general_path():
     assert any(len(k) == 3 for k in no_rates._kernels)
     with pytest.raises(ShapeError, match="u_prev"):  # unused without rate terms, still checked
         no_rates.step(x, x_ref=ref, u_prev=np.zeros(3))
+
+
+def test_data_kernel_never_accepts_what_the_general_path_rejects():
+    prob = om.build_problem()
+    ctrl = msmpc.MPC(prob, initial_input=np.zeros(1))
+    ref = np.zeros((om.HORIZON + 1, 4))
+    x = om.initial_state()
+    for _ in range(2):
+        x = om.A @ x + om.B @ ctrl.step(x, x_ref=ref, bounds={"u_max": np.full(1, 0.5)})
+    assert any(len(k) == 3 for k in ctrl._kernels)
+    with pytest.raises(ValidationError, match="unknown key"):
+        ctrl.step(x, x_ref=ref, bounds={"u_maxx": np.full(1, 0.5)})
+    with pytest.raises(ShapeError, match="x_ref"):
+        ctrl.step(x, x_ref=np.zeros((om.HORIZON + 2, 4)), bounds={"u_max": np.full(1, 0.5)})
+    with pytest.raises(ValidationError, match="finite"):  # inf where the problem is finite
+        ctrl.step(x, x_ref=ref, bounds={"u_max": np.full(1, np.inf)})
+    u = ctrl.step(x, x_ref=ref, bounds={"u_max": np.full(1, 0.5)})  # and it still works
+    assert abs(u[0]) <= 0.5
