@@ -197,15 +197,20 @@ def test_data_kernel_steps_equal_the_general_path():
         assert -0.5 - 1e-15 <= u[0] <= (0.5 if k % 7 else 0.05)  # the step's own bound
 
 
-def test_data_kernel_leaves_empty_and_bad_data_to_the_general_path():
+def _warm_data_controller(steps=3):
+    """An oscillating-masses controller that has built its data kernel; (ctrl, ref, x)."""
     prob = om.build_problem()
     ctrl = msmpc.MPC(prob, initial_input=np.zeros(1))
     ref = np.zeros((om.HORIZON + 1, 4))
     x = om.initial_state()
-    for _ in range(3):
-        u = ctrl.step(x, x_ref=ref, bounds={"u_max": np.full(1, 0.5)})
-        x = om.A @ x + om.B @ u
+    for _ in range(steps):
+        x = om.A @ x + om.B @ ctrl.step(x, x_ref=ref, bounds={"u_max": np.full(1, 0.5)})
     assert any(len(k) == 3 for k in ctrl._kernels)
+    return prob, ctrl, ref, x
+
+
+def test_data_kernel_leaves_empty_and_bad_data_to_the_general_path():
+    prob, ctrl, ref, x = _warm_data_controller()
     with pytest.raises(ValidationError, match="lower bound exceeds"):
         ctrl.step(x, x_ref=ref, bounds={"u_max": np.full(1, -0.6)})  # below u_min = -0.5
     bad = ref.copy()
@@ -227,13 +232,7 @@ def test_data_kernel_leaves_empty_and_bad_data_to_the_general_path():
 
 
 def test_data_kernel_never_accepts_what_the_general_path_rejects():
-    prob = om.build_problem()
-    ctrl = msmpc.MPC(prob, initial_input=np.zeros(1))
-    ref = np.zeros((om.HORIZON + 1, 4))
-    x = om.initial_state()
-    for _ in range(2):
-        x = om.A @ x + om.B @ ctrl.step(x, x_ref=ref, bounds={"u_max": np.full(1, 0.5)})
-    assert any(len(k) == 3 for k in ctrl._kernels)
+    _, ctrl, ref, x = _warm_data_controller(2)
     with pytest.raises(ValidationError, match="unknown key"):
         ctrl.step(x, x_ref=ref, bounds={"u_maxx": np.full(1, 0.5)})
     with pytest.raises(ShapeError, match="x_ref"):
