@@ -146,12 +146,7 @@ class CondensedQP:
 
     def _base_bounds(self, qp: TreeQP) -> tuple[np.ndarray, np.ndarray]:
         """Intersected group bounds and row bounds before the ``b`` shift (stacked)."""
-        g = self.group
-        copies = np.flatnonzero(g >= 0)
-        w_lo = np.full(self.n_variables, -np.inf)
-        w_up = np.full(self.n_variables, np.inf)
-        np.maximum.at(w_lo, g[copies], qp.lb[copies])
-        np.minimum.at(w_up, g[copies], qp.ub[copies])
+        w_lo, w_up = group_bounds(qp, self.group, self.n_variables)
         st = self.state_rows
         lower = np.concatenate([w_lo, np.full(self.n_g, -np.inf), qp.lb[st]])
         upper = np.concatenate([w_up, qp.h, qp.ub[st]])
@@ -219,6 +214,15 @@ class LazyMultipliers:
     def mu(self) -> np.ndarray:
         """Bound multipliers of the tree QP (positive at an upper bound)."""
         return self._multipliers[2]
+
+
+def group_bounds(qp: TreeQP, group: np.ndarray, n_w: int) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds of each free variable: the intersection of its group members' bounds."""
+    copies = np.flatnonzero(group >= 0)
+    w_lo, w_up = np.full(n_w, -np.inf), np.full(n_w, np.inf)
+    np.maximum.at(w_lo, group[copies], qp.lb[copies])
+    np.minimum.at(w_up, group[copies], qp.ub[copies])
+    return w_lo, w_up
 
 
 def dependent_factor(qp: TreeQP, free: np.ndarray) -> tuple[Any, np.ndarray]:

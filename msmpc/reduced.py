@@ -41,9 +41,15 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from .condensed import LazyMultipliers, _free_variables, dependent_factor, map_multipliers
+from .condensed import (
+    LazyMultipliers,
+    _free_variables,
+    dependent_factor,
+    group_bounds,
+    map_multipliers,
+)
 from .errors import ValidationError
-from .solve import _PIQP_STATUS
+from .solve import _PIQP_STATUS, new_piqp_solver
 from .tree_qp import TreeQP
 
 __all__ = ["ReducedQP", "ReducedSolution", "ReducedWorkspace", "observed_states", "reduce_qp"]
@@ -145,11 +151,7 @@ class ReducedQP:
         return out
 
     def _base_vectors(self, qp: TreeQP) -> dict[str, np.ndarray | None]:
-        g, nw = self.group, self.n_w
-        copies = np.flatnonzero(g >= 0)
-        w_lo, w_up = np.full(nw, -np.inf), np.full(nw, np.inf)
-        np.maximum.at(w_lo, g[copies], qp.lb[copies])
-        np.minimum.at(w_up, g[copies], qp.ub[copies])
+        w_lo, w_up = group_bounds(qp, self.group, self.n_w)
         m = self.n_g
         return {
             "c": self._gathered(qp.q),
@@ -395,12 +397,8 @@ class ReducedWorkspace:
         )  # fmt: skip
 
     def _setup(self, vec: dict[str, Any]) -> None:
-        import piqp
-
         red = self.reduced
-        solver = piqp.SparseSolver()
-        for key, val in self._settings.items():
-            setattr(solver.settings, key, val)
+        solver = new_piqp_solver(self._settings)
         m = red.n_g
         solver.setup(
             P=red.P, c=vec["c"], A=red.A, b=vec["b"], G=red.G if m else None,

@@ -169,6 +169,21 @@ def _check_vectors(qp: TreeQP, b: np.ndarray, old: TreeQP, old_b: np.ndarray) ->
             _raise_empty_bounds(qp, "piqp")
 
 
+def new_piqp_solver(settings: dict[str, Any]) -> Any:
+    """Return a ``piqp.SparseSolver`` with ``settings`` applied (a wrong type: a clear error)."""
+    import piqp
+
+    solver = piqp.SparseSolver()
+    for key, val in settings.items():
+        try:
+            setattr(solver.settings, key, val)
+        except (TypeError, ValueError) as exc:
+            raise UnknownOptionError(
+                f"PIQP setting {key}={val!r} has the wrong type: {exc}"
+            ) from exc
+    return solver
+
+
 class PIQPWorkspace:
     """A PIQP sparse solver that is set up once and then only updated.
 
@@ -320,14 +335,7 @@ class PIQPWorkspace:
             _check_vectors(qp, b, self._qp, self._data["b"])
         new = self._new_data(qp, b)
         if self._solver is None or not self._same_pattern(new):
-            solver = self._piqp.SparseSolver()
-            for key, val in self._settings.items():
-                try:
-                    setattr(solver.settings, key, val)
-                except (TypeError, ValueError) as exc:
-                    raise UnknownOptionError(
-                        f"PIQP setting {key}={val!r} has the wrong type: {exc}"
-                    ) from exc
+            solver = new_piqp_solver(self._settings)
             solver.setup(**new)
             self._solver = solver
             self._applied = {}

@@ -186,3 +186,11 @@ def test_reduced_certificate_judges_the_recovered_states_and_clips_rounding():
     w_bad = sol.v.copy()
     w_bad[1:20] = 1.0  # inputs that push x_N past its bound x1 <= 1/k
     assert replace(sol, v=w_bad).certified(1e-6).status == "inaccurate"
+
+
+def test_a_piqp_setting_of_the_wrong_type_is_a_clear_error_on_the_reduced_path():
+    from msmpc.errors import UnknownOptionError
+
+    problem, _ = msc_problem(10)
+    with pytest.raises(UnknownOptionError, match="eps_abs"):
+        msmpc.MPC(problem, solver_options={"eps_abs": "tight"}).step(np.zeros(2))
