@@ -32,6 +32,7 @@ import numpy as np
 
 from .active_set import _ACTIVE, _LOWER, AffineData, DAQPWorkspace
 from .condensed import shift_map
+from .errors import ValidationError
 
 __all__ = ["AffineKernel"]
 
@@ -70,9 +71,17 @@ class AffineKernel:
         *,
         moving_bounds: bool = False,
     ) -> None:
+        if not isinstance(workspace, DAQPWorkspace) or not isinstance(data, AffineData):
+            raise ValidationError(
+                "AffineKernel needs a DAQPWorkspace and an AffineData (msmpc.active_set."
+                f"affine_data), got {type(workspace).__name__} and {type(data).__name__}"
+            )
         entry = workspace._entry(data.qp)
         if entry.model is None:
-            raise ValueError("internal: the kernel needs a DAQP model that is set up")
+            raise ValidationError(
+                "AffineKernel needs the workspace's DAQP model of data.qp set up: solve that QP "
+                "once with the workspace first (MPC builds its kernels after such a solve)"
+            )
         cq = entry.condensed
         nw = data.n_variables
         m = (data.offset.size - nw) // 2  # simple bounds of w, then the rows of C

@@ -355,6 +355,12 @@ class ReducedWorkspace:
     """
 
     def __init__(self, reduced: ReducedQP, settings: dict[str, Any]) -> None:
+        if not isinstance(reduced, ReducedQP):
+            raise ValidationError(
+                f"reduced must be a ReducedQP (msmpc.reduce_qp), got {type(reduced).__name__}"
+            )
+        if not isinstance(settings, dict):
+            raise ValidationError(f"settings must be a dict of PIQP settings, got {settings!r}")
         self.reduced = reduced
         self._settings = {"verbose": False, **settings}
         self._solver: Any = None

@@ -194,3 +194,15 @@ def test_a_piqp_setting_of_the_wrong_type_is_a_clear_error_on_the_reduced_path()
     problem, _ = msc_problem(10)
     with pytest.raises(UnknownOptionError, match="eps_abs"):
         msmpc.MPC(problem, solver_options={"eps_abs": "tight"}).step(np.zeros(2))
+
+
+def test_bad_input_to_the_reduced_workspace_and_the_kernel_raises():
+    from msmpc import AffineKernel, DAQPWorkspace
+
+    with pytest.raises(ValidationError, match="ReducedQP"):
+        ReducedWorkspace("qp", {})
+    problem, _ = msc_problem(10)
+    with pytest.raises(ValidationError, match="dict"):
+        ReducedWorkspace(reduce_qp(msmpc.assemble(problem)), ["eps_abs"])
+    with pytest.raises(ValidationError, match="AffineData"):
+        AffineKernel(DAQPWorkspace(), "data", np.zeros(1), np.zeros(1))
