@@ -13,7 +13,8 @@ by :class:`SuccessiveLinearizationMPC`), true plants as :class:`ContinuousPlant`
 estimation by :class:`KalmanFilter` / :class:`ExtendedKalmanFilter`, offset-free tracking
 by :class:`OffsetFreeMPC`.  Plotting lives in :mod:`msmpc.plotting` and is not imported
 here; campaigns of many closed loops and robust-horizon comparisons in
-:mod:`msmpc.experiments`; ``result.save(path)`` / :func:`load` store results
+:mod:`msmpc.experiments`, campaigns of a vectorised simulator (loops you integrate
+yourself) in :mod:`msmpc.simulations`; ``result.save(path)`` / :func:`load` store results
 (:mod:`msmpc.storage`).
 """
 

@@ -13,7 +13,14 @@ from typing import Any
 
 from .errors import ValidationError
 
-__all__ = ["SCHEDULER_TIMEOUT", "connect", "executor_for", "make_executor", "ordered_map"]
+__all__ = [
+    "SCHEDULER_TIMEOUT",
+    "connect",
+    "executor_for",
+    "make_executor",
+    "ordered_map",
+    "worker_count",
+]
 
 #: Seconds to wait for a Dask scheduler before giving up (an unreachable one fails fast).
 SCHEDULER_TIMEOUT = 5.0
@@ -26,6 +33,22 @@ def make_executor(workers: int | None) -> Executor | None:
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValidationError(f"workers must be an integer >= 1, got {workers!r}")
     return ProcessPoolExecutor(max_workers=workers)
+
+
+def worker_count(executor: Executor | None) -> int:
+    """Return how many tasks ``executor`` runs at once (1 in-process or when unknown).
+
+    A local process (or thread) pool's ``max_workers``; a Dask executor's total worker
+    threads.
+    """
+    if executor is None:
+        return 1
+    count = getattr(executor, "_max_workers", None)
+    client = getattr(executor, "_client", None)
+    if count is None and client is not None:
+        with contextlib.suppress(Exception):  # a cluster that went away: unknown
+            count = sum(client.nthreads().values())
+    return int(count) if isinstance(count, int) and count > 0 else 1
 
 
 @contextlib.contextmanager
@@ -87,24 +110,28 @@ def ordered_map(
     progress: Any = None,
     *,
     keep_finished: bool = False,
+    on_result: Callable[[int, Any], Any] | None = None,
 ) -> list[Any]:
     """``[fn(x) for x in items]``, on ``executor`` if given (order preserved).
 
     ``progress`` (a :class:`~msmpc.progress.Progress`) is updated as results arrive, also
     from a process pool or a Dask cluster.  On Ctrl-C pending work is cancelled; with
     ``keep_finished`` the finished results are returned (``None`` for the others) instead
-    of re-raising — what a campaign does to keep its finished loops.
+    of re-raising — what a campaign does to keep its finished loops.  ``on_result(i,
+    result)``, if given, is called as each result arrives (in completion order) and its
+    return value is stored instead of the result (to reduce large results as they come).
     """
     items = list(items) if not isinstance(items, Sequence) else items
     out: list[Any] = [None] * len(items)
+    keep = on_result if on_result is not None else _keep
     try:
         if executor is None:
             for i, x in enumerate(items):
-                out[i] = fn(x)
+                out[i] = keep(i, fn(x))
                 if progress is not None:
                     progress.update()
             return out
-        _gather(fn, items, executor, progress, out)
+        _gather(fn, items, executor, progress, out, keep)
         return out
     except KeyboardInterrupt:
         if not keep_finished:
@@ -112,14 +139,19 @@ def ordered_map(
         return out
 
 
-def _gather(fn, items, executor: Executor, progress: Any, out: list) -> None:
+def _keep(i: int, result: Any) -> Any:
+    return result
+
+
+def _gather(fn, items, executor: Executor, progress: Any, out: list, keep) -> None:
     """Submit every item, write each result into ``out`` as it arrives (cancel on error)."""
     from concurrent.futures import as_completed
 
     futures = {executor.submit(fn, x): i for i, x in enumerate(items)}
     try:
         for fut in as_completed(futures):
-            out[futures[fut]] = fut.result()
+            i = futures[fut]
+            out[i] = keep(i, fut.result())
             if progress is not None:
                 progress.update()
     except BaseException:

@@ -12,7 +12,14 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["plot_campaign", "plot_closed_loop", "plot_comparison", "plot_plan", "plot_tree"]
+__all__ = [
+    "plot_campaign",
+    "plot_closed_loop",
+    "plot_comparison",
+    "plot_plan",
+    "plot_simulations",
+    "plot_tree",
+]
 
 
 def _figure(nrows: int, ncols: int = 1, **kwargs: Any):
@@ -158,6 +165,38 @@ def plot_campaign(result: Any, *, percentiles=(5, 50, 95), path: Any = None):
         ax.axis("off")
     failed = int((~ok).sum())
     fig.suptitle(f"{result.n} closed loops, {failed} failed")
+    _save(fig, path)
+    return fig
+
+
+def plot_simulations(result: Any, *, percentiles=(10, 50, 90), max_lines: int = 200, path=None):
+    """Plot a simulation campaign: state fans with percentile bands, final-state histograms.
+
+    Per state, the trajectories over time with the ``percentiles`` band and median (left;
+    at most ``max_lines`` plants drawn) and the histogram of its final values (right).
+    """
+    ok = result.ok
+    x, t = result.x[ok], result.t
+    nx = result.x.shape[2]
+    fig, axes = _figure(nx, 2, figsize=(10, 2.2 * nx))
+    lo, mid, hi = percentiles
+    step = max(1, x.shape[0] // max_lines)
+    for j in range(nx):
+        ax, hist = axes[j, 0], axes[j, 1]
+        if x.size:
+            ax.plot(t, x[::step, :, j].T, color="C0", lw=0.3, alpha=0.15)
+            p = np.percentile(x[:, :, j], [lo, mid, hi], axis=0)
+            ax.fill_between(t, p[0], p[2], color="C1", alpha=0.3, label=f"{lo}–{hi} %")
+            ax.plot(t, p[1], color="C1", label="median")
+            final = x[:, -1, j]
+            hist.hist(final, bins=min(40, max(5, final.size // 5)), color="C2")
+        ax.set_ylabel(f"$x_{{{j + 1}}}$")
+        hist.set_xlabel(f"final $x_{{{j + 1}}}$")
+        for a in (ax, hist):
+            a.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize="small", loc="upper right")
+    axes[-1, 0].set_xlabel("t")
+    fig.suptitle(f"{result.n} plants, {int((~ok).sum())} failed")
     _save(fig, path)
     return fig
 

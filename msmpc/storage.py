@@ -45,7 +45,7 @@ def register(cls: type) -> type:
 
 def _registered() -> dict[str, type]:
     """Return the registry, msmpc's own result types imported (they register on import)."""
-    from . import experiments, plan, simulate  # noqa: F401
+    from . import experiments, plan, simulate, simulations  # noqa: F401
 
     return _TYPES
 

@@ -121,3 +121,72 @@ def test_in_place_integrator_equals_the_formulas(det_ref):
     _, x = simulate_tracking(det_ref, k, J, xi20, dt=1e-3, t_end=2.0)
     np.testing.assert_allclose(x[-1], _bdf2_by_the_formulas(det_ref, k, J, xi20, 1e-3, 2.0),
                                rtol=1e-12, atol=1e-15)  # fmt: skip
+
+
+def _direct_stats(ref, k, J, xi20, **sim):
+    """Table 4's statistics computed straight from one simulate_tracking call (no campaign)."""
+    t, x = simulate_tracking(ref, k, J, xi20, **sim)
+    final = x[-1, :, 0]
+    return {
+        "final": final,
+        "mean": float(final.mean()),
+        "std": float(final.std(ddof=1)),
+        "t_settle": float(np.mean(settling_time(t, x[:, :, 1], 0.02))),
+        "t_settle_paper_band": float(np.mean(settling_time(t, x[:, :, 1], 0.0002))),
+        "percentiles": np.percentile(x[:, :, 0], [10, 50, 90], axis=1),
+    }
+
+
+def test_tracking_campaign_gives_the_direct_simulations_numbers_on_any_executor(det_ref):
+    """The investigations on msmpc's simulation campaigns: the same numbers, bitwise."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    k, J, xi20 = plant_samples(3.3, "stochastic", "independent", 30, 5, SASAUncertainty())
+    sim = dict(t_end=1.6, dt=1e-3, record_every=10)
+    direct = _direct_stats(det_ref, k, J, xi20, **sim)
+    serial = closed_loop_stats("DET", "stochastic", det_ref, k, J, xi20, **sim)
+    batched = closed_loop_stats("DET", "stochastic", det_ref, k, J, xi20, batch_size=7, **sim)
+    with ProcessPoolExecutor(2) as pool:
+        parallel = closed_loop_stats("DET", "stochastic", det_ref, k, J, xi20, executor=pool,
+                                     **sim)  # fmt: skip
+    for st in (serial, batched, parallel):
+        np.testing.assert_array_equal(st.final, direct["final"])
+        np.testing.assert_array_equal(st.percentiles_x1, direct["percentiles"])
+        assert (st.mean, st.std, st.t_settle, st.t_settle_paper_band) == (
+            direct["mean"], direct["std"], direct["t_settle"], direct["t_settle_paper_band"],
+        )  # fmt: skip
+        assert st.failed == 0 and st.as_row()["failed"] == 0
+
+
+def test_tracking_simulator_starts_from_the_given_state(det_ref):
+    from uccd.closed_loop import TrackingSimulator
+
+    sim = TrackingSimulator(det_ref, (("dt", 1e-3), ("t_end", 0.5)))
+    t, x = sim(np.array([[3.0, 1.0], [3.2, 0.9]]), np.array([[0.01, 0.0], [-0.02, 0.05]]))
+    assert x.shape == (2, t.size, 2)
+    np.testing.assert_array_equal(x[:, 0], [[0.01, 0.0], [-0.02, 0.05]])
+    with pytest.raises(msmpc.ShapeError, match="TrackingSimulator"):
+        sim(np.ones((2, 3)), np.zeros((2, 2)))
+    with pytest.raises(msmpc.ShapeError, match="xi10"):
+        simulate_tracking(det_ref, [3.0, 3.1], [1.0, 1.0], [0.0, 0.0], xi10=[0.0, 0.1, 0.2])
+
+
+def test_run_systems_gives_each_systems_direct_numbers(det_ref):
+    """The study's pass (all systems' campaigns on shared workers) = each system alone."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    from uccd.closed_loop import run_systems
+
+    unc = SASAUncertainty()
+    tasks = [
+        ("DET-SYS", kind, "independent", det_ref, 3.3, 12, 4, unc, 2e-3)
+        for kind in ("stochastic", "crisp")
+    ]
+    with ProcessPoolExecutor(2) as pool:
+        stats = run_systems(tasks, pool)
+    for task, st in zip(tasks, stats, strict=True):
+        k, J, xi20 = plant_samples(3.3, task[1], "independent", 12, 4, unc)
+        direct = _direct_stats(det_ref, k, J, xi20, dt=2e-3)
+        assert (st.system, st.samples, st.n) == ("DET-SYS", task[1], 12)
+        np.testing.assert_array_equal(st.final, direct["final"])
+        assert (st.mean, st.t_settle) == (direct["mean"], direct["t_settle"])

@@ -15,27 +15,44 @@ compare it with :func:`scipy.integrate.solve_ivp` (Radau, tight tolerances) on s
 The hold law uses each plant's own stiffness k (perfect knowledge, as in the paper's code).
 
 Settling time: the last time at which :math:`|\xi_2(t)|` exceeds ``band`` times its maximum
-over the run; the paper's text says a ±0.02 % band, its code 2 % — both are reported.
+over the run (:func:`msmpc.simulations.settling_time`); the paper's text says a ±0.02 % band,
+its code 2 % — both are reported.
+
+The investigations run on msmpc's simulation campaigns: :class:`TrackingSimulator` is the
+vectorised simulator, :func:`tracking_campaign` is one system's campaign over its samples, and
+:func:`run_systems` runs all systems' campaigns in one pass of
+:func:`msmpc.simulations.run_simulation_campaigns` (batches on any executor, results in input
+order, failed batches kept and counted), summarising each as it completes.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 import msmpc
+from msmpc.simulations import (
+    SimulationCampaign,
+    SimulationCampaignResult,
+    run_simulation_campaigns,
+    settling_time,
+)
 
 __all__ = [
     "CLOSED_LOOP_SAMPLINGS",
     "ClosedLoopStats",
     "Reference",
+    "TrackingSimulator",
     "closed_loop_stats",
     "plant_samples",
-    "run_system",
+    "run_systems",
     "settling_time",
     "simulate_tracking",
+    "tracking_campaign",
+    "tracking_stats",
 ]
 
 K_D = 1e6
@@ -68,6 +85,7 @@ def simulate_tracking(
     u_max: float = 1.0,
     t_hold: float = 1.0,
     record_every: int = 50,
+    xi10: Any = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Simulate the tracking loop for many samples at once (BDF2, exact implicit step).
 
@@ -83,6 +101,8 @@ def simulate_tracking(
         Derivative gain, control bound, and the time after which the hold law acts.
     record_every : int
         Store every ``record_every``-th step.
+    xi10 : array_like, shape () or (n,)
+        Initial deflection (the paper's runs start at 0).
 
     Returns
     -------
@@ -94,13 +114,17 @@ def simulate_tracking(
         raise msmpc.ShapeError(
             f"k, J, xi20 must be 1-D of one length, got {k.shape}, {J.shape}, {xi20.shape}"
         )
-    if np.any(J <= 0) or not np.all(np.isfinite(np.concatenate([k, J, xi20]))):
-        raise msmpc.ValidationError("samples need finite k, xi20 and J > 0")
+    xi10 = np.asarray(xi10, dtype=float)
+    if xi10.ndim > 1 or xi10.size not in (1, k.size):
+        raise msmpc.ShapeError(f"xi10 must be a number or have shape {k.shape}, got {xi10.shape}")
+    x1 = np.broadcast_to(xi10, k.shape).copy()
+    if np.any(J <= 0) or not np.all(np.isfinite(np.concatenate([k, J, xi20, x1]))):
+        raise msmpc.ValidationError("samples need finite k, xi10, xi20 and J > 0")
     if not (dt > 0 and t_end > 0):
         raise msmpc.ValidationError(f"dt and t_end must be > 0, got dt={dt}, t_end={t_end}")
     n_steps = round(t_end / dt)
     g0_track = _reference_terms(ref, np.arange(1, n_steps + 1) * dt, t_hold, k_d)
-    x1, x2 = np.zeros_like(k), xi20.copy()
+    x2 = xi20.copy()
     p1, p2 = x1.copy(), x2.copy()  # previous step for BDF2
     out_t, out_x = [0.0], [np.stack([x1, x2], axis=-1)]
     coeffs = None
@@ -204,17 +228,37 @@ def _bdf_coefficients(c, k, J, k_d, u_max, hold):
     return c_j, c_j * (g1 - k), inv_free, inv_sat, c_j * u_max * inv_sat, g1, c_j * k
 
 
-def settling_time(t: np.ndarray, velocity: np.ndarray, band: float) -> np.ndarray:
-    r"""Last time with :math:`|\xi_2| > \text{band} \cdot \max_t|\xi_2|`, per sample (t, n)."""
-    v = np.abs(velocity)
-    outside = v > band * v.max(axis=0, keepdims=True)
-    last = outside.shape[0] - 1 - np.argmax(outside[::-1], axis=0)
-    return np.where(outside.any(axis=0), t[np.minimum(last + 1, len(t) - 1)], t[0])
+@dataclass(frozen=True)
+class TrackingSimulator:
+    r"""The vectorised simulator of :func:`simulate_tracking` for msmpc's simulation campaigns.
+
+    ``simulator(parameters, x0s)`` with ``parameters`` columns :math:`(k, J)` and ``x0s``
+    columns :math:`(\xi_1, \xi_2)` at t = 0 returns ``(t, x)``, ``x`` of shape
+    (plants, records, 2) (:func:`msmpc.simulations.run_simulations`); every sample is
+    integrated independently of the others (elementwise), so batching changes no number.
+    ``options`` are :func:`simulate_tracking`'s keyword arguments (``dt``, ``t_end``, ...).
+    """
+
+    ref: Reference
+    options: tuple = ()
+
+    def __call__(self, parameters: np.ndarray, x0s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Simulate one batch; see the class docstring."""
+        if parameters.shape[1] != 2 or x0s.shape[1] != 2:
+            raise msmpc.ShapeError(
+                f"TrackingSimulator needs parameters (b, 2) = (k, J) and x0s (b, 2), got "
+                f"{parameters.shape} and {x0s.shape}"
+            )
+        t, x = simulate_tracking(
+            self.ref, parameters[:, 0], parameters[:, 1], x0s[:, 1], xi10=x0s[:, 0],
+            **dict(self.options),
+        )  # fmt: skip
+        return t, x.transpose(1, 0, 2)
 
 
 @dataclass(frozen=True, eq=False)
 class ClosedLoopStats:
-    """Statistics of one closed-loop system over its samples."""
+    """Statistics of one closed-loop system over its samples (``failed``: unfinished ones)."""
 
     system: str
     samples: str
@@ -226,6 +270,7 @@ class ClosedLoopStats:
     percentiles_t: np.ndarray
     percentiles_x1: np.ndarray
     final: np.ndarray
+    failed: int = 0
 
     def as_row(self) -> dict[str, Any]:
         """JSON row of the closed-loop table."""
@@ -237,29 +282,82 @@ class ClosedLoopStats:
             "std": self.std,
             "t_settle": self.t_settle,
             "t_settle_band_0.02pct": self.t_settle_paper_band,
+            "failed": self.failed,
         }
 
 
 def closed_loop_stats(
-    system: str, samples: str, ref: Reference, k, J, xi20, **sim: Any
+    system: str,
+    samples: str,
+    ref: Reference,
+    k,
+    J,
+    xi20,
+    *,
+    executor: Any = None,
+    batch_size: int | None = None,
+    seed: int | None = None,
+    **sim: Any,
 ) -> ClosedLoopStats:
-    """Simulate ``ref``'s tracking loop on the samples and summarise ξ1(5) and settling."""
-    t, x = simulate_tracking(ref, k, J, xi20, **sim)
-    final = x[-1, :, 0]
-    ts2 = settling_time(t, x[:, :, 1], 0.02)
-    ts_paper = settling_time(t, x[:, :, 1], 0.0002)
-    pct = np.percentile(x[:, :, 0], [10, 50, 90], axis=1)
+    """Simulate ``ref``'s tracking loop on the samples and summarise ξ1(5) and settling.
+
+    One simulation campaign (:func:`tracking_campaign`; ``sim``: the simulator's options) on
+    ``executor`` in batches of ``batch_size``; statistics over the finished samples.
+    """
+    campaign = tracking_campaign(system, samples, ref, k, J, xi20, seed=seed, **sim)
+    campaign = dataclasses.replace(campaign, batch_size=batch_size)
+    return run_simulation_campaigns([campaign], executor=executor, reduce=_stats_of)[0]
+
+
+def tracking_campaign(
+    system: str, samples: str, ref: Reference, k, J, xi20, *, seed: int | None = None, **sim
+) -> SimulationCampaign:
+    r"""Return the :class:`~msmpc.simulations.SimulationCampaign` of one closed-loop system.
+
+    :class:`TrackingSimulator` (options ``sim``) on the plants ``(k, J)`` from
+    :math:`(\xi_1, \xi_2) = (0, \xi_{2,0})`; ``system`` and ``samples`` label its settings.
+    """
+    k, J, xi20 = (np.atleast_1d(np.asarray(a, dtype=float)) for a in (k, J, xi20))
+    if not (k.shape == J.shape == xi20.shape) or k.ndim != 1:
+        raise msmpc.ShapeError(
+            f"k, J, xi20 must be 1-D of one length, got {k.shape}, {J.shape}, {xi20.shape}"
+        )
+    return SimulationCampaign(
+        TrackingSimulator(ref, tuple(sorted(sim.items()))), np.column_stack([k, J]),
+        np.column_stack([np.zeros_like(xi20), xi20]), seed=seed,
+        settings={"system": system, "samples": samples},
+    )  # fmt: skip
+
+
+def _stats_of(campaign: SimulationCampaignResult) -> ClosedLoopStats:
+    """:func:`tracking_stats` of a finished campaign; Ctrl-C stops the whole investigation."""
+    if "interrupted" in campaign.status:
+        raise KeyboardInterrupt
+    return tracking_stats(campaign.settings["system"], campaign.settings["samples"], campaign)
+
+
+def tracking_stats(
+    system: str, samples: str, campaign: SimulationCampaignResult
+) -> ClosedLoopStats:
+    """Summarise a tracking campaign: ξ1 at the end, settling of ξ2, ξ1 percentile bands."""
+    ok = campaign.ok
+    final = campaign.final[ok, 0]
+
+    def mean_settling(band: float) -> float:
+        return float(np.mean(campaign.settling_time(band, state=1)[ok])) if ok.any() else np.nan
+
     return ClosedLoopStats(
         system,
         samples,
-        final.size,
-        float(final.mean()),
-        float(final.std(ddof=1)),
-        float(np.mean(ts2)),
-        float(np.mean(ts_paper)),
-        t,
-        pct,
+        campaign.n,
+        float(final.mean()) if final.size else float("nan"),
+        float(final.std(ddof=1)) if final.size > 1 else float("nan"),
+        mean_settling(0.02),
+        mean_settling(0.0002),
+        campaign.t,
+        campaign.percentiles([10, 50, 90], state=0) if ok.any() else np.empty((3, 0)),
         final,
+        int((~ok).sum()),
     )
 
 
@@ -291,8 +389,19 @@ def plant_samples(
     )
 
 
-def run_system(task: tuple[Any, ...]) -> ClosedLoopStats:
-    """One closed-loop system (picklable task for executors)."""
-    system, kind, sampling, ref, mu_k, n, seed, unc, dt = task
-    k, J, xi = plant_samples(mu_k, kind, sampling, n, seed, unc)
-    return closed_loop_stats(system, kind, ref, k, J, xi, dt=dt)
+def run_systems(
+    tasks: list[tuple[Any, ...]], executor: Any = None, *, progress: bool = False
+) -> list[ClosedLoopStats]:
+    """Simulate the closed-loop systems ``tasks``: samples, then one pass of their campaigns.
+
+    Every task is ``(system, kind, sampling, ref, mu_k, n, seed, unc, dt)``; the campaigns
+    share the executor's workers (:func:`msmpc.simulations.run_simulation_campaigns`), each
+    summarised as soon as it completes.
+    """
+    campaigns = []
+    for system, kind, sampling, ref, mu_k, n, seed, unc, dt in tasks:
+        k, J, xi = plant_samples(mu_k, kind, sampling, n, seed, unc)
+        campaigns.append(tracking_campaign(system, kind, ref, k, J, xi, seed=seed, dt=dt))
+    return run_simulation_campaigns(
+        campaigns, executor=executor, progress=progress, reduce=_stats_of
+    )

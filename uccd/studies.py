@@ -713,7 +713,7 @@ def study_closed_loop(
     """Closed-loop investigations (paper Table 4): DET-SYS, SE-SYS-p, WCR-SYS on 10⁴ samples."""
     from msmpc.executors import executor_for
 
-    from .closed_loop import Reference, run_system
+    from .closed_loop import Reference, run_systems
 
     t0 = time.perf_counter()
     _log(
@@ -753,13 +753,9 @@ def study_closed_loop(
         ]
         tasks.append(("WCR-SYS", "crisp", sampling, wcr_ref, wcr.worst["mu_k"], n, seed, unc, dt))
     t1 = time.perf_counter()
-    from msmpc.progress import Progress
-
-    bar = Progress(len(tasks), "[closed-loop]", enabled=progress, every=5.0)
-    bar.start(f"{len(tasks)} systems x {n} samples")
-    with executor_for(workers, scheduler) as ex:
-        stats = ordered_map(run_system, tasks, ex, progress=bar)
-    t_sim = time.perf_counter() - t1
+    _log(progress, f"[closed-loop] {len(tasks)} systems x {n} samples")
+    with executor_for(workers, scheduler) as ex:  # all systems' campaigns share the workers
+        stats = run_systems(tasks, ex, progress=progress)
     rows = []
     for task, st in zip(tasks, stats, strict=True):
         row = st.as_row() | {"sampling": task[2], "mu_k": float(task[4])}
@@ -769,6 +765,7 @@ def study_closed_loop(
             f"[closed-loop] {row['system']} {row['samples']} ({row['sampling']}): "
             f"{row['mean']:.4f} ± {row['std']:.4f}, t_settle {row['t_settle']:.3f} s",
         )
+    t_sim = time.perf_counter() - t1
     main = next(r for r in rows if r["system"] == "DET-SYS" and r["samples"] == "stochastic")
     data = {
         "study": "closed-loop",
