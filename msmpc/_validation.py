@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from typing import Any
 
@@ -10,6 +11,7 @@ import numpy as np
 from .errors import ShapeError, UnknownOptionError, ValidationError
 
 __all__ = [
+    "all_finite",
     "as_array",
     "broadcast_bound",
     "check_choice",
@@ -27,6 +29,11 @@ def as_array(name: str, value: Any, ndim: int | None = None) -> np.ndarray:
     message that says what was given (instead of NaN, a dropped imaginary part or a
     builtin error).
     """
+    if type(value) is np.ndarray and value.dtype == np.float64:  # the common case, fast
+        arr = value.copy()
+        if ndim is not None and arr.ndim != ndim:
+            raise ShapeError(f"{name} must be {ndim}-dimensional, got shape {arr.shape}")
+        return arr
     if value is None:
         raise ValidationError(f"{name} must be a numeric array, got None")
     if isinstance(value, (str, bytes)):
@@ -53,9 +60,20 @@ def as_array(name: str, value: Any, ndim: int | None = None) -> np.ndarray:
     return arr
 
 
+def all_finite(vector: np.ndarray) -> bool:
+    """Whether every entry of the 1-D float array ``vector`` is finite (no NaN, no ±inf).
+
+    One Python sum of its entries (a hot path: a fraction of a microsecond for a state);
+    only when that sum is not finite — a NaN, an inf, or finite entries whose sum overflows
+    — are the entries checked one by one.  Never emits a floating-point warning.
+    """
+    values = vector.tolist()
+    return math.isfinite(sum(values)) or all(map(math.isfinite, values))
+
+
 def check_finite(name: str, arr: np.ndarray) -> np.ndarray:
     """Raise if ``arr`` holds NaN or ±inf."""
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():  # (the method: half the time of np.all)
         raise ValidationError(f"{name} contains NaN or inf (shape {arr.shape})")
     return arr
 

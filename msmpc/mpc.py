@@ -25,13 +25,12 @@ solved again with soft state and terminal constraints (exact L1 penalty
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from ._validation import as_array, check_choice, check_finite
+from ._validation import all_finite, as_array, check_choice, check_finite
 from .active_set import _FLAG_TEXT, CondensedSolution, DAQPWorkspace, affine_data, daqp_available
 from .affine_kernel import AffineKernel
 from .certificate import FEASIBILITY_TOL, certify
@@ -139,6 +138,7 @@ class MPC:
         self._daqp: DAQPWorkspace | None = None
         self._affine: dict[tuple[int, bool, bool], Any] = {}
         self._kernels: dict[tuple[int, bool], AffineKernel] = {}  # (remaining, has u_prev)
+        self._data_kernels: dict[tuple, AffineKernel] = {}  # (remaining, has u_prev, signature)
         self._reductions: dict[tuple[int, bool], tuple[Any, ...]] = {}
         self.on_infeasible = on_infeasible
         self.workspaces: dict[Any, PIQPWorkspace] = {} if workspaces is None else workspaces
@@ -221,6 +221,7 @@ class MPC:
         self._qps.clear()
         self._affine.clear()
         self._kernels.clear()
+        self._data_kernels.clear()
         self._reductions.clear()
         if self._daqp is not None:
             self._daqp.forget_matrices()
@@ -463,15 +464,17 @@ class MPC:
         returned input always lies within the stage-0 input bounds.
         """
         if (
-            self._kernels
+            (self._kernels or self._data_kernels)
             and disturbance_bounds is None
             and y_ref is None
             and dynamics_offset is None
         ):
             if u_prev is None and x_ref is None and u_ref is None and bounds is None:
                 u = self._kernel_step(x)  # the common step, on the condensed kernel
-            else:
+            elif self._data_kernels:
                 u = self._data_kernel_step(x, u_prev, x_ref, u_ref, bounds)
+            else:
+                u = None
             if u is not None:
                 return u
         x = _measured_state(x, self.problem.nx)
@@ -540,7 +543,7 @@ class MPC:
             type(x) is np.ndarray
             and x.dtype == np.float64
             and x.shape == (prob.nx,)
-            and math.isfinite(x.dot(x))
+            and all_finite(x)
         ):
             return None
         remaining = prob.horizon if self.mode == "receding" else prob.horizon - self._stage
@@ -595,19 +598,18 @@ class MPC:
         if signature is None:
             return None
         remaining = self.problem.horizon
-        kernel = self._kernels.get((remaining, u_prev is not None, signature))
+        kernel = self._data_kernels.get((remaining, u_prev is not None, signature))
         if kernel is None or x.shape != (self.problem.nx,):
             return None
         head = [x] if u_prev is None else [x, np.asarray(u_prev, dtype=float).reshape(-1)]
         p = np.concatenate([*head, *parts, _ONE])
-        if p.size != kernel.n_parameters + 1 or not math.isfinite(p.dot(p)):
+        if p.size != kernel.n_parameters + 1 or not all_finite(p):
             return None
         result = kernel.run(p, self.feasibility_tol)
         if result is None:
             return None
-        online = {"u_prev": u_prev, "x_ref": x_ref, "u_ref": u_ref, "bounds": bounds}
-        online = {k: v for k, v in online.items() if v is not None}
-        return self._kernel_record(kernel, remaining, p, result, online)
+        # the step's data, made the general path's ``online`` dict only if last_plan asks
+        return self._kernel_record(kernel, remaining, p, result, (u_prev, x_ref, u_ref, bounds))
 
     def _add_data_kernel(self, remaining, prob, qp, x, online) -> None:
         """Probe the affine map of this step's kind of data and keep it as a kernel."""
@@ -620,7 +622,7 @@ class MPC:
         key = (remaining, u_prev is not None, signature)
         head = [x] if u_prev is None else [x, u_prev]
         at = np.concatenate([*head, *parts])
-        if key in self._kernels or at.size > MAX_DATA_PARAMETERS:
+        if key in self._data_kernels or at.size > MAX_DATA_PARAMETERS:
             return
         try:
             aff = affine_data(
@@ -630,7 +632,7 @@ class MPC:
         except MSMPCError:  # data that cannot be probed (e.g. a finiteness pattern)
             return
         u_lo, u_up = prob.input_bounds
-        self._kernels[key] = AffineKernel(
+        self._data_kernels[key] = AffineKernel(
             self._daqp, aff, u_lo[0], u_up[0], moving_bounds=bool(signature[2])
         )
 
@@ -647,16 +649,27 @@ class MPC:
         ).certified(self.feasibility_tol)  # fmt: skip
         if online is None:  # the x-only kernel: u_prev is the rest of p
             online = {"u_prev": p[prob.nx : -1].copy()} if p.size > prob.nx + 1 else {}
+        else:  # a data kernel's (u_prev, x_ref, u_ref, bounds)
+            online = dict(zip(("u_prev", "x_ref", "u_ref", "bounds"), online, strict=True))
+            online = {k: v for k, v in online.items() if v is not None}
         return prob, qp, None, sol, None, "daqp", x, online
+
+    def _general_last(self) -> tuple | None:
+        """Return the last step's ``(prob, qp, b, sol, data, path, x, online)`` (or None).
+
+        A kernel step's record is turned into that form here, once, when first asked for.
+        """
+        last = self._last
+        if last is not None and isinstance(last[0], AffineKernel):
+            last = self._last = self._from_kernel(*last)
+        return last
 
     @property
     def last_plan(self) -> Plan | None:
         """The certified :class:`Plan` of the last step (built on demand), or ``None``."""
-        if self._last is None:
+        last = self._general_last()
+        if last is None:
             return None
-        last = self._last
-        if isinstance(last[0], AffineKernel):
-            last = self._last = self._from_kernel(*last)
         prob, qp, b, sol, data, path, x, online = last
         if isinstance(sol, CondensedSolution) and data is None and (online or self._needs_data):
             # the affine fast path skipped the stepped QP: build it for the certificates
@@ -674,39 +687,36 @@ class MPC:
 #: Largest parameter vector of a data kernel (one probe of the data path per entry).
 MAX_DATA_PARAMETERS = 256
 
+_FLOAT64 = np.dtype(np.float64)
 _ONE = np.ones(1)
 
 
 def _data_signature(x_ref, u_ref, bounds) -> tuple[Any, list[np.ndarray]]:
     """Return the kind of a step's data (shapes, bound names) and its arrays, or (None, [])."""
     parts = []
-    shapes = []
-    for arr in (x_ref, u_ref):
-        if arr is None:
-            shapes.append(None)
-            continue
-        if type(arr) is not np.ndarray or arr.dtype != np.float64:
-            return None, []
-        shapes.append(arr.shape)
-        parts.append(arr.ravel())
-    bound_sig = None
-    if bounds is not None:
-        if type(bounds) is not dict:
-            return None, []
-        items = []
-        for key in sorted(bounds):
-            val = bounds[key]
-            if type(val) is float:
-                val = np.array([val])
-                shape = ()
-            elif type(val) is np.ndarray and val.dtype == np.float64:
-                shape = val.shape
-            else:
+    shapes = [None, None]
+    for i, arr in enumerate((x_ref, u_ref)):
+        if arr is not None:
+            if type(arr) is not np.ndarray or arr.dtype != _FLOAT64:
                 return None, []
-            items.append((key, shape))
+            shapes[i] = arr.shape
+            parts.append(arr.ravel())
+    if bounds is None:
+        return (shapes[0], shapes[1], None), parts
+    if type(bounds) is not dict:
+        return None, []
+    items = []
+    for key in sorted(bounds) if len(bounds) > 1 else bounds:
+        val = bounds[key]
+        if type(val) is float:
+            items.append((key, ()))
+            parts.append(np.array([val]))
+        elif type(val) is np.ndarray and val.dtype == _FLOAT64:
+            items.append((key, val.shape))
             parts.append(val.ravel())
-        bound_sig = tuple(items)
-    return (shapes[0], shapes[1], bound_sig), parts
+        else:
+            return None, []
+    return (shapes[0], shapes[1], tuple(items)), parts
 
 
 def _data_probe(prob, qp: TreeQP, signature, head_sizes: list[int]):
@@ -755,12 +765,7 @@ def _reduced_workspace(qp: TreeQP, ws: PIQPWorkspace) -> ReducedWorkspace | None
 
 def _measured_state(x: Any, nx: int) -> np.ndarray:
     """``x`` validated as a finite float vector of shape (nx,) (a copy; fast for arrays)."""
-    if (
-        type(x) is np.ndarray
-        and x.dtype == np.float64
-        and x.shape == (nx,)
-        and math.isfinite(x @ x)  # NaN and inf propagate; an overflow takes the full check
-    ):
+    if type(x) is np.ndarray and x.dtype == np.float64 and x.shape == (nx,) and all_finite(x):
         return x.copy()
     x = check_finite("x", as_array("x", x))
     if x.shape != (nx,):

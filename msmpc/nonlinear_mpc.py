@@ -157,7 +157,7 @@ class SuccessiveLinearizationMPC:
         )  # fmt: skip
 
     def _systems_along_plan(self) -> list:
-        prob, qp, _, sol, *_ = self.mpc._last
+        prob, qp, _, sol, *_ = self.mpc._general_last()
         N = prob.horizon
         xs = _values(sol, qp.index.x)  # (S, N+1, nx)
         us = _values(sol, qp.index.u)  # (S, n_controls, nu)

@@ -11,7 +11,7 @@ with the same data are identical, so a factorised solver is updated in place.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -19,7 +19,7 @@ import scipy.sparse as sp
 
 from ._validation import as_array, check_finite
 from .errors import ShapeError, ValidationError
-from .problem import MultiStageProblem
+from .problem import MultiStageProblem, _time_varying
 from .tree_qp import _INACTIVE_RHS, TreeQP, _Template
 
 __all__ = ["BOUND_KEYS", "StepData", "step_data", "step_qp"]
@@ -57,6 +57,7 @@ class StepData:
 
 
 BOUND_KEYS = ("u_min", "u_max", "x_min", "x_max")
+_BOUND_SET = frozenset(BOUND_KEYS)
 
 
 def _reference(name: str, value: Any, rows: int, n: int) -> np.ndarray | None:
@@ -64,23 +65,28 @@ def _reference(name: str, value: Any, rows: int, n: int) -> np.ndarray | None:
         return None
     arr = check_finite(name, as_array(name, value))
     if arr.shape == (n,):
-        return np.broadcast_to(arr, (rows, n))
+        return _repeat_rows(arr, rows)
     if arr.shape == (rows, n):
         return arr
     raise ShapeError(f"{name} must have shape ({n},) or ({rows}, {n}), got {arr.shape}")
 
 
+def _repeat_rows(arr: np.ndarray, rows: int) -> np.ndarray:
+    """``arr`` (n,) stacked ``rows`` times, (rows, n) (what ``np.broadcast_to`` gives, faster)."""
+    out = np.empty((rows, arr.size))
+    out[...] = arr
+    return out
+
+
 def _online_bounds(problem: MultiStageProblem, bounds: Any) -> dict[str, np.ndarray]:
     """Resolve ``bounds`` overrides; a bound may not change between finite and infinite."""
-    from .problem import _time_varying
-
     own = (*problem.input_bounds, *problem.state_bounds)
     out = dict(zip(BOUND_KEYS, own, strict=True))
     if bounds is None:
         return out
     if not isinstance(bounds, dict):
         raise ValidationError(f"bounds must be a dict with keys {BOUND_KEYS}, got {bounds!r}")
-    unknown = sorted(set(bounds) - set(BOUND_KEYS))
+    unknown = () if bounds.keys() <= _BOUND_SET else sorted(set(bounds) - _BOUND_SET)
     if unknown:
         raise ValidationError(f"bounds has unknown key(s) {unknown}; known keys: {BOUND_KEYS}")
     S, N, nx, nu, nc = (
@@ -100,7 +106,7 @@ def _online_bounds(problem: MultiStageProblem, bounds: Any) -> dict[str, np.ndar
                 new = _time_varying(key, val, fill, nc, nu, 1, N)[0]
             else:
                 new = _time_varying(key, val, fill, N, nx, S, N)
-        if new.shape == ref.shape and np.array_equal(new, ref):
+        if new is ref or (new.shape == ref.shape and bool((new == ref).all())):
             continue  # unchanged values: keep the problem's own array (the QP's as built)
         if np.isnan(new).any():
             raise ValidationError(f"bounds[{key!r}] contains NaN")
@@ -188,15 +194,12 @@ def step_data(
     c = problem.affine_terms(_disturbance_vertices(problem, disturbance_bounds))
     if dynamics_offset is not None:
         c = c + _dynamics_offset(dynamics_offset, S, N, nx)
-    return StepData(
-        x0=np.broadcast_to(x0, (S, nx)),
-        u_prev=u_prev,
-        x_ref=xr,
-        u_ref=ur,
-        c=c,
-        y_ref=yr,
-        **b,
-    )
+    data = object.__new__(StepData)  # validated above: skip the frozen __init__ (hot path)
+    data.__dict__.update(
+        x0=x0 if x0.ndim == 2 else _repeat_rows(x0, S), u_prev=u_prev, x_ref=xr, u_ref=ur, c=c,
+        y_ref=yr, **b,
+    )  # fmt: skip
+    return data
 
 
 def _dynamics_offset(value: Any, S: int, N: int, nx: int) -> np.ndarray:
@@ -285,7 +288,19 @@ def step_qp(qp: TreeQP, data: StepData) -> TreeQP:
         _soft_rhs(prob, t.soft_rows, data, h)
         _rate0_rhs(t, data, h)
     lb, ub = _bounds_for(t, prob, data)
-    return replace(qp, P=P, q=q, b=b, G=G, h=h, lb=lb, ub=ub, offset=offset)
+    return _with_vectors(qp, P=P, q=q, b=b, G=G, h=h, lb=lb, ub=ub, offset=offset)
+
+
+def _with_vectors(qp: TreeQP, **changes: Any) -> TreeQP:
+    """``dataclasses.replace(qp, **changes)`` without re-running ``__init__`` (a hot path).
+
+    ``qp`` is an assembled, consistent QP and ``changes`` are arrays of its own shapes, so
+    there is nothing to check; the copy shares every other field.
+    """
+    new = object.__new__(TreeQP)
+    new.__dict__.update(qp.__dict__)
+    new.__dict__.update(changes)
+    return new
 
 
 def _bounds_for(t: _Template, prob: MultiStageProblem, data: StepData):

@@ -9,7 +9,6 @@ where :math:`\kappa` is a controller's ``step`` and :math:`f` the true plant: a
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -17,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from ._validation import as_array, check_finite, positive_int, short_repr
+from ._validation import all_finite, as_array, check_finite, positive_int, short_repr
 from .errors import ShapeError, ValidationError
 from .storage import register
 from .systems import DiscreteSystem
@@ -350,7 +349,7 @@ def _checked_state(x_next: Any, shape: tuple[int, ...], k: int) -> np.ndarray:
         and x_next.dtype == np.float64
         and x_next.shape == shape
         and x_next.ndim == 1
-        and math.isfinite(x_next.dot(x_next))  # NaN and inf propagate; overflow: full check
+        and all_finite(x_next)
     ):
         return x_next
     if x_next is None:

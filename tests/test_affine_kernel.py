@@ -52,7 +52,7 @@ def _twin_loops(prob, plant, x0, steps, *, resets=1, perturb=None, **kw):
 
 
 def _assert_twins(fast, general, out):
-    assert fast._kernels  # the fast controller had kernels to run on
+    assert fast._kernels or fast._data_kernels  # the fast controller had kernels to run on
     for (u_f, plan_f), (u_g, plan_g) in zip(out["fast"], out["general"], strict=True):
         np.testing.assert_allclose(u_f, u_g, rtol=0, atol=1e-12)
         assert plan_f.status == plan_g.status == "optimal"
@@ -172,6 +172,7 @@ def _data_twins(prob, plant, x0, steps, data_for, **kw):
         for k in range(steps):
             if name == "general":
                 ctrl._kernels.clear()
+                ctrl._data_kernels.clear()
             u = ctrl.step(x, **data_for(k))
             out[name].append((u.copy(), ctrl.last_plan))
             x = plant[0] @ x + plant[1] @ u
@@ -191,7 +192,7 @@ def test_data_kernel_steps_equal_the_general_path():
         prob, (om.A, om.B), om.initial_state(), 30, data_for, initial_input=np.zeros(1)
     )
     _assert_twins(fast, general, out)
-    data_keys = [k for k in fast._kernels if len(k) == 3]
+    data_keys = [k for k in fast._data_kernels if len(k) == 3]
     assert data_keys, "a data kernel was built"
     for k, (u, _) in enumerate(out["fast"]):
         assert -0.5 - 1e-15 <= u[0] <= (0.5 if k % 7 else 0.05)  # the step's own bound
@@ -205,7 +206,7 @@ def _warm_data_controller(steps=3):
     x = om.initial_state()
     for _ in range(steps):
         x = om.A @ x + om.B @ ctrl.step(x, x_ref=ref, bounds={"u_max": np.full(1, 0.5)})
-    assert any(len(k) == 3 for k in ctrl._kernels)
+    assert any(len(k) == 3 for k in ctrl._data_kernels)
     return prob, ctrl, ref, x
 
 
@@ -226,7 +227,7 @@ def test_data_kernel_leaves_empty_and_bad_data_to_the_general_path():
                                                                           R=[[0.02]])))  # fmt: skip
     for _ in range(2):
         no_rates.step(x, x_ref=ref)
-    assert any(len(k) == 3 for k in no_rates._kernels)
+    assert any(len(k) == 3 for k in no_rates._data_kernels)
     with pytest.raises(ShapeError, match="u_prev"):  # unused without rate terms, still checked
         no_rates.step(x, x_ref=ref, u_prev=np.zeros(3))
 

@@ -209,3 +209,73 @@ def test_shrinking_stagewise_with_explicit_weights_runs_to_the_end():
     prob = problem(robust_horizon=2, branching="stagewise", weights=w, horizon=4)
     res = msmpc.closed_loop(SYS, msmpc.MPC(prob, mode="shrinking"), [0.5, 0.0], 4)
     assert res.x.shape == (5, 2)
+
+
+def test_fast_float_paths_keep_the_validation_semantics():
+    """The float64 fast paths of as_array / check_finite: copies, overflow-safe, NaN-strict."""
+    from msmpc._validation import as_array, check_finite
+
+    a = np.array([1.0, 2.0])
+    out = as_array("a", a)
+    assert out is not a and out.base is None  # a copy, as for any other input
+    out[0] = 5.0
+    assert a[0] == 1.0
+    with pytest.raises(msmpc.ShapeError, match="a must be 2-dimensional"):
+        as_array("a", a, ndim=2)
+    big = np.full((3, 2), 1e200)  # its square overflows; still finite
+    assert check_finite("big", big) is big
+    for bad in (np.nan, np.inf, -np.inf):
+        arr = np.full((2, 3), 1e200)
+        arr[1, 2] = bad
+        with pytest.raises(
+            msmpc.ValidationError, match=r"arr contains NaN or inf \(shape \(2, 3\)\)"
+        ):
+            check_finite("arr", arr)
+    assert check_finite("empty", np.zeros((0, 2))).shape == (0, 2)
+
+
+def test_step_data_and_step_qp_fast_construction_equal_the_dataclass_way():
+    """StepData / TreeQP built without their __init__ are the same as built with it."""
+    import dataclasses
+
+    from msmpc.online import StepData, step_data, step_qp
+
+    prob = msmpc.MultiStageProblem(
+        systems=[msmpc.DiscreteSystem([[1.0, 0.1], [0.0, 1.0]], [[0.0], [g]]) for g in (0.1, 0.2)],
+        horizon=5, stage_cost=msmpc.QuadraticCost(Q=np.eye(2), R=[[0.1]]), u_min=-1.0, u_max=1.0,
+    )  # fmt: skip
+    qp = msmpc.assemble(prob)
+    data = step_data(prob, np.array([0.3, -0.1]), x_ref=np.array([0.1, 0.0]),
+                     bounds={"u_max": np.full(1, 0.5)})  # fmt: skip
+    assert type(data) is StepData
+    rebuilt = StepData(**{f.name: getattr(data, f.name) for f in dataclasses.fields(StepData)})
+    for f in dataclasses.fields(StepData):
+        np.testing.assert_array_equal(getattr(data, f.name), getattr(rebuilt, f.name))
+    assert data.x0.shape == (2, 2) and data.x_ref.shape == (6, 2)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        data.x0 = None
+    stepped = step_qp(qp, data)
+    assert type(stepped) is type(qp) and stepped.template is qp.template
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        stepped.q = None
+    slow = dataclasses.replace(qp, q=stepped.q, b=stepped.b, lb=stepped.lb, ub=stepped.ub,
+                               offset=stepped.offset, P=stepped.P, G=stepped.G, h=stepped.h)  # fmt: skip
+    z = np.linspace(-1.0, 1.0, qp.n_variables)
+    assert stepped.objective(z) == slow.objective(z)
+    np.testing.assert_array_equal(stepped.ub, slow.ub)
+    assert (stepped.ub[qp.index.u.ravel()] == 0.5).all()
+
+
+def test_all_finite_is_exact_and_never_warns():
+    """The hot-path finiteness check: overflowing sums and inf − inf decide correctly, silently."""
+    from msmpc._validation import all_finite
+    from msmpc.mpc import _measured_state
+
+    assert all_finite(np.array([1.0, -2.0])) and all_finite(np.zeros(0))
+    assert all_finite(np.full(4, 1e308))  # the sum overflows: checked entry by entry
+    for bad in ([np.inf, -np.inf], [np.nan, 1.0], [1e308, np.inf], [-np.inf]):
+        assert not all_finite(np.array(bad))
+    huge = np.full(2, 1e200)  # its square overflows (the old x @ x check warned here)
+    np.testing.assert_array_equal(_measured_state(huge, 2), huge)
+    with pytest.raises(msmpc.ValidationError, match="x contains NaN or inf"):
+        _measured_state(np.array([1.0, np.inf]), 2)
