@@ -64,6 +64,13 @@ def test_campaigns_benchmark_tiny(tmp_path):
     assert all(r["loops"] in (4, 8) for r in rows)
 
 
+def test_simulations_benchmark_tiny(tmp_path):
+    rows = run_benchmark("simulations.py", tmp_path, "--tiny")["rows"]  # asserts bitwise inside
+    runners = [r["runner"] for r in rows]
+    assert runners[0] == "direct simulate_tracking" and len(runners) == 6
+    assert all(r["seconds"] > 0 for r in rows if "not installed" not in r["runner"])
+
+
 def test_nonlinear_benchmark_short(tmp_path):
     data = run_benchmark("nonlinear.py", tmp_path, "--steps", "3", "--repeat", "1")
     tools = {r["tool"] for r in data["rows"]}

@@ -51,6 +51,7 @@ __all__ = [
     "run_systems",
     "settling_time",
     "simulate_tracking",
+    "system_stats",
     "tracking_campaign",
     "tracking_stats",
 ]
@@ -306,7 +307,7 @@ def closed_loop_stats(
     """
     campaign = tracking_campaign(system, samples, ref, k, J, xi20, seed=seed, **sim)
     campaign = dataclasses.replace(campaign, batch_size=batch_size)
-    return run_simulation_campaigns([campaign], executor=executor, reduce=_stats_of)[0]
+    return run_simulation_campaigns([campaign], executor=executor, reduce=system_stats)[0]
 
 
 def tracking_campaign(
@@ -329,8 +330,12 @@ def tracking_campaign(
     )  # fmt: skip
 
 
-def _stats_of(campaign: SimulationCampaignResult) -> ClosedLoopStats:
-    """:func:`tracking_stats` of a finished campaign; Ctrl-C stops the whole investigation."""
+def system_stats(campaign: SimulationCampaignResult) -> ClosedLoopStats:
+    """Return :func:`tracking_stats` of a campaign labelled by :func:`tracking_campaign`.
+
+    The ``reduce`` of the study's campaigns; a campaign Ctrl-C interrupted stops the whole
+    investigation (``KeyboardInterrupt``).
+    """
     if "interrupted" in campaign.status:
         raise KeyboardInterrupt
     return tracking_stats(campaign.settings["system"], campaign.settings["samples"], campaign)
@@ -403,5 +408,5 @@ def run_systems(
         k, J, xi = plant_samples(mu_k, kind, sampling, n, seed, unc)
         campaigns.append(tracking_campaign(system, kind, ref, k, J, xi, seed=seed, dt=dt))
     return run_simulation_campaigns(
-        campaigns, executor=executor, progress=progress, reduce=_stats_of
+        campaigns, executor=executor, progress=progress, reduce=system_stats
     )
