@@ -7,7 +7,8 @@ Data flow: :class:`LinearSystem` → :meth:`~LinearSystem.discretize` → per-sc
 Small trees are solved condensed (:func:`condense_qp`, :class:`DAQPWorkspace`, a step on an
 :class:`AffineKernel`), large ones sparse (:class:`PIQPWorkspace`) — without their unobserved
 states when most states enter no cost or constraint (:func:`reduce_qp`);
-``solver="auto"`` picks (:mod:`msmpc.solver_rule`).
+``solver="auto"`` picks (:mod:`msmpc.solver_rule`); controllers of equal problems share
+the assembled and reduced QPs (:mod:`msmpc.shared_structure`).
 Nonlinear models enter as :class:`NonlinearSystem` (linearised per scenario, and every step
 by :class:`SuccessiveLinearizationMPC`), true plants as :class:`ContinuousPlant`; state
 estimation by :class:`KalmanFilter` / :class:`ExtendedKalmanFilter`, offset-free tracking

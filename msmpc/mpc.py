@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from . import shared_structure
 from ._validation import all_finite, as_array, check_choice, check_finite
 from .active_set import _FLAG_TEXT, CondensedSolution, DAQPWorkspace, affine_data, daqp_available
 from .affine_kernel import AffineKernel
@@ -47,7 +48,7 @@ from .errors import (
 from .online import step_data, step_qp
 from .plan import Plan
 from .problem import MultiStageProblem
-from .reduced import ReducedWorkspace, reduce_qp
+from .reduced import ReducedQP, ReducedWorkspace, reduce_qp
 from .solve import PIQPWorkspace, _raise_for, available_solvers, solve_qp
 from .solver_rule import prefers_condensed, prefers_reduced, reduction_pays
 from .tree_qp import TreeQP, assemble
@@ -140,6 +141,7 @@ class MPC:
         self._kernels: dict[tuple[int, bool], AffineKernel] = {}  # (remaining, has u_prev)
         self._data_kernels: dict[tuple, AffineKernel] = {}  # (remaining, has u_prev, signature)
         self._reductions: dict[tuple[int, bool], tuple[Any, ...]] = {}
+        self._store: dict | bool | None = True  # shared structure: True until looked up
         self.on_infeasible = on_infeasible
         self.workspaces: dict[Any, PIQPWorkspace] = {} if workspaces is None else workspaces
         self._well_scaled: dict[bool, bool] = {}  # per soft flag, from the first QP solved
@@ -217,6 +219,7 @@ class MPC:
                 f"{(old.n_scenarios, old.nx, old.nu, old.n_controls)}"
             )
         self.problem = new
+        self._store = None  # re-linearised matrices: this controller's own from now on
         self._previous_qps.update({key: qp for key, (_, qp) in self._qps.items()})
         self._qps.clear()
         self._affine.clear()
@@ -231,15 +234,44 @@ class MPC:
     def _qp_for(self, remaining: int, soft: bool) -> tuple[MultiStageProblem, TreeQP]:
         key = (remaining, soft)
         if key not in self._qps:
-            prob = self.problem
-            if self.mode == "shrinking":
-                prob = prob.shrink(prob.horizon - remaining)
-            if soft:
-                prob = prob.with_options(soft_state=True, soft_terminal=True)
             ws = self.workspaces.get(key)
             like = self._previous_qps.get(key) or (ws.last_qp if ws is not None else None)
-            self._qps[key] = (prob, assemble(prob, like=like))
+            shared = self._structure_key() if like is None else None
+            hit = shared_structure.lookup(shared, key) if shared is not None else None
+            if hit is None:
+                prob = self.problem
+                if self.mode == "shrinking":
+                    prob = prob.shrink(prob.horizon - remaining)
+                if soft:
+                    prob = prob.with_options(soft_state=True, soft_terminal=True)
+                hit = (prob, assemble(prob, like=like))
+                if shared is not None:
+                    shared_structure.remember(shared, key, hit, _entries(hit[1]))
+            self._qps[key] = hit
         return self._qps[key]
+
+    def _structure_key(self) -> bytes | None:
+        """Return this problem's key of :mod:`msmpc.shared_structure` (None: not shared)."""
+        if self._store is True:
+            self._store = shared_structure.problem_key(self.problem, self.mode)
+        return self._store
+
+    def _reduced_workspace(self, key, qp: TreeQP, ws: PIQPWorkspace) -> Any:
+        """Set PIQP up on ``qp`` reduced (None: not reduced); the reduction shared if it can.
+
+        Only the reduction of the shared QP itself is shared: a stepped QP's vector pattern
+        (hence its reduction) depends on its data.
+        """
+        shared = self._structure_key()
+        mine = shared is not None and shared_structure.lookup(shared, key, (None, None))[1] is qp
+        rkey = ("reduced", *key)
+        reduced = shared_structure.lookup(shared, rkey, _UNREDUCED) if mine else _UNREDUCED
+        if reduced is _UNREDUCED:
+            reduced = _reduction(qp)
+            if mine:
+                size = 0 if reduced is None else reduced.Z_s.size + reduced.P.nnz + reduced.A.nnz
+                shared_structure.remember(shared, rkey, reduced, size)
+        return None if reduced is None else ReducedWorkspace(reduced, ws.settings)
 
     def _solve(self, remaining: int, soft: bool, x: np.ndarray, online: dict) -> tuple[Any, ...]:
         prob, qp = self._qp_for(remaining, soft)
@@ -293,7 +325,7 @@ class MPC:
         ids = (id(qp.P), id(qp.A), id(qp.G))
         hit = self._reductions.get(key)
         if hit is None or hit[0] != ids:  # hit[1] keeps those matrices (and ids) alive
-            hit = self._reductions[key] = (ids, qp, _reduced_workspace(qp, ws))
+            hit = self._reductions[key] = (ids, qp, self._reduced_workspace(key, qp, ws))
         red = hit[2]
         if red is None or not red.reduced.applies_to(qp):
             return None
@@ -753,14 +785,20 @@ def _probe_steps(signature, parts, n: int) -> np.ndarray:
     return steps
 
 
-def _reduced_workspace(qp: TreeQP, ws: PIQPWorkspace) -> ReducedWorkspace | None:
-    """Set PIQP up on ``qp`` reduced, if the rule of :mod:`msmpc.solver_rule` says so."""
+_UNREDUCED = object()
+
+
+def _entries(qp: TreeQP) -> int:
+    """Matrix and vector entries of ``qp`` (its size in :mod:`msmpc.shared_structure`)."""
+    return qp.P.nnz + qp.A.nnz + qp.G.nnz + 4 * qp.n_variables
+
+
+def _reduction(qp: TreeQP) -> ReducedQP | None:
+    """Return ``qp`` reduced, if the rule of :mod:`msmpc.solver_rule` says it pays."""
     if not prefers_reduced(qp):
         return None
     reduced = reduce_qp(qp)
-    if not reduction_pays(qp, reduced):
-        return None
-    return ReducedWorkspace(reduced, ws.settings)
+    return reduced if reduction_pays(qp, reduced) else None
 
 
 def _measured_state(x: Any, nx: int) -> np.ndarray:

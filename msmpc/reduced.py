@@ -61,13 +61,13 @@ def observed_states(qp: TreeQP) -> np.ndarray:
         raise ValidationError(f"qp must be a TreeQP (msmpc.assemble), got {type(qp).__name__}")
     x_vars = qp.index.x.ravel()
     seen = np.zeros(qp.n_variables, dtype=bool)
-    P = qp.P.tocoo()
-    seen[P.row[P.data != 0]] = True
+    row, _, data = _entries(qp.P)
+    seen[row[data != 0]] = True
     seen |= qp.q != 0
     seen |= np.isfinite(qp.lb) | np.isfinite(qp.ub)
     if qp.n_inequalities:
-        G = qp.G.tocoo()
-        seen[G.col[G.data != 0]] = True
+        _, col, data = _entries(qp.G)
+        seen[col[data != 0]] = True
     return np.sort(x_vars[seen[x_vars]])
 
 
@@ -303,8 +303,9 @@ def reduce_qp(qp: TreeQP) -> ReducedQP:
     vindex[observed] = nw + np.arange(n_s)
     position = np.full(n, -1)
     position[x_vars] = np.arange(x_vars.size)
-    A_w = _mapped(qp.A[:n_x], None, group, (n_x, nw), "csr")
-    factor = spla.splu(_mapped(qp.A[:n_x], None, position, (n_x, x_vars.size), "csc"))
+    dynamics = np.where(np.arange(qp.A.shape[0]) < n_x, np.arange(qp.A.shape[0]), -1)
+    A_w = _mapped(qp.A, dynamics, group, (n_x, nw), "csr")
+    factor = spla.splu(_mapped(qp.A, dynamics, position, (n_x, x_vars.size), "csc"))
     select = np.zeros((x_vars.size, n_s))
     select[position[observed], np.arange(n_s)] = 1.0
     Y = factor.solve(select, trans="T") if n_s else select  # A_x^-T S
@@ -329,19 +330,53 @@ def reduce_qp(qp: TreeQP) -> ReducedQP:
     )
 
 
-def _mapped(mat, rows, cols, shape, fmt: str, upper: bool = False):
-    """``mat`` with its row and column indices mapped (-1: dropped), duplicates summed."""
+def _entries(mat) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(row, col, value)`` of every stored entry of a sparse matrix (CSC read directly)."""
+    if sp.issparse(mat) and mat.format == "csc":
+        col = np.repeat(np.arange(mat.shape[1]), np.diff(mat.indptr))
+        return mat.indices, col, mat.data
     coo = mat.tocoo()
-    r = coo.row if rows is None else rows[coo.row]
-    c = cols[coo.col]
-    keep = (r >= 0) & (c >= 0) & (coo.data != 0)
+    return coo.row, coo.col, coo.data
+
+
+def _mapped(mat, rows, cols, shape, fmt: str, upper: bool = False):
+    """``mat`` with its row and column indices mapped (-1: dropped), duplicates summed.
+
+    ``rows`` / ``cols`` map every row / column index of ``mat`` (``rows=None``: the same
+    rows; a row past the end of ``rows`` is not allowed); only nonzero values are kept, and
+    with ``upper`` only entries with row <= column.  The result is built in compressed form
+    directly (sorted indices, no explicit zeros), ``fmt`` ``"csc"`` or ``"csr"``.
+    """
+    row, col, data = _entries(mat)
+    r = row if rows is None else rows[row]
+    c = cols[col]
+    keep = (r >= 0) & (c >= 0) & (data != 0)
     if upper:
         keep &= r <= c
-    out = sp.coo_matrix((coo.data[keep], (r[keep], c[keep])), shape=shape)
-    out = out.tocsc() if fmt == "csc" else out.tocsr()
-    out.sum_duplicates()
-    out.eliminate_zeros()
-    return out
+    return _compressed(r[keep], c[keep], data[keep], shape, fmt)
+
+
+def _compressed(r, c, d, shape, fmt: str):
+    """Build the CSC / CSR matrix of the entries ``(r, c, d)``: duplicates summed, no zeros."""
+    major, minor = (c, r) if fmt == "csc" else (r, c)
+    n_major = shape[1] if fmt == "csc" else shape[0]
+    order = np.lexsort((minor, major))  # stable: duplicates keep their order
+    major, minor, d = major[order], minor[order], d[order]
+    if major.size:
+        new = np.empty(major.size, dtype=bool)
+        new[0] = True
+        np.not_equal(major[1:], major[:-1], out=new[1:])
+        new[1:] |= minor[1:] != minor[:-1]
+        starts = np.flatnonzero(new)
+        if starts.size < major.size:
+            d = np.add.reduceat(d, starts)
+            major, minor = major[starts], minor[starts]
+        nonzero = d != 0
+        major, minor, d = major[nonzero], minor[nonzero], d[nonzero]
+    indptr = np.zeros(n_major + 1, dtype=np.int64)
+    np.cumsum(np.bincount(major, minlength=n_major), out=indptr[1:])
+    cls = sp.csc_matrix if fmt == "csc" else sp.csr_matrix
+    return cls((d, minor.astype(np.int64), indptr), shape=shape)
 
 
 class ReducedWorkspace:
