@@ -39,7 +39,7 @@ def problem_key(problem: Any, mode: str) -> bytes | None:
     """Return the digest that identifies ``problem`` in ``mode``, or None if unpicklable."""
     try:
         payload = pickle.dumps((mode, problem), protocol=5)
-    except (pickle.PicklingError, TypeError, AttributeError):
+    except Exception:  # whatever stops pickling only stops the sharing
         return None
     return hashlib.sha1(payload).digest()
 
