@@ -121,6 +121,12 @@ def ordered_map(
     result)``, if given, is called as each result arrives (in completion order) and its
     return value is stored instead of the result (to reduce large results as they come).
     """
+    if executor is not None and not callable(getattr(executor, "submit", None)):
+        raise ValidationError(
+            "executor must be a concurrent.futures.Executor (with submit), e.g. "
+            "ProcessPoolExecutor(2) or msmpc.executors.executor_for(workers=2); got "
+            f"{type(executor).__name__}"
+        )
     items = list(items) if not isinstance(items, Sequence) else items
     out: list[Any] = [None] * len(items)
     keep = on_result if on_result is not None else _keep

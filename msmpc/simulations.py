@@ -71,6 +71,8 @@ def settling_time(t: Any, signal: Any, band: float) -> np.ndarray:
     v = np.abs(np.asarray(signal, dtype=float))
     if t.ndim != 1 or v.shape[:1] != t.shape or v.ndim > 2:
         raise ShapeError(f"signal must have shape ({t.size},) or ({t.size}, n), got {v.shape}")
+    if isinstance(band, bool) or not isinstance(band, (int, float, np.integer, np.floating)):
+        raise ValidationError(f"band must be a number >= 0, got {band!r}")
     if not band >= 0:
         raise ValidationError(f"band must be >= 0, got {band!r}")
     outside = v > band * v.max(axis=0, keepdims=True)
@@ -135,6 +137,9 @@ class SimulationCampaignResult:
 
     def percentiles(self, q: Any, state: int) -> np.ndarray:
         """Pointwise percentiles ``q`` of state ``state`` over the finished plants, (len(q), m)."""
+        q = check_finite("q", as_array("q", q))
+        if q.ndim > 1 or np.any((q < 0) | (q > 100)):
+            raise ValidationError(f"q must be percentiles in [0, 100] (a number or 1-D), got {q}")
         return np.percentile(self._finished(state), q, axis=0)
 
     def settling_time(self, band: float, state: int) -> np.ndarray:
@@ -447,6 +452,10 @@ def _simulated(simulate: Any, params: np.ndarray, x0: np.ndarray) -> dict[str, A
         raise ShapeError(
             f"simulate returned t {t.shape} and x {x.shape} for a batch of {b} plants with "
             f"{nx} states; it must return t (m,) and x ({b}, m, {nx})"
+        )
+    if not (np.isfinite(t).all() and np.all(np.diff(t) > 0)):
+        raise ValidationError(
+            f"simulate returned record times that are not finite and increasing: {t}"
         )
     return {"status": "ok", "t": t, "x": x}
 

@@ -129,7 +129,17 @@ def test_bad_input_gives_clear_errors():
     with pytest.raises(ValidationError, match="picklable"):
         with ProcessPoolExecutor(1) as pool:
             run_simulations(lambda p, x: decay(p, x), [1.0], [1.0], executor=pool)
+    with pytest.raises(ValidationError, match="not finite and increasing"):
+        run_simulations(lambda p, x: (np.zeros(41), decay(p, x)[1]), [1.0], [1.0])
+    with pytest.raises(ValidationError, match=r"executor must be a concurrent\.futures\.Executor"):
+        run_simulations(decay, [1.0], [1.0], executor="pool")
+    with pytest.raises(ValidationError, match="band must be a number"):
+        settling_time(T, np.ones(41), "2 %")
     res = run_simulations(functools.partial(decay, t=T[:5]), [1.0], [1.0])
+    with pytest.raises(ValidationError, match=r"q must be percentiles in \[0, 100\]"):
+        res.percentiles([50, 150], state=0)
+    with pytest.raises(ValidationError, match="q must be numeric"):
+        res.percentiles("median", state=0)
     with pytest.raises(ValidationError, match="out of range"):
         res.percentiles([50], state=1)
     with pytest.raises(ValidationError, match="integer index"):
