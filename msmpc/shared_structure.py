@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import hashlib
 import pickle
+import threading
 from collections import OrderedDict
 from typing import Any
 
@@ -32,6 +33,7 @@ MAX_ENTRIES = 2**24
 
 _STORES: OrderedDict[bytes, dict] = OrderedDict()
 _SIZES: dict[bytes, int] = {}
+_LOCK = threading.Lock()  # controllers may be built in threads (a threaded Dask worker)
 _MISSING = object()
 
 
@@ -50,30 +52,33 @@ def lookup(key: bytes, name: Any, default: Any = None) -> Any:
     :class:`~msmpc.mpc.MPC` keeps ``(remaining, soft) -> (problem, qp)`` and
     ``("reduced", remaining, soft) -> ReducedQP or None`` of that very ``qp``.
     """
-    store = _STORES.get(key)
-    if store is None:
-        return default
-    _STORES.move_to_end(key)
-    return store.get(name, default)
+    with _LOCK:
+        store = _STORES.get(key)
+        if store is None:
+            return default
+        _STORES.move_to_end(key)
+        return store.get(name, default)
 
 
 def remember(key: bytes, name: Any, value: Any, size: int) -> None:
     """Keep ``value`` as ``name`` of the problem ``key``; ``size``: its entries (a bound)."""
-    if sum(_SIZES.values()) + size > MAX_ENTRIES:
-        return
-    store = _STORES.get(key)
-    if store is None:
-        store = _STORES[key] = {}
-        _SIZES[key] = 0
-        while len(_STORES) > MAX_PROBLEMS:
-            old, _ = _STORES.popitem(last=False)
-            del _SIZES[old]
-    _STORES.move_to_end(key)
-    store[name] = value
-    _SIZES[key] += size
+    with _LOCK:
+        if sum(_SIZES.values()) + size > MAX_ENTRIES:
+            return
+        store = _STORES.get(key)
+        if store is None:
+            store = _STORES[key] = {}
+            _SIZES[key] = 0
+            while len(_STORES) > MAX_PROBLEMS:
+                old, _ = _STORES.popitem(last=False)
+                del _SIZES[old]
+        _STORES.move_to_end(key)
+        store[name] = value
+        _SIZES[key] += size
 
 
 def clear() -> None:
     """Forget every shared structure (controllers keep what they already hold)."""
-    _STORES.clear()
-    _SIZES.clear()
+    with _LOCK:
+        _STORES.clear()
+        _SIZES.clear()

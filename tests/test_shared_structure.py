@@ -98,3 +98,20 @@ def test_the_store_keeps_the_last_problems_and_a_bounded_size(monkeypatch):
     assert shared_structure.lookup(keys[2], "big", "absent") == "absent"
     shared_structure.clear()
     assert shared_structure.lookup(keys[2], "marker") is None
+
+
+def test_controllers_built_in_threads_share_safely():
+    """Threads building controllers of several problems at once (a threaded Dask worker)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    shared_structure.clear()
+    problems = [msc_problem(h) for h in (6, 7, 8)]
+
+    def loop(i):
+        ctrl = msmpc.MPC(problems[i % 3], mode="shrinking")
+        return msmpc.closed_loop(plant(3.0, 1.0, 6 + i % 3), ctrl, [0.0, 0.0], 6 + i % 3).x
+
+    with ThreadPoolExecutor(4) as pool:
+        xs = list(pool.map(loop, range(12)))
+    for i in range(3, 12):  # the same problem gives the same loop, whatever was shared
+        np.testing.assert_array_equal(xs[i], xs[i % 3])
