@@ -167,6 +167,10 @@ def test_tracking_simulator_starts_from_the_given_state(det_ref):
     np.testing.assert_array_equal(x[:, 0], [[0.01, 0.0], [-0.02, 0.05]])
     with pytest.raises(msmpc.ShapeError, match="TrackingSimulator"):
         sim(np.ones((2, 3)), np.zeros((2, 2)))
+    from uccd.closed_loop import tracking_campaign
+
+    with pytest.raises(msmpc.UnknownOptionError, match="tracking_campaign got unknown option"):
+        tracking_campaign("DET", "crisp", det_ref, [3.0], [1.0], [0.0], step=1e-3)
     with pytest.raises(msmpc.ShapeError, match="xi10"):
         simulate_tracking(det_ref, [3.0, 3.1], [1.0, 1.0], [0.0, 0.0], xi10=[0.0, 0.1, 0.2])
 

@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 
 import msmpc
+from msmpc._validation import check_options
 from msmpc.simulations import (
     SimulationCampaign,
     SimulationCampaignResult,
@@ -43,6 +44,7 @@ from msmpc.simulations import (
 
 __all__ = [
     "CLOSED_LOOP_SAMPLINGS",
+    "SIMULATOR_OPTIONS",
     "ClosedLoopStats",
     "Reference",
     "TrackingSimulator",
@@ -57,6 +59,9 @@ __all__ = [
 ]
 
 K_D = 1e6
+
+#: Keyword options of :func:`simulate_tracking` a tracking campaign passes on.
+SIMULATOR_OPTIONS = ("t_end", "dt", "k_d", "u_max", "t_hold", "record_every")
 
 
 @dataclass(frozen=True, eq=False)
@@ -318,6 +323,7 @@ def tracking_campaign(
     :class:`TrackingSimulator` (options ``sim``) on the plants ``(k, J)`` from
     :math:`(\xi_1, \xi_2) = (0, \xi_{2,0})`; ``system`` and ``samples`` label its settings.
     """
+    check_options("tracking_campaign", sim, SIMULATOR_OPTIONS)
     k, J, xi20 = (np.atleast_1d(np.asarray(a, dtype=float)) for a in (k, J, xi20))
     if not (k.shape == J.shape == xi20.shape) or k.ndim != 1:
         raise msmpc.ShapeError(
