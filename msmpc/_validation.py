@@ -17,6 +17,7 @@ __all__ = [
     "check_choice",
     "check_finite",
     "check_options",
+    "per_row",
     "positive_int",
     "short_repr",
 ]
@@ -69,6 +70,20 @@ def all_finite(vector: np.ndarray) -> bool:
     """
     values = vector.tolist()
     return math.isfinite(sum(values)) or all(map(math.isfinite, values))
+
+
+def per_row(name: str, value: Any, n: int) -> np.ndarray:
+    """``value`` as a finite (n, k) float array: one row for all (shape (k,)) or one per row.
+
+    Raises naming ``name`` and the accepted shapes ``(nx,)`` / ``(n, nx)`` (nx >= 1); a
+    broadcast row is a read-only view.
+    """
+    arr = check_finite(name, as_array(name, value))
+    if arr.ndim == 1:
+        arr = np.broadcast_to(arr, (n, arr.size))
+    if arr.ndim != 2 or arr.shape[0] != n or arr.shape[1] == 0:
+        raise ShapeError(f"{name} must have shape (nx,) or ({n}, nx), got {arr.shape}")
+    return arr
 
 
 def check_finite(name: str, arr: np.ndarray) -> np.ndarray:

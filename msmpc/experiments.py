@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from ._validation import as_array, check_finite, positive_int
+from ._validation import as_array, check_finite, per_row, positive_int
 from .errors import MSMPCError, ShapeError, ValidationError
 from .storage import register
 
@@ -408,11 +408,7 @@ def _loops(plants, x0s, steps, disturbances, seed):
     if isinstance(plants, (str, bytes)) or not isinstance(plants, Sequence) or not plants:
         raise ValidationError("plants must be a non-empty list of DiscreteSystem or callables")
     n = len(plants)
-    x0s = check_finite("x0s", as_array("x0s", x0s))
-    if x0s.ndim == 1:
-        x0s = np.broadcast_to(x0s, (n, x0s.size))
-    if x0s.ndim != 2 or x0s.shape[0] != n:
-        raise ShapeError(f"x0s must have shape (nx,) or ({n}, nx), got {x0s.shape}")
+    x0s = per_row("x0s", x0s, n)
     if disturbances is None:
         ws = [None] * n
     elif callable(disturbances):

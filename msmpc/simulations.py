@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from ._validation import as_array, check_finite, positive_int
+from ._validation import as_array, check_finite, per_row, positive_int
 from .errors import MSMPCError, ShapeError, ValidationError
 from .storage import register
 
@@ -342,6 +342,7 @@ class _Collector:
     def __init__(self, checked, per_campaign: int, kind: str, reduce) -> None:
         self.tasks: list[tuple] = []
         self.owner: list[tuple[int, int]] = []
+        self.parts: list[list] = []
         self.campaigns, self.reduce, self.done = [], reduce, 0
         for ci, (campaign, params, x0) in enumerate(checked):
             n = params.shape[0]
@@ -357,9 +358,9 @@ class _Collector:
             # one batch: assembled and reduced where it ran
             finish = (reduce, campaign.seed, settings) if len(starts) == 1 else None
             self.owner += [(ci, j) for j in range(len(starts))]
+            self.parts.append([None] * len(starts))
             self.tasks += [(campaign.simulate, params[i : i + size], x0[i : i + size], finish)
                            for i in starts]  # fmt: skip
-        self.parts = [[None] * sum(o[0] == ci for o in self.owner) for ci in range(len(checked))]
         self.left = [len(p) for p in self.parts]
         self.results: list[Any] = [None] * len(checked)
 
@@ -404,12 +405,7 @@ def _check_simulations(campaign: SimulationCampaign, executor: Any):
         params = params[:, None]
     if params.ndim != 2 or params.shape[0] == 0:
         raise ShapeError(f"parameters must have shape (n, d) with n >= 1, got {params.shape}")
-    n = params.shape[0]
-    x0 = check_finite("x0s", as_array("x0s", campaign.x0s))
-    if x0.ndim == 1:
-        x0 = np.broadcast_to(x0, (n, x0.size))
-    if x0.ndim != 2 or x0.shape[0] != n or x0.shape[1] == 0:
-        raise ShapeError(f"x0s must have shape (nx,) or ({n}, nx), got {x0.shape}")
+    x0 = per_row("x0s", campaign.x0s, params.shape[0])
     if seed is not None and (
         isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0
     ):

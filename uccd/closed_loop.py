@@ -27,7 +27,6 @@ order, failed batches kept and counted), summarising each as it completes.
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
@@ -310,18 +309,29 @@ def closed_loop_stats(
     One simulation campaign (:func:`tracking_campaign`; ``sim``: the simulator's options) on
     ``executor`` in batches of ``batch_size``; statistics over the finished samples.
     """
-    campaign = tracking_campaign(system, samples, ref, k, J, xi20, seed=seed, **sim)
-    campaign = dataclasses.replace(campaign, batch_size=batch_size)
+    campaign = tracking_campaign(
+        system, samples, ref, k, J, xi20, seed=seed, batch_size=batch_size, **sim
+    )
     return run_simulation_campaigns([campaign], executor=executor, reduce=system_stats)[0]
 
 
 def tracking_campaign(
-    system: str, samples: str, ref: Reference, k, J, xi20, *, seed: int | None = None, **sim
+    system: str,
+    samples: str,
+    ref: Reference,
+    k,
+    J,
+    xi20,
+    *,
+    seed: int | None = None,
+    batch_size: int | None = None,
+    **sim: Any,
 ) -> SimulationCampaign:
     r"""Return the :class:`~msmpc.simulations.SimulationCampaign` of one closed-loop system.
 
     :class:`TrackingSimulator` (options ``sim``) on the plants ``(k, J)`` from
-    :math:`(\xi_1, \xi_2) = (0, \xi_{2,0})`; ``system`` and ``samples`` label its settings.
+    :math:`(\xi_1, \xi_2) = (0, \xi_{2,0})`, in batches of ``batch_size`` (default: one
+    per worker); ``system`` and ``samples`` label its settings.
     """
     check_options("tracking_campaign", sim, SIMULATOR_OPTIONS)
     k, J, xi20 = (np.atleast_1d(np.asarray(a, dtype=float)) for a in (k, J, xi20))
@@ -332,7 +342,7 @@ def tracking_campaign(
     return SimulationCampaign(
         TrackingSimulator(ref, tuple(sorted(sim.items()))), np.column_stack([k, J]),
         np.column_stack([np.zeros_like(xi20), xi20]), seed=seed,
-        settings={"system": system, "samples": samples},
+        settings={"system": system, "samples": samples}, batch_size=batch_size,
     )  # fmt: skip
 
 
