@@ -347,8 +347,14 @@ class DAQPWorkspace:
         if not checked and (lower > upper).any():
             _raise_empty(qp, cq, lower, upper)
         sense = self._warm_sense(cq, warm_start)
-        self._load(entry, f, upper, lower, sense)
+        setup_flag = self._load(entry, f, upper, lower, sense)
         t1 = time.perf_counter()
+        if setup_flag < 0:  # DAQP refused the matrices (a Hessian singular in its arithmetic)
+            nw = cq.n_variables
+            return CondensedSolution(
+                np.full(nw, np.nan), np.zeros(nw), np.zeros(cq.n_rows), cq, qp, rhs, lower,
+                upper, "failed", f"DAQP setup exitflag {setup_flag}", 0.0, t1 - t0, 0,
+            )  # fmt: skip
         w, _, flag, info = entry.model.solve()
         iterations = info["iterations"]
         if flag < 1 and (sense is None or sense.any()):
@@ -366,23 +372,29 @@ class DAQPWorkspace:
             t2 - t1, t1 - t0, iterations,
         )  # fmt: skip
 
-    def _load(self, entry: _Entry, f, upper, lower, sense) -> None:
-        """Set the model up (first solve of these matrices) or write the new data."""
+    def _load(self, entry: _Entry, f, upper, lower, sense) -> int:
+        """Set the model up (first solve of these matrices) or write the new data.
+
+        Returns DAQP's setup flag (negative: refused, the model is not kept), 1 otherwise.
+        """
         if entry.model is None:
             cq = entry.condensed
             model = self._daqp.Model()
-            model.setup(
+            flag = model.setup(
                 np.ascontiguousarray(cq.H), f, np.ascontiguousarray(cq.C), upper, lower,
                 np.zeros(upper.size, dtype=np.int32) if sense is None else sense,
-            )  # fmt: skip
+            )[0]  # fmt: skip
+            if flag < 0:
+                return int(flag)
             model.settings = self._settings
             entry.model = model
-            return
+            return 1
         if sense is None:
             entry.model.update(f=f, bupper=upper, blower=lower)
         else:
             entry.model.update(f=f, bupper=upper, blower=lower, sense=sense)
         self.n_updates += 1
+        return 1
 
     def _warm_sense(self, cq: CondensedQP, warm_start: str) -> np.ndarray | None:
         """DAQP sense flags of the warm start (None: keep DAQP's own working set)."""

@@ -1,43 +1,372 @@
-r"""What a solver's answer is allowed to claim: optimality and infeasibility, checked.
+r"""What a solver's answer is allowed to claim: optimality, infeasibility, unboundedness.
 
-:func:`certify` demotes an "optimal" answer that violates a hard bound or a row
-(``"inaccurate"``); :func:`check_infeasibility` demotes an infeasibility verdict that cannot
-be trusted (``"failed"``).  Both judge the QP as stated, in the user's units, whatever
-scaling the backend saw.
+One certificate for every path (sparse, reduced, condensed, any qpsolvers backend): the full
+KKT conditions of the tree QP *as the user stated it* — original units, before any
+equilibration or elimination —
+
+.. math::
+    \min_z \tfrac12 z^\top P z + q^\top z \quad\text{s.t.}\quad Az = b,\ Gz \le h,\
+    lb \le z \le ub,
+
+with multipliers :math:`y` (equalities), :math:`\lambda \ge 0` (rows) and
+:math:`\mu = \mu^+ - \mu^-` (bounds, positive at an active upper bound), measured by
+:func:`kkt_residuals` in *balanced units* (:class:`~msmpc.equilibrate.Balance`: the
+variables of each state or input component, the rows and the cost scaled so that the
+matrices are of order one) and relative to the size of the terms they balance:
+
+.. math::
+    r_p &= \frac{\max\big(\|E(Az-b)\|_\infty,\ \|F(Gz-h)_+\|_\infty,\
+            \|D^{-1}(lb-z)_+\|_\infty,\ \|D^{-1}(z-ub)_+\|_\infty\big)}{\pi}, \quad
+    \pi = \max\big(\|D^{-1}z\|_\infty,\ \|E(|A||z| + |b|)\|_\infty,\
+            \|F(|G||z| + |h|)\|_\infty,\ \phi\big), \\
+    r_d &= \frac{\|cD(Pz + q + A^\top y + G^\top\lambda + \mu)\|_\infty}{\delta}, \quad
+    \delta = \max\big(\|cD(|P||z| + |q| + |A^\top||y| + |G^\top||\lambda| + |\mu|)
+            \|_\infty,\ \phi\big), \\
+    r_c &= \frac{c\,\big(\sum_i \lambda_i |h_i - G_i z| + \sum_j \mu^+_j |ub_j - z_j|
+            + \mu^-_j |z_j - lb_j|\big)}{\max(\pi\delta,\ c\,|z^\top P z|,\ c\,|q^\top z|)},
+
+(a wrong-signed :math:`\lambda` or a multiplier on an infinite bound counts as a dual
+residual).  Every quantity is a ratio of terms of the same units, so the residuals do not
+change when states, inputs or the cost are rescaled, by any factors — no ``max(1, ·)``
+anywhere.  The floor :math:`\phi` is :data:`FLOOR` times the tightest bound the solution
+could reach (a finite nonzero bound within :data:`BOUND_RANGE` of the solution's size, in
+balanced units): it keeps a solution converging to zero (a regulator at its set point)
+judged against the accuracy its bounds need, and a huge inactive bound out of it.
+
+:func:`certify` demotes an "optimal" answer whose residuals exceed the tolerance to
+``"inaccurate"``; :func:`check_infeasibility` demotes an infeasibility verdict that cannot
+be trusted to ``"failed"``, :func:`check_unboundedness` an unboundedness verdict without a
+direction of recession.
 """
 
 from __future__ import annotations
 
-from dataclasses import replace
+import threading
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
+import scipy.sparse as sp
 
-from .equilibrate import state_growth
+from .equilibrate import Balance, balance, state_growth, unit_groups
 
 __all__ = [
+    "BOUND_RANGE",
     "CERTIFICATE_TOL",
     "FEASIBILITY_TOL",
+    "FLOOR",
     "GROWTH_LIMIT",
+    "KKTResiduals",
+    "active_sets",
     "certify",
     "check_infeasibility",
+    "check_unboundedness",
     "farkas_residual",
+    "kkt_residuals",
+    "recession_residual",
 ]
 
-#: Absolute feasibility tolerance of the certificate applied to every "optimal" answer.
+#: Tolerance of the certificate applied to every "optimal" answer (each relative residual).
 FEASIBILITY_TOL = 1e-6
+
+#: The floor of the residuals' scales, as a fraction of the tightest reachable bound.
+FLOOR = 1e-2
+
+#: A bound counts for the floor only while it is within this factor of the solution's size.
+BOUND_RANGE = 1e6
+
+
+@dataclass(frozen=True)
+class KKTResiduals:
+    """Relative KKT residuals of a point (module docstring); all dimensionless."""
+
+    primal: float
+    dual: float
+    complementarity: float
+
+    @property
+    def worst(self) -> float:
+        """The largest of the three (NaN counts as infinite)."""
+        vals = (self.primal, self.dual, self.complementarity)
+        return float(np.inf) if any(v != v for v in vals) else float(max(vals))
+
+    def holds(self, tol: float) -> bool:
+        """Whether every residual is at most ``tol``."""
+        return self.worst <= tol
+
+    def describe(self, tol: float) -> str:
+        """One line naming the residuals against the tolerance."""
+        return (
+            f"relative KKT residuals primal {self.primal:.2g}, dual {self.dual:.2g}, "
+            f"complementarity {self.complementarity:.2g} (tolerance {tol:g})"
+        )
+
+
+class _Frame:
+    """Balanced units, unit groups and absolute-value matrices of one set of QP matrices.
+
+    ``var_group`` labels every variable with its unit group (a state or input component
+    across stages and scenarios, or the variable alone: slacks, the epigraph);
+    ``physical`` marks the groups of states and inputs, whose sizes set the floors;
+    ``row_group`` labels the inequality rows by family (rows of one constraint across
+    stages and scenarios share their multipliers' unit).
+    """
+
+    def __init__(self, P, A, G, q, groups, row_family) -> None:
+        n = P.shape[0]
+        self.balance: Balance = balance(P, A, G, q, groups)
+        self.rows = sp.vstack([A, G], format="csr") if G.shape[0] else A.tocsr()
+        self.rows_abs = abs(self.rows)
+        self.kkt_t = sp.vstack([P, A, G], format="csr").T.tocsr()  # [P, A^T, G^T]
+        self.kkt_abs = abs(self.kkt_t)
+        self.G_abs_t = abs(G).T.tocsr()
+        self.P_abs = abs(P)
+        label = np.full(n, -1)
+        for gid, idx in enumerate(groups):
+            label[np.asarray(idx).reshape(-1, np.asarray(idx).shape[-1])] = np.arange(
+                gid * 10**6, gid * 10**6 + np.asarray(idx).shape[-1]
+            )  # one label per component
+        n_phys = int((label >= 0).sum())
+        rest = label < 0
+        label[rest] = 10**9 + np.arange(int(rest.sum()))
+        self.var_group, self.n_var_groups = _relabel(label)
+        self.physical = np.zeros(self.n_var_groups, dtype=bool)
+        if n_phys:
+            self.physical[np.unique(self.var_group[~rest])] = True
+        m = G.shape[0]
+        if row_family is not None and len(row_family) == m:
+            _, fam = np.unique(np.asarray(row_family, dtype=str), return_inverse=True)
+        else:
+            fam = np.arange(m)
+        self.row_group, self.n_row_groups = _relabel(fam)
+
+
+def _relabel(label: np.ndarray) -> tuple[np.ndarray, int]:
+    """Labels renumbered 0..k-1 (in order of first appearance of the sorted values)."""
+    _, inverse = np.unique(label, return_inverse=True)
+    return inverse.astype(np.intp), int(inverse.max(initial=-1)) + 1
+
+
+def _group_max(values: np.ndarray, group: np.ndarray, n_groups: int) -> np.ndarray:
+    out = np.zeros(n_groups)
+    np.maximum.at(out, group, values)
+    return out
+
+
+_FRAMES: dict[tuple[int, int, int], tuple[Any, _Frame]] = {}
+_FRAMES_LOCK = threading.Lock()
+_MAX_FRAMES = 64
+
+
+def _frame(P, A, G, q, groups_of: Any, row_family: Any = None) -> _Frame:
+    """Return the cached frame of these matrices (by identity; the entry keeps them alive)."""
+    key = (id(P), id(A), id(G))
+    hit = _FRAMES.get(key)
+    if hit is not None and hit[0][0] is P and hit[0][1] is A and hit[0][2] is G:
+        return hit[1]
+    frame = _Frame(P, A, G, q, groups_of(), row_family)
+    with _FRAMES_LOCK:
+        if len(_FRAMES) >= _MAX_FRAMES:
+            _FRAMES.pop(next(iter(_FRAMES)))
+        _FRAMES[key] = ((P, A, G), frame)
+    return frame
+
+
+def qp_frame(qp: Any) -> _Frame:
+    """Return the balanced frame of a :class:`~msmpc.tree_qp.TreeQP` (its unit groups shared)."""
+    if not hasattr(qp, "index"):
+        return _frame(qp.P, qp.A, qp.G, qp.q, list)
+    return _frame(qp.P, qp.A, qp.G, qp.q, lambda: unit_groups(qp), qp.index.row_family)
+
+
+def _inf_norm(v: np.ndarray) -> float:
+    return float(np.abs(v).max(initial=0.0))
+
+
+def _floor(z_scaled: float, data: float, lb: np.ndarray, ub: np.ndarray, d: np.ndarray):
+    """:data:`FLOOR` times the tightest bound within :data:`BOUND_RANGE` of the size."""
+    size = max(z_scaled, data)
+    if not size > 0.0:
+        return 0.0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mags = np.abs(np.concatenate([lb / d, ub / d]))
+    mags = mags[np.isfinite(mags) & (mags > 0.0) & (mags <= BOUND_RANGE * size)]
+    return FLOOR * float(mags.min()) if mags.size else 0.0
+
+
+def kkt_residuals(
+    qp: Any, b: np.ndarray, z: np.ndarray, y: np.ndarray, lam: np.ndarray, mu: np.ndarray
+) -> KKTResiduals:
+    """Relative primal, dual and complementarity residuals of a point (module docstring).
+
+    ``qp`` is anything with the tree QP's fields ``P, q, A, G, h, lb, ub`` (a
+    :class:`~msmpc.tree_qp.TreeQP`, or a reduced QP's data); ``b`` is the equality
+    right-hand side that was solved.
+    """
+    return residuals_in(qp_frame(qp), qp, b, z, y, lam, mu)
+
+
+def residuals_in(frame: _Frame, qp: Any, b, z, y, lam, mu) -> KKTResiduals:
+    """:func:`kkt_residuals` in a given frame."""
+    if not (np.isfinite(z).all() and np.isfinite(y).all() and np.isfinite(lam).all()
+            and np.isfinite(mu).all()):  # fmt: skip
+        return KKTResiduals(np.inf, np.inf, np.inf)
+    sizes = _primal_sizes(frame, qp, b, z)
+    primal, row_val, row_size = _primal(frame, qp, b, z, sizes)
+    dual, dual_scale = _dual(frame, qp, z, y, lam, mu, sizes)
+    comp = _complementarity(frame, qp, z, lam, mu, sizes, dual_scale, row_val, row_size)
+    return KKTResiduals(primal, dual, comp)
+
+
+def _primal_sizes(frame: _Frame, qp: Any, b: np.ndarray, z: np.ndarray) -> np.ndarray:
+    r"""Size of every variable: its unit group's largest :math:`|z|`, with the floor.
+
+    The floor, for a group whose values are rounding (an unexcited component), is
+    :data:`FLOOR` times the largest physical group's size in balanced units (or the
+    tightest reachable bound), converted back to the group's units.
+    """
+    d = frame.balance.d
+    zb = np.abs(z) / d
+    g_size = _group_max(zb, frame.var_group, frame.n_var_groups)
+    phys = g_size[frame.physical] if frame.physical.any() else g_size
+    h_fin = np.where(np.isfinite(qp.h), qp.h, 0.0)
+    data = max(_inf_norm(frame.balance.e * b), _inf_norm(frame.balance.f * h_fin))
+    top = float(phys.max(initial=0.0))
+    floor = max(FLOOR * max(top, data), _floor(top, data, qp.lb, qp.ub, d))
+    return np.maximum(g_size, floor)[frame.var_group] * d
+
+
+def _primal(frame, qp, b, z, sizes):
+    """Rows relative to their terms at the groups' sizes, bounds to the group size."""
+    h = qp.h
+    h_fin = np.where(np.isfinite(h), h, 0.0)
+    rhs = np.concatenate([b, h_fin])
+    row_val = frame.rows @ z - rhs
+    n_eq = b.size
+    row_res = np.abs(row_val)
+    if h.size:
+        row_res[n_eq:] = np.where(np.isfinite(h), np.maximum(row_val[n_eq:], 0.0), 0.0)
+    row_size = frame.rows_abs @ sizes + np.abs(rhs)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        bound_res = np.maximum(np.maximum(qp.lb - z, 0.0), np.maximum(z - qp.ub, 0.0))
+        rows = np.where(row_res > 0, row_res / row_size, 0.0)
+        bounds = np.where(bound_res > 0, bound_res / sizes, 0.0)
+    primal = max(float(rows.max(initial=0.0)), float(bounds.max(initial=0.0)))
+    return primal, row_val, row_size
+
+
+def _dual(frame, qp, z, y, lam, mu, sizes):
+    r"""Stationarity per variable, relative to its unit group's gradient terms.
+
+    Returns the residual and the per-variable dual scale (balanced, with the floor:
+    :data:`FLOOR` times the largest physical group's scale).
+    """
+    bal = frame.balance
+    cd = bal.cost * bal.d
+    v = np.concatenate([z, y, lam])
+    grad = np.abs(frame.kkt_t @ v + qp.q + mu)
+    size = cd * (frame.kkt_abs @ np.abs(np.concatenate([sizes, y, lam])) + np.abs(qp.q)
+                 + np.abs(mu))  # fmt: skip
+    mu_up, mu_lo = np.maximum(mu, 0.0), np.maximum(-mu, 0.0)
+    wrong = np.where(np.isfinite(qp.ub), 0.0, mu_up) + np.where(np.isfinite(qp.lb), 0.0, mu_lo)
+    if lam.size:
+        wrong = wrong + frame.G_abs_t @ np.maximum(-lam, 0.0)
+    res = cd * (grad + wrong)
+    g_scale = _group_max(size, frame.var_group, frame.n_var_groups)
+    phys = g_scale[frame.physical] if frame.physical.any() else g_scale
+    top = float(phys.max(initial=0.0))
+    scale = np.maximum(g_scale, FLOOR * top)[frame.var_group]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = np.where(res > 0, res / scale, 0.0)
+    return float(ratio.max(initial=0.0)), (scale, top)
+
+
+def _complementarity(frame, qp, z, lam, mu, sizes, dual_scale, row_val, row_size):
+    r"""Per constraint, the product of its relative slack and its relative multiplier.
+
+    A bound or row that is neither tight nor free of its multiplier (an interior-point
+    method stopped early) shows here: :math:`(|s|/\text{size}) \cdot
+    (|\text{multiplier}|/\text{scale})`, the multiplier of a bound judged against its
+    variable's dual scale, of a row against its family's largest multiplier (floored by
+    :data:`FLOOR` of the largest one).
+    """
+    bal = frame.balance
+    cd = bal.cost * bal.d
+    dual_scale, top = dual_scale
+    worst = 0.0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        for bound, mult in ((qp.ub, np.maximum(mu, 0.0)), (qp.lb, np.maximum(-mu, 0.0))):
+            fin = np.isfinite(bound) & (mult > 0)
+            if fin.any():
+                slack = np.abs(bound[fin] - z[fin]) / sizes[fin]
+                rel = cd[fin] * mult[fin] / dual_scale[fin]
+                worst = max(worst, float((slack * rel).max()))
+        n_eq = row_val.size - lam.size
+        if lam.size:
+            fin = np.isfinite(qp.h) & (np.abs(lam) > 0)
+            if fin.any():
+                lam_b = bal.cost * np.abs(lam) / bal.f
+                fam = _group_max(lam_b, frame.row_group, frame.n_row_groups)
+                scale = np.maximum(fam, FLOOR * top)[frame.row_group]
+                slack = np.abs(row_val[n_eq:]) / row_size[n_eq:]
+                worst = max(worst, float((slack * lam_b / scale)[fin].max()))
+    return worst
+
+
+def _ratio(residual: float, scale: float) -> float:
+    """``residual / scale``; 0 for an exact zero, infinite over a zero scale."""
+    if residual == 0.0:
+        return 0.0
+    return residual / scale if scale > 0.0 else float(np.inf)
+
+
+def active_sets(qp: Any, b: np.ndarray, sol: Any) -> tuple[np.ndarray, ...]:
+    """Inequality rows, upper bounds and lower bounds that an answer holds active.
+
+    Active: the slack relative to its size is below the multiplier relative to its scale
+    (the measures of :func:`_complementarity`), or the slack is zero.
+    """
+    frame = qp_frame(qp)
+    z, lam, mu = sol.z, sol.lam, sol.mu
+    sizes = _primal_sizes(frame, qp, b, z)
+    _, row_val, row_size = _primal(frame, qp, b, z, sizes)
+    _, (scale, top) = _dual(frame, qp, z, sol.y, lam, mu, sizes)
+    bal = frame.balance
+    cd = bal.cost * bal.d
+    with np.errstate(invalid="ignore", divide="ignore"):
+        up_s = np.abs(qp.ub - z) / sizes
+        lo_s = np.abs(z - qp.lb) / sizes
+        up = np.isfinite(qp.ub) & ((up_s < cd * np.maximum(mu, 0.0) / scale) | (up_s == 0))
+        lo = np.isfinite(qp.lb) & ((lo_s < cd * np.maximum(-mu, 0.0) / scale) | (lo_s == 0))
+        lo &= ~up
+        rows = np.zeros(lam.size, dtype=bool)
+        if lam.size:
+            n_eq = b.size
+            lam_b = bal.cost * np.abs(lam) / bal.f
+            fam = _group_max(lam_b, frame.row_group, frame.n_row_groups)
+            fam_scale = np.maximum(fam, FLOOR * top)[frame.row_group]
+            slack = np.abs(row_val[n_eq:]) / row_size[n_eq:]
+            rows = np.isfinite(qp.h) & (slack < lam_b / fam_scale) & (lam > 0)
+    return np.flatnonzero(rows), np.flatnonzero(up), np.flatnonzero(lo)
 
 
 def _onto_bounds(qp: Any, z: np.ndarray, tol: float) -> np.ndarray:
-    """``z`` with bound violations up to ``tol * max(1, |bound|)`` clipped onto the bound.
+    """``z`` with bound violations up to ``tol`` (relative to the unit group) clipped.
 
     An interior-point or first-order backend stops a tolerance away from the bounds it
-    meets; in physical units (a bound of 1e8) that tolerance is larger than any absolute
-    one.  Larger violations are kept, for the certificate to see.
+    meets; the certificate judges the clipped point.  Larger violations are kept, for the
+    certificate to see.
     """
     with np.errstate(invalid="ignore"):
-        low = (z < qp.lb) & (qp.lb - z <= tol * np.maximum(1.0, np.abs(qp.lb)))
-        high = (z > qp.ub) & (z - qp.ub <= tol * np.maximum(1.0, np.abs(qp.ub)))
+        low, high = z < qp.lb, z > qp.ub
+    if not (low.any() or high.any()):
+        return z
+    if not np.isfinite(z).all():
+        return z
+    sizes = _primal_sizes(qp_frame(qp), qp, np.zeros(qp.A.shape[0]), z)
+    with np.errstate(invalid="ignore"):
+        low &= (qp.lb - z) <= tol * sizes
+        high &= (z - qp.ub) <= tol * sizes
     if not (low.any() or high.any()):
         return z
     z = z.copy()
@@ -45,53 +374,29 @@ def _onto_bounds(qp: Any, z: np.ndarray, tol: float) -> np.ndarray:
     return z
 
 
-def _rows_hold_relative(qp, z, b, eq_res, in_res, tol) -> bool:
-    r"""Check every row within ``tol`` of its own size, :math:`1 + |rhs_i| + |a_i|^\top|z|`.
-
-    The second look of the certificate, for rows whose terms are large (inputs of 1e8 in
-    a non-anticipativity row) — there rounding alone exceeds an absolute tolerance.
-    """
-    az = np.abs(z)
-    eq_size = 1.0 + np.abs(b) + abs(qp.A) @ az
-    if (np.abs(eq_res) > tol * eq_size).any():
-        return False
-    in_size = 1.0 + np.abs(qp.h) + abs(qp.G) @ az
-    return not (in_res > tol * in_size).any()
-
-
 def certify(qp: Any, b: np.ndarray, sol: Any, tol: float) -> Any:
-    r"""Demote an "optimal" answer that violates a hard bound or row beyond ``tol``.
+    r"""Demote an "optimal" answer whose KKT conditions do not hold to ``tol``.
 
-    Violations of simple bounds within ``tol`` relative to the bound are first clipped
-    onto the bound (:func:`_onto_bounds`); then bounds are judged in absolute terms and
-    equality and inequality rows relative to the size of the right-hand sides,
-    :math:`\mathrm{tol}\,(1 + \max|rhs|)`, or failing that relative to their own size
-    (:func:`_rows_hold_relative`).  A demoted answer gets status ``"inaccurate"``
-    (raised as :class:`SolverError`): a plan called optimal satisfies every hard bound.
+    The answer's point, clipped onto bounds it misses by rounding (:func:`_onto_bounds`),
+    and its multipliers are judged by :func:`kkt_residuals` on the tree QP ``qp`` with
+    right-hand side ``b`` as stated (whatever scaling or elimination the backend saw).
+    A demoted answer gets status ``"inaccurate"`` with the residuals in its
+    ``solver_status``: a plan called optimal satisfies the full KKT conditions.
     """
     if sol.status != "optimal":
         return sol
-    if hasattr(sol, "certified"):  # a condensed answer: judged on its own rows (same QP)
-        return sol.certified(tol)
+    if hasattr(sol, "certified"):  # a condensed or reduced answer: its own rows first
+        sol = sol.certified(tol)
+        if sol.status != "optimal":
+            return sol
     z = sol.z
-    with np.errstate(invalid="ignore"):
-        bound_viol = max(float((qp.lb - z).max(initial=0.0)), float((z - qp.ub).max(initial=0.0)))
-        if bound_viol > 0.0:
-            z = _onto_bounds(qp, z, tol)
-            bound_viol = max(float((qp.lb - z).max()), float((z - qp.ub).max()))
-    eq_res, in_res = qp.A @ z - b, qp.G @ z - qp.h
-    eq_viol = float(np.abs(eq_res).max(initial=0.0))
-    in_viol = float(in_res.max(initial=0.0))
-    rhs = max(float(np.abs(b).max(initial=0.0)), float(np.abs(qp.h).max(initial=0.0)))
-    rows_ok = max(eq_viol, in_viol) <= tol * (1.0 + rhs)  # NaN fails here
-    if not rows_ok and np.isfinite(z).all():
-        rows_ok = _rows_hold_relative(qp, z, b, eq_res, in_res, tol)
-    if bound_viol <= tol and rows_ok:
-        return sol if z is sol.z else replace(sol, z=z)
-    detail = (
-        f"bound violation {bound_viol:.3g}, row violation {max(eq_viol, in_viol):.3g} "
-        f"(tolerance {tol:g})"
-    )
+    clipped = _onto_bounds(qp, z, tol)
+    res = kkt_residuals(qp, b, clipped, sol.y, sol.lam, sol.mu)
+    if res.holds(tol):
+        if clipped is z:
+            return sol
+        return replace(sol, z=clipped) if not hasattr(sol, "certified") else sol
+    detail = res.describe(tol)
     return replace(sol, status="inaccurate", solver_status=f"{sol.solver_status}; {detail}")
 
 
@@ -128,7 +433,9 @@ def farkas_residual(qp: Any, b: np.ndarray, sol: Any) -> tuple[float, float]:
 def check_infeasibility(qp: Any, b: np.ndarray, sol: Any, solver: str, resolve: Any) -> Any:
     """Demote an infeasibility verdict that cannot be trusted to ``"failed"``.
 
-    ``resolve(settings)`` solves the QP again with PIQP and the given settings.
+    ``resolve(settings)`` solves the QP again with PIQP and the given settings.  Another
+    backend's verdict is PIQP's to confirm: its own multipliers follow other conventions,
+    so the QP is solved by PIQP, whose optimal answer is returned if it finds one.
 
     Two cases: the states grow by more than ``2**GROWTH_LIMIT`` over the horizon (the QP is
     then numerically indistinguishable from an infeasible one), or PIQP's certificate does
@@ -143,8 +450,14 @@ def check_infeasibility(qp: Any, b: np.ndarray, sol: Any, solver: str, resolve: 
             "the horizon — shorten it, pre-stabilise the prediction model, or scale the plant"
         )
         return replace(sol, status="failed", solver_status=f"{sol.solver_status}; {note}")
-    if solver != "piqp":
-        return sol
+    if solver != "piqp":  # another backend's verdict: PIQP's checked certificate decides
+        again = resolve({})
+        if again.status != "infeasible":
+            note = f"{solver}'s infeasibility not confirmed by PIQP ({again.status})"
+            if again.status == "optimal":  # certified by the caller like any answer
+                return replace(again, solver_status=f"{sol.solver_status}; {note}")
+            return replace(sol, status="failed", solver_status=f"{sol.solver_status}; {note}")
+        sol = again
     residual, margin = farkas_residual(qp, b, sol)
     if residual <= CERTIFICATE_TOL and margin > 0:
         return sol
@@ -155,4 +468,72 @@ def check_infeasibility(qp: Any, b: np.ndarray, sol: Any, solver: str, resolve: 
     if again.status == "infeasible" and residual <= CERTIFICATE_TOL and margin > 0:
         return replace(again, solve_time=sol.solve_time + again.solve_time)
     note = f"infeasibility certificate not confirmed (residual {residual:.2g}, margin {margin:.2g})"
+    return replace(sol, status="failed", solver_status=f"{sol.solver_status}; {note}")
+
+
+def recession_residual(qp: Any, direction: np.ndarray) -> tuple[float, float]:
+    r"""Residual and margin of a direction of recession :math:`d` (balanced units).
+
+    A convex QP that has a feasible point is unbounded exactly when some :math:`d` has
+    :math:`Pd = 0`, :math:`Ad = 0`, :math:`Gd \le 0`, :math:`d_j \ge 0` where
+    :math:`lb_j` is finite, :math:`d_j \le 0` where :math:`ub_j` is finite, and
+    :math:`q^\top d < 0`.  Returns the largest violation of the first five, relative to the
+    size of their terms, and the margin :math:`-\tilde q^\top \tilde d / (\|\tilde q\|_\infty
+    \|\tilde d\|_1)` (positive for a descent direction), with :math:`\tilde d = D^{-1}d`.
+    """
+    frame = qp_frame(qp)
+    bal = frame.balance
+    if not np.isfinite(direction).all():
+        return np.inf, -np.inf
+    d_scaled = direction / bal.d
+    size = float(np.abs(d_scaled).sum())
+    if size == 0.0:
+        return np.inf, -np.inf
+    ad = np.abs(direction)
+    row_f = np.concatenate([bal.e, bal.f])
+    rows = frame.rows @ direction
+    n_eq = qp.A.shape[0]
+    viol = np.abs(rows)
+    viol[n_eq:] = np.maximum(rows[n_eq:], 0.0)
+    row_size = _inf_norm(row_f * (frame.rows_abs @ ad))
+    cd = bal.cost * bal.d
+    hess = _inf_norm(cd * (qp.P @ direction))
+    hess_size = _inf_norm(cd * (frame.P_abs @ ad))
+    sign = np.maximum(np.where(np.isfinite(qp.lb), -d_scaled, 0.0), 0.0)
+    sign = np.maximum(sign, np.where(np.isfinite(qp.ub), d_scaled, 0.0))
+    scale = float(np.abs(d_scaled).max())
+    residual = max(
+        _ratio(_inf_norm(row_f * viol), max(row_size, scale)),
+        _ratio(hess, max(hess_size, scale) if bal.has_hessian else 1.0),
+        _ratio(_inf_norm(sign), scale),
+    )
+    q_scaled = cd * qp.q
+    q_size = _inf_norm(q_scaled)
+    margin = -float(q_scaled @ d_scaled) / (q_size * size) if q_size > 0 else -np.inf
+    return residual, margin
+
+
+def check_unboundedness(qp: Any, b: np.ndarray, sol: Any, direction: Any, point: Any) -> Any:
+    """Keep an unboundedness verdict only with a checked certificate, else ``"failed"``.
+
+    ``direction()`` returns a candidate direction of recession (an independent LP over the
+    recession cone, :func:`msmpc.solve.recession_direction`), ``point()`` a solution of
+    the constraints alone (or raises :class:`~msmpc.errors.InfeasibleError`).  The verdict
+    stands when the direction passes :func:`recession_residual` to
+    :data:`CERTIFICATE_TOL` with a positive margin and a feasible point exists; an
+    infeasibility found on the way is returned as such (already checked).
+    """
+    residual, margin = recession_residual(qp, direction())
+    if residual <= CERTIFICATE_TOL and margin > CERTIFICATE_TOL:
+        feasible = point()
+        if feasible.status == "optimal":
+            return sol
+        if feasible.status == "infeasible":
+            return replace(feasible, solve_time=sol.solve_time + feasible.solve_time)
+        note = f"unboundedness not confirmed: no feasible point found ({feasible.status})"
+    else:
+        note = (
+            f"unboundedness not confirmed: no direction of recession (residual "
+            f"{residual:.2g}, margin {margin:.2g})"
+        )
     return replace(sol, status="failed", solver_status=f"{sol.solver_status}; {note}")

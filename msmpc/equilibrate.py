@@ -42,11 +42,14 @@ import scipy.sparse as sp
 from .errors import ValidationError
 
 __all__ = [
+    "FAR_BOUND",
     "LARGE_BOUND",
     "SMALL_BOUND",
     "SMALL_COST",
     "WELL_SCALED",
+    "Balance",
     "Equilibration",
+    "balance",
     "equilibrate",
     "is_well_scaled",
     "state_growth",
@@ -67,6 +70,9 @@ SMALL_COST = 4.0
 #: QP used as it is: an absolute primal tolerance is coarse on small variables and
 #: unreachable on huge ones.
 SMALL_BOUND, LARGE_BOUND = 1.0 / 16.0, 4096.0
+
+#: Scaled bounds beyond this are passed to the backend as infinite (see ``Equilibration.scale``).
+FAR_BOUND = 2.0**20
 
 #: Geometric sweeps, and at most as many Ruiz sweeps after them.
 RUIZ_ITERATIONS = 10
@@ -102,22 +108,46 @@ class Equilibration:
     G: sp.csc_matrix
 
     def magnitude(self, qp: Any, b: np.ndarray) -> float:
-        r""":math:`\sigma`: the largest scaled right-hand side or finite bound (at least tiny)."""
+        r""":math:`\sigma`: the size of the solution as the data state it (a power of two).
+
+        The largest scaled right-hand side (initial state, affine terms, rows) and the
+        largest scaled bound that excludes zero (a bound the solution must reach).  A bound
+        that contains zero says nothing about the solution's size — a huge inactive bound
+        (:math:`10^7` on an input of 0.01) would otherwise make it the unit and leave the
+        solution below the backend's tolerances — and is used only when nothing else gives
+        a size (then the tightest one).
+        """
         parts = [np.abs(self.e * b).max(initial=0.0)]
         if qp.h.size:
             fh = np.abs(self.f * qp.h)
             parts.append(fh[np.isfinite(fh)].max(initial=0.0))
-        for bound in (qp.lb, qp.ub):
-            scaled = np.abs(bound / self.d)
-            parts.append(scaled[np.isfinite(scaled)].max(initial=0.0))
+        lo, up = qp.lb / self.d, qp.ub / self.d
+        with np.errstate(invalid="ignore"):
+            parts.append(lo[np.isfinite(lo) & (lo > 0)].max(initial=0.0))
+            parts.append(-up[np.isfinite(up) & (up < 0)].min(initial=0.0))
         sigma = float(max(parts))
+        if not sigma > _TINY:
+            sizes = np.abs(np.concatenate([lo, up]))
+            sizes = sizes[np.isfinite(sizes) & (sizes > _TINY)]
+            sigma = float(sizes.min()) if sizes.size else 1.0
         return _power_of_two(sigma) if sigma > _TINY else 1.0
 
     def scale(self, qp: Any, b: np.ndarray, sigma: float) -> tuple[Any, np.ndarray]:
-        """Return the scaled QP (a TreeQP sharing the scaled matrices) and the scaled b."""
+        """Return the scaled QP (a TreeQP sharing the scaled matrices) and the scaled b.
+
+        Bounds farther than :data:`FAR_BOUND` from zero in the scaled units (a million times
+        the solution's size as the data state it) are handed to the backend as infinite:
+        they cannot bind an answer of that size, and an interior-point method's
+        complementarity on them is what keeps it from its tolerances.  The certificate
+        judges the answer against the bounds as stated, and a violated one is solved with
+        it (:func:`msmpc.solve.solve_qp`'s fallbacks).
+        """
         from dataclasses import replace
 
         ds = self.d * sigma
+        lb, ub = qp.lb / ds, qp.ub / ds
+        with np.errstate(invalid="ignore"):
+            lb[lb < -FAR_BOUND], ub[ub > FAR_BOUND] = -np.inf, np.inf
         scaled = replace(
             qp,
             P=self.P,
@@ -125,8 +155,8 @@ class Equilibration:
             A=self.A,
             G=self.G,
             h=self.f * qp.h / sigma,
-            lb=qp.lb / ds,
-            ub=qp.ub / ds,
+            lb=lb,
+            ub=ub,
             offset=0.0,
             template=None,
             csc_maps=None,
@@ -417,3 +447,61 @@ def equilibrate(
         d=d, e=np.exp2(e_exp), f=np.exp2(f_exp), cost=cost, P=P,
         A=_scaled(qp.A, e_exp, d_exp), G=_scaled(qp.G, f_exp, d_exp),
     )  # fmt: skip
+
+
+@dataclass(frozen=True, eq=False)
+class Balance:
+    r"""Balanced units of a QP's matrices: the frame in which the certificate measures.
+
+    :math:`z = D \tilde z`, equality rows scaled by :math:`E`, inequality rows by
+    :math:`F`, the cost by :math:`c` — the factors of :func:`equilibrate` (geometric and
+    Ruiz sweeps over the matrices, one factor per state or input component).  A change of
+    the user's units (states, inputs or cost multiplied by any factors) changes these
+    factors by the inverse factors, up to the powers of two they are rounded to, so a
+    quantity measured in balanced units is the same in every unit system.
+
+    Attributes
+    ----------
+    d, e, f : ndarray
+        Column, equality-row and inequality-row factors.
+    cost : float
+        Cost factor (1 / largest entry of :math:`DPD`; for an LP, of :math:`Dq`).
+    has_hessian : bool
+        Whether ``P`` has a nonzero entry.
+    """
+
+    d: np.ndarray
+    e: np.ndarray
+    f: np.ndarray
+    cost: float
+    has_hessian: bool
+
+
+def balance(
+    P: sp.csc_matrix,
+    A: sp.csc_matrix,
+    G: sp.csc_matrix,
+    q: np.ndarray,
+    groups: Any = (),
+    *,
+    iterations: int = RUIZ_ITERATIONS,
+) -> Balance:
+    """Balanced units of the matrices ``P, A, G`` (see :class:`Balance`).
+
+    ``groups`` — arrays of column indices that share one factor (the variables of one
+    state or input component, :func:`unit_groups`); ``q`` only sets the cost factor of an
+    LP (a QP's comes from its Hessian).
+    """
+    d_exp, e_exp, f_exp = _sweeps(P, A, G, list(groups), iterations)
+    d = np.exp2(d_exp)
+    scaled = _scaled(P, d_exp, d_exp)
+    has_hessian = bool(np.abs(P.data).max(initial=0.0) > _TINY)
+    return Balance(
+        d=d, e=np.exp2(e_exp), f=np.exp2(f_exp), cost=_cost_factor(scaled, d * q),
+        has_hessian=has_hessian,
+    )  # fmt: skip
+
+
+def unit_groups(qp: Any) -> list[np.ndarray]:
+    """Return the variables of each state and each input component of a tree QP (``balance``)."""
+    return _unit_groups(qp)

@@ -25,7 +25,7 @@ solved again with soft state and terminal constraints (exact L1 penalty
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -49,7 +49,7 @@ from .online import step_data, step_qp
 from .plan import Plan
 from .problem import MultiStageProblem
 from .reduced import ReducedQP, ReducedWorkspace, reduce_qp
-from .solve import PIQPWorkspace, _raise_for, available_solvers, solve_qp
+from .solve import PIQPWorkspace, _raise_for, available_solvers, solve_certified
 from .solver_rule import prefers_condensed, prefers_reduced, reduction_pays
 from .tree_qp import TreeQP, assemble
 
@@ -145,6 +145,7 @@ class MPC:
         self.on_infeasible = on_infeasible
         self.workspaces: dict[Any, PIQPWorkspace] = {} if workspaces is None else workspaces
         self._well_scaled: dict[bool, bool] = {}  # per soft flag, from the first QP solved
+        self._kernel_ok: bool | None = None  # kernels certify this problem (decided once)
         self._qps: dict[tuple[int, bool], tuple[MultiStageProblem, TreeQP]] = {}
         self._previous_qps: dict[tuple[int, bool], TreeQP] = {}  # patterns for update_systems
         self._stage = 0
@@ -290,9 +291,10 @@ class MPC:
             data, b = None, qp.with_initial_state(x)
         verdict = path == "daqp"
         if verdict:
-            sol = self._daqp.solve(qp, b, warm_start="shift").certified(self.feasibility_tol)
+            sol = self._daqp.solve(qp, b, warm_start="shift")
+            sol = certify(qp, b, sol, self.feasibility_tol)
             if sol.status == "optimal":
-                if not soft and set(online) - {"u_prev"}:
+                if not soft and set(online) - {"u_prev"} and self._kernel_certifies(qp):
                     self._add_data_kernel(remaining, prob, self._qp_for(remaining, soft)[1],
                                           x, online)  # fmt: skip
                 return prob, qp, b, sol, data, path
@@ -306,11 +308,10 @@ class MPC:
             sol = None if verdict else self._solve_reduced(key, qp, b, ws)
             if sol is not None:
                 return prob, qp, b, sol, data, path
-        sol = solve_qp(
+        sol = solve_certified(
             qp, b, solver=path, solver_options=self._options_for(path), workspace=ws,
-            equilibrate=self._needs_scaling(qp, soft, path),
+            equilibrate=self._needs_scaling(qp, soft, path), tol=self.feasibility_tol,
         )  # fmt: skip
-        sol = certify(qp, b, sol, self.feasibility_tol)
         return prob, qp, b, sol, data, path
 
     def _solve_reduced(self, key, qp: TreeQP, b: np.ndarray, ws: PIQPWorkspace) -> Any:
@@ -356,12 +357,32 @@ class MPC:
                 raise ShapeError(f"u_prev must have shape ({prob.nu},), got {u_prev.shape}")
             p = np.concatenate([x, u_prev])
         sol = self._daqp.solve_affine(aff, p, x, warm_start="shift")
-        sol = sol.certified(self.feasibility_tol)
+        # the QP as stated at this step: u_prev enters its vectors (x only its b)
+        if u_prev is not None:
+            sol = replace(sol, qp=step_qp(qp, step_data(prob, x, u_prev=u_prev)))
+        sol = certify(sol.qp, sol.b, sol, self.feasibility_tol)
         key = (remaining, u_prev is not None)
-        if not soft and sol.status == "optimal" and key not in self._kernels:
+        if not soft and sol.status == "optimal" and key not in self._kernels \
+                and self._kernel_certifies(qp):  # fmt: skip
             u_lo, u_up = prob.input_bounds
             self._kernels[key] = AffineKernel(self._daqp, aff, u_lo[0], u_up[0])
         return sol
+
+    def _kernel_certifies(self, qp: TreeQP) -> bool:
+        """Whether a kernel's absolute check is this QP's certificate (decided once).
+
+        The kernel judges bounds and rows in absolute terms and relies on DAQP's exact
+        stationarity and multiplier signs, which hold on a well-scaled, positive definite
+        condensed QP (the ``auto`` rule's condition).  A badly scaled QP forced onto DAQP
+        takes the general path at every step, each answer certified in full.
+        """
+        if self._kernel_ok is None:
+            from .solver_rule import COST_LIMIT
+
+            self._kernel_ok = is_well_scaled(qp, cost_limit=COST_LIMIT)
+        # a singular condensed Hessian (soft slacks): DAQP's proximal iterations end near,
+        # not at, the minimiser — every such answer is certified in full
+        return self._kernel_ok and self._daqp.condensed(qp).positive_definite
 
     def _options_for(self, path: str) -> dict[str, Any]:
         return self.solver_options if path in self._candidates else {}

@@ -1,20 +1,12 @@
 r"""The solution of a tree QP, mapped back to scenarios, with its own certificates.
 
 A :class:`Plan` carries the optimal trajectories :math:`x^s_k, u^s_k`, the objective, the
-solver status and the KKT residuals of the QP it came from
-
-.. math::
-    r_p &= \max\big(\max_i \tfrac{|A_i z-b_i|}{1 + |b_i| + |A_i||z|},\
-            \max_i \tfrac{(G_i z-h_i)_+}{1 + |h_i| + |G_i||z|},\ \|(lb-z)_+\|_\infty,
-            \ \|(z-ub)_+\|_\infty\big), \\
-    r_d &= \|Pz + q + A^\top y + G^\top \lambda + \mu\|_\infty, \\
-    r_c &= \max\big(|\lambda \odot (Gz-h)|,\ |\mu^+ \odot (ub - z)|,\ |\mu^- \odot (z - lb)|\big),
-
-— bounds in absolute terms, rows relative to their own size (a row of terms of 1e8 cannot
-hold to better than rounding) — with :math:`\lambda \ge 0` the inequality multipliers
-and :math:`\mu = \mu^+ - \mu^-` the signed bound multipliers (positive at an active upper
-bound).  The plan is built from the
-assembly's :class:`~msmpc.tree_qp.QPIndex`, never from hand-computed offsets.
+solver status and the relative KKT residuals of the tree QP it came from
+(:func:`msmpc.certificate.kkt_residuals`: measured in the QP as stated, in balanced units,
+so they mean the same in any units).  ``status == "optimal"`` means exactly that the
+residuals hold to the certificate's tolerance: :meth:`Plan.is_optimal` and the status never
+disagree.  The plan is built from the assembly's :class:`~msmpc.tree_qp.QPIndex`, never from
+hand-computed offsets.
 """
 
 from __future__ import annotations
@@ -25,38 +17,12 @@ from typing import Any
 import numpy as np
 
 from ._validation import short_repr
+from .certificate import FEASIBILITY_TOL, kkt_residuals
 from .problem import MultiStageProblem
 from .storage import register
 from .tree_qp import TreeQP
 
 __all__ = ["Plan", "kkt_residuals"]
-
-
-def kkt_residuals(
-    qp: TreeQP, b: np.ndarray, z: np.ndarray, y: np.ndarray, lam: np.ndarray, mu: np.ndarray
-) -> tuple[float, float, float]:
-    """Primal (rows relative to their size), dual and complementarity residuals (module doc)."""
-    az = np.abs(z)
-    parts = [np.abs(qp.A @ z - b) / (1.0 + np.abs(b) + abs(qp.A) @ az)] if b.size else []
-    if qp.h.size:
-        size = 1.0 + np.abs(qp.h) + abs(qp.G) @ az
-        parts.append(np.maximum(qp.G @ z - qp.h, 0.0) / size)
-    parts += [np.maximum(qp.lb - z, 0.0), np.maximum(z - qp.ub, 0.0)]
-    primal = float(max(np.max(p, initial=0.0) for p in parts))
-    grad = qp.P @ z + qp.q + qp.A.T @ y + mu
-    if qp.h.size:
-        grad = grad + qp.G.T @ lam
-    dual = float(np.max(np.abs(grad), initial=0.0))
-    comp = [np.abs(lam * (qp.G @ z - qp.h))] if qp.h.size else []
-    mu_up, mu_lo = np.maximum(mu, 0.0), np.maximum(-mu, 0.0)
-    up_fin, lo_fin = np.isfinite(qp.ub), np.isfinite(qp.lb)
-    comp.append(np.abs(mu_up[up_fin] * (qp.ub[up_fin] - z[up_fin])))
-    comp.append(np.abs(mu_lo[lo_fin] * (z[lo_fin] - qp.lb[lo_fin])))
-    # multipliers on infinite bounds must vanish
-    comp.append(np.abs(mu_up[~up_fin]))
-    comp.append(np.abs(mu_lo[~lo_fin]))
-    complementarity = float(max(np.max(c, initial=0.0) for c in comp))
-    return primal, dual, complementarity
 
 
 @register
@@ -81,7 +47,8 @@ class Plan:
     iterations : int
         Solver iterations (-1 if the backend does not report them).
     primal_residual, dual_residual, complementarity : float
-        KKT residuals of the returned point (see :func:`kkt_residuals`).
+        Relative KKT residuals of the returned point
+        (:func:`msmpc.certificate.kkt_residuals`).
     slack : ndarray, shape (n_slack,)
         Soft-constraint slacks; ``slack_owner`` rows are (scenario, stage, component, side).
     weights : ndarray, shape (S,)
@@ -105,7 +72,8 @@ class Plan:
     slack_owner: np.ndarray
     weights: np.ndarray
     z: np.ndarray
-    gradient_scale: float = 1.0
+    gradient_scale: float = 1.0  # unused since the residuals are relative (old files load)
+    certificate_tol: float = FEASIBILITY_TOL
 
     def __repr__(self) -> str:
         return short_repr(
@@ -142,22 +110,20 @@ class Plan:
         """Whether any softened constraint is violated by more than ``tol``."""
         return self.max_slack > tol
 
-    def is_feasible(self, tol: float = 1e-6) -> bool:
-        """Primal residual at most ``tol`` (and a solved status)."""
+    def is_feasible(self, tol: float | None = None) -> bool:
+        """Relative primal residual at most ``tol`` (default: the certificate's) and solved."""
+        tol = self.certificate_tol if tol is None else tol
         return self.status == "optimal" and self.primal_residual <= tol
 
-    def is_optimal(self, tol: float = 1e-6) -> bool:
-        r"""Check the KKT residuals: the certificate of optimality.
+    def is_optimal(self, tol: float | None = None) -> bool:
+        """Check the certificate: every relative KKT residual at most ``tol`` and status optimal.
 
-        Primal residual at most ``tol`` (absolute); dual and complementarity residuals at
-        most ``tol`` relative to the size of the gradient terms at the point,
-        :math:`\max(1, \|q\|_\infty, \|Pz\|_\infty)` — never to the objective's size, so
-        a point of an unbounded QP with a huge objective is not passed.
+        ``tol`` defaults to the tolerance the plan was certified with
+        (``certificate_tol``), so ``plan.is_optimal()`` is ``plan.status == "optimal"``.
         """
-        scale = max(1.0, self.gradient_scale)
-        return (
-            self.is_feasible(tol) and max(self.dual_residual, self.complementarity) <= tol * scale
-        )
+        tol = self.certificate_tol if tol is None else tol
+        worst = max(self.primal_residual, self.dual_residual, self.complementarity)
+        return self.status == "optimal" and bool(worst <= tol)
 
     def save(self, path: Any):
         """Write to ``path`` (``.npz``, see :mod:`msmpc.storage`); :func:`msmpc.load` reads it."""
@@ -180,6 +146,7 @@ class Plan:
         sol: Any,
         solver: str,
         data: Any = None,
+        tol: float = FEASIBILITY_TOL,
     ) -> Plan:
         """Build from a :class:`~msmpc.solve.QPSolution` (raw solver output)."""
         return cls.from_qp(
@@ -197,6 +164,7 @@ class Plan:
             setup_time=sol.setup_time,
             iterations=sol.iterations,
             data=data,
+            tol=tol,
         )
 
     @classmethod
@@ -217,22 +185,26 @@ class Plan:
         setup_time: float,
         iterations: int,
         data: Any = None,
+        tol: float = FEASIBILITY_TOL,
     ) -> Plan:
-        """Map a QP point back to scenario trajectories and certify it."""
+        """Map a QP point back to scenario trajectories with its certificate.
+
+        A status of ``"optimal"`` whose residuals do not hold to ``tol`` is recorded as
+        ``"inaccurate"``: the status never claims more than the residuals show.
+        """
         idx = qp.index
         x = z[idx.x]
         u = z[idx.u]
-        primal, dual, comp = kkt_residuals(qp, b, z, y, lam, mu)
-        finite_z = np.all(np.isfinite(z))
+        res = kkt_residuals(qp, b, z, y, lam, mu)
+        primal, dual, comp = res.primal, res.dual, res.complementarity
+        if status == "optimal" and not res.holds(tol):
+            status = "inaccurate"
+            solver_status = f"{solver_status}; {res.describe(tol)}"
         return cls(
             x=x,
             u=u,
             objective=qp.objective(z),
-            gradient_scale=float(
-                max(np.max(np.abs(qp.q), initial=0.0), np.max(np.abs(qp.P @ z), initial=0.0))
-            )
-            if finite_z
-            else np.inf,
+            certificate_tol=float(tol),
             scenario_costs=scenario_costs(problem, x, u, data),
             status=status,
             solver=solver,

@@ -12,6 +12,7 @@ through :func:`qpsolvers.solve_problem`.  Either way the result is a certified
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -19,7 +20,13 @@ import numpy as np
 import scipy.sparse as sp
 
 from . import equilibrate as _equilibrate
-from .certificate import FEASIBILITY_TOL, certify, check_infeasibility
+from .certificate import (
+    FEASIBILITY_TOL,
+    certify,
+    check_infeasibility,
+    check_unboundedness,
+    qp_frame,
+)
 from .equilibrate import Equilibration
 from .errors import (
     InfeasibleError,
@@ -72,6 +79,7 @@ class QPSolution:
     solve_time: float
     setup_time: float
     iterations: int
+    attempts: tuple[str, ...] = ()
 
 
 _PIQP_STATUS = {
@@ -433,8 +441,6 @@ def _diagnose(qp: TreeQP, b: np.ndarray) -> str:
 
 
 def _solve_qpsolvers(qp: TreeQP, b: np.ndarray, solver: str, options: dict[str, Any]) -> QPSolution:
-    import warnings
-
     import qpsolvers
 
     from .io import suppress_stdout
@@ -534,20 +540,256 @@ def solve_qp(
         raise ValidationError(f"equilibrate must be True or False, got {equilibrate!r}")
     options = dict(solver_options or {})
     sol = _solve_qp(qp, b, solver, options, workspace, equilibrate)
-    if sol.status != "infeasible":
-        return sol
-    return check_infeasibility(
-        qp, b, sol, solver, resolve=lambda tight: _solve_qp(qp, b, "piqp", tight, None, True)
+    return checked_verdict(qp, b, sol, solver)
+
+
+def checked_verdict(qp: TreeQP, b: np.ndarray, sol: Any, solver: str) -> Any:
+    """Keep an infeasibility or unboundedness verdict only with a checked certificate."""
+    if sol.status == "infeasible":
+        return check_infeasibility(
+            qp, b, sol, solver, resolve=lambda tight: _solve_qp(qp, b, "piqp", tight, None, True)
+        )
+    if sol.status == "unbounded":
+        return check_unboundedness(
+            qp, b, sol, direction=lambda: recession_direction(qp),
+            point=lambda: _feasible_point(qp, b),
+        )  # fmt: skip
+    return sol
+
+
+def recession_direction(qp: TreeQP) -> np.ndarray:
+    r"""Find a direction of recession of ``qp`` of steepest descent, from an independent LP.
+
+    In balanced units (:func:`~msmpc.certificate.qp_frame`):
+    :math:`\min \tilde q^\top \tilde d` over :math:`\tilde P \tilde d = 0`,
+    :math:`\tilde A \tilde d = 0`, :math:`\tilde G \tilde d \le 0`, the bounds' signs
+    and :math:`|\tilde d| \le 1`, solved by PIQP; returned in the QP's units (zeros when
+    the LP fails, which no certificate passes).
+    """
+    import piqp
+
+    bal = qp_frame(qp).balance
+    n = qp.n_variables
+    dd = sp.diags(bal.d)
+    cost = bal.cost
+    eq = sp.vstack([cost * (dd @ qp.P @ dd), sp.diags(bal.e) @ qp.A @ dd], format="csc")
+    lo = np.where(np.isfinite(qp.lb), 0.0, -1.0)
+    up = np.where(np.isfinite(qp.ub), 0.0, 1.0)
+    solver = piqp.SparseSolver()
+    solver.settings.verbose = False
+    G = (sp.diags(bal.f) @ qp.G @ dd).tocsc() if qp.n_inequalities else None
+    solver.setup(
+        P=sp.csc_matrix((n, n)), c=cost * bal.d * qp.q, A=eq, b=np.zeros(eq.shape[0]),
+        G=G, h_l=None if G is None else np.full(G.shape[0], -np.inf),
+        h_u=None if G is None else np.zeros(G.shape[0]), x_l=lo, x_u=up,
+    )  # fmt: skip
+    status = solver.solve()
+    if status.name != "PIQP_SOLVED":
+        return np.zeros(n)
+    return np.asarray(solver.result.x) * bal.d
+
+
+def _feasible_point(qp: TreeQP, b: np.ndarray) -> Any:
+    """Solve the constraints of ``qp`` alone (zero linear term: bounded below)."""
+    flat = replace(qp, q=np.zeros(qp.n_variables))
+    return certify(flat, b, solve_qp(flat, b, solver="piqp"), FEASIBILITY_TOL)
+
+
+#: PIQP settings of the last fallback: an equilibrated solve to tight tolerances.
+TIGHT_PIQP = {
+    "eps_abs": 1e-12,
+    "eps_rel": 1e-12,
+    "eps_duality_gap_abs": 1e-12,
+    "eps_duality_gap_rel": 1e-12,
+    "max_iter": 500,
+}
+
+
+#: Options that set a budget: an answer under such a limit is reported, never re-solved.
+BUDGET_OPTIONS = frozenset({"time_limit", "max_iter", "maxiter", "max_time", "time_limit_sec"})
+
+
+def solve_certified(
+    qp: TreeQP,
+    b: np.ndarray,
+    *,
+    solver: str = "piqp",
+    solver_options: dict[str, Any] | None = None,
+    workspace: Any = None,
+    equilibrate: bool = True,
+    tol: float = FEASIBILITY_TOL,
+) -> Any:
+    """Solve and certify; an answer that is not certified is solved again before it is reported.
+
+    The fallbacks, in order, each only when the previous answer is neither certified
+    optimal (:func:`~msmpc.certificate.certify`) nor a checked verdict (infeasible,
+    unbounded) — an answer called optimal that the certificate rejects
+    (``"inaccurate"``) or a verdict that did not check out (``"failed"``); an iteration or
+    time limit (status ``"max_iter"``, or any :data:`BUDGET_OPTIONS` in
+    ``solver_options``) is the caller's budget and is reported as it is: the same
+    backend with the other scaling choice (equilibrated or as it
+    is); PIQP on the equilibrated QP at tight tolerances (:data:`TIGHT_PIQP`); the condensed
+    DAQP path (exact active set) when the QP condenses to a positive definite one.  The
+    first certified answer is returned; otherwise the first answer, with every attempt in
+    its ``solver_status``.  ``attempts`` (a field of the returned solution, where it has
+    one, else in ``solver_status``) lists ``"backend[, scaling]: status"`` per solve.
+    """
+    first = certify(qp, b, solve_qp(qp, b, solver=solver, solver_options=solver_options,
+                                    workspace=workspace, equilibrate=equilibrate), tol)  # fmt: skip
+    budget = BUDGET_OPTIONS & set(solver_options or {})
+    if _settled(first) or first.status == "max_iter" or budget:  # a limit is the caller's
+        return first
+    attempts = [f"{solver}: {first.status}"]
+    for name, run in _fallbacks(qp, b, solver, solver_options, equilibrate, first):
+        try:
+            sol = certify(qp, b, checked_verdict(qp, b, run(), name), tol)
+        except (SolverError, ValidationError) as exc:  # e.g. too large to condense
+            attempts.append(f"{name}: {type(exc).__name__}")
+            continue
+        attempts.append(f"{name}: {sol.status}")
+        if _settled(sol):
+            return _with_attempts(sol, attempts)
+    return _with_attempts(first, attempts)
+
+
+#: Relative regularisation of the polishing system, and its refinement steps.
+POLISH_REGULARISATION, POLISH_REFINEMENTS = 1e-11, 5
+
+
+def polish(qp: TreeQP, b: np.ndarray, sol: Any) -> QPSolution:
+    r"""Solve for the exact minimiser on the active set of an approximate answer (one linear solve).
+
+    A constraint is taken active where its slack, relative to its unit group
+    (:func:`~msmpc.certificate.kkt_residuals`' sizes), is smaller than its multiplier
+    relative to its scale — the answer's own evidence.  The equality-constrained QP
+
+    .. math::
+        \begin{bmatrix} P & A^\top & G_a^\top & I_a^\top \\ A & & & \\ G_a & & & \\
+        I_a & & & \end{bmatrix}
+        \begin{bmatrix} z \\ y \\ \lambda_a \\ \mu_a \end{bmatrix} =
+        \begin{bmatrix} -q \\ b \\ h_a \\ \text{bound}_a \end{bmatrix}
+
+    is solved in balanced units by one sparse LU factorisation of the system regularised to
+    quasi-definiteness (:data:`POLISH_REGULARISATION`), refined against the exact system;
+    inactive constraints get zero multipliers.
+    What an interior-point method leaves a tolerance away from the bounds it meets is then
+    on them, and its stationarity exact.  The result is certified like any answer (a wrong
+    guess of the active set fails the certificate).
+    """
+    import scipy.sparse.linalg as spla
+
+    from .certificate import active_sets
+
+    t0 = time.perf_counter()
+    n = qp.n_variables
+    rows, up_b, lo_b = active_sets(qp, b, sol)
+    bnd = np.concatenate([up_b, lo_b])
+    eye = sp.csr_matrix((np.ones(bnd.size), (np.arange(bnd.size), bnd)), shape=(bnd.size, n))
+    bal = qp_frame(qp).balance
+    # in balanced units, regularised (quasi-definite, so the LU exists), then refined
+    row_f = np.concatenate([bal.e, bal.f[rows], 1.0 / bal.d[bnd]])
+    D, R = sp.diags(bal.d), sp.diags(row_f)
+    C = (R @ sp.vstack([qp.A, qp.G[rows], eye]) @ D).tocsc()
+    K = sp.bmat([[bal.cost * (D @ qp.P @ D), C.T], [C, None]], format="csc")
+    rhs = np.concatenate(
+        [
+            -bal.cost * bal.d * qp.q,
+            row_f * np.concatenate([b, qp.h[rows], qp.ub[up_b], qp.lb[lo_b]]),
+        ]
     )
+    fail = QPSolution(
+        z=sol.z, y=sol.y, lam=sol.lam, mu=sol.mu, status="failed",
+        solver_status="polish: singular active-set system", solve_time=0.0,
+        setup_time=0.0, iterations=0,
+    )  # fmt: skip
+    delta = POLISH_REGULARISATION * float(np.abs(K.data).max(initial=1.0))
+    m = C.shape[0]
+    reg = sp.diags(np.concatenate([np.full(n, delta), np.full(m, -delta)]), format="csc")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            lu = spla.splu(K + reg)
+            v = lu.solve(rhs)
+            for _ in range(POLISH_REFINEMENTS):
+                v = v + lu.solve(rhs - K @ v)
+    except RuntimeError:
+        return fail
+    if not np.isfinite(v).all():
+        return fail
+    v[:n] *= bal.d
+    v[n:] *= row_f / bal.cost
+    m_eq, m_a = qp.n_equalities, int(rows.size)
+    lam = np.zeros(qp.n_inequalities)
+    lam[rows] = v[n + m_eq : n + m_eq + m_a]
+    mu = np.zeros(n)
+    k = n + m_eq + m_a
+    mu[up_b] = v[k : k + up_b.size]
+    mu[lo_b] = v[k + up_b.size :]
+    return QPSolution(
+        z=v[:n], y=v[n : n + m_eq], lam=lam, mu=mu, status="optimal",
+        solver_status=f"polished on {m_a} rows and {bnd.size} bounds",
+        solve_time=time.perf_counter() - t0, setup_time=0.0, iterations=1,
+    )  # fmt: skip
 
 
-def _solve_condensed(qp, b, options, workspace):
-    """Solve on the condensed DAQP path; a non-optimal verdict is PIQP's (sparse)."""
+def _settled(sol: Any) -> bool:
+    return sol.status in ("optimal", "infeasible", "unbounded")
+
+
+def _with_attempts(sol: Any, attempts: list[str]) -> Any:
+    text = f"{sol.solver_status}; attempts: {', '.join(attempts)}"
+    if isinstance(sol, QPSolution):
+        return replace(sol, solver_status=text, attempts=tuple(attempts))
+    return replace(sol, solver_status=text)
+
+
+def _fallbacks(qp, b, solver, options, equilibrate, first):
+    """``(name, solve)`` pairs of the fallback chain of :func:`solve_certified`."""
+    opts = dict(options or {})
+    if first.status == "inaccurate" and np.isfinite(first.z).all():
+        yield "polish", lambda: polish(qp, b, first)
+    if solver != "daqp":
+        scaled = equilibrate and (solver != "piqp" or _equilibration(qp, None, always=False))
+        other = not scaled
+        label = f"{solver}, {'equilibrated' if other else 'as stated'}"
+        yield label, lambda: _solve_qp(qp, b, solver, opts, None, other, force=other)
+    tight = {}
+
+    def tight_solve():
+        tight["sol"] = _solve_qp(qp, b, "piqp", TIGHT_PIQP, None, True, force=True)
+        return tight["sol"]
+
+    yield "piqp, equilibrated, tight", tight_solve
+    if tight.get("sol") is not None and tight["sol"].status == "optimal":
+        yield "polish of the tight answer", lambda: polish(qp, b, tight["sol"])
+    if solver != "daqp":
+        yield "daqp", lambda: _as_qp_solution(_solve_condensed(qp, b, {}, None, verdict=False))
+
+
+def _as_qp_solution(sol: Any) -> QPSolution:
+    """Return a plain :class:`QPSolution` of any answer (multipliers recovered)."""
+    if isinstance(sol, QPSolution):
+        return sol
+    return QPSolution(
+        z=sol.z, y=sol.y, lam=sol.lam, mu=sol.mu, status=sol.status,
+        solver_status=sol.solver_status, solve_time=sol.solve_time,
+        setup_time=sol.setup_time, iterations=sol.iterations,
+    )  # fmt: skip
+
+
+def _solve_condensed(qp, b, options, workspace, verdict=True):
+    """Solve on the condensed DAQP path; a non-optimal verdict is PIQP's (sparse).
+
+    ``verdict=False`` returns DAQP's own non-optimal status (a fallback's answer).
+    """
     from .active_set import DAQPWorkspace
 
     ws = workspace if isinstance(workspace, DAQPWorkspace) else DAQPWorkspace(**options)
+    if not verdict and not ws.condensed(qp).positive_definite:
+        raise SolverError("not a positive definite condensed QP", status="skipped",
+                          solver="daqp")  # fmt: skip
     sol = ws.solve(qp, b)
-    if sol.status == "optimal":
+    if sol.status == "optimal" or not verdict:
         return sol
     # DAQP's infeasibility and unboundedness verdicts carry no checked certificate here:
     # the sparse PIQP solve (with its Farkas check) gives the verdict
@@ -556,7 +798,8 @@ def _solve_condensed(qp, b, options, workspace):
     return replace(again, solver_status=note + again.solver_status)
 
 
-def _solve_qp(qp, b, solver, options, workspace, equilibrate):
+def _solve_qp(qp, b, solver, options, workspace, equilibrate, force=False):
+    """One solve; ``force``: equilibrate even a well-scaled QP (a fallback's choice)."""
     if solver == "daqp":
         return _solve_condensed(qp, b, options, workspace)
     if solver != "piqp" and solver not in available_solvers():
@@ -566,7 +809,8 @@ def _solve_qp(qp, b, solver, options, workspace, equilibrate):
     if workspace is not None and solver != "piqp":
         raise UnknownOptionError("workspace is only used with solver='piqp'")
     ws = workspace if workspace is not None or solver != "piqp" else PIQPWorkspace(**options)
-    scaling = _equilibration(qp, ws, always=solver != "piqp") if equilibrate else None
+    always = solver != "piqp" or force
+    scaling = _equilibration(qp, None if force else ws, always=always) if equilibrate else None
     if scaling is None:
         return _backend_solve(qp, b, solver, options, ws)
     sigma = scaling.magnitude(qp, b)
@@ -759,14 +1003,16 @@ def solve(
         )
     split = can_split and problem.n_scenarios > 1 and decompose in ("auto", True)
     split = split and solver != "daqp"  # the condensed path decouples by itself
-    if not split:
-        sol = solve_qp(qp, b, solver=solver, solver_options=solver_options)
-    else:
-        sol = _solve_split(qp, b, solver, solver_options)
-    sol = certify(qp, b, sol, feasibility_tol)
+    sol = None
+    if split:
+        sol = certify(qp, b, _solve_split(qp, b, solver, solver_options), feasibility_tol)
+    if sol is None or not _settled(sol):  # the whole tree QP, with its fallbacks
+        sol = solve_certified(
+            qp, b, solver=solver, solver_options=solver_options, tol=feasibility_tol
+        )
     if raise_on_failure:
         _raise_for(sol, solver, qp)
-    return Plan.from_solution(problem, qp, b, sol, solver, data=data)
+    return Plan.from_solution(problem, qp, b, sol, solver, data=data, tol=feasibility_tol)
 
 
 def _solve_split(qp: TreeQP, b: np.ndarray, solver: str, solver_options: Any) -> QPSolution:

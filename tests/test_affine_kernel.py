@@ -92,13 +92,18 @@ def test_kernel_in_shrinking_mode_across_resets():
     assert len(fast._kernels) == 8  # one per horizon length, used after the first loop
 
 
-def test_kernel_with_user_soft_constraints_records_the_slack():
+def test_soft_constraints_take_no_kernel_and_every_step_is_certified():
+    # soft slacks make the condensed Hessian singular: DAQP's proximal iterations end near the
+    # minimiser, so no kernel certifies them in absolute terms (issue 22) — every step takes
+    # the general path, certified in full, and the slack is still recorded
     prob, plant = _spring_mass(soft_state=True, x_min=[-np.inf, -0.3], x_max=[np.inf, 0.3])
-    fast, general, out = _twin_loops(prob, plant, [1.8, 0.0], 30, solver="daqp")
-    _assert_twins(fast, general, out)
+    fast, _general, out = _twin_loops(prob, plant, [1.8, 0.0], 30, solver="daqp")
+    assert not fast._kernels and not fast._data_kernels
+    for (u_f, plan_f), (u_g, plan_g) in zip(out["fast"], out["general"], strict=True):
+        np.testing.assert_allclose(u_f, u_g, rtol=0, atol=1e-12)
+        assert plan_f.is_optimal() and plan_g.is_optimal()
     slacks = [r.max_slack for r in fast.records]
     assert max(slacks) > 1e-3  # the soft velocity limit is violated and said so
-    assert slacks == pytest.approx([r.max_slack for r in general.records], abs=1e-12)
 
 
 def test_infeasible_step_leaves_the_kernel_for_the_policy_and_comes_back():

@@ -24,13 +24,19 @@ def problem(**kw):
 
 
 # --- wrong answers that look right ---------------------------------------------------------
-def test_huge_initial_state_is_never_called_optimal():
-    with pytest.raises(msmpc.SolverError, match=r"inaccurate.*bound violation"):
-        msmpc.solve(problem(), [1e20, 0.0])
+def test_huge_initial_state_is_called_optimal_only_when_right():
+    # x0 = 1e20 with |u| <= 1: in units where x0 = 1 the same problem is well posed, so an
+    # "optimal" plan must be that problem's optimum (relative certificate, issue 22)
+    from rescale import rescaled
+
     plan = msmpc.solve(problem(), [1e20, 0.0], raise_on_failure=False)
-    assert plan.status != "optimal" and not plan.is_optimal()
-    with pytest.raises(msmpc.SolverError, match="MPC step 0"):
-        msmpc.MPC(problem()).step([1e20, 0.0])
+    same, x0 = rescaled(problem(), [1e20, 0.0], sx=1e-20)
+    ref = msmpc.solve(same, x0)
+    assert plan.is_optimal() == (plan.status == "optimal")
+    if plan.status == "optimal":
+        np.testing.assert_allclose(plan.u0, ref.u0, rtol=1e-6, atol=1e-9)
+        assert plan.objective == pytest.approx(ref.objective, rel=1e-6)
+        np.testing.assert_allclose(msmpc.MPC(problem()).step([1e20, 0.0]), ref.u0, atol=1e-9)
 
 
 def test_mpc_never_applies_an_input_outside_its_bounds():
