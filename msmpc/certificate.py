@@ -1,7 +1,7 @@
 r"""What a solver's answer is allowed to claim: optimality, infeasibility, unboundedness.
 
-One certificate for every path (sparse, reduced, condensed, any qpsolvers backend): the full
-KKT conditions of the tree QP *as the user stated it* — original units, before any
+One certificate for every path (sparse, reduced, condensed, any qpsolvers backend): the KKT
+conditions of the tree QP *as the user stated it* — original units, before any
 equilibration or elimination —
 
 .. math::
@@ -9,34 +9,40 @@ equilibration or elimination —
     lb \le z \le ub,
 
 with multipliers :math:`y` (equalities), :math:`\lambda \ge 0` (rows) and
-:math:`\mu = \mu^+ - \mu^-` (bounds, positive at an active upper bound), measured by
-:func:`kkt_residuals` in *balanced units* (:class:`~msmpc.equilibrate.Balance`: the
-variables of each state or input component, the rows and the cost scaled so that the
-matrices are of order one) and relative to the size of the terms they balance:
+:math:`\mu = \mu^+ - \mu^-` (bounds, positive at an active upper bound).
+:func:`kkt_residuals` measures three dimensionless residuals, each relative to the terms it
+balances *within one unit*:
 
-.. math::
-    r_p &= \frac{\max\big(\|E(Az-b)\|_\infty,\ \|F(Gz-h)_+\|_\infty,\
-            \|D^{-1}(lb-z)_+\|_\infty,\ \|D^{-1}(z-ub)_+\|_\infty\big)}{\pi}, \quad
-    \pi = \max\big(\|D^{-1}z\|_\infty,\ \|E(|A||z| + |b|)\|_\infty,\
-            \|F(|G||z| + |h|)\|_\infty,\ \phi\big), \\
-    r_d &= \frac{\|cD(Pz + q + A^\top y + G^\top\lambda + \mu)\|_\infty}{\delta}, \quad
-    \delta = \max\big(\|cD(|P||z| + |q| + |A^\top||y| + |G^\top||\lambda| + |\mu|)
-            \|_\infty,\ \phi\big), \\
-    r_c &= \frac{c\,\big(\sum_i \lambda_i |h_i - G_i z| + \sum_j \mu^+_j |ub_j - z_j|
-            + \mu^-_j |z_j - lb_j|\big)}{\max(\pi\delta,\ c\,|z^\top P z|,\ c\,|q^\top z|)},
+* the *unit groups*: the variables of one state component (all stages and scenarios), of
+  one input component, and each slack and the epigraph alone.  A group's size is its
+  largest :math:`|z_j|`; a group whose values are only rounding (an unexcited component)
+  is floored at :data:`FLOOR` times the largest state or input group — compared across
+  groups in the *balanced units* of :class:`~msmpc.equilibrate.Balance` (the matrices'
+  Ruiz factors, which absorb any change of units) — or at :data:`FLOOR` times the
+  tightest bound the solution could reach (finite, nonzero, within :data:`BOUND_RANGE`
+  of the solution's size: a regulator converging to zero is judged against the accuracy
+  its bounds need, a huge inactive bound never sets a scale);
+* *primal*: every row's violation relative to its terms evaluated at the groups' sizes,
+  :math:`|A_i z - b_i| / (|b_i| + \sum_j |A_{ij}| s_j)` (likewise :math:`(G_i z - h_i)_+`),
+  every bound's violation relative to its group's size :math:`s_j`;
+* *dual*: every stationarity component :math:`(Pz + q + A^\top y + G^\top \lambda + \mu)_j`
+  — plus any wrong-signed :math:`\lambda` and any multiplier on an infinite bound —
+  relative to its group's largest sum of absolute terms, floored like the sizes;
+* *complementarity*: every bound and row, the smaller of its relative slack and its
+  relative multiplier (a constraint neither tight nor free of its multiplier is one an
+  interior-point method left undecided).
 
-(a wrong-signed :math:`\lambda` or a multiplier on an infinite bound counts as a dual
-residual).  Every quantity is a ratio of terms of the same units, so the residuals do not
-change when states, inputs or the cost are rescaled, by any factors — no ``max(1, ·)``
-anywhere.  The floor :math:`\phi` is :data:`FLOOR` times the tightest bound the solution
-could reach (a finite nonzero bound within :data:`BOUND_RANGE` of the solution's size, in
-balanced units): it keeps a solution converging to zero (a regulator at its set point)
-judged against the accuracy its bounds need, and a huge inactive bound out of it.
+Ratios of terms of one unit do not change when states, inputs or the cost are rescaled by
+any factors — no ``max(1, ·)`` anywhere — and a small group is never judged against a large
+one.  ``"optimal"`` means all three are at most the tolerance (:data:`FEASIBILITY_TOL`,
+1e-6).  They bound the objective's error; the controls' error also grows with the QP's
+conditioning, which is why :func:`msmpc.solve` polishes an interior-point answer on its
+active set (:func:`msmpc.solve.polish`).
 
 :func:`certify` demotes an "optimal" answer whose residuals exceed the tolerance to
 ``"inaccurate"``; :func:`check_infeasibility` demotes an infeasibility verdict that cannot
 be trusted to ``"failed"``, :func:`check_unboundedness` an unboundedness verdict without a
-direction of recession.
+direction of recession (:func:`recession_residual`).
 """
 
 from __future__ import annotations
@@ -282,13 +288,15 @@ def _dual(frame, qp, z, y, lam, mu, sizes):
 
 
 def _complementarity(frame, qp, z, lam, mu, sizes, dual_scale, row_val, row_size):
-    r"""Per constraint, the product of its relative slack and its relative multiplier.
+    r"""Per constraint, the smaller of its relative slack and its relative multiplier.
 
     A bound or row that is neither tight nor free of its multiplier (an interior-point
-    method stopped early) shows here: :math:`(|s|/\text{size}) \cdot
-    (|\text{multiplier}|/\text{scale})`, the multiplier of a bound judged against its
-    variable's dual scale, of a row against its family's largest multiplier (floored by
-    :data:`FLOOR` of the largest one).
+    method stopped early, a weakly active constraint left undecided) shows here:
+    :math:`\min(|s|/\text{size},\ |\text{multiplier}|/\text{scale})` — a tight constraint
+    (small slack) or an irrelevant one (small multiplier) passes, one that is neither
+    bounds how far the answer may still be from the minimiser.  The multiplier of a bound
+    is judged against its variable's dual scale, of a row against its family's largest
+    multiplier (floored by :data:`FLOOR` of the largest physical dual scale).
     """
     bal = frame.balance
     cd = bal.cost * bal.d
@@ -300,7 +308,7 @@ def _complementarity(frame, qp, z, lam, mu, sizes, dual_scale, row_val, row_size
             if fin.any():
                 slack = np.abs(bound[fin] - z[fin]) / sizes[fin]
                 rel = cd[fin] * mult[fin] / dual_scale[fin]
-                worst = max(worst, float((slack * rel).max()))
+                worst = max(worst, float(np.minimum(slack, rel).max()))
         n_eq = row_val.size - lam.size
         if lam.size:
             fin = np.isfinite(qp.h) & (np.abs(lam) > 0)
@@ -309,7 +317,7 @@ def _complementarity(frame, qp, z, lam, mu, sizes, dual_scale, row_val, row_size
                 fam = _group_max(lam_b, frame.row_group, frame.n_row_groups)
                 scale = np.maximum(fam, FLOOR * top)[frame.row_group]
                 slack = np.abs(row_val[n_eq:]) / row_size[n_eq:]
-                worst = max(worst, float((slack * lam_b / scale)[fin].max()))
+                worst = max(worst, float(np.minimum(slack, lam_b / scale)[fin].max()))
     return worst
 
 

@@ -210,7 +210,9 @@ def sample_parameters(
         Number of points (not used by ``"vertices"``).
     method : {"vertices", "uniform", "sobol", "gaussian"}
         The vertices; independent uniform points; a scrambled Sobol sequence on the bounding
-        box (rejected outside a polytope, drawn on until ``n`` are inside); or a Gaussian
+        box (rejected outside a polytope, drawn on until ``n`` are inside — a polytope
+        filling less than 5 % of its box gets :meth:`Polytope.sample`'s exact uniform
+        points instead, as rejection would practically never accept); or a Gaussian
         around the centre, standard deviation ``std`` (default a sixth of the bounding box's
         width per dimension), truncated to the set by redrawing the points outside it.
     seed : int
@@ -238,6 +240,11 @@ def sample_parameters(
     box = uncertainty if isinstance(uncertainty, Box) else uncertainty.bounding_box()
     lo, width = box.lower, box.upper - box.lower
     rng = np.random.default_rng(seed)
+    if method == "sobol" and isinstance(uncertainty, Polytope):
+        from .uncertainty import THIN_FILL
+
+        if uncertainty.box_fill() < THIN_FILL:  # rejection would draw without end
+            return uncertainty.sample(n, seed=rng)
     if method == "sobol":
         from scipy.stats import qmc
 
@@ -295,7 +302,16 @@ def trajectory_cost(
     """
     from .problem import MultiStageProblem
 
-    if not isinstance(problem, MultiStageProblem) or not np.isfinite(x).all():
+    if not isinstance(problem, MultiStageProblem):
+        return float("nan")
+    x, u = np.asarray(x, dtype=float), np.asarray(u, dtype=float)
+    if x.ndim != 2 or u.ndim != 2 or x.shape[1] != problem.nx or u.shape[1] != problem.nu \
+            or x.shape[0] != u.shape[0] + 1:  # fmt: skip
+        raise ShapeError(
+            f"trajectory_cost needs x of shape (T+1, nx={problem.nx}) and u of shape "
+            f"(T, nu={problem.nu}), got {x.shape} and {u.shape}"
+        )
+    if not np.isfinite(x).all():
         return float("nan")
     T = u.shape[0]
     if x_ref is not None:
@@ -699,6 +715,13 @@ def compare_robust_horizons(
         raise ValidationError(f"problem must be a MultiStageProblem, got {type(problem).__name__}")
     if isinstance(robust_horizons, (str, bytes)) or not robust_horizons:
         raise ValidationError("robust_horizons must be a non-empty list, e.g. [1, 2, 'full']")
+    for r in robust_horizons:
+        integer = isinstance(r, (int, np.integer)) and not isinstance(r, bool)
+        if not (r is None or r == "full" or (integer and 0 <= r <= problem.horizon)):
+            raise ValidationError(
+                f"robust_horizons entries must be None, 'full' or an integer 0..N = "
+                f"{problem.horizon}, got {r!r}"
+            )
     x_first = check_finite("x0s", as_array("x0s", x0s)).reshape(-1, problem.nx)[0]
     rows = []
     for r in robust_horizons:

@@ -53,7 +53,10 @@ from .solve import PIQPWorkspace, _raise_for, available_solvers, solve_certified
 from .solver_rule import prefers_condensed, prefers_reduced, reduction_pays
 from .tree_qp import TreeQP, assemble
 
-__all__ = ["MODES", "MPC", "StepRecord"]
+__all__ = ["MAX_RECORDS", "MODES", "MPC", "StepRecord"]
+
+#: Default number of step records a receding controller keeps (``MPC(max_records=...)``).
+MAX_RECORDS = 10_000
 
 MODES = ("receding", "shrinking")
 ON_INFEASIBLE = ("raise", "soften")
@@ -61,7 +64,13 @@ ON_INFEASIBLE = ("raise", "soften")
 
 @dataclass(frozen=True)
 class StepRecord:
-    """What happened in one controller step."""
+    """What happened in one controller step.
+
+    ``fallback``: the step was solved again with soft constraints (``on_infeasible=
+    "soften"``).  ``attempts``: the solves of the certificate's fallback chain when the
+    first answer was not certified (:func:`~msmpc.solve.solve_certified`), each
+    ``"backend[, scaling]: status"``; empty when the first answer was certified.
+    """
 
     stage: int
     status: str
@@ -72,6 +81,7 @@ class StepRecord:
     fallback: bool
     max_slack: float
     solver: str = "piqp"
+    attempts: tuple[str, ...] = ()
 
 
 class MPC:
@@ -101,6 +111,10 @@ class MPC:
     initial_input : array_like, shape (nu,), optional
         The input assumed applied before the first step (``u_prev`` of step 0 after every
         :meth:`reset`), e.g. 0 as in do-mpc.  Default: none (no k = 0 rate term at first).
+    max_records : int
+        In receding mode, :attr:`records` keeps the last ``max_records`` steps (default
+        :data:`MAX_RECORDS`, 10⁴: a 1 kHz loop runs for days in constant memory); a
+        shrinking controller keeps all of its at most N.
     """
 
     def __init__(
@@ -113,6 +127,7 @@ class MPC:
         on_infeasible: str = "raise",
         workspaces: dict[Any, PIQPWorkspace] | None = None,
         initial_input: Any = None,
+        max_records: int = MAX_RECORDS,
     ) -> None:
         if not isinstance(problem, MultiStageProblem):
             raise ValidationError(
@@ -151,6 +166,10 @@ class MPC:
         self._stage = 0
         self._last: tuple[Any, ...] | None = None
         self._records: list[StepRecord] = []
+        if isinstance(max_records, bool) or not isinstance(max_records, (int, np.integer)) \
+                or max_records < 1:  # fmt: skip
+            raise ValidationError(f"max_records must be an integer >= 1, got {max_records!r}")
+        self.max_records = int(max_records)
         self._pending: list[tuple[Any, ...]] = []  # fields of records not built yet
         self.feasibility_tol = FEASIBILITY_TOL
         if initial_input is not None:
@@ -174,9 +193,18 @@ class MPC:
     def records(self) -> list[StepRecord]:
         """One :class:`StepRecord` per step since the last :meth:`reset`."""
         if self._pending:  # built on access: a frozen record costs microseconds per step
-            self._records.extend(StepRecord(*fields) for fields in self._pending)
+            keep = self._pending[-self.max_records :] if self.mode == "receding" else self._pending
+            self._records.extend(StepRecord(*fields) for fields in keep)
             self._pending.clear()
+            if self.mode == "receding" and len(self._records) > self.max_records:
+                del self._records[: len(self._records) - self.max_records]
         return self._records
+
+    def _bound_pending(self) -> None:
+        """Keep the unbuilt records of a receding controller within ``max_records``."""
+        if len(self._pending) > 2 * self.max_records and self.mode == "receding":
+            del self._pending[: len(self._pending) - self.max_records]
+            self._records.clear()  # older than every pending one
 
     @property
     def remaining_horizon(self) -> int:
@@ -567,8 +595,9 @@ class MPC:
         max_slack = float(np.max(_values(sol, slack))) if slack.size else 0.0
         self._pending.append(
             (self._stage, sol.status, sol.solver_status, sol.solve_time, sol.setup_time,
-             sol.iterations, fallback, max_slack, path)
+             sol.iterations, fallback, max_slack, path, getattr(sol, "attempts", ()))
         )  # fmt: skip
+        self._bound_pending()
         self._stage += 1
         if data is None:
             u_lo, u_up = prob.input_bounds
@@ -624,6 +653,8 @@ class MPC:
             (self._stage, "optimal", _FLAG_TEXT[flag], solve_time, setup_time, iterations,
              False, 0.0 if slack is None else float(np.max(w[slack])), "daqp")
         )  # fmt: skip
+        if len(self._pending) > 2 * self.max_records:
+            self._bound_pending()
         self._stage += 1
         u = w[kernel.first_input]
         if not inside:  # certified within tol: clip the rounding

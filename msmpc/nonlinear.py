@@ -593,6 +593,19 @@ class ContinuousPlant:
                     f"process_noise must be (nx,) std devs or an (nx, nx) covariance, got "
                     f"{noise.shape}"
                 )
+            if noise.ndim == 2:
+                eigs = np.linalg.eigvalsh(0.5 * (noise + noise.T))
+                tol = 1e-12 * max(float(np.abs(eigs).max(initial=0.0)), 1e-300)
+                if not np.allclose(noise, noise.T, rtol=1e-10, atol=0.0) or eigs.min() < -tol:
+                    raise ValidationError(
+                        "process_noise as an (nx, nx) covariance must be symmetric positive "
+                        f"semidefinite, got eigenvalues down to {eigs.min():.3g}; pass "
+                        "standard deviations as an (nx,) vector for independent noise"
+                    )
+            elif (noise < 0).any():
+                raise ValidationError(
+                    f"process_noise standard deviations must be >= 0, got {noise.tolist()}"
+                )
             object.__setattr__(self, "process_noise", noise)
         positive_int("seed", self.seed, minimum=0)
 

@@ -53,6 +53,17 @@ class Plan:
         Soft-constraint slacks; ``slack_owner`` rows are (scenario, stage, component, side).
     weights : ndarray, shape (S,)
         Scenario probabilities.
+    certificate_tol : float
+        The tolerance the residuals were certified with (:meth:`is_optimal`'s default).
+    unique : bool or None
+        ``True``: the QP is strictly convex in its free variables (the condensed Hessian is
+        positive definite), so this is *the* minimiser.  ``False``: that Hessian is
+        singular — a terminal-only cost, an input without weight, soft slacks — and the
+        minimiser may not be unique: the plan is one certified minimiser, the tie-break
+        being the backend's (PIQP's interior point tends to the centre of the optimal set,
+        DAQP's active set to a vertex of it), so compare such plans by objective, not by
+        controls.  ``None``: not checked (too large to condense, or not from
+        :func:`msmpc.solve`).
     """
 
     x: np.ndarray
@@ -74,6 +85,7 @@ class Plan:
     z: np.ndarray
     gradient_scale: float = 1.0  # unused since the residuals are relative (old files load)
     certificate_tol: float = FEASIBILITY_TOL
+    unique: bool | None = None
 
     def __repr__(self) -> str:
         return short_repr(

@@ -205,6 +205,11 @@ def closed_loop(
     if disturbance is not None and not callable(disturbance):
         disturbance = check_finite("disturbance", as_array("disturbance", disturbance))
         disturbance = disturbance.reshape(disturbance.shape[0], -1)
+        if disturbance.shape[0] < steps:
+            raise ShapeError(
+                f"disturbance has {disturbance.shape[0]} rows for {steps} steps: give one "
+                "row per step, shape (steps, nw), or a callable k -> w"
+            )
     feed = _StateFeed(estimator, measurement, controller, problem)
     if hasattr(controller, "reset"):
         controller.reset()

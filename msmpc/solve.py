@@ -30,6 +30,7 @@ from .certificate import (
 from .equilibrate import Equilibration
 from .errors import (
     InfeasibleError,
+    MSMPCError,
     ShapeError,
     SolverError,
     SolverNotFoundError,
@@ -732,6 +733,30 @@ def polish(qp: TreeQP, b: np.ndarray, sol: Any) -> QPSolution:
     )  # fmt: skip
 
 
+def _polished_if_better(qp: TreeQP, b: np.ndarray, sol: Any, tol: float) -> Any:
+    """Return the :func:`polish` of a certified answer if it certifies with smaller residuals.
+
+    An interior-point or first-order answer certified to ``tol`` can still be far from the
+    minimiser of an ill-conditioned QP (an input weight of 1e-8: a residual of 1e-8 moves
+    the controls by 1e-4); on its active set the minimiser is one linear solve away.
+    """
+    from .certificate import kkt_residuals
+
+    try:
+        better = polish(qp, b, sol)
+    except (MSMPCError, ValueError, np.linalg.LinAlgError):
+        return sol
+    if better.status != "optimal":
+        return sol
+    new = kkt_residuals(qp, b, better.z, better.y, better.lam, better.mu)
+    old = kkt_residuals(qp, b, sol.z, sol.y, sol.lam, sol.mu)
+    if not new.holds(tol) or new.worst > old.worst:
+        return sol
+    note = f"{getattr(sol, 'solver_status', '')}; polished on its active set"
+    return replace(better, solver_status=note, solve_time=sol.solve_time + better.solve_time,
+                   setup_time=sol.setup_time, iterations=sol.iterations)  # fmt: skip
+
+
 def _settled(sol: Any) -> bool:
     return sol.status in ("optimal", "infeasible", "unbounded")
 
@@ -937,6 +962,7 @@ def solve(
     decompose: bool | str = "auto",
     raise_on_failure: bool = True,
     feasibility_tol: float = FEASIBILITY_TOL,
+    polish: bool = False,
 ) -> Plan:
     """Solve ``problem`` from initial state ``x0`` and return a certified :class:`Plan`.
 
@@ -972,14 +998,33 @@ def solve(
         Raise :class:`~msmpc.errors.SolverError` on a non-optimal status (default).  With
         ``False`` the plan is returned with its status and residuals for inspection.
     feasibility_tol : float
-        An answer the solver calls optimal is demoted to ``"inaccurate"`` when a hard
-        bound is violated by more than this (absolute), or a row by more than this
-        relative to its right-hand side.
+        The certificate's tolerance, in (0, 1): an answer is ``"optimal"`` only when its
+        relative primal, dual and complementarity residuals
+        (:func:`msmpc.certificate.kkt_residuals`) are at most this; an answer that fails
+        is solved again (:func:`solve_certified`) and otherwise reported
+        ``"inaccurate"``.
+    polish : bool
+        Refine a certified interior-point or first-order answer on its active set
+        (:func:`polish`; kept only when it certifies with smaller residuals).  The
+        residuals bound the objective's error, the controls' error grows with the QP's
+        conditioning: on an ill-conditioned QP (an input weight of 1e-8) polishing turns
+        an answer certified to 1e-8 into the active-set minimiser.  Off by default, so
+        that :func:`solve` and a controller step compute the same answer.
     """
     if not isinstance(problem, MultiStageProblem):
         raise ValidationError(f"problem must be a MultiStageProblem, got {type(problem).__name__}")
     if decompose not in ("auto", True, False):
         raise UnknownOptionError(f"decompose must be 'auto', True or False, got {decompose!r}")
+    if not isinstance(polish, (bool, np.bool_)):
+        raise ValidationError(f"polish must be True or False, got {polish!r}")
+    number = isinstance(feasibility_tol, (int, float, np.floating)) and not isinstance(
+        feasibility_tol, bool
+    )
+    if not number or not 0.0 < feasibility_tol < 1.0:
+        raise ValidationError(
+            f"feasibility_tol must be a number in (0, 1) (the certificate's relative "
+            f"tolerance, default {FEASIBILITY_TOL:g}), got {feasibility_tol!r}"
+        )
     data = step_data(
         problem,
         x0,
@@ -1010,9 +1055,28 @@ def solve(
         sol = solve_certified(
             qp, b, solver=solver, solver_options=solver_options, tol=feasibility_tol
         )
+    if polish and sol.status == "optimal" and solver != "daqp":
+        sol = _polished_if_better(qp, b, sol, feasibility_tol)
     if raise_on_failure:
         _raise_for(sol, solver, qp)
-    return Plan.from_solution(problem, qp, b, sol, solver, data=data, tol=feasibility_tol)
+    plan = Plan.from_solution(problem, qp, b, sol, solver, data=data, tol=feasibility_tol)
+    return replace(plan, unique=minimiser_is_unique(qp))
+
+
+def minimiser_is_unique(qp: TreeQP) -> bool | None:
+    """Whether ``qp`` is strictly convex in its free variables (None: too large to check).
+
+    The condensed Hessian (inputs after ties and blocking, slacks, epigraph; the states
+    eliminated by the dynamics) is factorised when it fits the condensed path's size
+    limits (:mod:`msmpc.solver_rule`).
+    """
+    from .condensed import condense_qp
+    from .solver_rule import DENSE_WORK_LIMIT, MAX_CONDENSED_VARIABLES, condensed_size
+
+    n_w, m = condensed_size(qp)
+    if n_w > MAX_CONDENSED_VARIABLES or n_w * (n_w + m) > DENSE_WORK_LIMIT:
+        return None
+    return bool(condense_qp(qp).positive_definite)
 
 
 def _solve_split(qp: TreeQP, b: np.ndarray, solver: str, solver_options: Any) -> QPSolution:

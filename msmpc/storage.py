@@ -26,7 +26,7 @@ import numpy as np
 
 from .errors import ValidationError
 
-__all__ = ["FORMAT_VERSION", "load", "register", "save"]
+__all__ = ["FORMAT_VERSION", "MAX_MEMBER_BYTES", "load", "register", "save"]
 
 #: Version of the file layout; files of a newer version are refused.
 FORMAT_VERSION = 1
@@ -135,34 +135,91 @@ def save(obj: Any, path: Any) -> Path:
     return path
 
 
+#: Largest uncompressed size of one array a file may declare (checked before reading it).
+MAX_MEMBER_BYTES = 2**31
+
+#: Largest JSON document (the field table) a file may hold.
+MAX_META_BYTES = 2**24
+
+
+class _Members:
+    """The arrays of an open ``.npz``, read only when a field refers to them, size-capped."""
+
+    def __init__(self, data: Any, sizes: dict[str, int], path: Path) -> None:
+        self._data, self._sizes, self._path = data, sizes, path
+
+    def __contains__(self, name: Any) -> bool:
+        return isinstance(name, str) and f"a/{name}" in self._data.files
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        size = self._sizes.get(f"a/{name}.npy", 0)
+        if size > MAX_MEMBER_BYTES:
+            raise ValidationError(
+                f"{self._path}: array {name!r} declares {size} bytes, more than the "
+                f"{MAX_MEMBER_BYTES} msmpc.load reads (storage.MAX_MEMBER_BYTES)"
+            )
+        return self._data[f"a/{name}"]
+
+
 def load(path: Any) -> Any:
-    """Read a result written by :func:`save`; the same type, arrays bitwise equal."""
+    """Read a result written by :func:`save`; the same type, arrays bitwise equal.
+
+    Untrusted files are safe to open: an array is read only when a field refers to it and
+    only after its declared size is checked (:data:`MAX_MEMBER_BYTES`); anything malformed
+    — not a zip, no or a corrupted field table, fields of another type — is a
+    :class:`~msmpc.errors.ValidationError` naming the path.  A loaded
+    :class:`~msmpc.plan.Plan` keeps the residuals it was saved with; re-certify it with
+    :func:`msmpc.certificate.kkt_residuals` on its QP when the file is not yours.
+    """
     path = Path(path)
+    if path.is_dir():
+        raise ValidationError(f"{path} is a directory: msmpc.load reads one .npz file")
     if not path.is_file():
         raise ValidationError(f"{path}: no such file (msmpc.load reads files written by .save)")
     try:
+        with zipfile.ZipFile(path) as zf:
+            sizes = {info.filename: info.file_size for info in zf.infolist()}
+        if sizes.get(f"{_META}.npy", 0) > MAX_META_BYTES:
+            raise ValidationError(f"{path}: corrupted msmpc file (field table too large)")
         with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as data:  # fh: closed
             if _META not in data.files:  # also when np.load fails half-way
                 raise ValidationError(f"{path}: not an msmpc result file (no {_META} entry)")
             meta = json.loads(data[_META].tobytes().decode())
-            arrays = {k[2:]: data[k] for k in data.files if k.startswith("a/")}
-    except (zipfile.BadZipFile, OSError, ValueError, EOFError, KeyError, UnicodeDecodeError) as exc:
+            if not isinstance(meta, dict) or not isinstance(meta.get("fields"), dict):
+                raise ValidationError(f"{path}: corrupted msmpc file (no field table)")
+            _check_format(meta, path)
+            cls = _registered().get(meta.get("type"))
+            if cls is None:
+                raise ValidationError(f"{path}: unknown result type {meta.get('type')!r}")
+            members = _Members(data, sizes, path)
+            values = {name: _decode(spec, members, path) for name, spec in meta["fields"].items()}
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError, KeyError, UnicodeDecodeError,
+            RecursionError, TypeError) as exc:  # fmt: skip
         raise ValidationError(f"{path}: not a readable msmpc result file ({exc})") from exc
-    if not isinstance(meta, dict) or not isinstance(meta.get("fields"), dict):
-        raise ValidationError(f"{path}: corrupted msmpc file (no field table)")
+    return _build(cls, values, path)
+
+
+def _check_format(meta: dict, path: Path) -> None:
     if not isinstance(meta.get("format"), int) or meta["format"] > FORMAT_VERSION:
         raise ValidationError(
             f"{path}: written in msmpc file format {meta.get('format')!r}, this msmpc reads "
             f"up to {FORMAT_VERSION}; upgrade msmpc"
         )
-    cls = _registered().get(meta.get("type"))
-    if cls is None:
-        raise ValidationError(f"{path}: unknown result type {meta.get('type')!r}")
-    values = {name: _decode(spec, arrays, path) for name, spec in meta["fields"].items()}
-    expected = {f.name for f in dataclasses.fields(cls)}
-    if set(values) != expected:
+
+
+def _build(cls: type, values: dict, path: Path) -> Any:
+    """Build the result from its decoded fields (a missing field with a default takes it)."""
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    required = {
+        name for name, f in fields.items()
+        if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+    }  # fmt: skip
+    if not set(values) <= set(fields) or not required <= set(values):
         raise ValidationError(
-            f"{path}: the fields {sorted(set(values) ^ expected)} do not match "
+            f"{path}: the fields {sorted(set(values) ^ set(fields))} do not match "
             f"{cls.__name__}; the file is corrupted or from another msmpc"
         )
-    return cls(**values)
+    try:
+        return cls(**values)
+    except (TypeError, ValueError, AttributeError, IndexError) as exc:
+        raise ValidationError(f"{path}: corrupted {cls.__name__} fields ({exc})") from exc

@@ -173,6 +173,11 @@ class Box:
         return Polytope(H=np.vstack([eye, -eye]), h=np.concatenate([self.upper, -self.lower]))
 
 
+#: A polytope filling less of its bounding box than this is sampled by triangulation, not
+#: by rejection (``Polytope.sample``, and ``sample_parameters``' Sobol points).
+THIN_FILL = 0.05
+
+
 @dataclass(frozen=True, eq=False)
 class Polytope:
     r"""Bounded polytope in half-space form :math:`\{q : H q \le h\}`.
@@ -216,7 +221,9 @@ class Polytope:
         The linear programs below then see a set of size about one whatever the units, so
         tiny and huge (but well-proportioned) polytopes are judged alike.
         """
-        norms = np.linalg.norm(self.H, axis=1)
+        big = np.abs(self.H).max(axis=1)  # row norms without overflow at 1e200
+        with np.errstate(invalid="ignore", divide="ignore"):
+            norms = big * np.linalg.norm(self.H / np.where(big > 0, big, 1.0)[:, None], axis=1)
         if np.any(norms == 0):
             raise ValidationError("Polytope has a zero row in H (a constraint 0 <= h_i)")
         hn = self.h / norms
@@ -284,9 +291,16 @@ class Polytope:
         if self.dim == 1:
             box = self.bounding_box()
             return np.unique(np.array([box.lower, box.upper]), axis=0)
-        halfspaces = np.column_stack([self.H, -self.h])
-        hs = scipy.spatial.HalfspaceIntersection(halfspaces, centre)
-        pts = hs.intersections
+        Hn, hn, size = self._scaled()  # of order one: Qhull's tolerances are absolute
+        halfspaces = np.column_stack([Hn, -hn])
+        try:
+            hs = scipy.spatial.HalfspaceIntersection(halfspaces, centre / size)
+        except scipy.spatial.QhullError as exc:
+            raise ValidationError(
+                f"Polytope vertices could not be enumerated ({str(exc).splitlines()[0]}); "
+                "the set is too thin or badly proportioned — rescale its coordinates"
+            ) from exc
+        pts = hs.intersections * size
         span = float(np.max(np.ptp(pts, axis=0)))  # the set's own size, not 1 (scale-aware)
         scale = span if span > 0 else 1.0
         keys = np.round((pts - pts.min(axis=0)) / scale, 9)
@@ -299,6 +313,14 @@ class Polytope:
         pts, single = _points("points", points, self.dim)
         inside = np.all(pts @ self.H.T <= self.h + tol, axis=1)
         return bool(inside[0]) if single else inside
+
+    def box_fill(self) -> float:
+        """Volume of the polytope over that of its bounding box (1 in one dimension)."""
+        if self.dim == 1:
+            return 1.0
+        box = self.bounding_box()
+        hull = scipy.spatial.ConvexHull(self.vertices() - box.lower)
+        return float(hull.volume / np.prod(box.upper - box.lower))
 
     def sample(self, n: int, seed: int | np.random.Generator | None = None) -> np.ndarray:
         """``n`` exact uniform samples, reproducible per seed.
@@ -314,10 +336,7 @@ class Polytope:
         box = self.bounding_box()
         width = box.upper - box.lower
         verts = self.vertices()
-        fill = (
-            scipy.spatial.ConvexHull(verts).volume / float(np.prod(width)) if self.dim > 1 else 1.0
-        )
-        if fill < 0.05:
+        if self.box_fill() < THIN_FILL:
             return _sample_triangulation(verts, n, rng)
         out: list[np.ndarray] = []
         count = 0

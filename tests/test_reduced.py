@@ -70,7 +70,10 @@ def test_reduced_solution_matches_the_independent_formulation(
     red = reduce_qp(qp)
     assert red.applies_to(qp) and prefers_reduced(qp)
     assert red.observed.size == qp.index.x.shape[0] * 3  # the terminal states
-    sol = ReducedWorkspace(red, {}).solve(qp, qp.b)
+    # PIQP's default 1e-8 leaves some undecided constraints the certificate refuses (the
+    # controller then asks the full QP): a tighter reduced solve is certified as it is
+    tight = {"eps_abs": 1e-12, "eps_rel": 1e-12, "eps_duality_gap_abs": 1e-12}
+    sol = ReducedWorkspace(red, tight).solve(qp, qp.b)
     plan = Plan.from_solution(problem, qp, qp.b, certify(qp, qp.b, sol, 1e-6), "piqp")
     assert plan.is_optimal(1e-6)
     assert plan.dual_residual < 1e-7 and plan.complementarity < 1e-6  # the tree QP's own KKT
