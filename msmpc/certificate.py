@@ -30,7 +30,8 @@ balances *within one unit*:
   relative to its group's largest sum of absolute terms, floored like the sizes;
 * *complementarity*: every bound and row, the smaller of its relative slack and its
   relative multiplier (a constraint neither tight nor free of its multiplier is one an
-  interior-point method left undecided).
+  interior-point method left undecided), and the duality gap relative to the objective's
+  terms :math:`\max(|z^\top Pz|, |q^\top z|)` (what bounds the objective's error).
 
 Ratios of terms of one unit do not change when states, inputs or the cost are rescaled by
 any factors — no ``max(1, ·)`` anywhere — and a small group is never judged against a large
@@ -48,13 +49,13 @@ direction of recession (:func:`recession_residual`).
 from __future__ import annotations
 
 import threading
+import weakref
 from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
-import scipy.sparse as sp
 
-from .equilibrate import Balance, balance, state_growth, unit_groups
+from .equilibrate import Balance, state_growth, unit_balance, unit_groups
 
 __all__ = [
     "BOUND_RANGE",
@@ -70,6 +71,8 @@ __all__ = [
     "farkas_residual",
     "kkt_residuals",
     "recession_residual",
+    "reduced_frame",
+    "residuals_in",
 ]
 
 #: Tolerance of the certificate applied to every "optimal" answer (each relative residual).
@@ -80,6 +83,10 @@ FLOOR = 1e-2
 
 #: A bound counts for the floor only while it is within this factor of the solution's size.
 BOUND_RANGE = 1e6
+
+#: Alternating passes of a frame's balance (``unit_balance``): enough to make states and
+#: inputs commensurate through the dynamics, cheap enough for every QP a controller meets.
+FRAME_SWEEPS = 2
 
 
 @dataclass(frozen=True)
@@ -120,13 +127,8 @@ class _Frame:
 
     def __init__(self, P, A, G, q, groups, row_family) -> None:
         n = P.shape[0]
-        self.balance: Balance = balance(P, A, G, q, groups)
-        self.rows = sp.vstack([A, G], format="csr") if G.shape[0] else A.tocsr()
-        self.rows_abs = abs(self.rows)
-        self.kkt_t = sp.vstack([P, A, G], format="csr").T.tocsr()  # [P, A^T, G^T]
-        self.kkt_abs = abs(self.kkt_t)
-        self.G_abs_t = abs(G).T.tocsr()
-        self.P_abs = abs(P)
+        self.balance: Balance = unit_balance(P, A, G, q, groups, passes=FRAME_SWEEPS)
+        self.P_abs, self.A_abs, self.G_abs = abs(P), abs(A), abs(G)  # not P, A, G: weak keys
         label = np.full(n, -1)
         for gid, idx in enumerate(groups):
             label[np.asarray(idx).reshape(-1, np.asarray(idx).shape[-1])] = np.arange(
@@ -136,6 +138,7 @@ class _Frame:
         rest = label < 0
         label[rest] = 10**9 + np.arange(int(rest.sum()))
         self.var_group, self.n_var_groups = _relabel(label)
+        self.var_grouping = _grouping(self.var_group)
         self.physical = np.zeros(self.n_var_groups, dtype=bool)
         if n_phys:
             self.physical[np.unique(self.var_group[~rest])] = True
@@ -145,6 +148,8 @@ class _Frame:
         else:
             fam = np.arange(m)
         self.row_group, self.n_row_groups = _relabel(fam)
+        self.row_grouping = _grouping(self.row_group)
+        self.vectors: Any = None  # the last solve's derived bound data (``_vectors``)
 
 
 def _relabel(label: np.ndarray) -> tuple[np.ndarray, int]:
@@ -153,29 +158,70 @@ def _relabel(label: np.ndarray) -> tuple[np.ndarray, int]:
     return inverse.astype(np.intp), int(inverse.max(initial=-1)) + 1
 
 
-def _group_max(values: np.ndarray, group: np.ndarray, n_groups: int) -> np.ndarray:
-    out = np.zeros(n_groups)
-    np.maximum.at(out, group, values)
-    return out
+def _group_max(values: np.ndarray, grouping: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """Largest value of each group (``grouping``: an order and the groups' starts in it)."""
+    order, starts = grouping
+    if not starts.size:
+        return np.zeros(0)
+    return np.maximum.reduceat(values[order], starts)
+
+
+def _grouping(label: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Return the order sorting ``label`` (0..k-1, all used) and each group's start."""
+    order = np.argsort(label, kind="stable")
+    if not order.size:
+        return order, np.zeros(0, dtype=np.intp)
+    sorted_label = label[order]
+    starts = np.flatnonzero(np.r_[True, sorted_label[1:] != sorted_label[:-1]])
+    return order, starts
 
 
 _FRAMES: dict[tuple[int, int, int], tuple[Any, _Frame]] = {}
 _FRAMES_LOCK = threading.Lock()
-_MAX_FRAMES = 64
+
+
+def _forget(key: tuple[int, int, int]) -> None:
+    with _FRAMES_LOCK:
+        _FRAMES.pop(key, None)
 
 
 def _frame(P, A, G, q, groups_of: Any, row_family: Any = None) -> _Frame:
-    """Return the cached frame of these matrices (by identity; the entry keeps them alive)."""
+    """Return the cached frame of these matrices (by identity, for as long as they live).
+
+    An entry holds weak references only and is dropped when ``P`` is collected, so a
+    controller's QPs (99 horizon lengths of a shrinking one) keep theirs while they exist.
+    """
     key = (id(P), id(A), id(G))
     hit = _FRAMES.get(key)
-    if hit is not None and hit[0][0] is P and hit[0][1] is A and hit[0][2] is G:
-        return hit[1]
+    if hit is not None:
+        refs, frame = hit
+        if refs[0]() is P and refs[1]() is A and refs[2]() is G:
+            return frame
     frame = _Frame(P, A, G, q, groups_of(), row_family)
+    refs = tuple(weakref.ref(m) for m in (P, A, G))
     with _FRAMES_LOCK:
-        if len(_FRAMES) >= _MAX_FRAMES:
-            _FRAMES.pop(next(iter(_FRAMES)))
-        _FRAMES[key] = ((P, A, G), frame)
+        _FRAMES[key] = (refs, frame)
+    weakref.finalize(P, _forget, key)
     return frame
+
+
+def reduced_frame(red: Any, P: Any, c: np.ndarray) -> _Frame:
+    """Return the frame of a :class:`~msmpc.reduced.ReducedQP` (the tree QP's unit groups).
+
+    Reduced variable ``i`` belongs to the unit group of the tree-QP variable it stands
+    for: its tie group's representative input, or the observed state itself.  ``P`` is
+    the reduced Hessian in full (symmetric), kept by the caller.
+    """
+
+    def groups() -> list[np.ndarray]:
+        label = np.full(red.qp.n_variables, -1)
+        for gid, idx in enumerate(unit_groups(red.qp)):
+            idx = np.asarray(idx).reshape(-1, np.asarray(idx).shape[-1])
+            label[idx] = gid * 10**6 + np.arange(idx.shape[1])
+        mapped = np.concatenate([label[red.free], label[red.observed]])
+        return [np.flatnonzero(mapped == g)[:, None] for g in np.unique(mapped[mapped >= 0])]
+
+    return _frame(P, red.A, red.G, c, groups, red.qp.index.row_family)
 
 
 def qp_frame(qp: Any) -> _Frame:
@@ -189,15 +235,29 @@ def _inf_norm(v: np.ndarray) -> float:
     return float(np.abs(v).max(initial=0.0))
 
 
-def _floor(z_scaled: float, data: float, lb: np.ndarray, ub: np.ndarray, d: np.ndarray):
-    """:data:`FLOOR` times the tightest bound within :data:`BOUND_RANGE` of the size."""
-    size = max(z_scaled, data)
-    if not size > 0.0:
-        return 0.0
-    with np.errstate(invalid="ignore", divide="ignore"):
-        mags = np.abs(np.concatenate([lb / d, ub / d]))
-    mags = mags[np.isfinite(mags) & (mags > 0.0) & (mags <= BOUND_RANGE * size)]
-    return FLOOR * float(mags.min()) if mags.size else 0.0
+class _Vectors:
+    """What the certificate derives from one solve's bounds and row limits (cached)."""
+
+    def __init__(self, frame: _Frame, lb, ub, h) -> None:
+        self.arrays = (lb, ub, h)  # held: the cache key is their identity
+        d = frame.balance.d
+        self.lb_fin, self.ub_fin = np.isfinite(lb), np.isfinite(ub)
+        self.h_fin_mask = np.isfinite(h)
+        self.h_fin = np.where(self.h_fin_mask, h, 0.0)
+        self.f_h = _inf_norm(frame.balance.f * self.h_fin)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mags = np.abs(np.concatenate([lb / d, ub / d]))
+        mags = mags[np.isfinite(mags) & (mags > 0.0)]
+        self.tightest = float(mags.min()) if mags.size else np.inf
+
+
+def _vectors(frame: _Frame, qp: Any) -> _Vectors:
+    hit = frame.vectors
+    if hit is not None and hit.arrays[0] is qp.lb and hit.arrays[1] is qp.ub \
+            and hit.arrays[2] is qp.h:  # fmt: skip
+        return hit
+    frame.vectors = _Vectors(frame, qp.lb, qp.ub, qp.h)
+    return frame.vectors
 
 
 def kkt_residuals(
@@ -217,51 +277,62 @@ def residuals_in(frame: _Frame, qp: Any, b, z, y, lam, mu) -> KKTResiduals:
     if not (np.isfinite(z).all() and np.isfinite(y).all() and np.isfinite(lam).all()
             and np.isfinite(mu).all()):  # fmt: skip
         return KKTResiduals(np.inf, np.inf, np.inf)
-    sizes = _primal_sizes(frame, qp, b, z)
-    primal, row_val, row_size = _primal(frame, qp, b, z, sizes)
-    dual, dual_scale = _dual(frame, qp, z, y, lam, mu, sizes)
-    comp = _complementarity(frame, qp, z, lam, mu, sizes, dual_scale, row_val, row_size)
+    vec = _vectors(frame, qp)
+    sizes = _primal_sizes(frame, qp, b, z, vec)
+    primal, row_val, row_size = _primal(frame, qp, b, z, sizes, vec)
+    dual, dual_scale = _dual(frame, qp, z, y, lam, mu, sizes, vec)
+    comp = _complementarity(frame, qp, z, lam, mu, sizes, dual_scale, row_val, row_size, vec)
     return KKTResiduals(primal, dual, comp)
 
 
-def _primal_sizes(frame: _Frame, qp: Any, b: np.ndarray, z: np.ndarray) -> np.ndarray:
+def _primal_sizes(frame: _Frame, qp: Any, b: np.ndarray, z: np.ndarray, vec=None) -> np.ndarray:
     r"""Size of every variable: its unit group's largest :math:`|z|`, with the floor.
 
     The floor, for a group whose values are rounding (an unexcited component), is
     :data:`FLOOR` times the largest physical group's size in balanced units (or the
     tightest reachable bound), converted back to the group's units.
     """
+    vec = _vectors(frame, qp) if vec is None else vec
     d = frame.balance.d
     zb = np.abs(z) / d
-    g_size = _group_max(zb, frame.var_group, frame.n_var_groups)
+    g_size = _group_max(zb, frame.var_grouping)
     phys = g_size[frame.physical] if frame.physical.any() else g_size
-    h_fin = np.where(np.isfinite(qp.h), qp.h, 0.0)
-    data = max(_inf_norm(frame.balance.e * b), _inf_norm(frame.balance.f * h_fin))
+    data = max(_inf_norm(frame.balance.e * b), vec.f_h)
     top = float(phys.max(initial=0.0))
-    floor = max(FLOOR * max(top, data), _floor(top, data, qp.lb, qp.ub, d))
+    size = max(top, data)
+    # the tightest bound within BOUND_RANGE of the size (the smallest one, if it is)
+    reach = FLOOR * vec.tightest if 0.0 < size and vec.tightest <= BOUND_RANGE * size else 0.0
+    floor = max(FLOOR * size, reach)
     return np.maximum(g_size, floor)[frame.var_group] * d
 
 
-def _primal(frame, qp, b, z, sizes):
+def _primal(frame, qp, b, z, sizes, vec=None):
     """Rows relative to their terms at the groups' sizes, bounds to the group size."""
+    vec = _vectors(frame, qp) if vec is None else vec
     h = qp.h
-    h_fin = np.where(np.isfinite(h), h, 0.0)
-    rhs = np.concatenate([b, h_fin])
-    row_val = frame.rows @ z - rhs
+    rhs = np.concatenate([b, vec.h_fin])
+    row_val = np.concatenate([qp.A @ z, qp.G @ z]) - rhs
     n_eq = b.size
     row_res = np.abs(row_val)
     if h.size:
-        row_res[n_eq:] = np.where(np.isfinite(h), np.maximum(row_val[n_eq:], 0.0), 0.0)
-    row_size = frame.rows_abs @ sizes + np.abs(rhs)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        bound_res = np.maximum(np.maximum(qp.lb - z, 0.0), np.maximum(z - qp.ub, 0.0))
-        rows = np.where(row_res > 0, row_res / row_size, 0.0)
-        bounds = np.where(bound_res > 0, bound_res / sizes, 0.0)
-    primal = max(float(rows.max(initial=0.0)), float(bounds.max(initial=0.0)))
+        row_res[n_eq:] = np.where(vec.h_fin_mask, np.maximum(row_val[n_eq:], 0.0), 0.0)
+    row_size = np.concatenate([frame.A_abs @ sizes, frame.G_abs @ sizes]) + np.abs(rhs)
+    bound_res = np.maximum(np.maximum(qp.lb - z, 0.0), np.maximum(z - qp.ub, 0.0))
+    primal = max(_worst_ratio(row_res, row_size), _worst_ratio(bound_res, sizes))
     return primal, row_val, row_size
 
 
-def _dual(frame, qp, z, y, lam, mu, sizes):
+def _worst_ratio(res: np.ndarray, scale: np.ndarray) -> float:
+    """``max(res / scale)`` over the nonzero residuals (infinite over a zero scale)."""
+    hit = res > 0
+    if not hit.any():
+        return 0.0
+    if (scale[hit] <= 0).any():
+        return float(np.inf)
+    return float((res[hit] / scale[hit]).max())
+
+
+def _dual(frame, qp, z, y, lam, mu, sizes, vec=None):
     r"""Stationarity per variable, relative to its unit group's gradient terms.
 
     Returns the residual and the per-variable dual scale (balanced, with the floor:
@@ -269,25 +340,26 @@ def _dual(frame, qp, z, y, lam, mu, sizes):
     """
     bal = frame.balance
     cd = bal.cost * bal.d
-    v = np.concatenate([z, y, lam])
-    grad = np.abs(frame.kkt_t @ v + qp.q + mu)
-    size = cd * (frame.kkt_abs @ np.abs(np.concatenate([sizes, y, lam])) + np.abs(qp.q)
-                 + np.abs(mu))  # fmt: skip
-    mu_up, mu_lo = np.maximum(mu, 0.0), np.maximum(-mu, 0.0)
-    wrong = np.where(np.isfinite(qp.ub), 0.0, mu_up) + np.where(np.isfinite(qp.lb), 0.0, mu_lo)
+    grad = qp.P @ z + qp.q + mu + qp.A.T @ y
+    size = frame.P_abs @ sizes + np.abs(qp.q) + np.abs(mu) + frame.A_abs.T @ np.abs(y)
     if lam.size:
-        wrong = wrong + frame.G_abs_t @ np.maximum(-lam, 0.0)
+        grad += qp.G.T @ lam
+        size += frame.G_abs.T @ np.abs(lam)
+    grad, size = np.abs(grad), cd * size
+    vec = _vectors(frame, qp) if vec is None else vec
+    mu_up, mu_lo = np.maximum(mu, 0.0), np.maximum(-mu, 0.0)
+    wrong = np.where(vec.ub_fin, 0.0, mu_up) + np.where(vec.lb_fin, 0.0, mu_lo)
+    if lam.size:
+        wrong = wrong + frame.G_abs.T @ np.maximum(-lam, 0.0)
     res = cd * (grad + wrong)
-    g_scale = _group_max(size, frame.var_group, frame.n_var_groups)
+    g_scale = _group_max(size, frame.var_grouping)
     phys = g_scale[frame.physical] if frame.physical.any() else g_scale
     top = float(phys.max(initial=0.0))
     scale = np.maximum(g_scale, FLOOR * top)[frame.var_group]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        ratio = np.where(res > 0, res / scale, 0.0)
-    return float(ratio.max(initial=0.0)), (scale, top)
+    return _worst_ratio(res, scale), (scale, top)
 
 
-def _complementarity(frame, qp, z, lam, mu, sizes, dual_scale, row_val, row_size):
+def _complementarity(frame, qp, z, lam, mu, sizes, dual_scale, row_val, row_size, vec=None):
     r"""Per constraint, the smaller of its relative slack and its relative multiplier.
 
     A bound or row that is neither tight nor free of its multiplier (an interior-point
@@ -296,29 +368,48 @@ def _complementarity(frame, qp, z, lam, mu, sizes, dual_scale, row_val, row_size
     (small slack) or an irrelevant one (small multiplier) passes, one that is neither
     bounds how far the answer may still be from the minimiser.  The multiplier of a bound
     is judged against its variable's dual scale, of a row against its family's largest
-    multiplier (floored by :data:`FLOOR` of the largest physical dual scale).
+    multiplier (floored by :data:`FLOOR` of the largest physical dual scale).  And the
+    duality gap :math:`\sum \lambda_i |s_i|` over the objective's own terms
+    :math:`\max(|z^\top P z|, |q^\top z|)`, which bounds the objective's relative error.
     """
+    vec = _vectors(frame, qp) if vec is None else vec
     bal = frame.balance
     cd = bal.cost * bal.d
     dual_scale, top = dual_scale
     worst = 0.0
-    with np.errstate(invalid="ignore", divide="ignore"):
-        for bound, mult in ((qp.ub, np.maximum(mu, 0.0)), (qp.lb, np.maximum(-mu, 0.0))):
-            fin = np.isfinite(bound) & (mult > 0)
-            if fin.any():
-                slack = np.abs(bound[fin] - z[fin]) / sizes[fin]
-                rel = cd[fin] * mult[fin] / dual_scale[fin]
-                worst = max(worst, float(np.minimum(slack, rel).max()))
-        n_eq = row_val.size - lam.size
-        if lam.size:
-            fin = np.isfinite(qp.h) & (np.abs(lam) > 0)
-            if fin.any():
-                lam_b = bal.cost * np.abs(lam) / bal.f
-                fam = _group_max(lam_b, frame.row_group, frame.n_row_groups)
-                scale = np.maximum(fam, FLOOR * top)[frame.row_group]
-                slack = np.abs(row_val[n_eq:]) / row_size[n_eq:]
-                worst = max(worst, float(np.minimum(slack, lam_b / scale)[fin].max()))
-    return worst
+    for bound, mult, finite in ((qp.ub, np.maximum(mu, 0.0), vec.ub_fin),
+                                (qp.lb, np.maximum(-mu, 0.0), vec.lb_fin)):  # fmt: skip
+        fin = finite & (mult > 0)
+        if fin.any():
+            slack = _safe_ratio(np.abs(bound[fin] - z[fin]), sizes[fin])
+            rel = cd[fin] * mult[fin] / dual_scale[fin]  # mult > 0: its scale is > 0
+            worst = max(worst, float(np.minimum(slack, rel).max()))
+    n_eq = row_val.size - lam.size
+    gap = 0.0
+    if lam.size:
+        fin = vec.h_fin_mask & (lam != 0)
+        if fin.any():
+            lam_b = bal.cost * np.abs(lam) / bal.f
+            fam = _group_max(lam_b, frame.row_grouping)
+            scale = np.maximum(fam, FLOOR * top)[frame.row_group]
+            slack = _safe_ratio(np.abs(row_val[n_eq:][fin]), row_size[n_eq:][fin])
+            worst = max(worst, float(np.minimum(slack, lam_b[fin] / scale[fin]).max()))
+            gap += float(np.abs(lam[fin] * row_val[n_eq:][fin]).sum())
+    for bound, mult, finite in ((qp.ub, np.maximum(mu, 0.0), vec.ub_fin),
+                                (qp.lb, np.maximum(-mu, 0.0), vec.lb_fin)):  # fmt: skip
+        fin = finite & (mult > 0)
+        if fin.any():
+            gap += float((mult[fin] * np.abs(bound[fin] - z[fin])).sum())
+    # the duality gap against the objective's own terms: what bounds the objective's error
+    terms = max(abs(float(z @ (qp.P @ z))), abs(float(qp.q @ z)))
+    return max(worst, float(_safe_ratio(np.array([gap]), np.array([terms]))[0]))
+
+
+def _safe_ratio(res: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """``res / scale`` elementwise: 0 where ``res`` is 0, infinite over a zero scale."""
+    out = np.where(res > 0, np.inf, 0.0)
+    np.divide(res, scale, out=out, where=scale > 0)
+    return out
 
 
 def _ratio(residual: float, scale: float) -> float:
@@ -351,7 +442,7 @@ def active_sets(qp: Any, b: np.ndarray, sol: Any) -> tuple[np.ndarray, ...]:
         if lam.size:
             n_eq = b.size
             lam_b = bal.cost * np.abs(lam) / bal.f
-            fam = _group_max(lam_b, frame.row_group, frame.n_row_groups)
+            fam = _group_max(lam_b, frame.row_grouping)
             fam_scale = np.maximum(fam, FLOOR * top)[frame.row_group]
             slack = np.abs(row_val[n_eq:]) / row_size[n_eq:]
             rows = np.isfinite(qp.h) & (slack < lam_b / fam_scale) & (lam > 0)
@@ -397,6 +488,13 @@ def certify(qp: Any, b: np.ndarray, sol: Any, tol: float) -> Any:
         sol = sol.certified(tol)
         if sol.status != "optimal":
             return sol
+    if hasattr(sol, "kkt_view"):  # a reduced answer: the tree QP's KKT, in reduced form
+        view, frame = sol.kkt_view()
+        res = residuals_in(frame, view, sol.b_eq, sol.v, sol.y_v, sol.lam_g, sol.mu_v)
+        if res.holds(tol):
+            return sol
+        return replace(sol, status="inaccurate",
+                       solver_status=f"{sol.solver_status}; {res.describe(tol)}")  # fmt: skip
     z = sol.z
     clipped = _onto_bounds(qp, z, tol)
     res = kkt_residuals(qp, b, clipped, sol.y, sol.lam, sol.mu)
@@ -499,11 +597,11 @@ def recession_residual(qp: Any, direction: np.ndarray) -> tuple[float, float]:
         return np.inf, -np.inf
     ad = np.abs(direction)
     row_f = np.concatenate([bal.e, bal.f])
-    rows = frame.rows @ direction
+    rows = np.concatenate([qp.A @ direction, qp.G @ direction])
     n_eq = qp.A.shape[0]
     viol = np.abs(rows)
     viol[n_eq:] = np.maximum(rows[n_eq:], 0.0)
-    row_size = _inf_norm(row_f * (frame.rows_abs @ ad))
+    row_size = _inf_norm(row_f * np.concatenate([frame.A_abs @ ad, frame.G_abs @ ad]))
     cd = bal.cost * bal.d
     hess = _inf_norm(cd * (qp.P @ direction))
     hess_size = _inf_norm(cd * (frame.P_abs @ ad))

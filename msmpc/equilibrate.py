@@ -33,6 +33,7 @@ get the equilibrated QP.
 
 from __future__ import annotations
 
+import zlib
 from dataclasses import dataclass
 from typing import Any
 
@@ -53,6 +54,7 @@ __all__ = [
     "equilibrate",
     "is_well_scaled",
     "state_growth",
+    "unit_balance",
 ]
 
 #: Largest factor (a power of two) by which one geometric sweep may move a row or column of
@@ -202,6 +204,30 @@ class Equilibration:
         )
 
 
+#: Row/column bookkeeping of recently seen sparsity patterns (a new design of the same tree
+#: has new matrices of the same pattern: only its values are new).
+_PATTERNS: dict[tuple, tuple[np.ndarray, ...]] = {}
+_MAX_PATTERNS = 512
+
+
+def _pattern_of(M: sp.csc_matrix, nz: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Rows, columns and the run starts of the nonzero entries of ``M`` (cached by pattern)."""
+    key = (M.shape, zlib.crc32(M.indices), zlib.crc32(M.indptr), zlib.crc32(nz))
+    hit = _PATTERNS.get(key)
+    if hit is not None:
+        return hit
+    col_of = np.repeat(np.arange(M.shape[1]), np.diff(M.indptr))
+    rows, cols = M.indices[nz], col_of[nz]
+    col_starts, col_ids = _starts(cols)
+    row_order = np.argsort(rows, kind="stable")
+    row_starts, row_ids = _starts(rows[row_order])
+    out = (rows, cols, col_starts, col_ids, row_order, row_starts, row_ids)
+    if len(_PATTERNS) >= _MAX_PATTERNS:
+        _PATTERNS.pop(next(iter(_PATTERNS)))
+    _PATTERNS[key] = out
+    return out
+
+
 class _LogMagnitudes:
     """log2 magnitudes of a sparse matrix's nonzero entries, rescaled in place.
 
@@ -211,13 +237,10 @@ class _LogMagnitudes:
 
     def __init__(self, M: sp.csc_matrix) -> None:
         nz = M.data != 0
-        col_of = np.repeat(np.arange(M.shape[1]), np.diff(M.indptr))
-        self.rows, self.cols = M.indices[nz], col_of[nz]
         self.log = np.log2(np.abs(M.data[nz]))
         self.shape = M.shape
-        self._col_starts, self._col_ids = _starts(self.cols)
-        self._row_order = np.argsort(self.rows, kind="stable")
-        self._row_starts, self._row_ids = _starts(self.rows[self._row_order])
+        (self.rows, self.cols, self._col_starts, self._col_ids, self._row_order,
+         self._row_starts, self._row_ids) = _pattern_of(M, nz)  # fmt: skip
 
     def scale(self, row_exp: np.ndarray, col_exp: np.ndarray) -> None:
         self.log += row_exp[self.rows] + col_exp[self.cols]
@@ -485,14 +508,19 @@ def balance(
     groups: Any = (),
     *,
     iterations: int = RUIZ_ITERATIONS,
+    start: Any = None,
 ) -> Balance:
     """Balanced units of the matrices ``P, A, G`` (see :class:`Balance`).
 
     ``groups`` — arrays of column indices that share one factor (the variables of one
     state or input component, :func:`unit_groups`); ``q`` only sets the cost factor of an
-    LP (a QP's comes from its Hessian).
+    LP (a QP's comes from its Hessian).  ``start`` — the ``(d, e, f)`` of matrices with the
+    same pattern (another design of the same tree): only Ruiz sweeps then run from them,
+    stopping as soon as nothing moves (one sweep for similar matrices).
     """
-    d_exp, e_exp, f_exp = _sweeps(P, A, G, list(groups), iterations)
+    if start is not None:
+        start = tuple(np.log2(x) for x in start)
+    d_exp, e_exp, f_exp = _sweeps(P, A, G, list(groups), iterations, start)
     d = np.exp2(d_exp)
     scaled = _scaled(P, d_exp, d_exp)
     has_hessian = bool(np.abs(P.data).max(initial=0.0) > _TINY)
@@ -505,3 +533,50 @@ def balance(
 def unit_groups(qp: Any) -> list[np.ndarray]:
     """Return the variables of each state and each input component of a tree QP (``balance``)."""
     return _unit_groups(qp)
+
+
+def unit_balance(
+    P: sp.csc_matrix,
+    A: sp.csc_matrix,
+    G: sp.csc_matrix,
+    q: np.ndarray,
+    groups: Any = (),
+    passes: int = 4,
+) -> Balance:
+    """Balanced units by alternating passes: centre every unit's columns, then every row.
+
+    The certificate's frame (:mod:`msmpc.certificate`), computed for every set of QP
+    matrices a controller meets, so it must be cheap: a pass over the columns sets each
+    unit group's factor to the inverse geometric centre of its constraint entries (a full
+    step), a pass over the scaled rows does the same for every row, ``passes`` times (or
+    until nothing moves).  A change of a unit by any factor moves its entries by that
+    factor and its factor by the inverse at every pass, so balanced values are the same in
+    every unit system (to the powers of two they are rounded to) — up to one common factor
+    for all states and inputs, which the certificate's ratios do not see.  Not a
+    conditioning transform: :func:`equilibrate` is the backends' one.
+    """
+    Pm, Am, Gm = _LogMagnitudes(P), _LogMagnitudes(A), _LogMagnitudes(G)
+    groups = list(groups)
+    d_exp, e_exp, f_exp = np.zeros(P.shape[0]), np.zeros(A.shape[0]), np.zeros(G.shape[0])
+    for _ in range(passes):  # alternate: centre the units' columns, then the rows
+        dd = _centre(*_grouped(*_kkt_column_range(Pm, Am, Gm), groups))
+        Pm.scale(dd, dd), Am.scale(np.zeros(A.shape[0]), dd), Gm.scale(np.zeros(G.shape[0]), dd)
+        de, df = _centre(*Am.row_range()), _centre(*Gm.row_range())
+        Am.scale(de, np.zeros(P.shape[0])), Gm.scale(df, np.zeros(P.shape[0]))
+        d_exp, e_exp, f_exp = d_exp + dd, e_exp + de, f_exp + df
+        if not (dd.any() or de.any() or df.any()):
+            break
+    d = np.exp2(d_exp)
+    scaled = _scaled(P, d_exp, d_exp)
+    return Balance(
+        d=d, e=np.exp2(e_exp), f=np.exp2(f_exp), cost=_cost_factor(scaled, d * q),
+        has_hessian=bool(np.abs(P.data).max(initial=0.0) > _TINY),
+    )  # fmt: skip
+
+
+def _centre(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Power-of-two exponents that centre each line's log range on 0 (0 for empty lines)."""
+    out = np.zeros(hi.shape)
+    ok = np.isfinite(hi)
+    out[ok] = np.round(-0.5 * (lo[ok] + hi[ok]))
+    return out

@@ -111,6 +111,7 @@ def ordered_map(
     *,
     keep_finished: bool = False,
     on_result: Callable[[int, Any], Any] | None = None,
+    on_error: Callable[[int, BaseException], Any] | None = None,
 ) -> list[Any]:
     """``[fn(x) for x in items]``, on ``executor`` if given (order preserved).
 
@@ -120,6 +121,11 @@ def ordered_map(
     of re-raising — what a campaign does to keep its finished loops.  ``on_result(i,
     result)``, if given, is called as each result arrives (in completion order) and its
     return value is stored instead of the result (to reduce large results as they come).
+    ``on_error(i, exc)``, if given, turns the failure of item ``i`` on an executor — an
+    exception of ``fn``, a worker process that died (``BrokenProcessPool``: an
+    ``os._exit``, a segfault, an OOM kill), a Dask ``KilledWorker`` — into the value stored
+    for it, and the other items go on; without it the first failure cancels the rest and
+    is raised.
     """
     if executor is not None and not callable(getattr(executor, "submit", None)):
         raise ValidationError(
@@ -137,7 +143,7 @@ def ordered_map(
                 if progress is not None:
                     progress.update()
             return out
-        _gather(fn, items, executor, progress, out, keep)
+        _gather(fn, items, executor, progress, out, keep, on_error)
         return out
     except KeyboardInterrupt:
         if not keep_finished:
@@ -149,15 +155,32 @@ def _keep(i: int, result: Any) -> Any:
     return result
 
 
-def _gather(fn, items, executor: Executor, progress: Any, out: list, keep) -> None:
-    """Submit every item, write each result into ``out`` as it arrives (cancel on error)."""
+def _gather(fn, items, executor: Executor, progress: Any, out: list, keep, on_error) -> None:
+    """Submit every item, write each result into ``out`` as it arrives.
+
+    A failure cancels the rest and is raised, unless ``on_error`` turns it into a value.
+    """
     from concurrent.futures import as_completed
 
-    futures = {executor.submit(fn, x): i for i, x in enumerate(items)}
+    futures = {}
+    for i, x in enumerate(items):
+        try:
+            futures[executor.submit(fn, x)] = i
+        except Exception as exc:  # a pool already broken by a dead worker
+            if on_error is None:
+                raise
+            out[i] = on_error(i, exc)
     try:
         for fut in as_completed(futures):
             i = futures[fut]
-            out[i] = keep(i, fut.result())
+            try:
+                result = fut.result()
+            except Exception as exc:  # the worker's own failure, or its death
+                if on_error is None:
+                    raise
+                out[i] = on_error(i, exc)
+            else:
+                out[i] = keep(i, result)
             if progress is not None:
                 progress.update()
     except BaseException:

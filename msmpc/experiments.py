@@ -36,7 +36,7 @@ from __future__ import annotations
 import functools
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -114,6 +114,48 @@ class CampaignResult:
     def n(self) -> int:
         """Number of closed loops."""
         return self.x.shape[0]
+
+    @property
+    def failures(self) -> dict[int, str]:
+        """Map each failed loop's index to why it has no result.
+
+        A solver's verdict, an exception, a dead worker or an interruption: every loop
+        whose status is neither ``"ok"`` nor ``"not run"``.
+        """
+        return {i: s for i, s in enumerate(self.status) if s != "ok" and s != NOT_RUN}
+
+    def merged(self, other: CampaignResult) -> CampaignResult:
+        """Return these loops with every loop that ``other`` ran replaced by its result."""
+        if other.n != self.n or other.x.shape[1:] != self.x.shape[1:]:
+            raise ValidationError(
+                f"merged needs a campaign of the same loops: {other.n} loops of shape "
+                f"{other.x.shape[1:]} against {self.n} of {self.x.shape[1:]}"
+            )
+        ran = np.array([s != NOT_RUN for s in other.status])
+        fields = {}
+        for name in ("x", "u", "cost", "violation", "violation_steps", "fallback_steps",
+                     "settling_step", "step_time"):  # fmt: skip
+            mine = getattr(self, name).copy()
+            mine[ran] = getattr(other, name)[ran]
+            fields[name] = mine
+        status = tuple(o if r else s for s, o, r in zip(self.status, other.status, ran,
+                                                         strict=True))  # fmt: skip
+        return replace(self, status=status, **fields)
+
+    def rerun_failed(self, make_controller: Callable[[], Any], plants: Sequence[Any],
+                     x0s: Any, **kwargs: Any) -> CampaignResult:  # fmt: skip
+        """Run the failed loops again (the same inputs as the first run) and merge them in.
+
+        ``kwargs`` are :func:`run_closed_loops`' (the same ``steps``, ``disturbances``,
+        ``seed``, ... as the first run; ``executor`` may be a fresh one after a dead
+        worker broke the first).
+        """
+        steps = kwargs.pop("steps", self.u.shape[1])
+        if not self.failures:
+            return self
+        again = run_closed_loops(make_controller, plants, x0s, steps,
+                                 only=sorted(self.failures), **kwargs)  # fmt: skip
+        return self.merged(again)
 
     def table(self) -> list[dict[str, Any]]:
         """One row per loop: index, status, cost, violation, fallbacks, settling, step time."""
@@ -393,6 +435,9 @@ def _run_batch(task: tuple[Any, ...]) -> list[dict[str, Any]]:
         except MSMPCError as exc:
             out.append({"status": f"failed: {exc}"})
             continue
+        except Exception as exc:  # a user's plant or estimator: this loop fails, not all
+            out.append({"status": f"failed: {type(exc).__name__} in the loop: {exc}"})
+            continue
         problem = getattr(controller, "problem", None)  # (re-linearised ones change)
         u_ref = _input_references(refs.get("input_reference"), steps)
         cost = trajectory_cost(
@@ -457,6 +502,7 @@ def run_closed_loops(
     input_reference: Any = None,
     make_estimator: Callable[[Any], Any] | None = None,
     measurement: Any = None,
+    only: Sequence[int] | None = None,
 ) -> CampaignResult:
     """Run one closed loop per plant (module docstring).
 
@@ -497,15 +543,25 @@ def run_closed_loops(
         own, as :func:`~msmpc.simulate.closed_loop` chooses); e.g. a seeded
         :class:`~msmpc.estimation.LinearMeasurement`.
 
+    only : sequence of int, optional
+        Run only these loops (the others have status ``"not run"``); what
+        :meth:`CampaignResult.rerun_failed` uses.
+
     Ctrl-C stops the campaign cleanly: the finished batches are returned, the others have
-    status ``"interrupted"``.
+    status ``"interrupted"``.  A loop that raises (a solver's verdict, an exception in a
+    user's plant) fails alone; a worker that dies (``os._exit``, a segfault, an OOM kill;
+    Dask's ``KilledWorker``) costs only the loops it had not finished — every finished
+    loop is returned, the lost ones are named in :attr:`CampaignResult.failures` with
+    the reason, and :meth:`CampaignResult.rerun_failed` runs just those.
     """
     steps = positive_int("steps", steps)
     if not callable(make_controller):
         raise ValidationError("make_controller must be a callable returning a controller")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValidationError(f"seed must be a non-negative integer, got {seed!r}")
-    loops = _loops(plants, x0s, steps, disturbances, int(seed))
+    all_loops = _loops(plants, x0s, steps, disturbances, int(seed))
+    chosen = _chosen(only, len(all_loops))
+    loops = [all_loops[i] for i in chosen]
     _check_campaign(make_controller, loops, steps, executor)
     n = len(loops)
     # at most 8 batches by default whatever the executor: the same batches give bitwise the
@@ -524,8 +580,12 @@ def run_closed_loops(
         raise ValidationError("make_estimator must be a callable make_estimator(controller)")
     if measurement is not None and make_estimator is None:
         raise ValidationError("measurement was given without make_estimator")
-    if executor is not None:
-        _check_picklable({**refs, **{k: v for k, v in feedback.items() if v is not None}})
+    if executor is not None:  # lambdas and closures travel by cloudpickle
+        refs = _check_picklable(refs)
+        feedback.update(_check_picklable({k: v for k, v in feedback.items() if v is not None}))
+        make_controller = portable("make_controller", make_controller)
+        batches = [[(portable(f"plants[{i}]", p), x0, w) for i, (p, x0, w) in enumerate(b)]
+                   for b in batches]  # fmt: skip
     tasks = [(make_controller, b, steps, refs, feedback) for b in batches]
     parts = _run_batches(tasks, executor, bar)
     done = sum(len(p) for p in parts if p is not None)
@@ -538,24 +598,39 @@ def run_closed_loops(
         "reference": reference is not None, "input_reference": input_reference is not None,
         "estimator": make_estimator is not None,
     }  # fmt: skip
-    return _assemble([r for part in parts for r in part], loops, steps, int(seed), settings)
+    rows = [r for part in parts for r in part]
+    if len(chosen) != len(all_loops):  # the loops not run keep their places
+        full: list[dict[str, Any]] = [{"status": NOT_RUN} for _ in all_loops]
+        for i, row in zip(chosen, rows, strict=True):
+            full[i] = row
+        rows, loops = full, all_loops
+        settings["only"] = [int(i) for i in chosen]
+    return _assemble(rows, loops, steps, int(seed), settings)
+
+
+#: Status of a loop a campaign was asked not to run (``only=``).
+NOT_RUN = "not run"
+
+
+def _chosen(only: Any, n: int) -> list[int]:
+    """Return the loop indices to run: all, or ``only`` (validated, sorted, unique)."""
+    if only is None:
+        return list(range(n))
+    if isinstance(only, (str, bytes)) or not isinstance(only, Sequence):
+        raise ValidationError(f"only must be a sequence of loop indices, got {only!r}")
+    picked = sorted({int(i) for i in only})
+    bad = [i for i in picked if not 0 <= i < n]
+    if bad or not picked or any(isinstance(i, bool) for i in only):
+        raise ValidationError(
+            f"only must hold loop indices in 0..{n - 1} (at least one), got {list(only)!r}"
+        )
+    return picked
 
 
 def _check_campaign(make_controller, loops, steps: int, executor: Any) -> None:
     """Bad input raises here, before any loop runs (a failed loop is a solver's verdict)."""
-    import pickle
-
     from .systems import DiscreteSystem
 
-    if executor is not None:
-        try:
-            pickle.dumps(make_controller)
-        except (pickle.PicklingError, AttributeError, TypeError) as exc:
-            raise ValidationError(
-                "make_controller must be picklable to run on worker processes or a Dask "
-                f"cluster ({exc}): use a module-level function or functools.partial, not a "
-                "lambda or a local function"
-            ) from exc
     probe = make_controller()
     if not callable(getattr(probe, "step", None)):
         raise ValidationError(
@@ -582,29 +657,89 @@ def _check_campaign(make_controller, loops, steps: int, executor: Any) -> None:
             )
 
 
-def _check_picklable(refs: dict[str, Any]) -> None:
+class CloudPickled:
+    """A callable (a lambda, a closure) carried to worker processes by cloudpickle.
+
+    Plain pickle refuses lambdas and local functions; cloudpickle serialises them by value
+    (as loky and Dask do).  Calling the wrapper calls the function, loaded on first use.
+    """
+
+    def __init__(self, payload: bytes) -> None:
+        self.payload = payload
+        self._fn: Any = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {"payload": self.payload}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.payload, self._fn = state["payload"], None
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Any:
+        if self._fn is None:
+            import cloudpickle
+
+            self._fn = cloudpickle.loads(self.payload)
+        return self._fn(*args, **kwargs)
+
+
+def portable(name: str, value: Any) -> Any:
+    """Return ``value`` ready for a worker process: as it is if it pickles, else cloudpickled.
+
+    Raises :class:`~msmpc.errors.ValidationError` when neither works (cloudpickle not
+    installed, or a value cloudpickle cannot carry either).
+    """
     import pickle
 
-    for name, value in refs.items():
-        try:
-            pickle.dumps(value)
-        except (pickle.PicklingError, AttributeError, TypeError) as exc:
-            raise ValidationError(
-                f"{name} must be picklable to run on worker processes or a Dask cluster "
-                f"({exc}): pass an array, or a module-level function"
-            ) from exc
+    try:
+        pickle.dumps(value)
+        return value
+    except (pickle.PicklingError, AttributeError, TypeError) as exc:
+        first = exc
+    try:
+        import cloudpickle
+    except ImportError:
+        raise ValidationError(
+            f"{name} must be picklable to run on worker processes or a Dask cluster "
+            f"({first}): install cloudpickle (pip install 'msmpc[parallel]') to send "
+            "lambdas and closures, or use a module-level function or functools.partial"
+        ) from first
+    if not callable(value):
+        raise ValidationError(f"{name} cannot be sent to a worker process ({first})") from first
+    try:
+        return CloudPickled(cloudpickle.dumps(value))
+    except Exception as exc:  # cloudpickle's own failure: whatever it raises
+        raise ValidationError(f"{name} cannot be sent to a worker process ({exc})") from exc
+
+
+def _check_picklable(refs: dict[str, Any]) -> dict[str, Any]:
+    return {name: portable(name, value) for name, value in refs.items()}
 
 
 def _run_batches(tasks: list, executor: Any, bar: Any) -> list:
     """Results per batch; on Ctrl-C the finished batches are kept (the rest are ``None``)."""
     from .executors import ordered_map
 
-    parts = ordered_map(_run_batch, tasks, executor, bar, keep_finished=True)
+    def lost(i: int, exc: BaseException) -> list[dict[str, Any]]:
+        reason = f"failed: {_worker_failure(exc)}"
+        return [{"status": reason}] * len(tasks[i][1])
+
+    parts = ordered_map(_run_batch, tasks, executor, bar, keep_finished=True, on_error=lost)
     if any(part is None for part in parts):
         import sys
 
         print("[campaign] interrupted: keeping the finished loops", file=sys.stderr)
     return parts
+
+
+def _worker_failure(exc: BaseException) -> str:
+    """Name why a batch came back without results (a dead worker, or what it raised)."""
+    name = type(exc).__name__
+    if name in ("BrokenProcessPool", "KilledWorker"):
+        return (
+            f"the worker running it died ({name}: {exc}); the finished loops are kept, "
+            "re-run the failed ones with result.rerun_failed(...)"
+        )
+    return f"{name}: {exc}"
 
 
 def _assemble(rows, loops, steps, seed, settings) -> CampaignResult:

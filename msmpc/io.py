@@ -63,6 +63,13 @@ def check_writable(path: Any, *, directory: bool = False, what: str = "output") 
     if path is None or str(path).strip() == "":
         raise OutputError(f"{what}: the path is empty")
     p = Path(path)
+    resolved = p.resolve()
+    for virtual in VIRTUAL_FILESYSTEMS:
+        if resolved == Path(virtual) or Path(virtual) in resolved.parents:
+            raise OutputError(
+                f"{what}: {p} is under {virtual}, a virtual file system that holds no "
+                "results; write to a real directory"
+            )
     if directory:
         if p.exists() and not p.is_dir():
             raise OutputError(f"{what}: {p} exists and is not a directory")
@@ -88,6 +95,17 @@ def check_writable(path: Any, *, directory: bool = False, what: str = "output") 
     return p
 
 
+#: Kernel file systems no result is ever written to (refused by :func:`check_writable`).
+VIRTUAL_FILESYSTEMS = ("/proc", "/sys")
+
+
+def _umask() -> int:
+    """Return the process's umask (read by setting it and putting it back)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 @contextlib.contextmanager
 def atomic_path(path: Any, suffix: str | None = None) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; on success rename it over ``path``.
@@ -101,6 +119,7 @@ def atomic_path(path: Any, suffix: str | None = None) -> Iterator[Path]:
             prefix=f".{target.name}.", suffix=suffix or target.suffix, dir=target.parent
         )
         os.close(fd)
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp's 0600 would outlive the rename
     except OSError as exc:
         raise OutputError(f"cannot write {target}: {exc.strerror}") from exc
     tmp_path = Path(tmp)

@@ -190,8 +190,14 @@ class NonlinearSystem:
             A, B = out
         except (TypeError, ValueError) as exc:
             raise ModelError(f"jacobian(x, u, p) must return a pair (A, B): {exc}") from exc
-        A = np.asarray(A, dtype=float).reshape(self.nx, -1)
-        B = np.asarray(B, dtype=float).reshape(self.nx, -1)
+        try:
+            A = np.asarray(A, dtype=float).reshape(self.nx, -1)
+            B = np.asarray(B, dtype=float).reshape(self.nx, -1)
+        except (TypeError, ValueError) as exc:
+            raise ModelError(
+                f"jacobian must return A of shape ({self.nx}, {self.nx}) and B of shape "
+                f"({self.nx}, {self.nu}): {exc}"
+            ) from exc
         if A.shape != (self.nx, self.nx) or B.shape != (self.nx, self.nu):
             raise ModelError(
                 f"jacobian returned A {A.shape} and B {B.shape}, expected "

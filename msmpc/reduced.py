@@ -215,6 +215,8 @@ class ReducedSolution(LazyMultipliers):
     lower: np.ndarray = field(repr=False)
     upper: np.ndarray = field(repr=False)
     h: np.ndarray | None = field(repr=False)
+    c: np.ndarray = field(repr=False)
+    y_v: np.ndarray = field(repr=False)
     status: str
     solver_status: str
     solve_time: float
@@ -238,6 +240,28 @@ class ReducedSolution(LazyMultipliers):
     @cached_property
     def _multipliers(self):
         return self.reduced.multipliers(self.qp, self.z, self.lam_g, self.mu_v)
+
+    def kkt_view(self) -> tuple[Any, Any]:
+        """Return the reduced QP as solved (matrices and this solve's vectors) and its frame.
+
+        The reduced QP is the tree QP with the unobserved states eliminated exactly (their
+        rows hold by construction, their stationarity defines ``y``), so its KKT
+        residuals are the tree QP's; the frame's unit groups are the tree QP's, restricted
+        to the reduced variables.
+        """
+        from types import SimpleNamespace
+
+        from .certificate import reduced_frame
+
+        red = self.reduced
+        P = red._cache.get("P_full")
+        if P is None:  # PIQP takes the upper triangle; the certificate the whole Hessian
+            P = red._cache["P_full"] = (red.P + sp.triu(red.P, k=1).T).tocsc()
+        view = SimpleNamespace(
+            P=P, q=self.c, A=red.A, G=red.G, lb=self.lower, ub=self.upper,
+            h=self.h if self.h is not None else np.zeros(0),
+        )  # fmt: skip
+        return view, reduced_frame(red, P, self.c)
 
     def certified(self, tol: float) -> ReducedSolution:
         """Return this answer, ``w`` clipped within ``tol`` of its bounds, or demoted.
@@ -433,7 +457,8 @@ class ReducedWorkspace:
         lam_g = np.asarray(res.z_u) - np.asarray(res.z_l) if red.n_g else np.zeros(0)
         return ReducedSolution(
             np.array(res.x), lam_g, np.asarray(res.z_bu) - np.asarray(res.z_bl), red, qp, b,
-            vec["b"], vec["x_l"], vec["x_u"], vec["h_u"], _PIQP_STATUS.get(raw, "failed"), raw,
+            vec["b"], vec["x_l"], vec["x_u"], vec["h_u"], vec["c"], np.array(res.y),
+            _PIQP_STATUS.get(raw, "failed"), raw,
             t2 - t1, t1 - t0, int(res.info.iter),
         )  # fmt: skip
 

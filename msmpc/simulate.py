@@ -316,6 +316,7 @@ def _plant_function(plant: Any, x0: np.ndarray, with_w: bool):
             raise ShapeError(f"x0 must have shape ({plant.nx},) to match the plant, got {x0.shape}")
         if with_w and plant.E is None:
             raise ValidationError("a disturbance was given but the plant has no E matrix")
+        nw = plant.E.shape[1] if plant.E is not None else 0
         A, B, c = plant.A, plant.B, plant.c
         nu = plant.nu
 
@@ -327,7 +328,13 @@ def _plant_function(plant: Any, x0: np.ndarray, with_w: bool):
             out = A.dot(x) + B.dot(u)  # .dot: the faster call for these small shapes
             if c is not None:
                 out = out + c
-            return out if w is None else out + plant.E @ w
+            if w is None:
+                return out
+            if w.shape != (nw,):
+                raise ShapeError(
+                    f"disturbance at step {k} has shape {w.shape}, the plant's E takes ({nw},)"
+                )
+            return out + plant.E @ w
 
         return advance, plant.dt
     if callable(plant):

@@ -313,10 +313,10 @@ def run_simulation_campaigns(
     from .progress import Progress
 
     checked = [_check_simulations(c, executor) for c in campaigns]
-    if executor is not None and reduce is not None:
-        from .experiments import _check_picklable
+    if executor is not None and reduce is not None:  # a lambda travels by cloudpickle
+        from .experiments import portable
 
-        _check_picklable({"reduce": reduce})
+        reduce = portable("reduce", reduce)
     per_campaign = -(-worker_count(executor) // len(campaigns))
     kind = type(executor).__name__ if executor is not None else "in-process"
     collector = _Collector(checked, per_campaign, kind, reduce or _identity)
@@ -414,10 +414,14 @@ def _check_simulations(campaign: SimulationCampaign, executor: Any):
         raise ValidationError(f"settings must be a dict, got {type(settings).__name__}")
     if campaign.batch_size is not None:
         positive_int("batch_size", campaign.batch_size)
-    if executor is not None:
-        from .experiments import _check_picklable
+    if executor is not None:  # a lambda travels by cloudpickle
+        from dataclasses import replace
 
-        _check_picklable({"simulate": simulate})
+        from .experiments import portable
+
+        carried = portable("simulate", simulate)
+        if carried is not simulate:
+            campaign = replace(campaign, simulate=carried)
     return campaign, params, np.ascontiguousarray(x0)
 
 

@@ -76,3 +76,9 @@ def test_nonlinear_benchmark_short(tmp_path):
     tools = {r["tool"] for r in data["rows"]}
     assert tools == {"msmpc SL", "msmpc LTI", "do-mpc"}
     assert all(r["cost"] > 0 for r in data["rows"]) and len(data["breakdown"]) == 2
+
+
+def test_units_certificate_benchmark_tiny(tmp_path):
+    data = run_benchmark("units_certificate.py", tmp_path, "--trees", "3")
+    rows = {r["path"]: r for r in data["rows"]}
+    assert rows["solve piqp"]["optimal"] > 0 and all(r["wrong"] == 0 for r in rows.values())

@@ -84,7 +84,8 @@ def test_false_unboundedness_verdict_is_checked_and_the_tree_solved(trial):
     qp = step_qp(msmpc.assemble(problem), step_data(problem, x0))
     raw = solve_module._solve_qp(qp, qp.b, "piqp", {}, None, True)
     assert raw.status == "unbounded"  # PIQP's own verdict on this bounded tree
-    assert recession_residual(qp, solve_module.recession_direction(qp))[1] <= 1e-6
+    residual, margin = recession_residual(qp, solve_module.recession_direction(qp))
+    assert residual > 1e-6 or margin <= 1e-6  # no direction of recession: not confirmed
     ref = msmpc.solve(problem, x0, solver="clarabel")
     for plan in (msmpc.solve(problem, x0), msmpc.solve(problem, x0, solver="piqp")):
         assert plan.status == "optimal"

@@ -189,9 +189,6 @@ def test_bad_campaign_input_raises():
     with pytest.raises(ShapeError, match="plants\\[1\\]"):
         ex.run_closed_loops(MAKE, [PLANTS[0], msmpc.DiscreteSystem(np.eye(2), np.ones((2, 1)))],
                             om.initial_state(), 3)  # fmt: skip
-    with pytest.raises(ValidationError, match="picklable"):
-        with ProcessPoolExecutor(1) as pool:
-            ex.run_closed_loops(lambda: MAKE(), PLANTS, om.initial_state(), 3, executor=pool)
     with pytest.raises(ValidationError, match="shrinking horizon"):
         shrink = functools.partial(msmpc.MPC, om.build_problem(), mode="shrinking")
         ex.run_closed_loops(shrink, PLANTS, om.initial_state(), 30)
@@ -318,16 +315,17 @@ def test_campaign_with_references_tracks_and_measures_from_them():
     assert np.all(regulation.cost == 0.0)  # from the origin, no reference: nothing to do
 
 
-def test_campaign_reference_must_be_picklable_for_workers():
-    from concurrent.futures import ThreadPoolExecutor
-
+def test_lambdas_run_on_worker_processes_by_cloudpickle():
+    pytest.importorskip("cloudpickle")
     problem = msmpc.MultiStageProblem([msmpc.DiscreteSystem([[1.0]], [[1.0]])], 3)
-    make = functools.partial(msmpc.MPC, problem)
-    with ThreadPoolExecutor(1) as pool, pytest.raises(msmpc.ValidationError, match="picklable"):
-        ex.run_closed_loops(
-            make, [msmpc.DiscreteSystem([[1.0]], [[1.0]])], [0.0], 2, executor=pool,
-            reference=lambda k: np.array([1.0]),
-        )  # fmt: skip
+    plants = [msmpc.DiscreteSystem([[1.0]], [[1.0]])] * 2
+    kw = dict(reference=lambda k: np.array([1.0]))
+    here = ex.run_closed_loops(lambda: msmpc.MPC(problem), plants, [0.0], 4, **kw)
+    with ProcessPoolExecutor(1) as pool:  # as a user writes it: a lambda, a local reference
+        there = ex.run_closed_loops(lambda: msmpc.MPC(problem), plants, [0.0], 4,
+                                    executor=pool, **kw)  # fmt: skip
+    assert there.status == ("ok", "ok")
+    np.testing.assert_array_equal(there.u, here.u)
 
 
 def test_comparison_with_a_reference_drives_loops_and_open_loop():

@@ -71,12 +71,15 @@ def test_reduced_solution_matches_the_independent_formulation(
     assert red.applies_to(qp) and prefers_reduced(qp)
     assert red.observed.size == qp.index.x.shape[0] * 3  # the terminal states
     # PIQP's default 1e-8 leaves some undecided constraints the certificate refuses (the
-    # controller then asks the full QP): a tighter reduced solve is certified as it is
+    # controller then asks the full QP): a tight reduced solve, judged on the reduced rows
+    # and, mapped back, on the tree QP's own KKT conditions
     tight = {"eps_abs": 1e-12, "eps_rel": 1e-12, "eps_duality_gap_abs": 1e-12}
     sol = ReducedWorkspace(red, tight).solve(qp, qp.b)
-    plan = Plan.from_solution(problem, qp, qp.b, certify(qp, qp.b, sol, 1e-6), "piqp")
-    assert plan.is_optimal(1e-6)
-    assert plan.dual_residual < 1e-7 and plan.complementarity < 1e-6  # the tree QP's own KKT
+    judged = certify(qp, qp.b, sol, 1e-5)
+    assert judged.status == "optimal"
+    plan = Plan.from_solution(problem, qp, qp.b, judged, "piqp", tol=1e-5)
+    assert plan.is_optimal()
+    assert plan.dual_residual < 1e-7 and plan.complementarity < 1e-5  # the tree QP's own KKT
     obj, u, _ = solve_reference(spec, x0, u_prev=u_prev)
     assert plan.objective == pytest.approx(obj, rel=1e-6, abs=1e-6)
     np.testing.assert_allclose(plan.u, u, atol=2e-5)

@@ -126,9 +126,9 @@ def test_bad_input_gives_clear_errors():
         run_simulations(decay, [1.0], [1.0], settings=[1])
     with pytest.raises(ShapeError, match=r"simulate returned t \(41,\) and x"):
         run_simulations(lambda p, x: (T, np.ones((1, 3, 1))), [1.0], [1.0])
-    with pytest.raises(ValidationError, match="picklable"):
-        with ProcessPoolExecutor(1) as pool:
-            run_simulations(lambda p, x: decay(p, x), [1.0], [1.0], executor=pool)
+    with ProcessPoolExecutor(1) as pool:  # a lambda travels by cloudpickle
+        there = run_simulations(lambda p, x: decay(p, x), [1.0], [1.0], executor=pool)
+    np.testing.assert_array_equal(there.x, run_simulations(decay, [1.0], [1.0]).x)
     with pytest.raises(ValidationError, match="not finite and increasing"):
         run_simulations(lambda p, x: (np.zeros(41), decay(p, x)[1]), [1.0], [1.0])
     with pytest.raises(ValidationError, match=r"executor must be a concurrent\.futures\.Executor"):
@@ -197,6 +197,6 @@ def test_several_campaigns_in_one_pass_reduced_here_or_on_the_workers():
         run_simulation_campaigns([])
     with pytest.raises(ValidationError, match="reduce must be a callable"):
         run_simulation_campaigns(campaigns, reduce=3)
-    with pytest.raises(ValidationError, match="reduce must be picklable"):
-        with ProcessPoolExecutor(1) as pool:
-            run_simulation_campaigns(campaigns, executor=pool, reduce=lambda r: r.n)
+    with ProcessPoolExecutor(1) as pool:  # a lambda reduce travels by cloudpickle
+        counts = run_simulation_campaigns(campaigns, executor=pool, reduce=lambda r: r.n)
+    assert counts == [c.n for c in run_simulation_campaigns(campaigns)]

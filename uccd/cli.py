@@ -245,15 +245,31 @@ def _run_one(args: argparse.Namespace) -> int:
     return 0
 
 
-def _finished(path: Path, fast: bool) -> dict | None:
-    """Return a study JSON completed by an earlier run with the same settings, or None."""
+def _finished(path: Path, fast: bool, name: str) -> dict | None:
+    """Return a study JSON completed by an earlier run with the same settings, or None.
+
+    Anything this command did not write — unreadable, deeply nested, another study's, a
+    different schema (the report's formatter cannot read it) — counts as absent: the
+    study runs again.
+    """
+    from .report import format_study
+
     try:
         data = json.loads(path.read_text())
-    except (OSError, ValueError):
+    except (OSError, ValueError, RecursionError):
         return None
-    if not isinstance(data, dict) or data.get("settings", {}).get("fast") != fast:
+    if not isinstance(data, dict) or data.get("complete") is not True:
         return None
-    return data if data.get("complete") else None
+    settings = data.get("settings")
+    if not isinstance(settings, dict) or settings.get("fast") != fast:
+        return None
+    if data.get("study", name) != name:
+        return None
+    try:
+        format_study(data)
+    except Exception:  # a file of unknown shape: any failure means "not ours"
+        return None
+    return data
 
 
 def _run_all(args: argparse.Namespace) -> int:
@@ -268,7 +284,7 @@ def _run_all(args: argparse.Namespace) -> int:
     datas: dict[str, dict] = {}
     if args.resume:
         for name in (*ALL_ORDER, "closed-loop"):
-            done = _finished(out / "json" / f"{name}.json", args.fast)
+            done = _finished(out / "json" / f"{name}.json", args.fast, name)
             if done is not None:
                 datas[name] = done
     runner = iter_all(
