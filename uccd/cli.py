@@ -207,6 +207,18 @@ def main(argv: list[str] | None = None) -> int:
         return _error(f"{exc.strerror or exc} ({getattr(exc, 'filename', '')})", 1)
     except msmpc.MSMPCError as exc:
         return _error(str(exc), 1)
+    except Exception as exc:  # a worker process that died takes its pool with it
+        if type(exc).__name__ not in WORKER_DEATHS:
+            raise
+        return _error(
+            f"a worker process died ({type(exc).__name__}: {exc}); the studies finished "
+            "before it are written — run again with --resume",
+            1,
+        )
+
+
+#: Exceptions by which an executor reports a dead worker (concurrent.futures, Dask).
+WORKER_DEATHS = ("BrokenProcessPool", "BrokenExecutor", "KilledWorker")
 
 
 def _options(args: argparse.Namespace) -> dict:
