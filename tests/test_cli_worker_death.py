@@ -28,7 +28,7 @@ def test_a_killed_worker_ends_the_run_with_one_line(tmp_path):
             except psutil.Error:
                 continue
         time.sleep(0.05)
-    out, err = run.communicate(timeout=300)
+    _out, err = run.communicate(timeout=300)
     if not killed:
         pytest.skip("the study finished before a worker could be killed")
     assert run.returncode == 1, err
