@@ -124,6 +124,11 @@ class CampaignResult:
         """
         return {i: s for i, s in enumerate(self.status) if s != "ok" and s != NOT_RUN}
 
+    @property
+    def lost_to_dead_workers(self) -> int:
+        """Number of loops whose worker process died before finishing them."""
+        return sum(s.startswith(LOST_PREFIX) for s in self.status)
+
     def merged(self, other: CampaignResult) -> CampaignResult:
         """Return these loops with every loop that ``other`` ran replaced by its result."""
         if other.n != self.n or other.x.shape[1:] != self.x.shape[1:]:
@@ -731,12 +736,16 @@ def _run_batches(tasks: list, executor: Any, bar: Any) -> list:
     return parts
 
 
+#: Status prefix of a loop lost with the worker process that ran it.
+LOST_PREFIX = "failed: the worker running it died"
+
+
 def _worker_failure(exc: BaseException) -> str:
     """Name why a batch came back without results (a dead worker, or what it raised)."""
     name = type(exc).__name__
-    if name in ("BrokenProcessPool", "KilledWorker"):
+    if name in ("BrokenProcessPool", "BrokenExecutor", "KilledWorker"):
         return (
-            f"the worker running it died ({name}: {exc}); the finished loops are kept, "
+            f"{LOST_PREFIX[len('failed: ') :]} ({name}: {exc}); the finished loops are kept, "
             "re-run the failed ones with result.rerun_failed(...)"
         )
     return f"{name}: {exc}"
@@ -881,7 +890,10 @@ def compare_robust_horizons(
             reference=reference, input_reference=input_reference,
         )  # fmt: skip
         s = camp.summary()
-        rows.append(row | {"status": "ok", "infeasible_steps": s.pop("fallback_steps")} | s)
+        lost = camp.lost_to_dead_workers
+        extra = {"lost_loops": lost} if lost else {}  # loops a dead worker took with it
+        rows.append(row | {"status": "ok", "infeasible_steps": s.pop("fallback_steps")} | s
+                    | extra)  # fmt: skip
     settings = {"mode": mode, "steps": positive_int("steps", steps), "loops": len(plants),
                 "seed": int(seed), "reference": reference is not None}  # fmt: skip
     return ComparisonResult(rows=rows, settings=settings)

@@ -39,6 +39,7 @@ def test_a_dead_worker_costs_only_its_unfinished_loops():
     with ProcessPoolExecutor(2) as pool:
         res = ex.run_closed_loops(MAKE, plants, X0, 6, executor=pool, batch_size=1)
     assert 4 in res.failures and "died" in res.failures[4]
+    assert res.lost_to_dead_workers == len(res.failures)
     ok = [i for i, s in enumerate(res.status) if s == "ok"]
     assert set(ok) | set(res.failures) == set(range(5))
     for i in ok:  # every finished loop is kept, exactly
@@ -62,3 +63,11 @@ def test_only_runs_the_chosen_loops_and_validates_them():
     assert res.status == ("not run", "not run", "ok") and not res.failures
     with pytest.raises(msmpc.ValidationError, match="only"):
         ex.run_closed_loops(MAKE, [Plant()] * 3, X0, 4, only=[3])
+
+
+def test_a_comparison_row_counts_the_loops_a_dead_worker_took():
+    plants = [Plant(), Plant("die")]
+    with ProcessPoolExecutor(2) as pool:
+        comparison = ex.compare_robust_horizons(PROBLEM, [1], plants, X0, 6, executor=pool)
+    (row,) = comparison.rows
+    assert row["lost_loops"] >= 1 and row["failed"] >= row["lost_loops"]

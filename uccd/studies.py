@@ -349,6 +349,12 @@ def robust_horizon_campaign(
         problem, horizons, plants, [0.0, unc.mu_xi20], N, mode="shrinking", executor=executor,
         seed=CAMPAIGN_SEED,
     )  # fmt: skip
+    lost = sum(row.get("lost_loops", 0) for row in comparison.rows)
+    if lost:  # a report without them would be silently wrong: the run stops, as for a pool
+        raise msmpc.MSMPCError(
+            f"a worker process died: {lost} closed loops of the robust-horizon campaign "
+            "were lost; the studies finished before it are written — run again with --resume"
+        )
     return {
         "design_mu_k": float(mu_k),
         "plants": n,
