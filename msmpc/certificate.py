@@ -86,7 +86,7 @@ BOUND_RANGE = 1e6
 
 #: Alternating passes of a frame's balance (``unit_balance``): enough to make states and
 #: inputs commensurate through the dynamics, cheap enough for every QP a controller meets.
-FRAME_SWEEPS = 2
+FRAME_PASSES = 2
 
 
 @dataclass(frozen=True)
@@ -127,7 +127,7 @@ class _Frame:
 
     def __init__(self, P, A, G, q, groups, row_family) -> None:
         n = P.shape[0]
-        self.balance: Balance = unit_balance(P, A, G, q, groups, passes=FRAME_SWEEPS)
+        self.balance: Balance = unit_balance(P, A, G, q, groups, passes=FRAME_PASSES)
         self.P_abs, self.A_abs, self.G_abs = abs(P), abs(A), abs(G)  # not P, A, G: weak keys
         label = np.full(n, -1)
         for gid, idx in enumerate(groups):

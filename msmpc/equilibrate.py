@@ -50,7 +50,6 @@ __all__ = [
     "WELL_SCALED",
     "Balance",
     "Equilibration",
-    "balance",
     "equilibrate",
     "is_well_scaled",
     "state_growth",
@@ -477,11 +476,11 @@ class Balance:
     r"""Balanced units of a QP's matrices: the frame in which the certificate measures.
 
     :math:`z = D \tilde z`, equality rows scaled by :math:`E`, inequality rows by
-    :math:`F`, the cost by :math:`c` — the factors of :func:`equilibrate` (geometric and
-    Ruiz sweeps over the matrices, one factor per state or input component).  A change of
-    the user's units (states, inputs or cost multiplied by any factors) changes these
-    factors by the inverse factors, up to the powers of two they are rounded to, so a
-    quantity measured in balanced units is the same in every unit system.
+    :math:`F`, the cost by :math:`c` — the factors of :func:`unit_balance` (alternating
+    centring of the units' columns and the rows, one factor per state or input
+    component).  A change of the user's units (states, inputs or cost multiplied by any
+    factors) changes these factors by the inverse factors, up to the powers of two they
+    are rounded to, so ratios measured in balanced units are the same in every unit system.
 
     Attributes
     ----------
@@ -500,38 +499,8 @@ class Balance:
     has_hessian: bool
 
 
-def balance(
-    P: sp.csc_matrix,
-    A: sp.csc_matrix,
-    G: sp.csc_matrix,
-    q: np.ndarray,
-    groups: Any = (),
-    *,
-    iterations: int = RUIZ_ITERATIONS,
-    start: Any = None,
-) -> Balance:
-    """Balanced units of the matrices ``P, A, G`` (see :class:`Balance`).
-
-    ``groups`` — arrays of column indices that share one factor (the variables of one
-    state or input component, :func:`unit_groups`); ``q`` only sets the cost factor of an
-    LP (a QP's comes from its Hessian).  ``start`` — the ``(d, e, f)`` of matrices with the
-    same pattern (another design of the same tree): only Ruiz sweeps then run from them,
-    stopping as soon as nothing moves (one sweep for similar matrices).
-    """
-    if start is not None:
-        start = tuple(np.log2(x) for x in start)
-    d_exp, e_exp, f_exp = _sweeps(P, A, G, list(groups), iterations, start)
-    d = np.exp2(d_exp)
-    scaled = _scaled(P, d_exp, d_exp)
-    has_hessian = bool(np.abs(P.data).max(initial=0.0) > _TINY)
-    return Balance(
-        d=d, e=np.exp2(e_exp), f=np.exp2(f_exp), cost=_cost_factor(scaled, d * q),
-        has_hessian=has_hessian,
-    )  # fmt: skip
-
-
 def unit_groups(qp: Any) -> list[np.ndarray]:
-    """Return the variables of each state and each input component of a tree QP (``balance``)."""
+    """Return the variables of each state and each input component of a tree QP."""
     return _unit_groups(qp)
 
 
