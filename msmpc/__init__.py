@@ -19,6 +19,7 @@ yourself) in :mod:`msmpc.simulations`; ``result.save(path)`` / :func:`load` stor
 (:mod:`msmpc.storage`).
 """
 
+from ._version import __version__ as __version__
 from .active_set import CondensedSolution as CondensedSolution
 from .active_set import DAQPWorkspace as DAQPWorkspace
 from .affine_kernel import AffineKernel as AffineKernel
@@ -48,6 +49,8 @@ from .offset_free import OffsetFreeMPC as OffsetFreeMPC
 from .online import StepData as StepData
 from .online import step_data as step_data
 from .online import step_qp as step_qp
+from .open_loop import solve as solve
+from .piqp_backend import PIQPWorkspace as PIQPWorkspace
 from .plan import Plan as Plan
 from .problem import LinearConstraint as LinearConstraint
 from .problem import MultiStageProblem as MultiStageProblem
@@ -56,9 +59,7 @@ from .reduced import ReducedQP as ReducedQP
 from .reduced import reduce_qp as reduce_qp
 from .simulate import ClosedLoopResult as ClosedLoopResult
 from .simulate import closed_loop as closed_loop
-from .solve import PIQPWorkspace as PIQPWorkspace
 from .solve import available_solvers as available_solvers
-from .solve import solve as solve
 from .solve import solve_qp as solve_qp
 from .storage import load as load
 from .systems import DiscreteSystem as DiscreteSystem
@@ -69,8 +70,6 @@ from .tree_qp import TreeQP as TreeQP
 from .tree_qp import assemble as assemble
 from .uncertainty import Box as Box
 from .uncertainty import Polytope as Polytope
-
-__version__ = "0.1.0"
 
 __all__ = [
     "MPC",

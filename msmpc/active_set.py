@@ -48,9 +48,9 @@ DAQP_DEFAULTS = {"primal_tol": 1e-9}
 #: horizon length).
 MAX_ENTRIES = 2048
 
-_FLAG_TEXT = {flag: f"DAQP exitflag {flag}" for flag in range(-8, 3)}
+FLAG_TEXT = {flag: f"DAQP exitflag {flag}" for flag in range(-8, 3)}
 
-_ACTIVE, _LOWER = 1, 2
+ACTIVE, LOWER = 1, 2
 
 
 def daqp_available() -> bool:
@@ -153,13 +153,13 @@ class CondensedSolution(LazyMultipliers):
 
 def _raise_empty(qp: TreeQP, cq: CondensedQP, lower: np.ndarray, upper: np.ndarray) -> None:
     """Bounds empty by intersection: the sparse QP's error, or the tied inputs' one."""
+    from .diagnostics import describe_variable, raise_empty_bounds
     from .errors import InfeasibleError
-    from .solve import _describe_variable, _raise_empty_bounds
 
     if (qp.lb > qp.ub).any():
-        _raise_empty_bounds(qp, "daqp")
+        raise_empty_bounds(qp, "daqp")
     j = int(np.flatnonzero(lower > upper)[0])
-    where = _describe_variable(qp, int(cq.free[j])) if j < cq.n_variables else "a row"
+    where = describe_variable(qp, int(cq.free[j])) if j < cq.n_variables else "a row"
     raise InfeasibleError(
         f"the bounds of {where} and the inputs tied to it by non-anticipativity or move "
         "blocking exclude each other (lower > upper); make the tied bounds overlap",
@@ -231,7 +231,7 @@ def affine_data(
     return AffineData(qp=qp0, offset=offset, gain=gain, n_variables=nw)
 
 
-class _Entry:
+class ModelEntry:
     """One set of QP matrices: its condensed form and the DAQP model set up with it."""
 
     def __init__(self, qp: TreeQP, condensed: CondensedQP) -> None:
@@ -272,23 +272,25 @@ class DAQPWorkspace:
         if unknown:
             raise UnknownOptionError(f"DAQP has no setting(s) {unknown}; known settings: {known}")
         self._settings = {**DAQP_DEFAULTS, **settings}
-        self._entries: dict[tuple[int, int, int], _Entry] = {}
-        self._last: tuple[CondensedQP, np.ndarray] | None = None
+        self._entries: dict[tuple[int, int, int], ModelEntry] = {}
+        #: ``(condensed QP, multipliers)`` of the last optimal solve: the shifted warm start.
+        self.last_active: tuple[CondensedQP, np.ndarray] | None = None
         self._signs: dict[int, np.ndarray] = {}
         self.n_setups = 0
         self.n_updates = 0
 
     def condensed(self, qp: TreeQP) -> CondensedQP:
         """Return the condensed form of ``qp``'s matrices (built on first use, then cached)."""
-        return self._entry(qp).condensed
+        return self.entry(qp).condensed
 
-    def _entry(self, qp: TreeQP) -> _Entry:
+    def entry(self, qp: TreeQP) -> ModelEntry:
+        """Return the condensed form and DAQP model of ``qp``'s matrices (cached by identity)."""
         key = (id(qp.P), id(qp.A), id(qp.G))
         entry = self._entries.get(key)
         if entry is None:
             if not isinstance(qp, TreeQP):
                 raise ValidationError(f"qp must be a TreeQP, got {type(qp).__name__}")
-            entry = _Entry(qp, condense_qp(qp))
+            entry = ModelEntry(qp, condense_qp(qp))
             if len(self._entries) >= MAX_ENTRIES:  # the oldest set of matrices goes first
                 self._entries.pop(next(iter(self._entries)))
             self._entries[key] = entry
@@ -301,7 +303,7 @@ class DAQPWorkspace:
 
     def forget_warm_start(self) -> None:
         """Drop the working set kept from the last solve (the next solve starts cold)."""
-        self._last = None
+        self.last_active = None
 
     def solve(self, qp: TreeQP, b: np.ndarray, *, warm_start: str = "keep") -> CondensedSolution:
         """Solve ``qp`` with right-hand side ``b`` on the condensed path.
@@ -317,7 +319,7 @@ class DAQPWorkspace:
             from an empty one (module docstring).
         """
         t0 = time.perf_counter()
-        entry = self._entry(qp)
+        entry = self.entry(qp)
         f, lower, upper = entry.condensed.step_vectors(qp, b)
         return self._run(entry, qp, f, lower, upper, warm_start, b, t0)
 
@@ -330,7 +332,7 @@ class DAQPWorkspace:
         solution's ``qp`` is ``data.qp``, whose vectors are those of ``p = 0``.
         """
         t0 = time.perf_counter()
-        entry = self._entry(data.qp)
+        entry = self.entry(data.qp)
         out = data.offset + data.gain @ p
         nw = data.n_variables
         m = (out.size - nw) // 2
@@ -364,15 +366,15 @@ class DAQPWorkspace:
         t2 = time.perf_counter()
         lam = info["lam"]
         status = _DAQP_STATUS.get(flag, "failed")
-        text = _FLAG_TEXT.get(flag) or f"DAQP exitflag {flag}"
-        self._last = (cq, lam) if flag >= 1 else None
+        text = FLAG_TEXT.get(flag) or f"DAQP exitflag {flag}"
+        self.last_active = (cq, lam) if flag >= 1 else None
         nw = cq.n_variables
         return CondensedSolution(
             w, lam[:nw], lam[nw:], cq, qp, rhs, lower, upper, status, text,
             t2 - t1, t1 - t0, iterations,
         )  # fmt: skip
 
-    def _load(self, entry: _Entry, f, upper, lower, sense) -> int:
+    def _load(self, entry: ModelEntry, f, upper, lower, sense) -> int:
         """Set the model up (first solve of these matrices) or write the new data.
 
         Returns DAQP's setup flag (negative: refused, the model is not kept), 1 otherwise.
@@ -399,9 +401,9 @@ class DAQPWorkspace:
     def _warm_sense(self, cq: CondensedQP, warm_start: str) -> np.ndarray | None:
         """DAQP sense flags of the warm start (None: keep DAQP's own working set)."""
         m = cq.n_variables + cq.n_rows
-        if warm_start == "cold" or self._last is None:
+        if warm_start == "cold" or self.last_active is None:
             return np.zeros(m, dtype=np.int32)
-        old, lam = self._last
+        old, lam = self.last_active
         if warm_start == "keep":
             if old is cq:
                 return None
@@ -411,4 +413,4 @@ class DAQPWorkspace:
             signs = self._signs[lam.size] = np.zeros(lam.size + 1)
         np.sign(lam, out=signs[:-1])
         # sign -1 / 0 / +1 as int32 is ...11 / 0 / 1: "& 3" gives ACTIVE|LOWER, 0, ACTIVE
-        return signs[shift_map(cq, old)].astype(np.int32) & (_ACTIVE | _LOWER)
+        return signs[shift_map(cq, old)].astype(np.int32) & (ACTIVE | LOWER)

@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from .active_set import _ACTIVE, _LOWER, AffineData, DAQPWorkspace
+from .active_set import ACTIVE, LOWER, AffineData, DAQPWorkspace
 from .condensed import shift_map
 from .errors import ValidationError
 
@@ -76,7 +76,7 @@ class AffineKernel:
                 "AffineKernel needs a DAQPWorkspace and an AffineData (msmpc.active_set."
                 f"affine_data), got {type(workspace).__name__} and {type(data).__name__}"
             )
-        entry = workspace._entry(data.qp)
+        entry = workspace.entry(data.qp)
         if entry.model is None:
             raise ValidationError(
                 "AffineKernel needs the workspace's DAQP model of data.qp set up: solve that QP "
@@ -141,7 +141,7 @@ class AffineKernel:
         if self.moving_bounds and (self.lower > self.upper).any():
             return None  # an empty row: the general path raises or softens, naming it
         ws, model = self.workspace, self.entry.model
-        last = ws._last
+        last = ws.last_active
         if last is not None and last[1] is self._clear_lam:
             # this kernel solved last with every row strictly inside its bounds, so nothing
             # was active: the shifted working set is DAQP's own (empty) one, kept as it is
@@ -161,7 +161,7 @@ class AffineKernel:
         if not worst <= tol:  # NaN fails too
             return None
         lam = info["lam"]
-        ws._last = (self.condensed, lam)
+        ws.last_active = (self.condensed, lam)
         ws.n_updates += 1
         # an active row has no slack; every row 1e-7 inside its bounds: none was active
         self._clear_lam = lam if worst < -CLEAR else None
@@ -182,5 +182,5 @@ class AffineKernel:
             signs = self._signs[lam.size] = np.zeros(lam.size + 1, dtype=np.int32)
         np.sign(lam, out=signs[:-1], casting="unsafe")  # -1 / 0 / +1 as int32
         signs.take(hit[1], out=sense)
-        np.bitwise_and(sense, _ACTIVE | _LOWER, out=sense)  # ...11 / 0 / 1: lower / - / upper
+        np.bitwise_and(sense, ACTIVE | LOWER, out=sense)  # ...11 / 0 / 1: lower / - / upper
         return sense

@@ -296,7 +296,7 @@ def _tie_groups(qp: TreeQP, n_x_rows: int) -> np.ndarray:
     return label
 
 
-def _free_variables(qp: TreeQP) -> tuple[np.ndarray, np.ndarray]:
+def free_variables(qp: TreeQP) -> tuple[np.ndarray, np.ndarray]:
     """Free variables (first input of each tie group, slacks, epigraph) and group of each."""
     idx = qp.index
     n = qp.n_variables
@@ -342,8 +342,6 @@ def _state_map(qp: TreeQP, free: np.ndarray, group: np.ndarray):
 
 def condensed_bytes(qp: TreeQP) -> int:
     """Memory of the dense matrices of ``qp``'s condensed form (``T, Z, C, K, H``)."""
-    from .solver_rule import condensed_size
-
     n_w, m = condensed_size(qp)
     n, n_x = qp.n_variables, qp.index.initial_rows.size + qp.index.dynamics_rows.size
     return 8 * (n * (n_w + n_x) + m * n_w + (2 * n_w + m) * n_x + n_w * n_w)
@@ -352,8 +350,6 @@ def condensed_bytes(qp: TreeQP) -> int:
 def _check_memory(qp: TreeQP) -> None:
     need = condensed_bytes(qp)
     if need > MEMORY_LIMIT:
-        from .solver_rule import condensed_size
-
         n_w, m = condensed_size(qp)
         raise ValidationError(
             f"the condensed QP of this tree ({n_w} inputs, {m} rows, {qp.n_variables} QP "
@@ -392,7 +388,7 @@ def condense_qp(qp: TreeQP) -> CondensedQP:
     idx = qp.index
     S, _, nx = idx.x.shape
     _check_memory(qp)
-    free, group = _free_variables(qp)
+    free, group = free_variables(qp)
     T, Z = _state_map(qp, free, group)
     PT = qp.P @ T
     H = T.T @ PT
@@ -472,3 +468,16 @@ def shift_map(new: CondensedQP, old: CondensedQP) -> np.ndarray:
             src[i] = old_keys.get((kind, s, k + 1, comp), -1)
     cache[id(old)] = (old, src)
     return src
+
+
+def condensed_size(qp: TreeQP) -> tuple[int, int]:
+    """``(n_w, m)`` of the condensed form of ``qp``, counted without condensing."""
+    if not isinstance(qp, TreeQP):
+        raise ValidationError(f"qp must be a TreeQP (msmpc.assemble), got {type(qp).__name__}")
+    idx = qp.index
+    n_x_rows = idx.initial_rows.size + idx.dynamics_rows.size
+    n_ties = qp.n_equalities - n_x_rows
+    n_w = idx.u.size - n_ties + idx.slack.size + (idx.epigraph is not None)
+    x = idx.x.ravel()
+    bounded = int(np.count_nonzero(np.isfinite(qp.lb[x]) | np.isfinite(qp.ub[x])))
+    return int(n_w), int(qp.n_inequalities + bounded)

@@ -52,7 +52,7 @@ def _matrix(name: str, value: Any, shape: tuple[int, int]) -> np.ndarray:
     return arr
 
 
-def _covariance(name: str, value: Any, n: int, *, definite: bool) -> np.ndarray:
+def covariance_matrix(name: str, value: Any, n: int, *, definite: bool) -> np.ndarray:
     """Return a validated symmetric covariance (n, n); a vector (n,) is a diagonal."""
     arr = check_finite(name, as_array(name, value))
     if arr.ndim <= 1:
@@ -91,10 +91,10 @@ class _LinearOutputFilter:
             raise ShapeError(f"C must have shape (ny, {nx}), got {np.shape(C)}")
         ny = self.C.shape[0]
         self.D = np.zeros((ny, nu)) if D is None else _matrix("D", D, (ny, nu))
-        self.Q_w = _covariance("Q_w", Q_w, nx, definite=False)
-        self.R_v = _covariance("R_v", R_v, ny, definite=True)
+        self.Q_w = covariance_matrix("Q_w", Q_w, nx, definite=False)
+        self.R_v = covariance_matrix("R_v", R_v, ny, definite=True)
         self._x0 = np.zeros(nx) if x0 is None else _vector("x0", x0, nx)
-        self._P0 = np.eye(nx) if P0 is None else _covariance("P0", P0, nx, definite=False)
+        self._P0 = np.eye(nx) if P0 is None else covariance_matrix("P0", P0, nx, definite=False)
         self.reset()
 
     @property
@@ -256,8 +256,8 @@ class ExtendedKalmanFilter(_LinearOutputFilter):
         check_choice("method", method, LINEARIZATION_METHODS)
         self.model = model
         self.nx, self.nu = model.nx, model.nu
-        self.dt = model._step_dt(dt)
-        self.p = model._parameters(p)
+        self.dt = model.step_length(dt)
+        self.p = model.parameters_of(p)
         self.method = method
         self.substeps = positive_int("substeps", substeps)
         self._setup_output(Q_w, R_v, C, D, x0, P0)
@@ -306,7 +306,7 @@ class LinearMeasurement:
         if noise is not None:
             noise = check_finite("noise", as_array("noise", noise))
             if noise.ndim == 2:
-                noise = _covariance("noise", noise, ny, definite=False)
+                noise = covariance_matrix("noise", noise, ny, definite=False)
             elif np.any(noise < 0):
                 raise ValidationError("noise standard deviations must be >= 0")
             self.noise = noise

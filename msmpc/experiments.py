@@ -44,6 +44,7 @@ import numpy as np
 from ._validation import as_array, check_finite, per_row, positive_int
 from .errors import MSMPCError, ShapeError, ValidationError
 from .storage import register
+from .tables import markdown_table, write_csv
 
 __all__ = [
     "SAMPLING_METHODS",
@@ -186,11 +187,11 @@ class CampaignResult:
 
     def to_markdown(self) -> str:
         """Return the :meth:`table` as a Markdown table."""
-        return _markdown(self.table())
+        return markdown_table(self.table())
 
     def to_csv(self, path: Any) -> Any:
         """Write the :meth:`table` as CSV (atomically); returns the path."""
-        return _write_csv(self.table(), path)
+        return write_csv(self.table(), path)
 
     def plot(self, path: Any = None, **kwargs: Any):
         """Trajectory fan with percentile bands, cost and violation histograms, step times."""
@@ -223,11 +224,11 @@ class ComparisonResult:
 
     def to_markdown(self) -> str:
         """Return the rows as a Markdown table."""
-        return _markdown(self.rows)
+        return markdown_table(self.rows)
 
     def to_csv(self, path: Any) -> Any:
         """Write the rows as CSV (atomically); returns the path."""
-        return _write_csv(self.rows, path)
+        return write_csv(self.rows, path)
 
     def plot(self, path: Any = None, **kwargs: Any):
         """Closed-loop cost, violation and step time against the robust horizon."""
@@ -460,12 +461,12 @@ def _run_batch(task: tuple[Any, ...]) -> list[dict[str, Any]]:
 
 def _input_references(input_reference: Any, steps: int) -> np.ndarray | None:
     """Return the input reference of each step (first row of its window), or None."""
-    from .simulate import _reference_window, _signal
+    from .simulate import check_signal, reference_window
 
     if input_reference is None:
         return None
-    signal = _signal("input_reference", input_reference, None)
-    rows = [np.asarray(_reference_window(signal, k, None), dtype=float) for k in range(steps)]
+    signal = check_signal("input_reference", input_reference, None)
+    rows = [np.asarray(reference_window(signal, k, None), dtype=float) for k in range(steps)]
     return np.array([r[0] if r.ndim == 2 else r for r in rows])
 
 
@@ -852,8 +853,8 @@ def compare_robust_horizons(
     shared first control: ``None`` or 0) is kept as a row with its ``status``.
     ``reference`` / ``input_reference`` drive every loop (:func:`run_closed_loops`).
     """
+    from .open_loop import solve
     from .problem import MultiStageProblem
-    from .solve import solve
 
     if not isinstance(problem, MultiStageProblem):
         raise ValidationError(f"problem must be a MultiStageProblem, got {type(problem).__name__}")
@@ -908,38 +909,8 @@ def _open_loop(solve, prob, x0, x_ref=None, u_ref=None) -> float:
 
 def _first_window(reference: Any, rows: int) -> Any:
     """Return the reference the controller gets at step 0 (as ``closed_loop`` windows it)."""
-    from .simulate import _reference_window, _signal
+    from .simulate import check_signal, reference_window
 
     if reference is None:
         return None
-    return _reference_window(_signal("reference", reference, None), 0, rows)
-
-
-# ---- tables --------------------------------------------------------------------------------
-def _markdown(rows: list[dict[str, Any]]) -> str:
-    if not rows:
-        return ""
-    keys = list(dict.fromkeys(k for r in rows for k in r))
-
-    def cell(v):
-        if isinstance(v, float):
-            return f"{v:.6g}"
-        return str(v).replace("|", "\\|")
-
-    lines = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
-    lines += ["| " + " | ".join(cell(r.get(k, "")) for k in keys) + " |" for r in rows]
-    return "\n".join(lines)
-
-
-def _write_csv(rows: list[dict[str, Any]], path: Any) -> Any:
-    import csv
-    import io as _io
-
-    from .io import atomic_write_text
-
-    keys = list(dict.fromkeys(k for r in rows for k in r))
-    buf = _io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=keys)
-    writer.writeheader()
-    writer.writerows(rows)
-    return atomic_write_text(path, buf.getvalue())
+    return reference_window(check_signal("reference", reference, None), 0, rows)

@@ -32,9 +32,10 @@ import numpy as np
 
 from . import shared_structure
 from ._validation import all_finite, as_array, check_choice, check_finite
-from .active_set import _FLAG_TEXT, CondensedSolution, DAQPWorkspace, affine_data, daqp_available
+from .active_set import FLAG_TEXT, CondensedSolution, DAQPWorkspace, affine_data, daqp_available
 from .affine_kernel import AffineKernel
 from .certificate import FEASIBILITY_TOL, certify
+from .diagnostics import raise_for_status
 from .equilibrate import is_well_scaled
 from .errors import (
     InfeasibleError,
@@ -46,10 +47,12 @@ from .errors import (
     ValidationError,
 )
 from .online import step_data, step_qp
+from .piqp_backend import PIQPWorkspace
 from .plan import Plan
 from .problem import MultiStageProblem
 from .reduced import ReducedQP, ReducedWorkspace, reduce_qp
-from .solve import PIQPWorkspace, _raise_for, available_solvers, solve_certified
+from .solution import variable_values
+from .solve import available_solvers, solve_certified
 from .solver_rule import prefers_condensed, prefers_reduced, reduction_pays
 from .tree_qp import TreeQP, assemble
 
@@ -179,7 +182,7 @@ class MPC:
                     f"initial_input must have shape ({problem.nu},), got {initial_input.shape}"
                 )
         self.initial_input = initial_input
-        self._u_applied = initial_input
+        self.applied_input = initial_input
         sc = problem.stage_cost
         # problems whose QP data depend on u_prev go through step_qp at every step
         self._needs_data = problem.has_rate_bounds or (sc is not None and sc.R_delta is not None)
@@ -221,7 +224,7 @@ class MPC:
         """Start again at stage 0 (assembled QPs and solver workspaces are kept)."""
         self._stage = 0
         self._last = None
-        self._u_applied = self.initial_input
+        self.applied_input = self.initial_input
         self._records, self._pending = [], []
         if self._daqp is not None:
             self._daqp.forget_warm_start()  # every run starts from the same state
@@ -470,12 +473,12 @@ class MPC:
             and y_ref is None
             and dynamics_offset is None
         ):  # the common step: only the controller's own last input
-            if self._needs_data and self._u_applied is not None:
-                online["u_prev"] = self._u_applied
+            if self._needs_data and self.applied_input is not None:
+                online["u_prev"] = self.applied_input
             return online
         given = u_prev is not None
         if u_prev is None:
-            u_prev = self._u_applied
+            u_prev = self.applied_input
         if u_prev is not None and self._needs_data:  # only a problem with rate terms uses it
             online["u_prev"] = u_prev
         elif given:  # unused, still checked (the controller's own input needs no check)
@@ -583,7 +586,7 @@ class MPC:
             if failed and self.on_infeasible == "soften":
                 prob, qp, b, sol, data, path = self._solve(remaining, True, x, online)
                 fallback = True
-            _raise_for(sol, path, qp)
+            raise_for_status(sol, path, qp)
         except SolverError as exc:
             raise type(exc)(
                 f"MPC step {self._stage}: {exc}", status=exc.status, solver=exc.solver
@@ -592,7 +595,7 @@ class MPC:
             raise type(exc)(f"MPC step {self._stage}: {exc}") from exc
         self._last = (prob, qp, b, sol, data, path, x, online)
         slack = qp.index.slack
-        max_slack = float(np.max(_values(sol, slack))) if slack.size else 0.0
+        max_slack = float(np.max(variable_values(sol, slack))) if slack.size else 0.0
         self._pending.append(
             (self._stage, sol.status, sol.solver_status, sol.solve_time, sol.setup_time,
              sol.iterations, fallback, max_slack, path, getattr(sol, "attempts", ()))
@@ -608,9 +611,9 @@ class MPC:
         if isinstance(sol, CondensedSolution):
             u = sol.w[sol.condensed.first_input]
         else:
-            u = _values(sol, qp.index.u[0, 0])
+            u = variable_values(sol, qp.index.u[0, 0])
         u = np.minimum(np.maximum(u, lo), up)
-        self._u_applied = u
+        self.applied_input = u
         return u
 
     def _kernel_step(self, x: Any) -> np.ndarray | None:
@@ -629,7 +632,7 @@ class MPC:
         ):
             return None
         remaining = prob.horizon if self.mode == "receding" else prob.horizon - self._stage
-        u_prev = self._u_applied if self._needs_data else None
+        u_prev = self.applied_input if self._needs_data else None
         kernel = self._kernels.get((remaining, u_prev is not None))
         if kernel is None:
             return None
@@ -650,7 +653,7 @@ class MPC:
         self._last = (kernel, remaining, p, result, online)
         slack = kernel.slack_w
         self._pending.append(
-            (self._stage, "optimal", _FLAG_TEXT[flag], solve_time, setup_time, iterations,
+            (self._stage, "optimal", FLAG_TEXT[flag], solve_time, setup_time, iterations,
              False, 0.0 if slack is None else float(np.max(w[slack])), "daqp")
         )  # fmt: skip
         if len(self._pending) > 2 * self.max_records:
@@ -661,7 +664,7 @@ class MPC:
             u_min, u_max = kernel.input_bounds()
             np.maximum(u, u_min, out=u)
             np.minimum(u, u_max, out=u)
-        self._u_applied = u
+        self.applied_input = u
         return u
 
     def _data_kernel_step(self, x, u_prev, x_ref, u_ref, bounds) -> np.ndarray | None:
@@ -677,7 +680,7 @@ class MPC:
             if u_prev is not None:
                 return None  # validated (and otherwise unused) on the general path
         elif u_prev is None:
-            u_prev = self._u_applied
+            u_prev = self.applied_input
         signature, parts = _data_signature(x_ref, u_ref, bounds)
         if signature is None:
             return None
@@ -729,7 +732,7 @@ class MPC:
         nw = kernel.condensed.n_variables
         sol = CondensedSolution(
             w, lam[:nw], lam[nw:], kernel.condensed, kernel.data.qp, x, lower, upper,
-            "optimal", _FLAG_TEXT[flag], solve_time, setup_time, iterations,
+            "optimal", FLAG_TEXT[flag], solve_time, setup_time, iterations,
         ).certified(self.feasibility_tol)  # fmt: skip
         if online is None:  # the x-only kernel: u_prev is the rest of p
             online = {"u_prev": p[prob.nx : -1].copy()} if p.size > prob.nx + 1 else {}
@@ -738,7 +741,7 @@ class MPC:
             online = {k: v for k, v in online.items() if v is not None}
         return prob, qp, None, sol, None, "daqp", x, online
 
-    def _general_last(self) -> tuple | None:
+    def last_step(self) -> tuple | None:
         """Return the last step's ``(prob, qp, b, sol, data, path, x, online)`` (or None).
 
         A kernel step's record is turned into that form here, once, when first asked for.
@@ -751,7 +754,7 @@ class MPC:
     @property
     def last_plan(self) -> Plan | None:
         """The certified :class:`Plan` of the last step (built on demand), or ``None``."""
-        last = self._general_last()
+        last = self.last_step()
         if last is None:
             return None
         prob, qp, b, sol, data, path, x, online = last
@@ -861,13 +864,6 @@ def _measured_state(x: Any, nx: int) -> np.ndarray:
     if x.shape != (nx,):
         raise ShapeError(f"x must have shape ({nx},), got {x.shape}")
     return x
-
-
-def _values(sol: Any, indices: Any) -> np.ndarray:
-    """QP variable values of a solution (a condensed one without recovering every state)."""
-    if hasattr(sol, "variable"):  # condensed or reduced: no state recovery needed
-        return sol.variable(indices)
-    return sol.z[indices]
 
 
 def _native_candidates(solver: str, options: dict[str, Any]) -> tuple[str, ...]:

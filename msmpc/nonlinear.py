@@ -41,7 +41,7 @@ import numpy as np
 
 from ._validation import as_array, check_choice, check_finite, positive_int
 from .errors import ModelError, ShapeError, ValidationError
-from .systems import DiscreteSystem, LinearSystem, _check_dt
+from .systems import DiscreteSystem, LinearSystem, check_dt
 
 __all__ = [
     "DIFFERENTIATION_METHODS",
@@ -108,7 +108,7 @@ class NonlinearSystem:
         object.__setattr__(self, "nu", positive_int("nu", self.nu))
         object.__setattr__(self, "n_params", positive_int("n_params", self.n_params, minimum=0))
         if self.dt is not None:
-            object.__setattr__(self, "dt", _check_dt(self.dt))
+            object.__setattr__(self, "dt", check_dt(self.dt))
         check_choice("differentiation", self.differentiation, DIFFERENTIATION_METHODS)
 
     @property
@@ -124,9 +124,10 @@ class NonlinearSystem:
             raise ShapeError(f"x must have shape ({self.nx},), got {x.shape}")
         if u.shape != (self.nu,):
             raise ShapeError(f"u must have shape ({self.nu},), got {u.shape}")
-        return x, u, self._parameters(p)
+        return x, u, self.parameters_of(p)
 
-    def _parameters(self, p: Any) -> np.ndarray | None:
+    def parameters_of(self, p: Any) -> np.ndarray | None:
+        """Return ``p`` validated as this model's parameter vector (None without any)."""
         if self.n_params == 0:
             if p is not None and np.size(p):
                 raise ValidationError("p was given but the model has n_params = 0")
@@ -274,15 +275,16 @@ class NonlinearSystem:
         return J
 
     # -- discretisation -------------------------------------------------------------------
-    def _step_dt(self, dt: Any) -> float:
+    def step_length(self, dt: Any) -> float:
+        """Return the discretisation step: ``dt`` (checked) if continuous, else the own one."""
         if self.is_continuous:
             if dt is None:
                 raise ValidationError(
                     "this NonlinearSystem is continuous (dt=None): pass dt= to discretise "
                     "its linearisation"
                 )
-            return _check_dt(dt)
-        if dt is not None and _check_dt(dt) != self.dt:
+            return check_dt(dt)
+        if dt is not None and check_dt(dt) != self.dt:
             raise ValidationError(
                 f"this NonlinearSystem is discrete with dt={self.dt}; got dt={dt}"
             )
@@ -293,7 +295,7 @@ class NonlinearSystem:
         if not self.is_continuous:
             raise ValidationError("rk4_step integrates a continuous model (dt=None)")
         x, u, p = self._point(x, u, p)
-        return _rk4(lambda xx, uu: self._call(xx, uu, p), x, u, _check_dt(dt), substeps)
+        return _rk4(lambda xx, uu: self._call(xx, uu, p), x, u, check_dt(dt), substeps)
 
     def linearize(
         self,
@@ -328,7 +330,7 @@ class NonlinearSystem:
             from the point.
         """
         check_choice("method", method, LINEARIZATION_METHODS)
-        h = self._step_dt(dt)
+        h = self.step_length(dt)
         x, u, p = self._point(x, u, p)
         f0 = self._call(x, u, p)
         if not self.is_continuous:
@@ -366,11 +368,11 @@ class NonlinearSystem:
         point by point).
         """
         check_choice("method", method, LINEARIZATION_METHODS)
-        h = self._step_dt(dt)
+        h = self.step_length(dt)
         X = _points("x", x, self.nx)
         U = _points("u", u, self.nu)
         n = X.shape[0]
-        P = [self._parameters(p) for p in _broadcast_parameters(parameters, self.n_params, n)]
+        P = [self.parameters_of(p) for p in _broadcast_parameters(parameters, self.n_params, n)]
         if U.shape[0] != n:
             raise ShapeError(f"x has {n} points but u has {U.shape[0]}")
         if method == "rk4" or self.jacobian is not None or not self._vectorized(X, U, P):
@@ -378,9 +380,9 @@ class NonlinearSystem:
         A, B, f0 = self._batch_jacobians(X, U, P)
         c = f0 - np.einsum("nij,nj->ni", A, X) - np.einsum("nij,nj->ni", B, U)
         if not self.is_continuous:
-            return [DiscreteSystem._trusted(A[i], B[i], c[i], h, "given") for i in range(n)]
+            return [DiscreteSystem.from_trusted(A[i], B[i], c[i], h, "given") for i in range(n)]
         Ad, Bd, cd = _batch_discretize(A, B, c, h, method)
-        return [DiscreteSystem._trusted(Ad[i], Bd[i], cd[i], h, method) for i in range(n)]
+        return [DiscreteSystem.from_trusted(Ad[i], Bd[i], cd[i], h, method) for i in range(n)]
 
     def _vectorized(self, X, U, P) -> bool:
         """Whether ``f`` takes column-stacked points (decided once, checked on one point)."""
@@ -578,11 +580,11 @@ class ContinuousPlant:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "dt", _check_dt(self.dt))
+        object.__setattr__(self, "dt", check_dt(self.dt))
         if isinstance(self.f, NonlinearSystem):
             if not self.f.is_continuous:
                 raise ValidationError("ContinuousPlant needs a continuous model (dt=None)")
-            object.__setattr__(self, "p", self.f._parameters(self.p))
+            object.__setattr__(self, "p", self.f.parameters_of(self.p))
         elif not callable(self.f):
             raise ValidationError(f"f must be callable f(x, u, p), got {type(self.f).__name__}")
         elif self.p is not None:

@@ -29,9 +29,10 @@ import numpy as np
 
 from ._validation import as_array, check_choice, check_finite
 from .errors import ShapeError, ValidationError
-from .mpc import MPC, _values
+from .mpc import MPC
 from .nonlinear import LINEARIZATION_METHODS, NonlinearSystem, parameter_values
 from .problem import MultiStageProblem
+from .solution import variable_values
 
 __all__ = ["LINEARIZATIONS", "SuccessiveLinearizationMPC"]
 
@@ -90,7 +91,7 @@ class SuccessiveLinearizationMPC:
         self.model = model
         self.parameters = parameter_values(parameters, model.n_params)
         self._parameter_array = None if model.n_params == 0 else np.array(self.parameters)
-        self.dt = model._step_dt(dt) if model.is_continuous else None
+        self.dt = model.step_length(dt) if model.is_continuous else None
         self._lin = {"dt": self.dt, "method": method, "substeps": substeps}
         self.linearization = linearization
         mpc_options.setdefault("solver", "piqp")
@@ -157,10 +158,10 @@ class SuccessiveLinearizationMPC:
         )  # fmt: skip
 
     def _systems_along_plan(self) -> list:
-        prob, qp, _, sol, *_ = self.mpc._general_last()
+        prob, qp, _, sol, *_ = self.mpc.last_step()
         N = prob.horizon
-        xs = _values(sol, qp.index.x)  # (S, N+1, nx)
-        us = _values(sol, qp.index.u)  # (S, n_controls, nu)
+        xs = variable_values(sol, qp.index.x)  # (S, N+1, nx)
+        us = variable_values(sol, qp.index.u)  # (S, n_controls, nu)
         stages = np.minimum(np.arange(1, N + 1), N - 1)
         return [
             [self.model.linearize(xs[s, k], us[s, k], p, **self._lin) for k in stages]
@@ -174,8 +175,8 @@ class SuccessiveLinearizationMPC:
             raise ShapeError(f"x must have shape ({self.model.nx},), got {x.shape}")
         t0 = time.perf_counter()
         if self.linearization != "fixed":
-            u_prev = online.get("u_prev", self.mpc._u_applied)
-            if self.linearization == "trajectory" and self.mpc._last is not None:
+            u_prev = online.get("u_prev", self.mpc.applied_input)
+            if self.linearization == "trajectory" and self.mpc.last_step() is not None:
                 systems = self._systems_along_plan()
             else:
                 systems = self._systems_at(x, np.asarray(u_prev, dtype=float))

@@ -40,7 +40,7 @@ import numpy as np
 
 from ._validation import as_array, check_choice, check_finite
 from .errors import InfeasibleError, ShapeError, ValidationError
-from .estimation import KalmanFilter, LinearMeasurement, _covariance
+from .estimation import KalmanFilter, LinearMeasurement, covariance_matrix
 from .mpc import MPC
 from .problem import MultiStageProblem
 from .systems import DiscreteSystem
@@ -269,14 +269,14 @@ class OffsetFreeMPC:
                 "OffsetFreeMPC estimates the disturbance itself: build the problem without "
                 "disturbance="
             )
-        nominal = model if model is not None else problem._scenario_systems(0)[0]
+        nominal = model if model is not None else problem.scenario_systems(0)[0]
         self.model = disturbance_model(nominal, C, kind=kind, Bd=Bd, Cd=Cd)
         self.mpc = MPC(problem, **mpc_options)
         self.problem = problem
         nx, nd = problem.nx, self.model.nd
         Q = np.zeros((nx + nd, nx + nd))
-        Q[:nx, :nx] = _covariance("Q_w", Q_w, nx, definite=False)
-        Q[nx:, nx:] = _covariance("Q_d", Q_d, nd, definite=False)
+        Q[:nx, :nx] = covariance_matrix("Q_w", Q_w, nx, definite=False)
+        Q[nx:, nx:] = covariance_matrix("Q_d", Q_d, nd, definite=False)
         x0 = np.zeros(nx + nd)
         self.estimator = KalmanFilter(
             self.model.augmented, Q, R_v, self.model.C_augmented, steady_state=steady_state,

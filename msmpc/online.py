@@ -11,49 +11,18 @@ with the same data are identical, so a factorised solver is updated in place.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
 
+from ._template import INACTIVE_RHS, StepData, StepTemplate, soft_rhs
 from ._validation import as_array, check_finite
 from .errors import ShapeError, ValidationError
-from .problem import MultiStageProblem, _time_varying
-from .tree_qp import _INACTIVE_RHS, TreeQP, _Template
+from .problem import MultiStageProblem, time_varying
+from .tree_qp import TreeQP
 
 __all__ = ["BOUND_KEYS", "StepData", "step_data", "step_qp"]
-
-
-@dataclass(frozen=True, eq=False)
-class StepData:
-    """The data of one solve, validated and broadcast to full shapes (see :func:`step_data`).
-
-    Attributes
-    ----------
-    x0 : ndarray, shape (S, nx)
-    u_prev : ndarray (nu,) or None
-        The previously applied input :math:`u_{-1}`.
-    x_ref : ndarray, shape (N+1, nx), or None (zero)
-    u_ref : ndarray, shape (N, nu), or None (zero)
-    y_ref : ndarray, shape (N+1, ny), or None (zero)
-        Output reference of the output costs (stages 0..N-1 stage cost, N terminal).
-    u_min, u_max : ndarray, shape (n_controls, nu)
-    x_min, x_max : ndarray, shape (S, N, nx)
-    c : ndarray, shape (S, N, nx)
-        Dynamics offsets (affine term plus disturbance vertex).
-    """
-
-    x0: np.ndarray
-    u_prev: np.ndarray | None
-    x_ref: np.ndarray | None
-    u_ref: np.ndarray | None
-    u_min: np.ndarray
-    u_max: np.ndarray
-    x_min: np.ndarray
-    x_max: np.ndarray
-    c: np.ndarray
-    y_ref: np.ndarray | None = None
 
 
 BOUND_KEYS = ("u_min", "u_max", "x_min", "x_max")
@@ -103,9 +72,9 @@ def _online_bounds(problem: MultiStageProblem, bounds: Any) -> dict[str, np.ndar
         if new is None:  # any other accepted shape: the general (validating) path
             fill = -np.inf if key.endswith("min") else np.inf
             if key.startswith("u"):
-                new = _time_varying(key, val, fill, nc, nu, 1, N)[0]
+                new = time_varying(key, val, fill, nc, nu, 1, N)[0]
             else:
-                new = _time_varying(key, val, fill, N, nx, S, N)
+                new = time_varying(key, val, fill, N, nx, S, N)
         if new is ref or (new.shape == ref.shape and bool((new == ref).all())):
             continue  # unchanged values: keep the problem's own array (the QP's as built)
         if np.isnan(new).any():
@@ -246,23 +215,6 @@ def _disturbance_vertices(problem: MultiStageProblem, bounds: Any) -> np.ndarray
     return box.vertices()
 
 
-def _default_data(problem: MultiStageProblem) -> StepData:
-    """Return the data an assembled QP holds: x0 = 0, no u_prev, zero refs, own bounds."""
-    u_lo, u_up = problem.input_bounds
-    x_lo, x_up = problem.state_bounds
-    return StepData(
-        x0=np.zeros((problem.n_scenarios, problem.nx)),
-        u_prev=None,
-        x_ref=None,
-        u_ref=None,
-        u_min=u_lo,
-        u_max=u_up,
-        x_min=x_lo,
-        x_max=x_up,
-        c=problem.c,
-    )
-
-
 def step_qp(qp: TreeQP, data: StepData) -> TreeQP:
     """Return ``qp`` with the vectors (and data-dependent values) of one solve's ``data``.
 
@@ -285,7 +237,7 @@ def step_qp(qp: TreeQP, data: StepData) -> TreeQP:
     h = t.h_base
     if t.soft_rows or t.rate0["rows"].size:
         h = t.h_base.copy()
-        _soft_rhs(prob, t.soft_rows, data, h)
+        soft_rhs(prob, t.soft_rows, data, h)
         _rate0_rhs(t, data, h)
     lb, ub = _bounds_for(t, prob, data)
     return _with_vectors(qp, P=P, q=q, b=b, G=G, h=h, lb=lb, ub=ub, offset=offset)
@@ -303,7 +255,7 @@ def _with_vectors(qp: TreeQP, **changes: Any) -> TreeQP:
     return new
 
 
-def _bounds_for(t: _Template, prob: MultiStageProblem, data: StepData):
+def _bounds_for(t: StepTemplate, prob: MultiStageProblem, data: StepData):
     """``lb, ub`` of the solve: the template's, with only the changed bound families rewritten."""
     u_lo, u_up = prob.input_bounds
     x_lo, x_up = prob.state_bounds
@@ -324,7 +276,7 @@ def _bounds_for(t: _Template, prob: MultiStageProblem, data: StepData):
     return lb, ub
 
 
-def _linear_term(t: _Template, data: StepData) -> tuple[np.ndarray, float]:
+def _linear_term(t: StepTemplate, data: StepData) -> tuple[np.ndarray, float]:
     r"""Linear term and constant of the tracking and k = 0 rate terms.
 
     :math:`\tfrac12 (x-r)^\top Q (x-r) = \tfrac12 x^\top Q x - r^\top Q x + \tfrac12 r^\top Q r`,
@@ -389,15 +341,7 @@ def _output_reference_terms(sc, tc, yr, gx, gu, N) -> float:
     return const
 
 
-def _soft_rhs(prob: MultiStageProblem, soft_rows: tuple, data: StepData, h: np.ndarray) -> None:
-    """Right-hand sides of soft state / terminal bound rows from the solve's bounds."""
-    t_lo, t_up = prob.terminal_bounds
-    source = {"xmax": data.x_max, "xmin": data.x_min, "tmax": t_up, "tmin": t_lo}
-    for rows, sign, key, pos in soft_rows:
-        h[rows] = sign * source[key].ravel()[pos]
-
-
-def _matrices_for(t: _Template, qp: TreeQP, known: bool):
+def _matrices_for(t: StepTemplate, qp: TreeQP, known: bool):
     """``(P, G)`` with the k = 0 rate terms on (``known``) or off — each built once."""
     if known in t.variants:
         return t.variants[known]
@@ -415,13 +359,13 @@ def _matrices_for(t: _Template, qp: TreeQP, known: bool):
     return P, G
 
 
-def _rate0_rhs(t: _Template, data: StepData, h: np.ndarray) -> None:
+def _rate0_rhs(t: StepTemplate, data: StepData, h: np.ndarray) -> None:
     """Right-hand sides of the k = 0 rate rows: against u_prev, or switched off (h = 1)."""
     r0 = t.rate0
     if not r0["rows"].size:
         return
     rows = r0["rows"].astype(int)
     if data.u_prev is None:
-        h[rows] = _INACTIVE_RHS
+        h[rows] = INACTIVE_RHS
     else:
         h[rows] = r0["sign"] * (r0["bound"] + data.u_prev[r0["comp"].astype(int)])

@@ -455,7 +455,7 @@ def _count_scenarios(n_real: int, branching: str, r: int, max_scenarios: int) ->
     return count
 
 
-def _time_varying(name, value, fill, n_stages, nx, S, N):
+def time_varying(name, value, fill, n_stages, nx, S, N):
     """Bounds of shape (S, n_stages, n) from scalar, (n,), (S, n), (N, n) or (S, N, n)."""
     if value is None:
         return np.full((S, n_stages, nx), fill)
@@ -726,10 +726,10 @@ class MultiStageProblem:
 
     def _resolve_bounds(self, n_real: int) -> None:
         S, N, nx, nu, nc = self.n_scenarios, self.horizon, self.nx, self.nu, self.n_controls
-        u_lo = _time_varying("u_min", self.u_min, -np.inf, nc, nu, 1, N)[0]
-        u_up = _time_varying("u_max", self.u_max, np.inf, nc, nu, 1, N)[0]
-        x_lo = _time_varying("x_min", self.x_min, -np.inf, N, nx, S, N)
-        x_up = _time_varying("x_max", self.x_max, np.inf, N, nx, S, N)
+        u_lo = time_varying("u_min", self.u_min, -np.inf, nc, nu, 1, N)[0]
+        u_up = time_varying("u_max", self.u_max, np.inf, nc, nu, 1, N)[0]
+        x_lo = time_varying("x_min", self.x_min, -np.inf, N, nx, S, N)
+        x_up = time_varying("x_max", self.x_max, np.inf, N, nx, S, N)
         t_shapes = [(nx,), (S, nx)]
         if self.branching == "stagewise" and n_real != S:
             t_shapes.append((n_real, nx))
@@ -931,7 +931,7 @@ class MultiStageProblem:
             if c.scenarios is None or s in np.atleast_1d(c.scenarios)
         )
         return MultiStageProblem(
-            systems=[self._scenario_systems(s)],
+            systems=[self.scenario_systems(s)],
             horizon=self.horizon,
             robust_horizon=None,
             stage_cost=self.stage_cost,
@@ -954,7 +954,7 @@ class MultiStageProblem:
             move_blocking=self.move_blocking,
         )
 
-    def _scenario_systems(self, s: int) -> list[DiscreteSystem]:
+    def scenario_systems(self, s: int) -> list[DiscreteSystem]:
         """Per-stage systems of scenario ``s`` (its disturbance vertex folded into c)."""
         uses_next = self.n_controls > self.horizon
         return [

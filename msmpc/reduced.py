@@ -43,13 +43,13 @@ import scipy.sparse.linalg as spla
 
 from .condensed import (
     LazyMultipliers,
-    _free_variables,
     dependent_factor,
+    free_variables,
     group_bounds,
     map_multipliers,
 )
 from .errors import ValidationError
-from .solve import _PIQP_STATUS, new_piqp_solver
+from .piqp_backend import PIQP_STATUS, new_piqp_solver
 from .tree_qp import TreeQP
 
 __all__ = ["ReducedQP", "ReducedSolution", "ReducedWorkspace", "observed_states", "reduce_qp"]
@@ -318,7 +318,7 @@ def reduce_qp(qp: TreeQP) -> ReducedQP:
     idx = qp.index
     n = qp.n_variables
     x_vars = idx.x.ravel()
-    free, group = _free_variables(qp)
+    free, group = free_variables(qp)
     nw, n_s = free.size, observed.size
     n_x = idx.initial_rows.size + idx.dynamics_rows.size
     # v-index of each QP variable: its group for inputs/slacks/epigraph, nw + position for
@@ -458,7 +458,7 @@ class ReducedWorkspace:
         return ReducedSolution(
             np.array(res.x), lam_g, np.asarray(res.z_bu) - np.asarray(res.z_bl), red, qp, b,
             vec["b"], vec["x_l"], vec["x_u"], vec["h_u"], vec["c"], np.array(res.y),
-            _PIQP_STATUS.get(raw, "failed"), raw,
+            PIQP_STATUS.get(raw, "failed"), raw,
             t2 - t1, t1 - t0, int(res.info.iter),
         )  # fmt: skip
 

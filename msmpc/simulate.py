@@ -18,6 +18,7 @@ import numpy as np
 
 from ._validation import all_finite, as_array, check_finite, positive_int, short_repr
 from .errors import ShapeError, ValidationError
+from .signals import check_signal, reference_window
 from .storage import register
 from .systems import DiscreteSystem
 
@@ -100,32 +101,6 @@ class ClosedLoopResult:
         return plot_closed_loop(self, path=path, **kwargs)
 
 
-def _reference_window(reference: Any, k: int, rows: int | None) -> np.ndarray:
-    """Return the reference the controller gets at step ``k``: ``rows`` rows from k."""
-    if callable(reference):
-        return np.asarray(reference(k), dtype=float)
-    ref = reference
-    if rows is None:
-        return ref[min(k, ref.shape[0] - 1)]
-    idx = np.minimum(np.arange(k, k + rows), ref.shape[0] - 1)
-    return ref[idx]
-
-
-def _signal(name: str, value: Any, width: int | None) -> Any:
-    """Validate a reference signal: a callable or a (T, width) array ((width,) = constant)."""
-    if value is None or callable(value):
-        return value
-    arr = check_finite(name, as_array(name, value))
-    if arr.ndim == 1:
-        arr = arr[None, :]
-    if arr.ndim != 2 or (width is not None and arr.shape[1] != width):
-        raise ShapeError(
-            f"{name} must have shape ({width},) or (T, {width}), or be a callable; "
-            f"got {np.shape(value)}"
-        )
-    return arr
-
-
 def _disturbance_at(disturbance: Any, k: int) -> np.ndarray | None:
     if disturbance is None:
         return None
@@ -190,9 +165,9 @@ def closed_loop(
     x0 = check_finite("x0", as_array("x0", x0))
     advance, plant_dt = _plant_function(plant, x0, disturbance is not None)
     if dt is not None:
-        from .systems import _check_dt
+        from .systems import check_dt
 
-        plant_dt = _check_dt(dt)
+        plant_dt = check_dt(dt)
     if not callable(getattr(controller, "step", None)):
         raise ValidationError(
             f"controller must have a step(x) method, got {type(controller).__name__}"
@@ -200,8 +175,8 @@ def closed_loop(
     problem = getattr(controller, "problem", None)
     if problem is not None:
         _check_against_controller(problem, controller, x0, steps)
-    reference = _signal("reference", reference, x0.size)
-    input_reference = _signal("input_reference", input_reference, getattr(problem, "nu", None))
+    reference = check_signal("reference", reference, x0.size)
+    input_reference = check_signal("input_reference", input_reference, getattr(problem, "nu", None))
     if disturbance is not None and not callable(disturbance):
         disturbance = check_finite("disturbance", as_array("disturbance", disturbance))
         disturbance = disturbance.reshape(disturbance.shape[0], -1)
@@ -220,11 +195,11 @@ def closed_loop(
         kwargs = {}
         rows = getattr(controller, "remaining_horizon", None)
         if reference is not None:
-            window = _reference_window(reference, k, None if rows is None else rows + 1)
+            window = reference_window(reference, k, None if rows is None else rows + 1)
             kwargs["x_ref"] = window
             refs.append(window[0] if window.ndim == 2 else window)
         if input_reference is not None:
-            kwargs["u_ref"] = _reference_window(input_reference, k, rows)
+            kwargs["u_ref"] = reference_window(input_reference, k, rows)
         x_seen = feed.observe(x, k)
         t0 = time.perf_counter()
         u = np.asarray(controller.step(x_seen, **kwargs), dtype=float).ravel()

@@ -172,15 +172,15 @@ class SimulationCampaignResult:
 
     def to_markdown(self) -> str:
         """Return the :meth:`table` as a Markdown table."""
-        from .experiments import _markdown
+        from .tables import markdown_table
 
-        return _markdown(self.table())
+        return markdown_table(self.table())
 
     def to_csv(self, path: Any) -> Any:
         """Write the :meth:`table` as CSV (atomically); returns the path."""
-        from .experiments import _write_csv
+        from .tables import write_csv
 
-        return _write_csv(self.table(), path)
+        return write_csv(self.table(), path)
 
     def plot(self, path: Any = None, **kwargs: Any):
         """State fans with percentile bands over time, and histograms of the final states."""

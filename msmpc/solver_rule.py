@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .condensed import condensed_size
 from .tree_qp import TreeQP
 
 __all__ = [
@@ -63,21 +64,6 @@ MAX_CONDENSED_VARIABLES = 1_000
 
 #: Largest fraction of observed states (in a cost, bound or row) of a QP solved reduced.
 MAX_OBSERVED_FRACTION = 0.5
-
-
-def condensed_size(qp: TreeQP) -> tuple[int, int]:
-    """``(n_w, m)`` of the condensed form of ``qp``, counted without condensing."""
-    if not isinstance(qp, TreeQP):
-        from .errors import ValidationError
-
-        raise ValidationError(f"qp must be a TreeQP (msmpc.assemble), got {type(qp).__name__}")
-    idx = qp.index
-    n_x_rows = idx.initial_rows.size + idx.dynamics_rows.size
-    n_ties = qp.n_equalities - n_x_rows
-    n_w = idx.u.size - n_ties + idx.slack.size + (idx.epigraph is not None)
-    x = idx.x.ravel()
-    bounded = int(np.count_nonzero(np.isfinite(qp.lb[x]) | np.isfinite(qp.ub[x])))
-    return int(n_w), int(qp.n_inequalities + bounded)
 
 
 def prefers_condensed(qp: TreeQP) -> bool:

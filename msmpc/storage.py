@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from ._version import __version__
 from .errors import ValidationError
 
 __all__ = ["FORMAT_VERSION", "MAX_MEMBER_BYTES", "load", "register", "save"]
@@ -43,10 +44,17 @@ def register(cls: type) -> type:
     return cls
 
 
+#: The modules whose import registers msmpc's own result types (imported by name, on the
+#: first save or load: storage is a root utility and imports no layer).
+RESULT_MODULES = ("msmpc.experiments", "msmpc.plan", "msmpc.simulate", "msmpc.simulations")
+
+
 def _registered() -> dict[str, type]:
     """Return the registry, msmpc's own result types imported (they register on import)."""
-    from . import experiments, plan, simulate, simulations  # noqa: F401
+    import importlib
 
+    for name in RESULT_MODULES:
+        importlib.import_module(name)
     return _TYPES
 
 
@@ -101,7 +109,6 @@ def save(obj: Any, path: Any) -> Path:
 
     Returns the path written.
     """
-    from . import __version__
     from .io import atomic_path, check_writable
 
     key = f"{type(obj).__module__}.{type(obj).__qualname__}"

@@ -121,12 +121,12 @@ class DiscreteSystem:
                 raise ShapeError(f"B_next must have the shape of B {b.shape}, got {bn.shape}")
             object.__setattr__(self, "B_next", None if not np.any(bn) else _frozen(bn))
         if self.dt is not None:
-            _check_dt(self.dt)
+            check_dt(self.dt)
         object.__setattr__(self, "nx", a.shape[0])
         object.__setattr__(self, "nu", b.shape[1])
 
     @classmethod
-    def _trusted(cls, A, B, c, dt: float | None, method: str) -> DiscreteSystem:
+    def from_trusted(cls, A, B, c, dt: float | None, method: str) -> DiscreteSystem:
         """Build from arrays already checked (finite, shapes (nx, nx), (nx, nu), (nx,)).
 
         Internal fast path of batched linearisation: skips the constructor's validation.
@@ -171,7 +171,7 @@ class DiscreteSystem:
         return out
 
 
-def _check_dt(dt: Any) -> float:
+def check_dt(dt: Any) -> float:
     if (
         isinstance(dt, bool)
         or not isinstance(dt, (int, float, np.integer, np.floating))
@@ -246,7 +246,7 @@ class LinearSystem:
         -------
         DiscreteSystem
         """
-        h = _check_dt(dt)
+        h = check_dt(dt)
         check_choice("method", method, DISCRETIZATION_METHODS)
         nx = self.nx
         # inputs held constant over the step: [u; 1; w] (only the parts that exist)

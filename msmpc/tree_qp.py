@@ -33,14 +33,11 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
+from ._template import INACTIVE_RHS, StepTemplate, default_data, soft_rhs
 from .errors import ValidationError
 from .problem import MultiStageProblem
 
 __all__ = ["QPIndex", "TreeQP", "assemble"]
-
-#: Values of ``h`` for rows that are switched off (coefficients set to zero): finite, since
-#: PIQP permanently drops rows whose bounds are both infinite at set-up.
-_INACTIVE_RHS = 1.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -114,7 +111,7 @@ class TreeQP:
     index: QPIndex
     csc_maps: dict[str, _CSCMap | None] | None = None
     offset: float = 0.0
-    template: _Template | None = field(default=None, repr=False)
+    template: StepTemplate | None = field(default=None, repr=False)
 
     def __repr__(self) -> str:
         return (
@@ -214,28 +211,6 @@ class _Triplets:
             return sp.csc_matrix(shape), None
         cat = np.concatenate
         return _csc(cat(self.rows), cat(self.cols), cat(self.data), shape, previous)
-
-
-@dataclass(frozen=True, eq=False)
-class _Template:
-    """What :func:`step_qp` needs to write one solve's data into the vectors."""
-
-    q_base: np.ndarray
-    h_base: np.ndarray
-    lb_base: np.ndarray
-    ub_base: np.ndarray
-    soft_rows: tuple  # (rows, sign, key, flat positions) of soft state/terminal bounds
-    rate0: dict  # k = 0 rate rows: rows, comp, sign, bound and G.data positions "g_pos"
-    g_data: np.ndarray  # G.data with the k = 0 rate coefficients at zero
-    p_data: np.ndarray  # P.data without the k = 0 rate term
-    p_pos: np.ndarray  # positions in P.data of the u_0 R_delta blocks
-    p_val: np.ndarray  # the values added there when u_prev is known
-    x_idx: np.ndarray
-    u_idx: np.ndarray
-    n_main: int
-    weights: np.ndarray
-    problem: MultiStageProblem
-    variants: dict = field(default_factory=dict)  # (P, G) with / without u_prev, built once
 
 
 def _layout(problem: MultiStageProblem):
@@ -381,7 +356,7 @@ def _rate_blocks(problem, u_idx, rep, ineq):
             rows = ineq.add_rows(ks1.size, "rate", np.column_stack([ss1, ks1]), sign * bound[j])
             ineq.g.add(rows, u_idx[ss1, ks1, j], sign)
             ineq.g.add(rows, u_idx[ss1, ks1 - 1, j], -sign)
-            rows0 = ineq.add_rows(s0.size, "rate", np.column_stack([s0, 0 * s0]), _INACTIVE_RHS)
+            rows0 = ineq.add_rows(s0.size, "rate", np.column_stack([s0, 0 * s0]), INACTIVE_RHS)
             ineq.g.add(rows0, u_idx[s0, 0, j], 0.0)  # coefficient written per solve
             for key, val in (
                 ("rows", rows0),
@@ -543,9 +518,8 @@ def assemble(
     A, maps["A"] = eq.build((n_eq, n_var), prev.get("A"))
     G, maps["G"] = ineq.g.build((ineq.n, n_var), prev.get("G"))
     h = np.concatenate(ineq.h) if ineq.h else np.zeros(0)
-    from .online import _default_data
 
-    lb, ub = _simple_bounds(problem, x_idx, u_idx, n_var, _default_data(problem))
+    lb, ub = _simple_bounds(problem, x_idx, u_idx, n_var, default_data(problem))
     lb[n_main : n_main + n_slack] = 0.0  # slacks are non-negative
     index = _build_index(
         x_idx, u_idx, slack_idx, epi, ineq, (init_rows, dyn_rows, na_rows, pairs, eq_owner)
@@ -554,7 +528,7 @@ def assemble(
         index = replace(index, coupling=coupling)
     rate0["g_pos"] = _csc_positions(G, rate0["rows"], rate0["cols"])
     p_pos, p_val = _rate0_hessian(problem, P, u_idx, weights)
-    template = _Template(
+    template = StepTemplate(
         q_base=q,
         h_base=h,
         lb_base=lb,
@@ -613,8 +587,6 @@ def _reassemble_values(problem: MultiStageProblem, like: TreeQP) -> TreeQP:
     constraints and pattern by the structure key); bounds and soft right-hand sides come from
     the new problem.
     """
-    from .online import _default_data, _soft_rhs
-
     t = like.template
     S, N, nx = problem.n_scenarios, problem.horizon, problem.nx
     a_map = like.csc_maps["A"]
@@ -631,11 +603,11 @@ def _reassemble_values(problem: MultiStageProblem, like: TreeQP) -> TreeQP:
     )
     A = sp.csc_matrix((data[a_map.order], a_map.indices, a_map.indptr), shape=a_map.shape)
     P, G = t.variants[False]
-    default = _default_data(problem)
+    default = default_data(problem)
     h = t.h_base
     if t.soft_rows:
         h = t.h_base.copy()
-        _soft_rhs(problem, t.soft_rows, default, h)
+        soft_rhs(problem, t.soft_rows, default, h)
     lb, ub = _simple_bounds(problem, t.x_idx, t.u_idx, like.n_variables, default)
     lb[t.n_main :], ub[t.n_main :] = t.lb_base[t.n_main :], t.ub_base[t.n_main :]
     b = np.zeros(like.n_equalities)

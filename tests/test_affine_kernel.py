@@ -224,7 +224,7 @@ def test_data_kernel_leaves_empty_and_bad_data_to_the_general_path():
     with pytest.raises(ValidationError, match="x_ref"):
         ctrl.step(x, x_ref=bad, bounds={"u_max": np.full(1, 0.5)})
     twin = msmpc.MPC(prob, initial_input=np.zeros(1))
-    twin._u_applied = ctrl._u_applied
+    twin.applied_input = ctrl.applied_input
     u_list = ctrl.step(x, x_ref=ref.tolist(), bounds={"u_max": [0.5]})  # lists: general path
     u_twin = twin.step(x, x_ref=ref, bounds={"u_max": np.full(1, 0.5)})
     np.testing.assert_allclose(u_list, u_twin, atol=1e-10)
