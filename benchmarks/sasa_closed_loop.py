@@ -53,7 +53,7 @@ def naive_loop(problem, plant, steps):
     times = []
     for t in range(steps):
         t0 = time.perf_counter()
-        qp = msmpc.assemble(problem.shrink(t))
+        qp = msmpc.qp.assemble(problem.shrink(t))
         z = qpsolvers.solve_qp(
             qp.P, qp.q, None, None, qp.A, qp.with_initial_state(x), qp.lb, qp.ub, solver="piqp"
         )

@@ -51,7 +51,7 @@ limit_blas_threads()
 import msmpc
 S, N, branching, r = {S}, {N}, {branching!r}, {r}
 prob = sasa_grid_problem(S, N, branching, r)
-qp = msmpc.assemble(prob)
+qp = msmpc.qp.assemble(prob)
 plant = msmpc.LinearSystem([[0, 1], [-3.0, 0]], [[0], [1.0]]).discretize(1 / 99, "zoh")
 ctrl = msmpc.MPC(prob, mode="receding")
 t0 = time.perf_counter()
@@ -77,9 +77,9 @@ import msmpc
 S, N, coupling, steps = {S}, {N}, {coupling!r}, {steps}
 t0 = time.perf_counter()
 prob = sasa_grid_problem(S, N)
-qp = msmpc.assemble(prob, coupling=coupling)
+qp = msmpc.qp.assemble(prob, coupling=coupling)
 build = time.perf_counter() - t0
-ws = msmpc.PIQPWorkspace()
+ws = msmpc.solvers.PIQPWorkspace()
 sol = ws.solve(qp, qp.with_initial_state(np.zeros(2)))
 warm = []
 for x in np.linspace(0.0, 0.02, steps):

@@ -1,4 +1,4 @@
-"""Simulation campaigns: uccd's tracking loop (paper Table 4) on msmpc.simulations.
+"""Simulation campaigns: uccd's tracking loop (paper Table 4) on msmpc.experiments.simulations.
 
 One closed-loop system — the DET-SYS tracking law on Gaussian (k, J, ξ2,0) samples, 5 s of
 simulated time — integrated by uccd's vectorised BDF2 simulator (``TrackingSimulator``).
@@ -33,7 +33,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import limit_blas_threads, machine, peak_rss_mb, table, write_json
 
-from msmpc.simulations import run_simulation_campaigns, run_simulations
+from msmpc.experiments.simulations import run_simulation_campaigns, run_simulations
 from uccd.closed_loop import (
     Reference,
     plant_samples,

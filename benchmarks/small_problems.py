@@ -19,7 +19,7 @@ fastest per-step median, as this machine's speed drifts by 10-40 % within minute
   and ``daqp`` (``auto`` must be within 10 %).
 * ``breakdown`` — per step: data (condensed vectors), DAQP solve, certificate and
   recovery, with DAQP iterations, for each nominal and oscillating case.
-* ``rule`` — the calibration of :data:`msmpc.solver_rule.DENSE_WORK_LIMIT`: both paths on
+* ``rule`` — the calibration of :data:`msmpc.solvers.auto.DENSE_WORK_LIMIT`: both paths on
   a sweep of horizons and scenario counts, with ``n_w (n_w + m)`` and the faster path.
 
     python benchmarks/small_problems.py [--table nominal|oscillating|existing|breakdown|rule|all]
@@ -307,7 +307,7 @@ def interleaved_medians(makers: dict, x0, steps, plant, repeat) -> tuple[dict, d
 
 
 def _path_name(solver: str, ctrl) -> str:
-    """``"piqp (reduced)"`` for ``auto``'s PIQP steps on reduced QPs (msmpc.reduced)."""
+    """``"piqp (reduced)"`` for ``auto``'s PIQP steps on reduced QPs (msmpc.qp.reduced)."""
     reduced = any(hit[2] is not None for hit in getattr(ctrl, "_reductions", {}).values())
     return "piqp (reduced)" if solver == "piqp" and reduced else solver
 
@@ -351,7 +351,7 @@ def _median_time(fn, repeat):
 
 # ---- calibration of the rule ------------------------------------------------------------------
 def rule_rows(repeat: int) -> list[dict]:
-    from msmpc.solver_rule import DENSE_WORK_LIMIT, condensed_size
+    from msmpc.solvers.auto import DENSE_WORK_LIMIT, condensed_size
 
     rows = []
     sweep = [("spring-mass", N, 1) for N in (10, 40, 99, 250, 500, 1000)]
@@ -373,7 +373,7 @@ def rule_rows(repeat: int) -> list[dict]:
         times, paths = interleaved_medians(
             controllers(prob, mode, u0, ("piqp", "daqp", "auto")), x0, steps, plant, repeat
         )
-        qp = msmpc.assemble(prob)
+        qp = msmpc.qp.assemble(prob)
         n_w, m = condensed_size(qp)
         rows.append({
             "family": family, "N": N, "S or r": r, "n_w": n_w, "m": m, "work": n_w * (n_w + m),

@@ -31,11 +31,11 @@ def run_case(S: int, N: int, repeat: int) -> dict:
     import qpsolvers
 
     prob = sasa_tree_problem(S, N)
-    t_asm, qp = median_time(lambda: msmpc.assemble(prob), repeat)
+    t_asm, qp = median_time(lambda: msmpc.qp.assemble(prob), repeat)
     x0a, x0b = np.zeros(2), np.array([0.0, 0.01])
 
     def cold():
-        ws = msmpc.PIQPWorkspace()
+        ws = msmpc.solvers.PIQPWorkspace()
         return ws, ws.solve(qp, qp.with_initial_state(x0a))
 
     t_cold, (ws, sol) = median_time(cold, repeat)
@@ -51,7 +51,7 @@ def run_case(S: int, N: int, repeat: int) -> dict:
     assert sol2.status == "optimal"
 
     def naive():
-        q = msmpc.assemble(prob)
+        q = msmpc.qp.assemble(prob)
         return qpsolvers.solve_qp(
             q.P, q.q, None, None, q.A, q.with_initial_state(x0a), q.lb, q.ub, solver="piqp"
         )

@@ -106,7 +106,7 @@ def run_naive(case: str, repeat: int):
     P = plant()
 
     def step(x, t):  # rebuild the QP from scratch every step
-        qp = msmpc.assemble(prob.shrink(t) if mode == "shrinking" else prob)
+        qp = msmpc.qp.assemble(prob.shrink(t) if mode == "shrinking" else prob)
         z = qpsolvers.solve_qp(
             qp.P, qp.q, None, None, qp.A, qp.with_initial_state(x), qp.lb, qp.ub, solver="piqp"
         )

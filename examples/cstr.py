@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 import msmpc
-from msmpc.nonlinear_mpc import SuccessiveLinearizationMPC
+from msmpc.control.successive_linearization import SuccessiveLinearizationMPC
 
 # constants of do-mpc's template_model.py
 K0_AB, K0_BC, K0_AD = 1.287e12, 1.287e12, 9.043e9

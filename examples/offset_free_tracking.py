@@ -7,7 +7,7 @@ Only the position is measured, with noise.
 
 * ``MPC`` with the setpoint as x_ref (and the true state) settles with an offset;
 * ``OffsetFreeMPC`` — Kalman filter on the input-disturbance model, target calculation,
-  and per-scenario dynamics offsets (see :mod:`msmpc.offset_free`) — removes it from the
+  and per-scenario dynamics offsets (see :mod:`msmpc.control.offset_free`) — removes it from the
   noisy measurement alone.
 
     python examples/offset_free_tracking.py [--steps 200] [--out DIR] [--fast]

@@ -2,31 +2,43 @@
 
 Data flow: :class:`LinearSystem` → :meth:`~LinearSystem.discretize` → per-scenario
 :class:`DiscreteSystem` (from the vertices of a :class:`Box` / :class:`Polytope`) →
-:class:`MultiStageProblem` (with its :class:`ScenarioTree`) → :func:`assemble` → :func:`solve`
-→ :class:`Plan`; :class:`MPC` and :func:`closed_loop` run it in receding or shrinking horizon.
-Small trees are solved condensed (:func:`condense_qp`, :class:`DAQPWorkspace`, a step on an
-:class:`AffineKernel`), large ones sparse (:class:`PIQPWorkspace`) — without their unobserved
-states when most states enter no cost or constraint (:func:`reduce_qp`);
-``solver="auto"`` picks (:mod:`msmpc.solver_rule`); controllers of equal problems share
-the assembled and reduced QPs (:mod:`msmpc.shared_structure`).
+:class:`MultiStageProblem` (with its :class:`ScenarioTree`) → :func:`solve` → a certified
+:class:`Plan`; :class:`MPC` and :func:`closed_loop` run it in receding or shrinking horizon.
 Nonlinear models enter as :class:`NonlinearSystem` (linearised per scenario, and every step
 by :class:`SuccessiveLinearizationMPC`), true plants as :class:`ContinuousPlant`; state
 estimation by :class:`KalmanFilter` / :class:`ExtendedKalmanFilter`, offset-free tracking
-by :class:`OffsetFreeMPC`.  Plotting lives in :mod:`msmpc.plotting` and is not imported
-here; campaigns of many closed loops and robust-horizon comparisons in
-:mod:`msmpc.experiments`, campaigns of a vectorised simulator (loops you integrate
-yourself) in :mod:`msmpc.simulations`; ``result.save(path)`` / :func:`load` store results
-(:mod:`msmpc.storage`).
+by :class:`OffsetFreeMPC`; ``result.save(path)`` / :func:`load` store results.
+
+This namespace is the user API.  The engine room is public under its layer, each a
+subpackage that imports only from itself, the layers below and the root utilities
+(:mod:`~msmpc.errors`, :mod:`~msmpc.io`, :mod:`~msmpc.progress`, :mod:`~msmpc.executors`,
+:mod:`~msmpc.storage`, :mod:`~msmpc.plotting`):
+
+``model`` < ``problem`` < ``qp`` < ``solvers`` < ``control`` < ``experiments``
+
+* :mod:`msmpc.model` — systems and uncertainty sets;
+* :mod:`msmpc.problem` — the tree, costs and constraints, the problem, prediction matrices;
+* :mod:`msmpc.qp` — :func:`~msmpc.qp.assemble` a :class:`~msmpc.qp.TreeQP`, per-step data,
+  the condensed / reduced / equilibrated transforms, the KKT certificate;
+* :mod:`msmpc.solvers` — PIQP, reduced PIQP, DAQP and its affine kernel, any qpsolvers
+  backend, the ``auto`` rule and the certified fallback chain (the registry:
+  :func:`available_solvers`);
+* :mod:`msmpc.control` — plans, MPC, successive linearisation, offset-free, estimation;
+* :mod:`msmpc.experiments` — closed loops, campaigns, robust-horizon comparisons.
 """
 
 from ._version import __version__ as __version__
-from .active_set import CondensedSolution as CondensedSolution
-from .active_set import DAQPWorkspace as DAQPWorkspace
-from .affine_kernel import AffineKernel as AffineKernel
-from .condense import prediction_matrices as prediction_matrices
-from .condense import terminal_map as terminal_map
-from .condensed import CondensedQP as CondensedQP
-from .condensed import condense_qp as condense_qp
+from .control.estimation import ExtendedKalmanFilter as ExtendedKalmanFilter
+from .control.estimation import KalmanFilter as KalmanFilter
+from .control.estimation import LinearMeasurement as LinearMeasurement
+from .control.mpc import MPC as MPC
+from .control.mpc import StepRecord as StepRecord
+from .control.offset_free import OffsetFreeMPC as OffsetFreeMPC
+from .control.open_loop import solve as solve
+from .control.plan import Plan as Plan
+from .control.successive_linearization import (
+    SuccessiveLinearizationMPC as SuccessiveLinearizationMPC,
+)
 from .errors import InfeasibleError as InfeasibleError
 from .errors import ModelError as ModelError
 from .errors import MSMPCError as MSMPCError
@@ -37,49 +49,26 @@ from .errors import SolverNotFoundError as SolverNotFoundError
 from .errors import UnboundedError as UnboundedError
 from .errors import UnknownOptionError as UnknownOptionError
 from .errors import ValidationError as ValidationError
-from .estimation import ExtendedKalmanFilter as ExtendedKalmanFilter
-from .estimation import KalmanFilter as KalmanFilter
-from .estimation import LinearMeasurement as LinearMeasurement
-from .mpc import MPC as MPC
-from .mpc import StepRecord as StepRecord
-from .nonlinear import ContinuousPlant as ContinuousPlant
-from .nonlinear import NonlinearSystem as NonlinearSystem
-from .nonlinear_mpc import SuccessiveLinearizationMPC as SuccessiveLinearizationMPC
-from .offset_free import OffsetFreeMPC as OffsetFreeMPC
-from .online import StepData as StepData
-from .online import step_data as step_data
-from .online import step_qp as step_qp
-from .open_loop import solve as solve
-from .piqp_backend import PIQPWorkspace as PIQPWorkspace
-from .plan import Plan as Plan
-from .problem import LinearConstraint as LinearConstraint
-from .problem import MultiStageProblem as MultiStageProblem
-from .problem import QuadraticCost as QuadraticCost
-from .reduced import ReducedQP as ReducedQP
-from .reduced import reduce_qp as reduce_qp
-from .simulate import ClosedLoopResult as ClosedLoopResult
-from .simulate import closed_loop as closed_loop
-from .solve import available_solvers as available_solvers
-from .solve import solve_qp as solve_qp
+from .experiments.loop import ClosedLoopResult as ClosedLoopResult
+from .experiments.loop import closed_loop as closed_loop
+from .model.nonlinear import ContinuousPlant as ContinuousPlant
+from .model.nonlinear import NonlinearSystem as NonlinearSystem
+from .model.systems import DiscreteSystem as DiscreteSystem
+from .model.systems import LinearSystem as LinearSystem
+from .model.uncertainty import Box as Box
+from .model.uncertainty import Polytope as Polytope
+from .problem.costs import LinearConstraint as LinearConstraint
+from .problem.costs import QuadraticCost as QuadraticCost
+from .problem.multistage import MultiStageProblem as MultiStageProblem
+from .problem.tree import ScenarioTree as ScenarioTree
+from .solvers.registry import available_solvers as available_solvers
 from .storage import load as load
-from .systems import DiscreteSystem as DiscreteSystem
-from .systems import LinearSystem as LinearSystem
-from .tree import ScenarioTree as ScenarioTree
-from .tree_qp import QPIndex as QPIndex
-from .tree_qp import TreeQP as TreeQP
-from .tree_qp import assemble as assemble
-from .uncertainty import Box as Box
-from .uncertainty import Polytope as Polytope
 
 __all__ = [
     "MPC",
-    "AffineKernel",
     "Box",
     "ClosedLoopResult",
-    "CondensedQP",
-    "CondensedSolution",
     "ContinuousPlant",
-    "DAQPWorkspace",
     "DiscreteSystem",
     "ExtendedKalmanFilter",
     "InfeasibleError",
@@ -93,34 +82,20 @@ __all__ = [
     "NonlinearSystem",
     "OffsetFreeMPC",
     "OutputError",
-    "PIQPWorkspace",
     "Plan",
     "Polytope",
-    "QPIndex",
     "QuadraticCost",
-    "ReducedQP",
     "ScenarioTree",
     "ShapeError",
     "SolverError",
     "SolverNotFoundError",
-    "StepData",
     "StepRecord",
     "SuccessiveLinearizationMPC",
-    "TreeQP",
     "UnboundedError",
     "UnknownOptionError",
     "ValidationError",
-    "__version__",
-    "assemble",
     "available_solvers",
     "closed_loop",
-    "condense_qp",
     "load",
-    "prediction_matrices",
-    "reduce_qp",
     "solve",
-    "solve_qp",
-    "step_data",
-    "step_qp",
-    "terminal_map",
 ]

@@ -232,7 +232,7 @@ def plot_comparison(result: Any, *, path: Any = None):
 
 
 def plot_tree(tree: Any, *, max_stage: int | None = None, path: Any = None):
-    """Draw a :class:`~msmpc.tree.ScenarioTree`: nodes by stage, width = scenarios sharing."""
+    """Draw a :class:`~msmpc.problem.ScenarioTree`: nodes by stage, width = scenarios sharing."""
     import networkx as nx
 
     g = tree.graph

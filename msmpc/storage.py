@@ -46,7 +46,23 @@ def register(cls: type) -> type:
 
 #: The modules whose import registers msmpc's own result types (imported by name, on the
 #: first save or load: storage is a root utility and imports no layer).
-RESULT_MODULES = ("msmpc.experiments", "msmpc.plan", "msmpc.simulate", "msmpc.simulations")
+RESULT_MODULES = (
+    "msmpc.control.plan",
+    "msmpc.experiments.loop",
+    "msmpc.experiments.campaigns",
+    "msmpc.experiments.simulations",
+)
+
+#: Type keys recorded by msmpc before its layered layout, and the types they are now.
+LEGACY_TYPES = {
+    "msmpc.plan.Plan": "msmpc.control.plan.Plan",
+    "msmpc.simulate.ClosedLoopResult": "msmpc.experiments.loop.ClosedLoopResult",
+    "msmpc.experiments.CampaignResult": "msmpc.experiments.campaigns.CampaignResult",
+    "msmpc.experiments.ComparisonResult": "msmpc.experiments.campaigns.ComparisonResult",
+    "msmpc.simulations.SimulationCampaignResult": (
+        "msmpc.experiments.simulations.SimulationCampaignResult"
+    ),
+}
 
 
 def _registered() -> dict[str, type]:
@@ -195,7 +211,8 @@ def load(path: Any) -> Any:
             if not isinstance(meta, dict) or not isinstance(meta.get("fields"), dict):
                 raise ValidationError(f"{path}: corrupted msmpc file (no field table)")
             _check_format(meta, path)
-            cls = _registered().get(meta.get("type"))
+            key = meta.get("type")
+            cls = _registered().get(LEGACY_TYPES.get(key, key) if isinstance(key, str) else key)
             if cls is None:
                 raise ValidationError(f"{path}: unknown result type {meta.get('type')!r}")
             members = _Members(data, sizes, path)

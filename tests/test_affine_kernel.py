@@ -8,8 +8,8 @@ import pytest
 from conftest import random_problem
 
 import msmpc
-from msmpc.affine_kernel import AffineKernel
 from msmpc.errors import InfeasibleError, ShapeError, ValidationError
+from msmpc.solvers.affine_kernel import AffineKernel
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
 import oscillating_masses as om

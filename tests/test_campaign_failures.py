@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import msmpc
-from msmpc import experiments as ex
+from msmpc.experiments import campaigns as ex
 
 SYS = msmpc.DiscreteSystem([[1.0, 0.1], [0.0, 1.0]], [[0.005], [0.1]])
 PROBLEM = msmpc.MultiStageProblem(

@@ -7,10 +7,10 @@ import pytest
 from rescale import rescaled
 
 import msmpc
-from msmpc.certificate import kkt_residuals, recession_residual
-from msmpc.online import step_data, step_qp
+from msmpc.qp.certificate import kkt_residuals, recession_residual
+from msmpc.qp.stepping import step_data, step_qp
 
-solve_module = importlib.import_module("msmpc.solve")
+solve_module = importlib.import_module("msmpc.solvers.certified")
 
 SOLVE_PATHS = [s for s in ("piqp", "daqp", "clarabel", "osqp") if s in msmpc.available_solvers()]
 MPC_PATHS = ["auto", "piqp", "daqp"]
@@ -81,7 +81,7 @@ def unstable_tree(trial):
 @pytest.mark.parametrize("trial", [0, 1])
 def test_false_unboundedness_verdict_is_checked_and_the_tree_solved(trial):
     problem, x0 = unstable_tree(trial)
-    qp = step_qp(msmpc.assemble(problem), step_data(problem, x0))
+    qp = step_qp(msmpc.qp.assemble(problem), step_data(problem, x0))
     raw = solve_module._solve_qp(qp, qp.b, "piqp", {}, None, True)
     assert raw.status == "unbounded"  # PIQP's own verdict on this bounded tree
     residual, margin = recession_residual(qp, solve_module.recession_direction(qp))
@@ -102,7 +102,7 @@ def test_true_unboundedness_is_confirmed_with_a_direction_of_recession():
     problem = msmpc.MultiStageProblem(
         systems=[sys_], horizon=5, stage_cost=msmpc.QuadraticCost(r=[1.0])
     )
-    qp = step_qp(msmpc.assemble(problem), step_data(problem, [0.0, 0.0]))
+    qp = step_qp(msmpc.qp.assemble(problem), step_data(problem, [0.0, 0.0]))
     residual, margin = recession_residual(qp, solve_module.recession_direction(qp))
     assert residual <= 1e-6 and margin > 1e-6
     with pytest.raises(msmpc.UnboundedError):
@@ -180,14 +180,14 @@ def test_the_residuals_do_not_change_with_the_units():
         systems=[sys_], horizon=6, u_min=-1, u_max=1,
         stage_cost=msmpc.QuadraticCost(Q=np.eye(2), R=[[0.5]]),
     )  # fmt: skip
-    qp = step_qp(msmpc.assemble(base), step_data(base, [0.8, 0.0]))
+    qp = step_qp(msmpc.qp.assemble(base), step_data(base, [0.8, 0.0]))
     sol = solve_module.solve_qp(qp, qp.b)
     z = sol.z + 1e-4 * np.random.default_rng(0).normal(size=sol.z.size)  # a wrong point
     res = kkt_residuals(qp, qp.b, z, sol.y, sol.lam, sol.mu)
     assert res.worst > 1e-5  # seen as wrong
     sx, su, sc = 2.0**20, 2.0**-30, 2.0**-25  # powers of two: the same point, exactly
     problem, x0 = rescaled(base, [0.8, 0.0], sx=sx, su=su, sc=sc)
-    qp2 = step_qp(msmpc.assemble(problem), step_data(problem, x0))
+    qp2 = step_qp(msmpc.qp.assemble(problem), step_data(problem, x0))
     idx = qp.index
     scale = np.ones(z.size)
     scale[idx.x.ravel()], scale[idx.u.ravel()] = sx, su

@@ -9,11 +9,11 @@ from conftest import random_problem
 from test_vocabulary import CASES, random_instance
 
 import msmpc
-from msmpc.active_set import DAQPWorkspace
-from msmpc.condensed import condense_qp, condensed_bytes
 from msmpc.errors import InfeasibleError, UnknownOptionError, ValidationError
-from msmpc.online import step_data, step_qp
-from msmpc.solver_rule import condensed_size, prefers_condensed
+from msmpc.qp.condensed import condense_qp, condensed_bytes
+from msmpc.qp.stepping import step_data, step_qp
+from msmpc.solvers.auto import condensed_size, prefers_condensed
+from msmpc.solvers.daqp_backend import DAQPWorkspace
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
 import oscillating_masses as om
@@ -59,7 +59,7 @@ def test_condensed_with_move_blocking_and_strict_convexity(robust_horizon):
 def test_condensed_sizes_are_counted_before_condensing():
     for seed, rh in ((0, 1), (1, 2), (2, None)):
         problem, _, data = random_instance(seed, rh, control_horizon=3)
-        qp = step_qp(msmpc.assemble(problem), step_data(problem, **data))
+        qp = step_qp(msmpc.qp.assemble(problem), step_data(problem, **data))
         cq = condense_qp(qp)
         assert condensed_size(qp) == (cq.n_variables, cq.n_rows)
         assert condensed_bytes(qp) > 8 * cq.T.size
@@ -117,7 +117,7 @@ def test_warm_start_never_changes_the_answer():
     cold_ws = DAQPWorkspace()
     x, u_prev = om.initial_state(), np.zeros(1)
     for k in range(30):
-        qp = step_qp(msmpc.assemble(prob), step_data(prob, x, u_prev=u_prev))
+        qp = step_qp(msmpc.qp.assemble(prob), step_data(prob, x, u_prev=u_prev))
         sol = cold_ws.solve(qp, qp.b, warm_start="cold")
         u = sol.variable(qp.index.u[0, 0])
         np.testing.assert_allclose(u, u_warm[k], atol=1e-9)
@@ -161,7 +161,7 @@ def test_rank_deficient_terminal_cost_is_routed_to_piqp_and_solved_when_forced()
     auto = msmpc.MPC(prob, mode="shrinking")
     auto.step(np.zeros(2))
     assert auto.records[-1].solver == "piqp"
-    qp = msmpc.assemble(prob)
+    qp = msmpc.qp.assemble(prob)
     assert not condense_qp(qp).positive_definite
     ref = msmpc.solve(prob, np.zeros(2), solver="piqp")
     plan = msmpc.solve(prob, np.zeros(2), solver="daqp")  # DAQP's proximal iterations
@@ -171,12 +171,12 @@ def test_rank_deficient_terminal_cost_is_routed_to_piqp_and_solved_when_forced()
 
 def test_rule_sends_large_trees_to_piqp(sasa_problem):
     big, x0 = random_problem(0, horizon=200)  # 1196 condensed inputs
-    assert not prefers_condensed(msmpc.assemble(big))
+    assert not prefers_condensed(msmpc.qp.assemble(big))
     ctrl = msmpc.MPC(big)
     ctrl.step(x0)
     assert ctrl.records[-1].solver == "piqp"
     small, x0 = random_problem(0)
-    assert prefers_condensed(msmpc.assemble(small))
+    assert prefers_condensed(msmpc.qp.assemble(small))
     paper = msmpc.MPC(sasa_problem(), mode="shrinking")  # the paper's MSC tree: singular H
     paper.step(np.zeros(2))
     assert paper.records[-1].solver == "piqp"
@@ -210,7 +210,7 @@ def test_options_choose_and_validate_the_backend():
     daqp_only.step(x0)
     assert daqp_only.records[-1].solver == "daqp"
     with pytest.raises(UnknownOptionError, match="warm_start"):
-        DAQPWorkspace().solve(msmpc.assemble(prob), msmpc.assemble(prob).b, warm_start="hot")
+        DAQPWorkspace().solve(msmpc.qp.assemble(prob), msmpc.qp.assemble(prob).b, warm_start="hot")
 
 
 def test_bad_input_to_the_condensed_path_raises():
@@ -218,9 +218,9 @@ def test_bad_input_to_the_condensed_path_raises():
         condense_qp("not a qp")
     with pytest.raises(ValidationError, match="TreeQP"):
         prefers_condensed(np.zeros(3))
-    from msmpc.equilibrate import is_well_scaled
+    from msmpc.qp.equilibration import is_well_scaled
 
-    qp = msmpc.assemble(random_problem(0)[0])
+    qp = msmpc.qp.assemble(random_problem(0)[0])
     with pytest.raises(ValidationError, match="cost_limit"):
         is_well_scaled(qp, cost_limit=0.5)
     with pytest.raises(UnknownOptionError, match="DAQP has no setting"):

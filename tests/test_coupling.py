@@ -10,10 +10,10 @@ from msmpc.errors import ValidationError
 
 
 def solve_assembled(problem, x0, coupling, solver="piqp"):
-    qp = msmpc.assemble(problem, coupling=coupling)
-    data = msmpc.step_data(problem, x0)
-    qp = msmpc.step_qp(qp, data)
-    sol = msmpc.solve_qp(qp, qp.b, solver=solver)
+    qp = msmpc.qp.assemble(problem, coupling=coupling)
+    data = msmpc.qp.step_data(problem, x0)
+    qp = msmpc.qp.step_qp(qp, data)
+    sol = msmpc.solvers.solve_qp(qp, qp.b, solver=solver)
     return sol.status, sol.z[qp.index.u], sol.z[qp.index.x]
 
 
@@ -26,13 +26,13 @@ def test_chain_ties_consecutive_members_and_star_ties_the_first():
     with pytest.raises(ValidationError, match="coupling"):
         tree.nonanticipativity_pairs("shared")
     with pytest.raises(ValidationError, match="coupling"):
-        msmpc.assemble(random_problem(0)[0], coupling="tree")
+        msmpc.qp.assemble(random_problem(0)[0], coupling="tree")
 
 
 def test_no_column_of_a_chained_qp_has_more_coupling_entries_than_two():
     problem, _ = random_problem(1, n_scenarios=6, robust_horizon=3)
     for coupling, most in (("chain", 2), ("star", 5)):
-        qp = msmpc.assemble(problem, coupling=coupling)
+        qp = msmpc.qp.assemble(problem, coupling=coupling)
         rows = qp.index.nonanticipativity_rows.ravel()
         per_column = np.diff(qp.A[rows].tocsc().indptr)
         assert per_column.max() == most
@@ -61,8 +61,8 @@ def test_chained_and_star_plans_agree(seed, robust_horizon, branching):
 
 def test_reassembly_respects_the_coupling():
     problem, _ = random_problem(2, robust_horizon=2)
-    star = msmpc.assemble(problem, coupling="star")
-    again = msmpc.assemble(problem, like=star)
+    star = msmpc.qp.assemble(problem, coupling="star")
+    again = msmpc.qp.assemble(problem, like=star)
     assert again.index.coupling == "chain"
     np.testing.assert_array_equal(
         again.index.nonanticipativity_pairs, problem.tree.nonanticipativity_pairs()

@@ -34,9 +34,9 @@ def test_backends_agree_with_native_piqp(seed, robust_horizon, backend):
     prob, x0 = random_problem(seed, robust_horizon=robust_horizon, x_min=-1.5, x_max=1.5)
     ref = msmpc.solve(prob, x0)
     assert ref.is_optimal(1e-6)
-    qp = msmpc.assemble(prob)
+    qp = msmpc.qp.assemble(prob)
     b = qp.with_initial_state(x0)
-    sol = msmpc.solve_qp(qp, b, solver=backend, solver_options=BACKENDS[backend])
+    sol = msmpc.solvers.solve_qp(qp, b, solver=backend, solver_options=BACKENDS[backend])
     assert sol.status == "optimal"
     obj = qp.objective(sol.z)
     assert obj == pytest.approx(ref.objective, rel=1e-6, abs=1e-8)

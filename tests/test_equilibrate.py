@@ -6,16 +6,16 @@ from conftest import random_problem
 from rescale import rescaled
 
 import msmpc
-from msmpc import equilibrate as eq
-from msmpc.certificate import CERTIFICATE_TOL, farkas_residual
-from msmpc.solve import solve_qp
+from msmpc.qp import equilibration as eq
+from msmpc.qp.certificate import CERTIFICATE_TOL, farkas_residual
+from msmpc.solvers.certified import solve_qp
 
 BACKENDS = ["piqp", "clarabel", "highs"]
 
 
 def step(problem, x0):
-    qp = msmpc.assemble(problem)
-    return msmpc.step_qp(qp, msmpc.step_data(problem, x0))
+    qp = msmpc.qp.assemble(problem)
+    return msmpc.qp.step_qp(qp, msmpc.qp.step_data(problem, x0))
 
 
 def rel(a, b):

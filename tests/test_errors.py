@@ -224,13 +224,21 @@ CASES = [
     ),
     (
         "unknown piqp option",
-        lambda: msmpc.solve(problem(), [0.0, 0.0], solver_options={"eps_absolute": 1e-9}),
+        lambda: msmpc.solve(
+            problem(), [0.0, 0.0], solver="piqp", solver_options={"eps_absolute": 1e-9}
+        ),
         msmpc.UnknownOptionError,
         r"PIQP has no setting\(s\) \['eps_absolute'\]",
     ),
     (
+        "unknown option under auto",
+        lambda: msmpc.solve(problem(), [0.0, 0.0], solver_options={"eps_absolute": 1e-9}),
+        msmpc.UnknownOptionError,
+        r"solver_options \['eps_absolute'\] are not settings of piqp or daqp",
+    ),
+    (
         "unknown kkt solver",
-        lambda: msmpc.PIQPWorkspace(kkt_solver="magic"),
+        lambda: msmpc.solvers.PIQPWorkspace(kkt_solver="magic"),
         msmpc.UnknownOptionError,
         "kkt_solver must be one of",
     ),
@@ -340,10 +348,10 @@ def test_error_hierarchy():
 
 def test_no_solver_call_with_bad_data_crashes_nothing():
     """A QP with NaN data is refused before PIQP ever sees it (PIQP may crash otherwise)."""
-    qp = msmpc.assemble(problem())
+    qp = msmpc.qp.assemble(problem())
     b = qp.with_initial_state([0.0, 0.0])
     b[0] = np.nan
-    ws = msmpc.PIQPWorkspace()
+    ws = msmpc.solvers.PIQPWorkspace()
     with pytest.raises(msmpc.SolverError, match="b contains NaN"):
         ws.solve(qp, b)
     # and the workspace still works afterwards

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import msmpc
-from msmpc.offset_free import disturbance_model, steady_state_target
+from msmpc.control.offset_free import disturbance_model, steady_state_target
 
 SYS = msmpc.DiscreteSystem([[1.0, 0.1], [0.0, 0.95]], [[0.005], [0.1]])
 C = np.array([[1.0, 0.0]])

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 import msmpc
-from msmpc import experiments as ex
 from msmpc.errors import ShapeError, ValidationError
+from msmpc.experiments import campaigns as ex
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
 import oscillating_masses as om

@@ -105,11 +105,11 @@ def test_integer_robust_horizon_keeps_trapezoidal_last_control_free(robust_horiz
 
 def test_certificate_is_absolute_on_bounds():
     plan = msmpc.solve(problem(), [0.5, 0.0])
-    qp = msmpc.assemble(problem())
+    qp = msmpc.qp.assemble(problem())
     z = plan.z.copy()
     z[qp.index.u[0, 0, 0]] = 1.0 + 7e-5  # 7e-5 outside |u| <= 1
-    sol = msmpc.solve_qp(qp, qp.with_initial_state([0.5, 0.0]))
-    from msmpc.certificate import certify
+    sol = msmpc.solvers.solve_qp(qp, qp.with_initial_state([0.5, 0.0]))
+    from msmpc.qp.certificate import certify
 
     bad = certify(qp, qp.with_initial_state([0.5, 0.0]), _replace_z(sol, z), 1e-6)
     assert bad.status == "inaccurate"
@@ -244,13 +244,13 @@ def test_step_data_and_step_qp_fast_construction_equal_the_dataclass_way():
     """StepData / TreeQP built without their __init__ are the same as built with it."""
     import dataclasses
 
-    from msmpc.online import StepData, step_data, step_qp
+    from msmpc.qp.stepping import StepData, step_data, step_qp
 
     prob = msmpc.MultiStageProblem(
         systems=[msmpc.DiscreteSystem([[1.0, 0.1], [0.0, 1.0]], [[0.0], [g]]) for g in (0.1, 0.2)],
         horizon=5, stage_cost=msmpc.QuadraticCost(Q=np.eye(2), R=[[0.1]]), u_min=-1.0, u_max=1.0,
     )  # fmt: skip
-    qp = msmpc.assemble(prob)
+    qp = msmpc.qp.assemble(prob)
     data = step_data(prob, np.array([0.3, -0.1]), x_ref=np.array([0.1, 0.0]),
                      bounds={"u_max": np.full(1, 0.5)})  # fmt: skip
     assert type(data) is StepData
@@ -275,7 +275,7 @@ def test_step_data_and_step_qp_fast_construction_equal_the_dataclass_way():
 def test_all_finite_is_exact_and_never_warns():
     """The hot-path finiteness check: overflowing sums and inf − inf decide correctly, silently."""
     from msmpc._validation import all_finite
-    from msmpc.mpc import _measured_state
+    from msmpc.control.mpc import _measured_state
 
     assert all_finite(np.array([1.0, -2.0])) and all_finite(np.zeros(0))
     assert all_finite(np.full(4, 1e308))  # the sum overflows: checked entry by entry

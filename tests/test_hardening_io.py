@@ -127,7 +127,7 @@ def test_files_written_before_the_new_fields_still_load(tmp_path):
 
 def test_corrupted_field_values_are_validation_errors(tmp_path):
     path = tmp_path / "bad.npz"
-    meta = {"type": "msmpc.plan.Plan", "format": 1, "fields": {"x": {"nested": 1}}}
+    meta = {"type": "msmpc.control.Plan", "format": 1, "fields": {"x": {"nested": 1}}}
     np.savez(path, __msmpc__=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8))
     with pytest.raises(msmpc.ValidationError):
         msmpc.load(path)

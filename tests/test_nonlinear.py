@@ -10,7 +10,7 @@ import scipy.linalg
 
 import msmpc
 import msmpc.experiments
-from msmpc.nonlinear import _batch_expm
+from msmpc.model.nonlinear import _batch_expm
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
 import cstr
@@ -313,9 +313,9 @@ def test_dynamics_offset_against_the_independent_formulation():
 
 
 def test_bad_input_to_the_new_problem_and_condensing_helpers():
-    from msmpc.condense import stacked_terminal_map
-    from msmpc.equilibrate import equilibrate
-    from msmpc.nonlinear import parameter_values
+    from msmpc.model.nonlinear import parameter_values
+    from msmpc.problem.prediction import stacked_terminal_map
+    from msmpc.qp.equilibration import equilibrate
 
     one = msmpc.DiscreteSystem([[1.0]], [[1.0]])
     mpc = msmpc.MPC(msmpc.MultiStageProblem([one], 3))
@@ -331,8 +331,8 @@ def test_bad_input_to_the_new_problem_and_condensing_helpers():
     _bad(lambda: parameter_values([[1.0, 2.0, 3.0]], 2), r"n_params=2")
     _bad(lambda: parameter_values(None, 2), "pass parameters")
     _bad(lambda: msmpc.experiments.tree_size("p"), "MultiStageProblem")
-    small = msmpc.assemble(msmpc.MultiStageProblem([one], 3))
-    other = msmpc.assemble(msmpc.MultiStageProblem([one], 4))
+    small = msmpc.qp.assemble(msmpc.MultiStageProblem([one], 3))
+    other = msmpc.qp.assemble(msmpc.MultiStageProblem([one], 4))
     _bad(lambda: equilibrate(small).rescaled(other), "same shapes")
     model = msmpc.NonlinearSystem(lambda x, u, p: -x, 1, 1)
     _bad(lambda: msmpc.ExtendedKalmanFilter(model, 1e-3, 1e-2, [[1.0]]), "pass dt")

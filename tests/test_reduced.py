@@ -9,12 +9,13 @@ from conftest import random_affine_systems
 from reference_qp import Spec, solve_reference
 
 import msmpc
-from msmpc.certificate import certify
+from msmpc.control.plan import Plan
 from msmpc.errors import InfeasibleError, SolverError, ValidationError
-from msmpc.online import step_data, step_qp
-from msmpc.plan import Plan
-from msmpc.reduced import ReducedWorkspace, observed_states, reduce_qp
-from msmpc.solver_rule import prefers_reduced, reduction_pays
+from msmpc.qp.certificate import certify
+from msmpc.qp.reduced import observed_states, reduce_qp
+from msmpc.qp.stepping import step_data, step_qp
+from msmpc.solvers.auto import prefers_reduced, reduction_pays
+from msmpc.solvers.reduced_piqp import ReducedWorkspace
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 from sasa_closed_loop import build as msc_problem
@@ -66,7 +67,7 @@ def test_reduced_solution_matches_the_independent_formulation(
 ):
     N = 4 if branching == "stagewise" else 6
     problem, spec, x0, u_prev = terminal_instance(seed, robust_horizon, branching, N, soft)
-    qp = step_qp(msmpc.assemble(problem), step_data(problem, x0, u_prev=u_prev))
+    qp = step_qp(msmpc.qp.assemble(problem), step_data(problem, x0, u_prev=u_prev))
     red = reduce_qp(qp)
     assert red.applies_to(qp) and prefers_reduced(qp)
     assert red.observed.size == qp.index.x.shape[0] * 3  # the terminal states
@@ -104,7 +105,7 @@ def test_auto_solves_the_paper_msc_tree_reduced_with_the_same_closed_loop(soft):
 
 def test_the_paper_msc_tree_keeps_its_terminal_states():
     problem, _ = msc_problem(30)
-    qp = msmpc.assemble(problem)
+    qp = msmpc.qp.assemble(problem)
     assert observed_states(qp).size == 4 * 2  # the terminal states of the 4 scenarios
     red = reduce_qp(qp)
     assert prefers_reduced(qp) and reduction_pays(qp, red)
@@ -114,11 +115,11 @@ def test_the_paper_msc_tree_keeps_its_terminal_states():
 
 def test_reduced_answer_maps_back_to_a_full_solution():
     problem, _ = msc_problem(20)
-    qp = msmpc.assemble(problem)
+    qp = msmpc.qp.assemble(problem)
     b = qp.with_initial_state(np.array([0.05, -0.1]))
     sol = ReducedWorkspace(reduce_qp(qp), {}).solve(qp, b)
     v = sol.v
-    full = msmpc.solve_qp(qp, b, solver="clarabel",
+    full = msmpc.solvers.solve_qp(qp, b, solver="clarabel",
                           solver_options={"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10})  # fmt: skip
     assert sol.status == "optimal"
     assert qp.objective(sol.z) == pytest.approx(qp.objective(full.z), rel=1e-7, abs=1e-9)
@@ -131,14 +132,14 @@ def test_reduced_answer_maps_back_to_a_full_solution():
 def test_fully_observed_problems_are_not_reduced():
     prob, _ = msc_problem(10)
     staged = prob.with_options(stage_cost=msmpc.QuadraticCost(Q=np.eye(2), R=[[0.1]]))
-    qp = msmpc.assemble(staged)
+    qp = msmpc.qp.assemble(staged)
     assert observed_states(qp).size == qp.index.x.size  # a stage cost on x_0..x_N
     assert not prefers_reduced(qp)
 
 
 def test_an_eliminated_state_with_a_linear_term_is_left_to_the_full_qp():
     problem, _ = msc_problem(10)
-    qp = msmpc.assemble(problem)
+    qp = msmpc.qp.assemble(problem)
     red = reduce_qp(qp)
     assert red.applies_to(qp)
     q = qp.q.copy()
@@ -174,7 +175,7 @@ def test_bad_input_to_the_reduction_raises():
 
 def test_reduced_certificate_judges_the_recovered_states_and_clips_rounding():
     problem, _ = msc_problem(20)
-    qp = msmpc.assemble(problem)
+    qp = msmpc.qp.assemble(problem)
     b = qp.with_initial_state(np.array([0.0, 0.0]))
     sol = ReducedWorkspace(reduce_qp(qp), {}).solve(qp, b)
     assert sol.certified(1e-6).status == "optimal"
@@ -203,12 +204,12 @@ def test_a_piqp_setting_of_the_wrong_type_is_a_clear_error_on_the_reduced_path()
 
 
 def test_bad_input_to_the_reduced_workspace_and_the_kernel_raises():
-    from msmpc import AffineKernel, DAQPWorkspace
+    from msmpc.solvers import AffineKernel, DAQPWorkspace
 
     with pytest.raises(ValidationError, match="ReducedQP"):
         ReducedWorkspace("qp", {})
     problem, _ = msc_problem(10)
     with pytest.raises(ValidationError, match="dict"):
-        ReducedWorkspace(reduce_qp(msmpc.assemble(problem)), ["eps_abs"])
+        ReducedWorkspace(reduce_qp(msmpc.qp.assemble(problem)), ["eps_abs"])
     with pytest.raises(ValidationError, match="AffineData"):
         AffineKernel(DAQPWorkspace(), "data", np.zeros(1), np.zeros(1))

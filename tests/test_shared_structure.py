@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 
 import msmpc
-from msmpc import shared_structure
+from msmpc.control import shared_structure
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
 import oscillating_masses as om

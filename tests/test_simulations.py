@@ -1,4 +1,4 @@
-"""Vectorised simulation campaigns (msmpc.simulations): exact solutions, executors, storage."""
+"""Vectorised simulation campaigns (msmpc.experiments.simulations): exact solutions, executors, storage."""
 
 import dataclasses
 import functools
@@ -10,7 +10,7 @@ import pytest
 import msmpc
 from msmpc.errors import ShapeError, ValidationError
 from msmpc.executors import worker_count
-from msmpc.simulations import SimulationCampaignResult, run_simulations, settling_time
+from msmpc.experiments.simulations import SimulationCampaignResult, run_simulations, settling_time
 
 T = np.linspace(0.0, 2.0, 41)
 
@@ -168,7 +168,7 @@ def final_mean(result):
 
 
 def test_several_campaigns_in_one_pass_reduced_here_or_on_the_workers():
-    from msmpc.simulations import SimulationCampaign, run_simulation_campaigns
+    from msmpc.experiments.simulations import SimulationCampaign, run_simulation_campaigns
 
     rates = [np.linspace(0.5, 1.0, 5), np.linspace(1.0, 3.0, 8), np.array([-1.0, 2.0])]
     campaigns = [

@@ -139,7 +139,7 @@ def test_two_row_lp_closed_form_matches_an_lp_solver():
 
 
 def test_stacked_terminal_map_matches_the_forward_recursion():
-    from msmpc.condense import _recursion, stacked_terminal_map
+    from msmpc.problem.prediction import _recursion, stacked_terminal_map
 
     rng = np.random.default_rng(1)
     for method in ("zoh", "trapezoidal"):
@@ -151,7 +151,7 @@ def test_stacked_terminal_map_matches_the_forward_recursion():
         ]
         problem = msmpc.MultiStageProblem(systems, 9)
         Sx, Su = _recursion(problem, keep_all=False)
-        Phi, Gamma = msmpc.terminal_map(problem)
+        Phi, Gamma = msmpc.problem.terminal_map(problem)
         np.testing.assert_allclose(Phi, Sx, atol=1e-14)
         np.testing.assert_allclose(Gamma, Su.reshape(Gamma.shape), atol=1e-14)
         bn = np.array([s.B_next for s in systems]) if method == "trapezoidal" else None

@@ -53,30 +53,30 @@ def test_values_only_reassembly_is_bitwise_a_fresh_assembly(seed, robust_horizon
     first, _, _ = random_instance(seed, robust_horizon, branching, N=N, **extra)
     second = other_design(first, 0.9)
     assert second.structure_key == first.structure_key
-    reused = msmpc.assemble(second, like=msmpc.assemble(first))
-    assert_same_qp(reused, msmpc.assemble(second))
+    reused = msmpc.qp.assemble(second, like=msmpc.qp.assemble(first))
+    assert_same_qp(reused, msmpc.qp.assemble(second))
     # and the online data path on top of it
-    d = msmpc.step_data(second, np.full(second.nx, 0.1), u_prev=np.zeros(second.nu))
-    assert_same_qp(msmpc.step_qp(reused, d), msmpc.step_qp(msmpc.assemble(second), d))
+    d = msmpc.qp.step_data(second, np.full(second.nx, 0.1), u_prev=np.zeros(second.nu))
+    assert_same_qp(msmpc.qp.step_qp(reused, d), msmpc.qp.step_qp(msmpc.qp.assemble(second), d))
 
 
 def test_soft_and_worst_problems_reuse_exactly(sasa_problem):
     soft = sasa_problem(horizon=20, soft_terminal=True, x_max=[2.0, 3.0], soft_state=True)
     other = soft.with_options(x_max=[1.5, 2.5])
-    assert_same_qp(msmpc.assemble(other, like=msmpc.assemble(soft)), msmpc.assemble(other))
+    assert_same_qp(msmpc.qp.assemble(other, like=msmpc.qp.assemble(soft)), msmpc.qp.assemble(other))
     worst = msmpc.MultiStageProblem(
         systems=soft.systems, horizon=20, robust_horizon="full", objective="worst",
         terminal_cost=msmpc.QuadraticCost(q=[-1.0, 0.0]), u_min=-1, u_max=1,
     )  # fmt: skip
     w2 = worst.with_options(u_max=0.8, u_min=-0.8)
-    assert_same_qp(msmpc.assemble(w2, like=msmpc.assemble(worst)), msmpc.assemble(w2))
+    assert_same_qp(msmpc.qp.assemble(w2, like=msmpc.qp.assemble(worst)), msmpc.qp.assemble(w2))
 
 
 def test_a_different_structure_is_assembled_from_scratch(sasa_problem):
     a = sasa_problem(horizon=20)
     b = a.with_options(stage_cost=msmpc.QuadraticCost(R=[[1.0]]))
     assert a.structure_key != b.structure_key
-    assert_same_qp(msmpc.assemble(b, like=msmpc.assemble(a)), msmpc.assemble(b))
+    assert_same_qp(msmpc.qp.assemble(b, like=msmpc.qp.assemble(a)), msmpc.qp.assemble(b))
 
 
 def test_sliced_shrink_equals_the_validated_reconstruction():
@@ -91,7 +91,7 @@ def test_sliced_shrink_equals_the_validated_reconstruction():
             for x, y in zip(getattr(fast, prop), getattr(slow, prop)):
                 np.testing.assert_array_equal(x, y, err_msg=prop)
         assert fast.structure_key == slow.structure_key
-        assert_same_qp(msmpc.assemble(fast), msmpc.assemble(slow))
+        assert_same_qp(msmpc.qp.assemble(fast), msmpc.qp.assemble(slow))
 
 
 def test_shrinking_mpc_results_unchanged_by_reuse(sasa_problem):

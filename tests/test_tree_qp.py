@@ -8,7 +8,7 @@ import msmpc
 
 def test_dimensions_and_index_map(sasa_problem):
     prob = sasa_problem(robust_horizon=3, horizon=20)
-    qp = msmpc.assemble(prob)
+    qp = msmpc.qp.assemble(prob)
     S, N, nx, nu = 4, 20, 2, 1
     assert qp.n_variables == S * ((N + 1) * nx + N * nu)
     assert qp.n_equalities == S * nx + S * N * nx + 3 * 3 * nu  # init + dynamics + NA pairs
@@ -25,7 +25,7 @@ def test_dimensions_and_index_map(sasa_problem):
 
 def test_nonanticipativity_rows_chain_each_node():
     prob, _ = random_problem(0, robust_horizon=2)
-    qp = msmpc.assemble(prob)
+    qp = msmpc.qp.assemble(prob)
     idx = qp.index
     for (k, s, t), rows in zip(idx.nonanticipativity_pairs, idx.nonanticipativity_rows):
         block = qp.A[rows].toarray()
@@ -48,12 +48,12 @@ def test_dynamics_rows_hold_at_solution(sasa_problem):
 
 def test_sparsity_pattern_independent_of_values(sasa_problem):
     """Same structure, other parameter values -> identical CSC patterns (enables update())."""
-    a = msmpc.assemble(sasa_problem(robust_horizon=1, horizon=15))
+    a = msmpc.qp.assemble(sasa_problem(robust_horizon=1, horizon=15))
     v = msmpc.Box(lower=[2.0, 0.8], upper=[4.0, 1.2]).vertices()
     systems = [
         msmpc.LinearSystem([[0, 1], [-k / J, 0]], [[0], [1 / J]]).discretize(1 / 15) for k, J in v
     ]
-    b = msmpc.assemble(
+    b = msmpc.qp.assemble(
         msmpc.MultiStageProblem(
             systems=systems,
             horizon=15,
@@ -72,8 +72,8 @@ def test_sparsity_pattern_independent_of_values(sasa_problem):
 
 def test_workspace_updates_instead_of_setup(sasa_problem):
     prob = sasa_problem(robust_horizon=1, horizon=15)
-    qp = msmpc.assemble(prob)
-    ws = msmpc.PIQPWorkspace()
+    qp = msmpc.qp.assemble(prob)
+    ws = msmpc.solvers.PIQPWorkspace()
     s1 = ws.solve(qp, qp.with_initial_state([0.0, 0.0]))
     s2 = ws.solve(qp, qp.with_initial_state([0.0, 0.05]))
     assert (ws.n_setups, ws.n_updates) == (1, 1)
@@ -81,11 +81,11 @@ def test_workspace_updates_instead_of_setup(sasa_problem):
     assert qp.objective(s2.z) == pytest.approx(fresh.objective, rel=1e-9)
     assert s1.status == s2.status == "optimal"
     # another design with the same structure: still an update, not a setup
-    other = msmpc.assemble(sasa_problem(robust_horizon=1, horizon=15, u_max=0.8))
+    other = msmpc.qp.assemble(sasa_problem(robust_horizon=1, horizon=15, u_max=0.8))
     s3 = ws.solve(other, other.with_initial_state([0.0, 0.0]))
     assert ws.n_setups == 1 and ws.n_updates == 2 and s3.status == "optimal"
     # a different structure triggers a new setup
-    other = msmpc.assemble(sasa_problem(robust_horizon=2, horizon=15))
+    other = msmpc.qp.assemble(sasa_problem(robust_horizon=2, horizon=15))
     ws.solve(other, other.b)
     assert ws.n_setups == 2
 
@@ -164,22 +164,22 @@ def test_stagewise_shrink_rebranches():
 
 
 def test_assemble_like_reuses_structure_and_equals_fresh(sasa_problem):
-    first = msmpc.assemble(sasa_problem(robust_horizon=1, horizon=12))
+    first = msmpc.qp.assemble(sasa_problem(robust_horizon=1, horizon=12))
     prob = sasa_problem(robust_horizon=1, horizon=12, u_max=0.7)
-    fresh = msmpc.assemble(prob)
-    reused = msmpc.assemble(prob, like=first)
+    fresh = msmpc.qp.assemble(prob)
+    reused = msmpc.qp.assemble(prob, like=first)
     assert reused.csc_maps["A"] is first.csc_maps["A"]  # structure shared, values new
     for name in ("P", "A", "G"):
         assert (getattr(reused, name) != getattr(fresh, name)).nnz == 0
     np.testing.assert_array_equal(reused.ub, fresh.ub)
     # a different structure is detected and assembled from scratch
-    other = msmpc.assemble(sasa_problem(robust_horizon=3, horizon=12), like=first)
+    other = msmpc.qp.assemble(sasa_problem(robust_horizon=3, horizon=12), like=first)
     assert other.csc_maps["A"] is not first.csc_maps["A"]
-    assert abs(other.A - msmpc.assemble(sasa_problem(robust_horizon=3, horizon=12)).A).max() == 0
+    assert abs(other.A - msmpc.qp.assemble(sasa_problem(robust_horizon=3, horizon=12)).A).max() == 0
 
 
 def test_duplicate_triplets_are_summed():
-    from msmpc.tree_qp import _csc
+    from msmpc.qp.assembly import _csc
 
     mat, cmap = _csc(np.array([0, 0, 1]), np.array([1, 1, 0]), np.array([1.0, 2.0, 5.0]), (2, 2))
     assert cmap is None and mat[0, 1] == 3.0 and mat[1, 0] == 5.0
@@ -202,10 +202,10 @@ def test_condensing_reproduces_the_sparse_solution(method):
     )
     x0 = np.array([[0.1, 0.0], [0.0, 0.2], [0.0, 0.0], [-0.1, 0.1]])
     plan = msmpc.solve(prob, x0)
-    Sx, Su = msmpc.prediction_matrices(prob)
+    Sx, Su = msmpc.problem.prediction_matrices(prob)
     pred = np.einsum("skij,sj->ski", Sx, x0) + np.einsum("skicm,scm->ski", Su, plan.u)
     np.testing.assert_allclose(pred, plan.x, atol=1e-9)
-    Phi, Gamma = msmpc.terminal_map(prob)
+    Phi, Gamma = msmpc.problem.terminal_map(prob)
     np.testing.assert_allclose(Phi @ x0[..., None], Sx[:, -1] @ x0[..., None], atol=1e-12)
     xN = np.einsum("sij,sj->si", Phi, x0) + np.einsum("sic,sc->si", Gamma, plan.u.reshape(4, -1))
     np.testing.assert_allclose(xN, plan.x[:, -1], atol=1e-9)

@@ -251,7 +251,7 @@ def test_scenario_count_and_order_with_disturbance():
     problem, _, _ = random_instance(0, 1)
     assert problem.n_scenarios == 4  # 2 systems x 2 disturbance vertices
     # scenario s = i * n_w + j: offsets of scenario 1 use system 0, vertex w = +1
-    E0 = problem._E[0, 0]
+    E0 = problem.resolved.dynamics.E[0, 0]
     np.testing.assert_allclose(problem.c[1, 0] - problem.c[0, 0], E0 @ [2.0], atol=1e-12)
     stagewise, _, _ = random_instance(0, 2, "stagewise")
     assert stagewise.n_scenarios == 16
@@ -275,7 +275,9 @@ def test_online_update_is_a_fresh_assembly(options, exact):
         online = dict(u_prev=u_prev, x_ref=x_ref, u_ref=data["u_ref"])
         mpc.step(x, **online)
         _, updated_qp, *_ = mpc._last
-        fresh_qp = msmpc.step_qp(msmpc.assemble(problem), msmpc.step_data(problem, x, **online))
+        fresh_qp = msmpc.qp.step_qp(
+            msmpc.qp.assemble(problem), msmpc.qp.step_data(problem, x, **online)
+        )
         for a, b in zip(_qp_arrays(updated_qp), _qp_arrays(fresh_qp)):
             np.testing.assert_array_equal(a, b)  # the data path is exact
         fresh = msmpc.solve(problem, x, **online, solver_options=options)

@@ -15,13 +15,13 @@ compare it with :func:`scipy.integrate.solve_ivp` (Radau, tight tolerances) on s
 The hold law uses each plant's own stiffness k (perfect knowledge, as in the paper's code).
 
 Settling time: the last time at which :math:`|\xi_2(t)|` exceeds ``band`` times its maximum
-over the run (:func:`msmpc.simulations.settling_time`); the paper's text says a ±0.02 % band,
+over the run (:func:`msmpc.experiments.settling_time`); the paper's text says a ±0.02 % band,
 its code 2 % — both are reported.
 
 The investigations run on msmpc's simulation campaigns: :class:`TrackingSimulator` is the
 vectorised simulator, :func:`tracking_campaign` is one system's campaign over its samples, and
 :func:`run_systems` runs all systems' campaigns in one pass of
-:func:`msmpc.simulations.run_simulation_campaigns` (batches on any executor, results in input
+:func:`msmpc.experiments.run_simulation_campaigns` (batches on any executor, results in input
 order, failed batches kept and counted), summarising each as it completes.
 """
 
@@ -34,7 +34,7 @@ import numpy as np
 
 import msmpc
 from msmpc._validation import check_options
-from msmpc.simulations import (
+from msmpc.experiments.simulations import (
     SimulationCampaign,
     SimulationCampaignResult,
     run_simulation_campaigns,
@@ -239,7 +239,7 @@ class TrackingSimulator:
 
     ``simulator(parameters, x0s)`` with ``parameters`` columns :math:`(k, J)` and ``x0s``
     columns :math:`(\xi_1, \xi_2)` at t = 0 returns ``(t, x)``, ``x`` of shape
-    (plants, records, 2) (:func:`msmpc.simulations.run_simulations`); every sample is
+    (plants, records, 2) (:func:`msmpc.experiments.run_simulations`); every sample is
     integrated independently of the others (elementwise), so batching changes no number.
     ``options`` are :func:`simulate_tracking`'s keyword arguments (``dt``, ``t_end``, ...).
     """
@@ -327,7 +327,7 @@ def tracking_campaign(
     batch_size: int | None = None,
     **sim: Any,
 ) -> SimulationCampaign:
-    r"""Return the :class:`~msmpc.simulations.SimulationCampaign` of one closed-loop system.
+    r"""Return the :class:`~msmpc.experiments.SimulationCampaign` of one closed-loop system.
 
     :class:`TrackingSimulator` (options ``sim``) on the plants ``(k, J)`` from
     :math:`(\xi_1, \xi_2) = (0, \xi_{2,0})`, in batches of ``batch_size`` (default: one
@@ -416,7 +416,7 @@ def run_systems(
     """Simulate the closed-loop systems ``tasks``: samples, then one pass of their campaigns.
 
     Every task is ``(system, kind, sampling, ref, mu_k, n, seed, unc, dt)``; the campaigns
-    share the executor's workers (:func:`msmpc.simulations.run_simulation_campaigns`), each
+    share the executor's workers (:func:`msmpc.experiments.run_simulation_campaigns`), each
     summarised as soon as it completes.
     """
     campaigns = []

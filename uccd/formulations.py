@@ -306,7 +306,7 @@ class MSCEvaluator:
         self.terminal_penalty = terminal_penalty
         self.true_J = self.unc.mu_J if true_J is None else true_J
         self.true_xi20 = self.unc.mu_xi20 if true_xi20 is None else true_xi20
-        self.workspaces: dict[Any, msmpc.PIQPWorkspace] = {}
+        self.workspaces: dict[Any, msmpc.solvers.PIQPWorkspace] = {}
         self.n_evaluations = 0
 
     def evaluate(self, mu_k: float, keep_plan: bool = False) -> MSCEvaluation:

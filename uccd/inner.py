@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 import msmpc
-from msmpc.solve import solve_qp
+from msmpc.solvers.certified import solve_qp
 
 from .sasa import SASAPlant, sasa_system
 
@@ -69,9 +69,9 @@ class InnerLP:
     method : {"trapezoidal", "zoh", "euler"}
     plant : SASAPlant
     solver, solver_options
-        Passed to :func:`msmpc.solve_qp`; PIQP (default) reuses one workspace.
+        Passed to :func:`msmpc.solvers.solve_qp`; PIQP (default) reuses one workspace.
     equilibrate : bool
-        Passed to :func:`msmpc.solve_qp`.  Off by default: the SASA LPs are in well-scaled
+        Passed to :func:`msmpc.solvers.solve_qp`.  Off by default: the SASA LPs are in well-scaled
         units (states and inputs of order one), but a stiff realisation's terminal bound
         ``u_max / k`` is small enough for msmpc's scaling check to equilibrate them, which
         costs a third of an SE study and changes nothing — raw and equilibrated solves
@@ -98,7 +98,9 @@ class InnerLP:
         if not isinstance(equilibrate, (bool, np.bool_)):
             raise msmpc.ValidationError(f"equilibrate must be True or False, got {equilibrate!r}")
         self.equilibrate = bool(equilibrate)
-        self.workspace = msmpc.PIQPWorkspace(**self.solver_options) if solver == "piqp" else None
+        self.workspace = (
+            msmpc.solvers.PIQPWorkspace(**self.solver_options) if solver == "piqp" else None
+        )
         self.t = np.linspace(0.0, self.plant.tf, self.nt)
         self.n_solves = 0
         self.n_failed = 0
@@ -125,7 +127,7 @@ class InnerLP:
         """Solve for one realisation; ``k_stationary`` defaults to ``k``."""
         k_stat = k if k_stationary is None else k_stationary
         like = self.workspace.last_qp if self.workspace is not None else None
-        qp = msmpc.assemble(self.problem(k, J, k_stat), like=like)  # same structure: reuse CSC
+        qp = msmpc.qp.assemble(self.problem(k, J, k_stat), like=like)  # same structure: reuse CSC
         sol = solve_qp(
             qp,
             qp.with_initial_state(np.array([0.0, xi20])),

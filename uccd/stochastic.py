@@ -11,7 +11,7 @@ For a design :math:`\mu_k` every sample / quadrature node :math:`z` defines a re
 mean :math:`\mathbb E[\xi_1(t_f)]` over :math:`\mu_k \ge k_s\sigma_k`.
 
 Inner LPs are solved in batches: the samples of a batch are stacked trapezoidal systems whose
-states :func:`msmpc.condense.stacked_terminal_map` eliminates in one vectorised pass, leaving
+states :func:`msmpc.problem.stacked_terminal_map` eliminates in one vectorised pass, leaving
 per sample an LP in the ``nt`` controls with two rows; a warm-started HiGHS model
 (``highspy``, extra ``highs``) or, without it, PIQP's dense solver solves them, and the outer
 search's objective-only evaluations use their exact closed form (:func:`solve_two_row_lps`).
@@ -31,8 +31,8 @@ from typing import Any
 import numpy as np
 
 import msmpc
-from msmpc.condense import stacked_terminal_map
 from msmpc.executors import ordered_map
+from msmpc.problem.prediction import stacked_terminal_map
 
 from .outer import OuterResult, evaluate_fixed, maximize_scalar
 from .propagation import (

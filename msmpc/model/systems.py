@@ -1,0 +1,295 @@
+r"""Linear systems: continuous time, and their discretisations.
+
+A :class:`LinearSystem` is :math:`\dot x = A x + B u + c + E w` (affine term :math:`c`,
+additive disturbance :math:`w`).  :meth:`LinearSystem.discretize` returns a
+:class:`DiscreteSystem` in the general one-step form
+
+.. math::  x_{k+1} = A_d\,x_k + B_d\,u_k + B^{+}_d\,u_{k+1} + c_d + E_d\,w_k,
+
+with :math:`w` held constant over the step,
+which covers zero-order hold and forward Euler (:math:`B^{+}_d = 0`) as well as the
+trapezoidal / first-order-hold "TR" defects of direct transcription, whose controls live on
+the :math:`N+1` grid points.
+"""
+
+from __future__ import annotations
+
+from dataclasses import KW_ONLY, dataclass, field
+from typing import Any
+
+import numpy as np
+import scipy.linalg
+
+from .._validation import as_array, check_choice, check_finite
+from ..errors import ShapeError, ValidationError
+
+__all__ = ["DISCRETIZATION_METHODS", "DiscreteSystem", "LinearSystem"]
+
+#: Discretisation methods understood by :meth:`LinearSystem.discretize`.
+DISCRETIZATION_METHODS = ("zoh", "trapezoidal", "foh", "euler")
+
+
+def _frozen(arr: np.ndarray) -> np.ndarray:
+    arr = np.array(arr, dtype=float)
+    arr.setflags(write=False)
+    return arr
+
+
+def _optional_matrix(name: str, value: Any, rows: int, vector: bool) -> np.ndarray | None:
+    """Validate an optional affine vector ``c`` (rows,) or matrix ``E`` (rows, nw)."""
+    if value is None:
+        return None
+    arr = check_finite(name, as_array(name, value))
+    if vector:
+        if arr.shape != (rows,):
+            raise ShapeError(f"{name} must have shape ({rows},), got {arr.shape}")
+        return arr
+    if arr.ndim == 1:
+        arr = arr.reshape(-1, 1)
+    if arr.ndim != 2 or arr.shape[0] != rows or arr.shape[1] == 0:
+        raise ShapeError(f"{name} must have shape ({rows}, nw) with nw >= 1, got {arr.shape}")
+    return arr
+
+
+def _matrices(A: Any, B: Any, names: tuple[str, str] = ("A", "B")) -> tuple[np.ndarray, ...]:
+    a = check_finite(names[0], as_array(names[0], A, ndim=2))
+    b = as_array(names[1], B)
+    if b.ndim == 1:  # a single-input column given flat
+        b = b.reshape(-1, 1)
+    check_finite(names[1], b)
+    if b.ndim != 2:
+        raise ShapeError(f"{names[1]} must be 2-dimensional, got shape {b.shape}")
+    if a.shape[0] != a.shape[1] or a.shape[0] == 0:
+        raise ShapeError(f"{names[0]} must be square and non-empty, got shape {a.shape}")
+    if b.shape[0] != a.shape[0] or b.shape[1] == 0:
+        raise ShapeError(
+            f"{names[1]} must have shape ({a.shape[0]}, nu) with nu >= 1 to match "
+            f"{names[0]} {a.shape}, got {b.shape}"
+        )
+    return a, b
+
+
+@dataclass(frozen=True, eq=False)
+class DiscreteSystem:
+    r"""Discrete-time system :math:`x_{k+1} = A x_k + B u_k + B_{next} u_{k+1} + c + E w_k`.
+
+    Parameters
+    ----------
+    A : array_like, shape (nx, nx)
+        State transition matrix.
+    B : array_like, shape (nx, nu)
+        Input matrix of the control at the start of the step.
+    B_next : array_like, shape (nx, nu), optional
+        Input matrix of the control at the end of the step (first-order hold / trapezoidal
+        transcription).  ``None`` (default) means zero: a zero-order-hold type system.
+    c : array_like, shape (nx,), optional
+        Affine term (keyword only; ``None`` = zero), e.g. gravity or a linearisation offset.
+    E : array_like, shape (nx, nw), optional
+        Disturbance input matrix (keyword only; ``None`` = no disturbance input).  The
+        disturbance values come from the problem's ``disturbance`` set (or are passed to
+        :meth:`step`).
+    dt : float, optional
+        Sampling time the system was obtained with (informative; ``None`` if unknown).
+    method : str
+        How it was obtained (``"zoh"``, ``"trapezoidal"``, ``"euler"`` or ``"given"``).
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    B_next: np.ndarray | None = None
+    _: KW_ONLY
+    c: np.ndarray | None = None
+    E: np.ndarray | None = None
+    dt: float | None = None
+    method: str = "given"
+    nx: int = field(init=False)
+    nu: int = field(init=False)
+
+    def __post_init__(self) -> None:
+        a, b = _matrices(self.A, self.B)
+        c = _optional_matrix("c", self.c, a.shape[0], vector=True)
+        e = _optional_matrix("E", self.E, a.shape[0], vector=False)
+        object.__setattr__(self, "c", None if c is None or not np.any(c) else _frozen(c))
+        object.__setattr__(self, "E", None if e is None else _frozen(e))
+        object.__setattr__(self, "A", _frozen(a))
+        object.__setattr__(self, "B", _frozen(b))
+        if self.B_next is not None:
+            bn = check_finite("B_next", as_array("B_next", self.B_next))
+            if bn.ndim == 1:
+                bn = bn.reshape(-1, 1)
+            if bn.shape != b.shape:
+                raise ShapeError(f"B_next must have the shape of B {b.shape}, got {bn.shape}")
+            object.__setattr__(self, "B_next", None if not np.any(bn) else _frozen(bn))
+        if self.dt is not None:
+            check_dt(self.dt)
+        object.__setattr__(self, "nx", a.shape[0])
+        object.__setattr__(self, "nu", b.shape[1])
+
+    @classmethod
+    def from_trusted(cls, A, B, c, dt: float | None, method: str) -> DiscreteSystem:
+        """Build from arrays already checked (finite, shapes (nx, nx), (nx, nu), (nx,)).
+
+        Internal fast path of batched linearisation: skips the constructor's validation.
+        """
+        obj = object.__new__(cls)
+        values = {
+            "A": _frozen(A), "B": _frozen(B), "B_next": None,
+            "c": _frozen(c) if c is not None and np.any(c) else None, "E": None,
+            "dt": dt, "method": method, "nx": A.shape[0], "nu": B.shape[1],
+        }  # fmt: skip
+        for name, val in values.items():
+            object.__setattr__(obj, name, val)
+        return obj
+
+    @property
+    def nw(self) -> int:
+        """Number of disturbance inputs (0 without ``E``)."""
+        return 0 if self.E is None else self.E.shape[1]
+
+    @property
+    def uses_next_control(self) -> bool:
+        """Whether the step depends on :math:`u_{k+1}` (first-order hold / trapezoidal)."""
+        return self.B_next is not None
+
+    def step(self, x: Any, u: Any, u_next: Any = None, w: Any = None) -> np.ndarray:
+        """Advance one step from ``x`` with ``u`` (``u_next`` if needed, disturbance ``w``)."""
+        x = np.asarray(x, dtype=float)
+        u = np.asarray(u, dtype=float).reshape(self.nu)
+        out = self.A @ x + self.B @ u
+        if self.c is not None:
+            out = out + self.c
+        if w is not None:
+            if self.E is None:
+                raise ValidationError("a disturbance w was given but this system has no E")
+            out = out + self.E @ np.asarray(w, dtype=float).reshape(self.nw)
+        if self.B_next is not None:
+            if u_next is None:
+                raise ValidationError(
+                    f"this {self.method} system depends on the next control: pass u_next"
+                )
+            out = out + self.B_next @ np.asarray(u_next, dtype=float).reshape(self.nu)
+        return out
+
+
+def check_dt(dt: Any) -> float:
+    if (
+        isinstance(dt, bool)
+        or not isinstance(dt, (int, float, np.integer, np.floating))
+        or not np.isfinite(float(dt))
+        or dt <= 0
+    ):
+        raise ValidationError(f"dt must be a finite number > 0, got {dt!r}")
+    return float(dt)
+
+
+@dataclass(frozen=True, eq=False)
+class LinearSystem:
+    r"""Continuous-time affine system :math:`\dot x = A x + B u + c + E w`.
+
+    Parameters
+    ----------
+    A : array_like, shape (nx, nx)
+    B : array_like, shape (nx, nu)
+    c : array_like, shape (nx,), optional
+        Constant affine term (keyword only).
+    E : array_like, shape (nx, nw), optional
+        Disturbance input matrix (keyword only).
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    _: KW_ONLY
+    c: np.ndarray | None = None
+    E: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        a, b = _matrices(self.A, self.B)
+        object.__setattr__(self, "A", _frozen(a))
+        object.__setattr__(self, "B", _frozen(b))
+        c = _optional_matrix("c", self.c, a.shape[0], vector=True)
+        e = _optional_matrix("E", self.E, a.shape[0], vector=False)
+        object.__setattr__(self, "c", None if c is None else _frozen(c))
+        object.__setattr__(self, "E", None if e is None else _frozen(e))
+
+    @property
+    def nx(self) -> int:
+        """Number of states."""
+        return self.A.shape[0]
+
+    @property
+    def nu(self) -> int:
+        """Number of inputs."""
+        return self.B.shape[1]
+
+    def discretize(self, dt: float, method: str = "zoh") -> DiscreteSystem:
+        r"""Discretise with step ``dt``.
+
+        Parameters
+        ----------
+        dt : float
+            Step size, > 0.
+        method : {"zoh", "trapezoidal", "foh", "euler"}
+            * ``"zoh"`` — exact for piecewise-constant input:
+              :math:`\exp\!\left(\begin{smallmatrix}A & B\\ 0 & 0\end{smallmatrix} dt\right)
+              = \left(\begin{smallmatrix}A_d & B_d\\ 0 & I\end{smallmatrix}\right)`,
+              with :math:`B` augmented by the columns :math:`c` and :math:`E` (affine term and
+              disturbance held constant over the step) to give :math:`c_d, E_d`.
+            * ``"trapezoidal"`` (alias ``"foh"``) — the DTQP "TR" defect
+              :math:`x_{k+1}-x_k = \tfrac{h}{2}(A x_k + B u_k + A x_{k+1} + B u_{k+1})`,
+              solved for :math:`x_{k+1}`: with :math:`M = I - \tfrac h2 A`,
+              :math:`A_d = M^{-1}(I + \tfrac h2 A)`, :math:`B_d = B^+_d = M^{-1}\tfrac h2 B`,
+              :math:`c_d = M^{-1} h c`, :math:`E_d = M^{-1} h E` (c, w constant over the step).
+            * ``"euler"`` — :math:`A_d = I + hA`, :math:`B_d = hB`, :math:`c_d = hc`,
+              :math:`E_d = hE`.
+
+        Returns
+        -------
+        DiscreteSystem
+        """
+        h = check_dt(dt)
+        check_choice("method", method, DISCRETIZATION_METHODS)
+        nx = self.nx
+        # inputs held constant over the step: [u; 1; w] (only the parts that exist)
+        parts = [self.B] + ([self.c[:, None]] if self.c is not None else [])
+        extra = np.column_stack(parts + ([self.E] if self.E is not None else []))
+        if method == "zoh":
+            n_in = extra.shape[1]
+            aug = np.zeros((nx + n_in, nx + n_in))
+            aug[:nx, :nx] = self.A * h
+            aug[:nx, nx:] = extra * h
+            with np.errstate(all="ignore"):
+                phi = scipy.linalg.expm(aug)
+            if not np.all(np.isfinite(phi)):
+                raise ValidationError(
+                    f"zoh discretisation overflows for dt={h}: exp(A dt) is not finite; "
+                    "use a smaller dt"
+                )
+            a_d, b_all = phi[:nx, :nx], phi[:nx, nx:]
+            b_next = None
+        elif method == "euler":
+            a_d, b_all, b_next = np.eye(nx) + h * self.A, h * extra, None
+        else:
+            m = np.eye(nx) - 0.5 * h * self.A
+            if np.linalg.cond(m) > 1e12:
+                raise ValidationError(
+                    f"trapezoidal discretisation is singular for dt={h}: I - dt/2 A is not "
+                    "invertible"
+                )
+            a_d = np.linalg.solve(m, np.eye(nx) + 0.5 * h * self.A)
+            scale = np.concatenate(
+                [np.full(self.nu, 0.5 * h), np.full(extra.shape[1] - self.nu, h)]
+            )
+            b_all = np.linalg.solve(m, extra * scale)
+            b_next = b_all[:, : self.nu]
+            method = "trapezoidal"
+        nu = self.nu
+        n_c = 0 if self.c is None else 1
+        return DiscreteSystem(
+            a_d,
+            b_all[:, :nu],
+            B_next=b_next,
+            c=None if self.c is None else b_all[:, nu],
+            E=None if self.E is None else b_all[:, nu + n_c :],
+            dt=h,
+            method=method,
+        )
