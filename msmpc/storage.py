@@ -9,7 +9,7 @@ truncated one.  :func:`load` refuses, with a :class:`~msmpc.errors.ValidationErr
 the path, a file that is not an msmpc result, is corrupted, or was written by a newer
 format.
 
-Registered types: :class:`~msmpc.plan.Plan`, :class:`~msmpc.simulate.ClosedLoopResult`, and
+Registered types: :class:`~msmpc.Plan`, :class:`~msmpc.ClosedLoopResult`, and
 the campaign results of :mod:`msmpc.experiments`.
 """
 
@@ -191,8 +191,8 @@ def load(path: Any) -> Any:
     only after its declared size is checked (:data:`MAX_MEMBER_BYTES`); anything malformed
     — not a zip, no or a corrupted field table, fields of another type — is a
     :class:`~msmpc.errors.ValidationError` naming the path.  A loaded
-    :class:`~msmpc.plan.Plan` keeps the residuals it was saved with; re-certify it with
-    :func:`msmpc.certificate.kkt_residuals` on its QP when the file is not yours.
+    :class:`~msmpc.Plan` keeps the residuals it was saved with; re-certify it with
+    :func:`msmpc.qp.kkt_residuals` on its QP when the file is not yours.
     """
     path = Path(path)
     if path.is_dir():

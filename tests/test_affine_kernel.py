@@ -17,6 +17,22 @@ import oscillating_masses as om
 pytest.importorskip("daqp")
 
 
+def _x_kernels(ctrl):
+    """The x-only kernels of a controller, keyed (remaining horizon, has u_prev)."""
+    return {(r, has_u): k for (r, _), h in ctrl.horizons.items() for has_u, k in h.kernels.items()}
+
+
+def _data_kernel_keys(ctrl):
+    """(remaining horizon, has u_prev, data signature) of every data kernel."""
+    return [(r, *key) for (r, _), h in ctrl.horizons.items() for key in h.data_kernels]
+
+
+def _drop_kernels(ctrl):
+    for h in ctrl.horizons.values():
+        h.kernels.clear()
+        h.data_kernels.clear()
+
+
 def _spring_mass(N=20, **kw):
     sys_ = msmpc.LinearSystem([[0.0, 1.0], [-2.0, -0.4]], [[0.0], [1.0]]).discretize(0.1, "zoh")
     Q = np.diag([20.0, 1.0])
@@ -42,7 +58,7 @@ def _twin_loops(prob, plant, x0, steps, *, resets=1, perturb=None, **kw):
             x = np.array(x0, dtype=float)
             for k in range(steps):
                 if name == "general":
-                    ctrl._kernels.clear()  # every step on the general path
+                    _drop_kernels(ctrl)  # every step on the general path
                 u = ctrl.step(x)
                 out[name].append((u.copy(), ctrl.last_plan))
                 x = plant[0] @ x + plant[1] @ u
@@ -52,7 +68,7 @@ def _twin_loops(prob, plant, x0, steps, *, resets=1, perturb=None, **kw):
 
 
 def _assert_twins(fast, general, out):
-    assert fast._kernels or fast._data_kernels  # the fast controller had kernels to run on
+    assert _x_kernels(fast) or _data_kernel_keys(fast)  # the fast controller had kernels to run on
     for (u_f, plan_f), (u_g, plan_g) in zip(out["fast"], out["general"], strict=True):
         np.testing.assert_allclose(u_f, u_g, rtol=0, atol=1e-12)
         assert plan_f.status == plan_g.status == "optimal"
@@ -68,7 +84,7 @@ def test_kernel_steps_equal_the_general_path_receding():
     prob, plant = _spring_mass()
     fast, general, out = _twin_loops(prob, plant, [1.8, 0.0], 40)
     _assert_twins(fast, general, out)
-    assert fast._kernels
+    assert _x_kernels(fast)
     assert all(-2.0 <= u[0] <= 2.0 for u, _ in out["fast"])
 
 
@@ -78,7 +94,7 @@ def test_kernel_with_rate_terms_and_scenarios_equals_the_general_path():
         prob, (om.A, om.B), om.initial_state(), 25, initial_input=np.zeros(1)
     )
     _assert_twins(fast, general, out)
-    assert (om.HORIZON, True) in fast._kernels
+    assert (om.HORIZON, True) in _x_kernels(fast)
     assert all(abs(u[0]) <= 0.5 for u, _ in out["fast"])
 
 
@@ -89,7 +105,7 @@ def test_kernel_in_shrinking_mode_across_resets():
         prob, (prob.A[0, 0], prob.B[0, 0]), x0, 8, resets=2, mode="shrinking"
     )
     _assert_twins(fast, general, out)
-    assert len(fast._kernels) == 8  # one per horizon length, used after the first loop
+    assert len(_x_kernels(fast)) == 8  # one per horizon length, used after the first loop
 
 
 def test_soft_constraints_take_no_kernel_and_every_step_is_certified():
@@ -98,7 +114,7 @@ def test_soft_constraints_take_no_kernel_and_every_step_is_certified():
     # the general path, certified in full, and the slack is still recorded
     prob, plant = _spring_mass(soft_state=True, x_min=[-np.inf, -0.3], x_max=[np.inf, 0.3])
     fast, _general, out = _twin_loops(prob, plant, [1.8, 0.0], 30, solver="daqp")
-    assert not fast._kernels and not fast._data_kernels
+    assert not _x_kernels(fast) and not _data_kernel_keys(fast)
     for (u_f, plan_f), (u_g, plan_g) in zip(out["fast"], out["general"], strict=True):
         np.testing.assert_allclose(u_f, u_g, rtol=0, atol=1e-12)
         assert plan_f.is_optimal() and plan_g.is_optimal()
@@ -122,7 +138,7 @@ def test_infeasible_step_leaves_the_kernel_for_the_policy_and_comes_back():
     x = x0
     for _ in range(3):
         x = om.A @ x + om.B @ raising.step(x)
-    assert raising._kernels
+    assert _x_kernels(raising)
     with pytest.raises(InfeasibleError):
         raising.step(np.array([3.0, 0.0, 0.0, 0.0]))
 
@@ -131,7 +147,7 @@ def test_unusual_or_bad_states_take_the_validating_path():
     prob, _ = _spring_mass()
     ctrl = msmpc.MPC(prob)
     ctrl.step(np.array([1.0, 0.0]))
-    assert ctrl._kernels
+    assert _x_kernels(ctrl)
     u_list = ctrl.step([0.9, 0.1])  # a list: validated and converted, same answer
     ctrl2 = msmpc.MPC(prob)
     ctrl2.step(np.array([1.0, 0.0]))
@@ -150,7 +166,7 @@ def test_certificate_tolerance_is_read_at_every_step():
     x = np.array([1.8, 0.0])
     for _ in range(3):
         x = plant[0] @ x + plant[1] @ ctrl.step(x)
-    kernel = next(iter(ctrl._kernels.values()))
+    kernel = next(iter(_x_kernels(ctrl).values()))
     assert isinstance(kernel, AffineKernel)
     assert kernel.run(np.append(x, 1.0), tol=-1.0) is None  # nothing passes a negative tolerance
     assert kernel.run(np.append(x, 1.0), tol=1e-6) is not None
@@ -160,9 +176,9 @@ def test_update_systems_drops_the_kernels():
     prob, plant = _spring_mass()
     ctrl = msmpc.MPC(prob)
     ctrl.step(np.array([1.0, 0.0]))
-    assert ctrl._kernels
+    assert _x_kernels(ctrl)
     ctrl.update_systems([msmpc.DiscreteSystem(plant[0], 1.1 * plant[1])])
-    assert not ctrl._kernels
+    assert not _x_kernels(ctrl)
     u = ctrl.step(np.array([1.0, 0.0]))
     ref = msmpc.MPC(prob.with_systems([msmpc.DiscreteSystem(plant[0], 1.1 * plant[1])]))
     np.testing.assert_allclose(u, ref.step(np.array([1.0, 0.0])), atol=1e-10)
@@ -176,8 +192,7 @@ def _data_twins(prob, plant, x0, steps, data_for, **kw):
         x = np.array(x0, dtype=float)
         for k in range(steps):
             if name == "general":
-                ctrl._kernels.clear()
-                ctrl._data_kernels.clear()
+                _drop_kernels(ctrl)
             u = ctrl.step(x, **data_for(k))
             out[name].append((u.copy(), ctrl.last_plan))
             x = plant[0] @ x + plant[1] @ u
@@ -197,7 +212,7 @@ def test_data_kernel_steps_equal_the_general_path():
         prob, (om.A, om.B), om.initial_state(), 30, data_for, initial_input=np.zeros(1)
     )
     _assert_twins(fast, general, out)
-    data_keys = [k for k in fast._data_kernels if len(k) == 3]
+    data_keys = [k for k in _data_kernel_keys(fast) if len(k) == 3]
     assert data_keys, "a data kernel was built"
     for k, (u, _) in enumerate(out["fast"]):
         assert -0.5 - 1e-15 <= u[0] <= (0.5 if k % 7 else 0.05)  # the step's own bound
@@ -211,7 +226,7 @@ def _warm_data_controller(steps=3):
     x = om.initial_state()
     for _ in range(steps):
         x = om.A @ x + om.B @ ctrl.step(x, x_ref=ref, bounds={"u_max": np.full(1, 0.5)})
-    assert any(len(k) == 3 for k in ctrl._data_kernels)
+    assert any(len(k) == 3 for k in _data_kernel_keys(ctrl))
     return prob, ctrl, ref, x
 
 
@@ -232,7 +247,7 @@ def test_data_kernel_leaves_empty_and_bad_data_to_the_general_path():
                                                                           R=[[0.02]])))  # fmt: skip
     for _ in range(2):
         no_rates.step(x, x_ref=ref)
-    assert any(len(k) == 3 for k in no_rates._data_kernels)
+    assert any(len(k) == 3 for k in _data_kernel_keys(no_rates))
     with pytest.raises(ShapeError, match="u_prev"):  # unused without rate terms, still checked
         no_rates.step(x, x_ref=ref, u_prev=np.zeros(3))
 

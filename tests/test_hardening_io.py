@@ -90,7 +90,7 @@ def test_receding_records_are_a_bounded_ring():
     assert [r.stage for r in mpc.records] == list(range(18, 23))
     for _ in range(40):  # long after the records were read: still bounded
         x = SYS.A @ x + SYS.B @ mpc.step(x)
-    assert len(mpc._pending) <= 2 * 5 + 1
+    assert len(mpc._log._pending) <= 2 * 5 + 1  # unread records stay bounded too
     assert [r.stage for r in mpc.records] == list(range(58, 63))
     with pytest.raises(msmpc.ValidationError, match="max_records"):
         msmpc.MPC(problem(), max_records=0)

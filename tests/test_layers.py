@@ -11,6 +11,7 @@ fails on
   (``_x.py``: scipy's convention for shared helpers);
 * an attribute ``obj._x`` read on another module's object (``_x`` assigned nowhere in the
   reading module);
+* a function longer than 80 lines or a class longer than 400;
 * a top-level namespace over 35 names, or without the names outside tests use.
 """
 
@@ -20,6 +21,7 @@ import ast
 import pathlib
 
 import networkx as nx
+import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 LAYERS = ("model", "problem", "qp", "solvers", "control", "experiments")
@@ -137,6 +139,18 @@ def test_no_private_attributes_of_other_modules():
                 continue
             reaches.append(f"{path.relative_to(ROOT)}:{node.lineno} {ast.unparse(node)}")
     assert not reaches, "private attributes of other modules' objects:\n" + "\n".join(reaches)
+
+
+@pytest.mark.parametrize("name", sorted(MODULES))
+def test_functions_and_classes_fit_one_screen(name):
+    long = []
+    for node in ast.walk(ast.parse(MODULES[name].read_text())):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+            lines = node.end_lineno - node.lineno + 1
+            limit = MAX_CLASS_LINES if isinstance(node, ast.ClassDef) else MAX_FUNCTION_LINES
+            if lines > limit:
+                long.append(f"{node.name}: {lines} lines (limit {limit})")
+    assert not long, f"{name}: " + "; ".join(long)
 
 
 CONTRACT = (

@@ -97,10 +97,12 @@ def test_auto_solves_the_paper_msc_tree_reduced_with_the_same_closed_loop(soft):
         assert ctrl.last_plan.is_optimal(1e-6)
     np.testing.assert_allclose(runs["auto"].x, runs["piqp"].x, atol=1e-6)
     np.testing.assert_allclose(runs["auto"].u, runs["piqp"].u, atol=1e-5)
-    reduced = [k for k, v in ctrls["auto"]._reductions.items() if v[2] is not None]
+    reduced = [k for k, h in ctrls["auto"].horizons.items() if h.reduction and h.reduction[2]]
     assert len(reduced) >= 20  # the long tails; the short ones are condensed
     assert {r.solver for r in ctrls["auto"].records} <= {"piqp", "daqp"}
-    assert not ctrls["piqp"]._reductions  # solver="piqp" solves the tree QP as assembled
+    assert not any(
+        h.reduction for h in ctrls["piqp"].horizons.values()
+    )  # solver="piqp" solves the tree QP as assembled
 
 
 def test_the_paper_msc_tree_keeps_its_terminal_states():

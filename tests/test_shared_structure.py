@@ -42,9 +42,11 @@ def test_second_controller_shares_the_structure_and_keeps_its_numbers():
     run(first, plant(3.1, 1.2))
     second = msmpc.MPC(msc_problem(), mode="shrinking")  # an equal problem, built anew
     shared = run(second, plant(2.7, 0.8))
-    assert second._qps[(30, False)][1] is first._qps[(30, False)][1]
-    reduced = [(k, h[2]) for k, h in second._reductions.items() if h[2] is not None]
-    assert reduced and all(r.reduced is first._reductions[k][2].reduced for k, r in reduced)
+    assert second.horizons[(30, False)].qp is first.horizons[(30, False)].qp
+    reduced = [
+        (k, h.reduction[2]) for k, h in second.horizons.items() if h.reduction and h.reduction[2]
+    ]
+    assert reduced and all(r.reduced is first.horizons[k].reduction[2].reduced for k, r in reduced)
     shared_structure.clear()
     alone = run(msmpc.MPC(msc_problem(), mode="shrinking"), plant(2.7, 0.8))  # own structure
     np.testing.assert_array_equal(shared[0], alone[0])
@@ -73,15 +75,15 @@ def test_what_is_not_shared():
     b = msmpc.MPC(prob)  # another mode: another key
     a.step(np.zeros(2))
     b.step(np.zeros(2))
-    assert a._qps[(10, False)][1] is not b._qps[(10, False)][1]
+    assert a.horizons[(10, False)].qp is not b.horizons[(10, False)].qp
     c = msmpc.MPC(prob, mode="shrinking")
     c.update_systems(prob.systems)  # re-linearised: its own QPs from now on
     c.step(np.zeros(2))
-    assert c._qps[(10, False)][1] is not a._qps[(10, False)][1]
+    assert c.horizons[(10, False)].qp is not a.horizons[(10, False)].qp
     stepped = msmpc.MPC(prob, mode="shrinking")  # data on every step: a stepped QP, own reduction
     stepped.step(np.zeros(2), x_ref=np.full(2, 0.1))
-    hit = stepped._reductions.get((10, False))
-    assert hit is None or hit[1] is not a._qps[(10, False)][1]  # its reduction: its own
+    hit = stepped.horizons[(10, False)].reduction
+    assert hit is None or hit[1] is not a.horizons[(10, False)].qp  # its reduction: its own
     assert shared_structure.problem_key(lambda: 0, "receding") is None  # unpicklable: not shared
 
 

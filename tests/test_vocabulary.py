@@ -274,7 +274,7 @@ def test_online_update_is_a_fresh_assembly(options, exact):
         u_prev = data["u_prev"] * (1 - 0.3 * k)
         online = dict(u_prev=u_prev, x_ref=x_ref, u_ref=data["u_ref"])
         mpc.step(x, **online)
-        _, updated_qp, *_ = mpc._last
+        updated_qp = mpc.last_step().qp
         fresh_qp = msmpc.qp.step_qp(
             msmpc.qp.assemble(problem), msmpc.qp.step_data(problem, x, **online)
         )

@@ -25,7 +25,7 @@ import numpy as np
 
 import msmpc
 
-from .studies import STUDIES, run_study
+from .registry import REGISTRY, STUDIES, run_study
 
 __all__ = ["main"]
 
@@ -238,9 +238,7 @@ def _study_data(name: str, result, args: argparse.Namespace, plots) -> dict:
     data["settings"]["fast"] = args.fast
     data["settings"]["workers"] = args.workers
     if plots is not None:
-        from .figures import make_figures
-
-        data["figures"] = make_figures(name, result, plots)
+        data["figures"] = REGISTRY[name].draw(result, plots)
     return data
 
 
@@ -288,8 +286,8 @@ def _run_all(args: argparse.Namespace) -> int:
     """``uccd reproduce all``: each study's JSON + figures as it finishes, then REPORT.md."""
     import time
 
+    from .registry import ALL_ORDER, iter_all
     from .report import write_report
-    from .studies import ALL_ORDER, iter_all
 
     t0 = time.perf_counter()
     out = args.out

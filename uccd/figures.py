@@ -11,7 +11,17 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["FIGURES", "make_figures"]
+__all__ = [
+    "fig_ccd",
+    "fig_closed_loop",
+    "fig_msc_wcr",
+    "fig_olmc_se_gpc",
+    "fig_olmc_se_mcs",
+    "fig_olmc_wcr",
+    "fig_olsc_wcr",
+    "fig_robust_horizon",
+    "fig_uncertainty_scale",
+]
 
 LABELS = {
     "x1": r"$\xi_1$ (displacement) [rad]",
@@ -43,6 +53,7 @@ def _save(fig, out: Path, name: str) -> list[str]:
 
 
 def fig_ccd(result: Any, out: Path) -> list[str]:
+    """Draw the CCD design's trajectories into ``out``; returns the written paths."""
     plt = _plt()
     sol = result.artefacts["ccd"].solution
     fig, axes = plt.subplots(1, 3, figsize=(11, 3.2), layout="constrained")
@@ -82,6 +93,7 @@ def fig_ccd(result: Any, out: Path) -> list[str]:
 
 
 def fig_olmc_wcr(result: Any, out: Path) -> list[str]:
+    """Draw the OLMC-WCR vertices' designs into ``out``; returns the written paths."""
     plt = _plt()
     res = result.artefacts["olmc_wcr"]
     d = result.data
@@ -122,6 +134,7 @@ def fig_olmc_wcr(result: Any, out: Path) -> list[str]:
 
 
 def fig_msc_wcr(result: Any, out: Path) -> list[str]:
+    """Draw the MSC-WCR closed loop and its outer loop into ``out``; returns the written paths."""
     plt = _plt()
     res = result.artefacts["msc_wcr"]
     ev = res.evaluation
@@ -203,6 +216,7 @@ def _fig_msc_coarse(mu_k: float, out: Path) -> list[str]:
 
 
 def fig_robust_horizon(result: Any, out: Path) -> list[str]:
+    """Draw the robust-horizon comparison into ``out``; returns the written paths."""
     plt = _plt()
     rows = result.data["rows"]
     delayed = [r for r in rows if r["branching"] == "delayed"]
@@ -256,6 +270,7 @@ def fig_robust_horizon(result: Any, out: Path) -> list[str]:
 
 
 def fig_uncertainty_scale(result: Any, out: Path) -> list[str]:
+    """Draw the uncertainty-scale sweeps into ``out``; returns the written paths."""
     plt = _plt()
     fig, axes = plt.subplots(1, 2, figsize=(11, 3.6), layout="constrained")
     for ax, key, rows in (
@@ -287,6 +302,7 @@ def fig_uncertainty_scale(result: Any, out: Path) -> list[str]:
 
 
 def fig_olsc_wcr(result: Any, out: Path) -> list[str]:
+    """Draw the OLSC-WCR plan into ``out``; returns the written paths."""
     plt = _plt()
     plan = result.artefacts["olsc_wcr"].plan
     N = plan.x.shape[1] - 1
@@ -343,14 +359,17 @@ def _fig_se(result: Any, out: Path, name: str, label: str) -> list[str]:
 
 
 def fig_olmc_se_mcs(result: Any, out: Path) -> list[str]:
+    """Draw the MCS bands into ``out``; returns the written paths."""
     return _fig_se(result, out, "olmc_se_mcs_bands", f"MCS, {result.data['n_samples']} samples")
 
 
 def fig_olmc_se_gpc(result: Any, out: Path) -> list[str]:
+    """Draw the gPC bands into ``out``; returns the written paths."""
     return _fig_se(result, out, "olmc_se_gpc_bands", f"gPC, {result.data['n_nodes']} nodes")
 
 
 def fig_closed_loop(result: Any, out: Path) -> list[str]:
+    """Draw the closed-loop tracking systems into ``out``; returns the written paths."""
     plt = _plt()
     paths = []
     stats, tasks = result.artefacts["stats"], result.artefacts["tasks"]
@@ -383,21 +402,3 @@ def fig_closed_loop(result: Any, out: Path) -> list[str]:
         fig.suptitle(f"Closed-loop tracking systems, {sel[0][1].n} samples, sampling: {sampling}")
         paths += _save(fig, out, f"closed_loop_{sampling.replace('-', '_')}")
     return paths
-
-
-FIGURES = {
-    "ccd": fig_ccd,
-    "olmc-wcr": fig_olmc_wcr,
-    "msc-wcr": fig_msc_wcr,
-    "olsc-wcr": fig_olsc_wcr,
-    "robust-horizon": fig_robust_horizon,
-    "uncertainty-scale": fig_uncertainty_scale,
-    "olmc-se-mcs": fig_olmc_se_mcs,
-    "olmc-se-gpc": fig_olmc_se_gpc,
-    "closed-loop": fig_closed_loop,
-}
-
-
-def make_figures(study: str, result: Any, out: Path) -> list[str]:
-    """Draw the figures of ``study`` into ``out``; returns the written paths."""
-    return FIGURES[study](result, Path(out))

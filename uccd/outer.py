@@ -68,10 +68,7 @@ def maximize_scalar(
     """
     from msmpc.progress import Progress
 
-    if not (np.isfinite(lower) and np.isfinite(upper)) or lower >= upper:
-        raise msmpc.ValidationError(f"need finite lower < upper, got [{lower!r}, {upper!r}]")
-    if n_scan < 3:
-        raise msmpc.ValidationError(f"n_scan must be >= 3, got {n_scan}")
+    _check_search(lower, upper, n_scan)
     t0 = time.perf_counter()
     history: list[tuple[float, float]] = []
     bar = Progress(None, f"[{label}]", enabled=progress)
@@ -102,13 +99,9 @@ def maximize_scalar(
         val = evaluate(x)  # recorded as is (-inf stays -inf in the history)
         return -val if math.isfinite(val) else INFEASIBLE_PENALTY
 
-    res = scipy.optimize.minimize_scalar(
-        brent_objective,
-        bounds=(a, b),
-        method="bounded",
-        options={"xatol": xatol},
-    )
-    del res  # every point Brent evaluated is in the history; report the best of all of them
+    # every point Brent evaluates is in the history; the best of all of them is reported
+    scipy.optimize.minimize_scalar(brent_objective, bounds=(a, b), method="bounded",
+                                   options={"xatol": xatol})  # fmt: skip
     x_best, f_best = max(history, key=lambda c: c[1])
     bar.finish(
         f"done: {len(history)} evaluations in {time.perf_counter() - t0:.1f} s, "
@@ -124,6 +117,13 @@ def maximize_scalar(
         history=tuple(history),
         time_s=time.perf_counter() - t0,
     )
+
+
+def _check_search(lower: float, upper: float, n_scan: int) -> None:
+    if not (np.isfinite(lower) and np.isfinite(upper)) or lower >= upper:
+        raise msmpc.ValidationError(f"need finite lower < upper, got [{lower!r}, {upper!r}]")
+    if n_scan < 3:
+        raise msmpc.ValidationError(f"n_scan must be >= 3, got {n_scan}")
 
 
 def evaluate_fixed(f: Callable[[float], float], x: float) -> OuterResult:

@@ -5,35 +5,9 @@ from __future__ import annotations
 from typing import Any
 
 from .paper import PAPER
+from .sections import SECTIONS, explain, fmt, markdown
 
 __all__ = ["comparison_rows", "format_study", "write_report"]
-
-
-def _campaign_lines(c: dict[str, Any]) -> list[str]:
-    """Format the robust-horizon campaign table (msmpc.experiments.compare_robust_horizons)."""
-    rows = [r for r in c["rows"] if r.get("status") == "ok"]
-    table = _markdown(
-        ["robust horizon", "S", "QP vars", "cost mean", "cost max", "max violation",
-         "fallback steps", "median step [ms]"],
-        [[r["robust_horizon"], r["n_scenarios"], r["qp_variables"], r["cost_mean"],
-          r["cost_max"], r["violation_max"], r["infeasible_steps"],
-          1e3 * r["step_time_median"]] for r in rows],
-    )  # fmt: skip
-    return [
-        f"\nClosed-loop campaign at the MSC-WCR design μk = {c['design_mu_k']:.4f}: "
-        f"{c['plants']} true plants, (k, J) {c['sampling']} (seed {c['seed']}), by "
-        "`msmpc.experiments.compare_robust_horizons`; cost = the problem's expected "
-        "-ξ1(tf) + 100 ξ2(tf)² on the realised trajectory (lower is better).\n",
-        table,
-    ]
-
-
-def _fmt(v: Any) -> str:
-    if v is None:
-        return "—"
-    if isinstance(v, float):
-        return f"{v:.6g}"
-    return str(v)
 
 
 def comparison_rows(data: dict[str, Any]) -> list[tuple[str, Any, Any, str, str]]:
@@ -48,20 +22,8 @@ def comparison_rows(data: dict[str, Any]) -> list[tuple[str, Any, Any, str, str]
                 continue
             diff = abs(ours - ref) if isinstance(ours, (int, float)) and ours is not None else None
             rel = f"{100 * diff / abs(ref):.2f} %" if diff is not None and ref else "—"
-            rows.append((key, ours, ref, _fmt(diff), rel))
+            rows.append((key, ours, ref, fmt(diff), rel))
     return rows
-
-
-def _cell(text: Any) -> str:
-    """Escape ``|`` inside a table cell so the row keeps its number of cells."""
-    return str(text).replace("|", "\\|").replace("\n", " ")
-
-
-def _markdown(headers: list[str], rows: list[list[Any]]) -> str:
-    out = ["| " + " | ".join(_cell(h) for h in headers) + " |"]
-    out.append("|" + "|".join("---" for _ in headers) + "|")
-    out += ["| " + " | ".join(_cell(_fmt(c)) for c in r) + " |" for r in rows]
-    return "\n".join(out)
 
 
 def format_study(data: dict[str, Any], level: int = 2) -> str:
@@ -74,173 +36,14 @@ def format_study(data: dict[str, Any], level: int = 2) -> str:
     comp = comparison_rows(data)
     if comp:
         lines.append(
-            _markdown(["quantity", "ours", "paper", "|Δ|", "rel. Δ"], [list(r) for r in comp])
+            markdown(["quantity", "ours", "paper", "|Δ|", "rel. Δ"], [list(r) for r in comp])
         )
         lines.append("")
-    study = data["study"]
     if not comp and "objective" in data:
-        lines.append(f"objective {_fmt(data['objective'])} at mu_k = {_fmt(data['mu_k'])}")
-    if study == "ccd":
-        c = data["continuous"]
-        lines.append(
-            f"grid switching time (first grid point with u <= 0): {data['t_switch_grid']:.4f} s"
-        )
-        lines.append(
-            f"continuous-time optimum: {c['objective']:.6f} at mu_k "
-            f"= {c['mu_k']:.6f} (t_switch {c['t_switch']:.4f})"
-        )
-        lines.append(
-            _markdown(
-                ["nt", "objective", "mu_k", "objective error", "mu_k error"],
-                [
-                    [r["nt"], r["objective"], r["mu_k"], r["objective_error"], r["mu_k_error"]]
-                    for r in data["mesh_convergence"]
-                ],
-            )
-        )
-    elif study == "olmc-wcr":
-        lines.append(
-            _markdown(
-                ["vertex (Δk, ΔJ, Δξ2,0)", "mu_k", "k", "objective", "t_switch"],
-                [
-                    [
-                        tuple(round(v, 3) for v in r["vertex"]),
-                        r["mu_k"],
-                        r["k"],
-                        r["objective"],
-                        r["t_switch"],
-                    ]
-                    for r in data["per_vertex"]
-                ],
-            )
-        )
-        mm = data["max_min"]
-        lines.append("")
-        lines.append(
-            "true max-min design (one mu_k for all vertices): "
-            f"objective {mm['objective']:.6f} at mu_k = {mm['mu_k']:.6f}"
-        )
-    elif study == "msc-wcr":
-        lines.append(
-            f"true-plant final state: xi1 = {data['x_final'][0]:.6f}, "
-            f"xi2 = {data['x_final'][1]:.3e}; "
-            f"fallback steps: {data['fallback_steps']}; "
-            f"closed-loop evaluations: {data['evaluations']}"
-        )
-        lines.append(
-            f"our closed loop at the paper's mu_k: {_fmt(data['objective_at_paper_mu_k'])}; "
-            "stiffest-vertex bound 1/(mu_k + 0.6) at the optimum: "
-            f"{_fmt(data['stiffest_vertex_bound_at_optimum'])}"
-        )
-    elif study == "olsc-wcr":
-        lines.append(
-            f"max |xi2(tf)| over vertices: {data['max_abs_terminal_velocity']:.4f} "
-            f"(bound {data['terminal_velocity_bound']})"
-        )
-    elif study == "robust-horizon":
-        lines.append(
-            _markdown(
-                [
-                    "robust horizon",
-                    "branching",
-                    "S",
-                    "open-loop obj.",
-                    "mu_k",
-                    "max|ξ2(tf)|",
-                    "QP vars",
-                    "time [s]",
-                    "closed-loop obj.",
-                    "closed-loop mu_k",
-                    "fallbacks",
-                ],
-                [
-                    [
-                        r["robust_horizon"],
-                        r["branching"],
-                        r["scenarios"],
-                        r["objective"],
-                        r["mu_k"],
-                        r["worst_terminal_velocity"],
-                        r["qp_variables"],
-                        r["time_s"] + (r["closed_loop_time_s"] or 0.0),
-                        _fmt(r["closed_loop_objective"])
-                        + (" †" if r.get("closed_loop_multimodal") else ""),
-                        r["closed_loop_mu_k"],
-                        r["closed_loop_fallback_steps"],
-                    ]
-                    for r in data["rows"]
-                ],
-            )
-        )
-        lines.append(f"\nopen-loop objective monotone OLMC → OLSC: {data['open_loop_monotone']}")
-        multi = [r for r in data["rows"] if r.get("closed_loop_multimodal")]
-        if multi:
-            lines.append(
-                "\n† platform-dependent: the closed-loop objective has several local maxima "
-                "within 2 % of the best among the outer loop's evaluations, so the one it "
-                "converges to can change with BLAS/platform rounding; spread of those maxima: "
-                + ", ".join(
-                    f"r = {r['robust_horizon']} ({r['branching']}): {r['closed_loop_spread']:.2e}"
-                    for r in multi
-                )
-            )
-        if data.get("campaign"):
-            lines += _campaign_lines(data["campaign"])
-    elif study == "closed-loop":
-        paper = {(r["system"], r["samples"]): r for r in data["paper"]["rows"]}
-        table_rows = []
-        for r in data["rows"]:
-            p = paper.get((r["system"], r["samples"]), {})
-            table_rows.append(
-                [
-                    r["system"],
-                    r["samples"],
-                    r["sampling"],
-                    r["mean"],
-                    p.get("mean"),
-                    r["std"],
-                    p.get("std"),
-                    r["t_settle"],
-                    r["t_settle_band_0.02pct"],
-                    p.get("t_settle"),
-                ]
-            )
-        lines.append(
-            _markdown(
-                [
-                    "system",
-                    "samples",
-                    "sampling",
-                    "mean ξ1(5)",
-                    "paper",
-                    "σ",
-                    "paper σ",
-                    "t_settle (2 %)",
-                    "t_settle (0.02 %)",
-                    "paper t_settle",
-                ],
-                table_rows,
-            )
-        )
-    elif study == "uncertainty-scale":
-        for key in ("s_f", "k_s"):
-            lines.append(
-                _markdown(
-                    [key, "objective", "mu_k", "k", "max-min objective", "max-min mu_k"],
-                    [
-                        [
-                            r[key],
-                            r["objective"],
-                            r["mu_k"],
-                            r["k"],
-                            r["max_min_objective"],
-                            r["max_min_mu_k"],
-                        ]
-                        for r in data[key]
-                    ],
-                )
-            )
-            lines.append("")
+        lines.append(f"objective {fmt(data['objective'])} at mu_k = {fmt(data['mu_k'])}")
+    section = SECTIONS.get(data["study"])
+    if section is not None:
+        lines += section(data)
     return "\n".join(lines)
 
 
@@ -249,55 +52,6 @@ def _diff(ours: Any, ref: Any) -> tuple[str, str]:
         return "—", "—"
     d = abs(ours - ref)
     return f"{d:.3g}", (f"{100 * d / abs(ref):.2f} %" if ref else "—")
-
-
-def _explain_summary(name: str, d: dict[str, Any]) -> str:
-    """One line of explanation per summary row, from the computed values."""
-    if name == "ccd":
-        c = d["continuous"]
-        return (
-            f"agrees to the paper's 3 printed digits; TR nt=100 vs continuous optimum "
-            f"{c['objective']:.6f} at {c['mu_k']:.5f} (mesh "
-            f"error {d['objective'] - c['objective']:.1e}); "
-            f"paper t_switch is the first grid point with u <= 0 ({d['t_switch_grid']:.4f})"
-        )
-    if name == "olmc-se-mcs":
-        pc = d.get("paper_correlated")
-        if pc is None:
-            return f"{d['sampling']} sampling; run with --convergence for the paper-correlated row"
-        return (
-            "default independent sampling gives μk "
-            f"{d['mu_k']:.3f}; the paper's row is reproduced with "
-            "its one-stream sampling (`paper-correlated`): "
-            f"{pc['objective']:.5f} at {pc['mu_k']:.4f}"
-        )
-    if name == "olmc-se-mcs (paper-correlated)":
-        return "same sampling as the paper's code; differences are Monte Carlo/outer-loop tolerance"
-    if name == "olmc-se-gpc":
-        ref = d["grid_refinement"][-1]
-        same_grid = d["grid"] == [10, 10, 10]
-        head = (
-            "reproduced on the paper's 10^3 grid" if same_grid else f"grid {d['grid']} (paper 10^3)"
-        )
-        return (
-            f"{head}; E is flat in μk, so μk* moves with the grid (q={ref['q']}: "
-            f"{ref['objective']:.5f} at {ref['mu_k']:.3f}); "
-            "the paper's t_switch definition is unknown"
-        )
-    if name == "msc-wcr":
-        return (
-            "exact QP solves vs the paper's inexact MPC (our loop "
-            f"at its μk: {d['objective_at_paper_mu_k']:.4f}); "
-            f"our outer loop reaches the cliff where ξ1(tf) meets the stiffest vertex bound "
-            f"{d['stiffest_vertex_bound_at_optimum']:.5f}"
-        )
-    if name == "olmc-wcr":
-        mm = d["max_min"]
-        return (
-            f"per-vertex worst case as in the paper (paper rounds); one design for all vertices "
-            f"(max-min) gives {mm['objective']:.5f} at μk {mm['mu_k']:.4f}"
-        )
-    return ""
 
 
 def write_report(
@@ -312,7 +66,19 @@ def write_report(
     """
     from pathlib import Path
 
-    out = Path(out_dir)
+    from msmpc.io import atomic_write_text
+
+    lines = _header_lines(results, total_time_s, resumed)
+    lines += _summary_lines(results)
+    lines += _closed_loop_lines(results)
+    lines += _timing_lines(results)
+    lines += ["## Every study", ""]
+    for d in results.values():
+        lines += [format_study(d, level=3), ""]
+    return atomic_write_text(Path(out_dir) / "REPORT.md", "\n".join(lines))
+
+
+def _header_lines(results: dict, total_time_s: float, resumed: list[str] | None) -> list[str]:
     own = sum(d.get("total_time_s", d["time_s"]) for d in results.values())
     lines = [
         "# Reproduction report — Azad & Herber, SASA UCCD",
@@ -334,62 +100,27 @@ def write_report(
             "studies — a smoke test, not the reproduction.",
             "",
         ]
-    summary = [
-        ("ccd", "CCD"),
-        ("olmc-se-mcs", "OLMC-SE-MCS (independent, default)"),
-        ("olmc-se-mcs (paper-correlated)", "OLMC-SE-MCS (paper-correlated)"),
-        ("olmc-se-gpc", "OLMC-SE-gPC"),
-        ("msc-wcr", "MSC-WCR"),
-        ("olmc-wcr", "OLMC-WCR"),
-    ]
-    rows = []
-    for key, label in summary:
-        base = key.split(" ")[0]
-        if base not in results:
-            continue
-        d = results[base]
-        paper = d["paper"]
-        if key.endswith("(paper-correlated)"):
-            pc = d.get("paper_correlated")
-            if pc is None:
-                continue
-            vals = {
-                "objective": pc["objective"],
-                "mu_k": pc["mu_k"],
-                "time_s": pc["time_s"],
-                "t_switch": pc["t_switch"],
-            }
-        else:
-            vals = {
-                "objective": d["objective"],
-                "mu_k": d["mu_k"],
-                "time_s": d["time_s"],
-                "t_switch": d.get("t_switch"),
-            }
-        do, ro = _diff(vals["objective"], paper.get("objective"))
-        dm, rm = _diff(vals["mu_k"], paper.get("mu_k"))
-        rows.append(
-            [
-                label,
-                vals["objective"],
-                paper.get("objective"),
-                do,
-                ro,
-                vals["mu_k"],
-                paper.get("mu_k"),
-                dm,
-                rm,
-                vals["time_s"],
-                paper.get("time_s"),
-                vals["t_switch"],
-                paper.get("t_switch"),
-                _explain_summary(key if "correlated" in key else base, d),
-            ]
-        )
-    lines += [
+    return lines
+
+
+#: The rows of the summary table (paper Table 3): the study's key and the row's label.
+SUMMARY_ROWS = (
+    ("ccd", "CCD"),
+    ("olmc-se-mcs", "OLMC-SE-MCS (independent, default)"),
+    ("olmc-se-mcs (paper-correlated)", "OLMC-SE-MCS (paper-correlated)"),
+    ("olmc-se-gpc", "OLMC-SE-gPC"),
+    ("msc-wcr", "MSC-WCR"),
+    ("olmc-wcr", "OLMC-WCR"),
+)
+
+
+def _summary_lines(results: dict) -> list[str]:
+    """Return the summary table (paper Table 3) and the true max-min OLMC-WCR design."""
+    rows = [r for key, label in SUMMARY_ROWS if (r := _summary_row(results, key, label))]
+    lines = [
         "## Summary table (paper Table 3)",
         "",
-        _markdown(
+        markdown(
             [
                 "formulation",
                 "õ ours",
@@ -418,6 +149,56 @@ def write_report(
             "(not in the paper).",
             "",
         ]
+    return lines
+
+
+def _summary_row(results: dict, key: str, label: str) -> list[Any] | None:
+    """One summary row: ours, the paper's, the differences and why (None: not run)."""
+    base = key.split(" ")[0]
+    if base not in results:
+        return None
+    d = results[base]
+    paper = d["paper"]
+    if key.endswith("(paper-correlated)"):
+        pc = d.get("paper_correlated")
+        if pc is None:
+            return None
+        vals = {
+            "objective": pc["objective"],
+            "mu_k": pc["mu_k"],
+            "time_s": pc["time_s"],
+            "t_switch": pc["t_switch"],
+        }
+    else:
+        vals = {
+            "objective": d["objective"],
+            "mu_k": d["mu_k"],
+            "time_s": d["time_s"],
+            "t_switch": d.get("t_switch"),
+        }
+    do, ro = _diff(vals["objective"], paper.get("objective"))
+    dm, rm = _diff(vals["mu_k"], paper.get("mu_k"))
+    return [
+        label,
+        vals["objective"],
+        paper.get("objective"),
+        do,
+        ro,
+        vals["mu_k"],
+        paper.get("mu_k"),
+        dm,
+        rm,
+        vals["time_s"],
+        paper.get("time_s"),
+        vals["t_switch"],
+        paper.get("t_switch"),
+        explain(key if "correlated" in key else base, d),
+    ]
+
+
+def _closed_loop_lines(results: dict) -> list[str]:
+    """Return the closed-loop table (paper Table 4), if that study ran."""
+    lines: list[str] = []
     if "closed-loop" in results:
         d = results["closed-loop"]
         paper = {(r["system"], r["samples"]): r for r in d["paper"]["rows"]}
@@ -463,7 +244,7 @@ def write_report(
             "paper's settling times exactly because its "
             "definition of 'relative velocity' is not given.",
             "",
-            _markdown(
+            markdown(
                 [
                     "system",
                     "samples",
@@ -485,13 +266,18 @@ def write_report(
             ),
             "",
         ]
-    lines += [
+    return lines
+
+
+def _timing_lines(results: dict) -> list[str]:
+    """Every study's time here beside the paper's."""
+    return [
         "## Timings",
         "",
         "`main run` is the study's own result (the number compared with the paper's time); "
         "`with convergence runs` adds the reference runs that `all` makes.",
         "",
-        _markdown(
+        markdown(
             ["study", "main run here [s]", "with convergence runs [s]", "paper [s]"],
             [
                 [
@@ -505,9 +291,3 @@ def write_report(
         ),
         "",
     ]
-    lines += ["## Every study", ""]
-    for d in results.values():
-        lines += [format_study(d, level=3), ""]
-    from msmpc.io import atomic_write_text
-
-    return atomic_write_text(out / "REPORT.md", "\n".join(lines))

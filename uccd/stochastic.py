@@ -220,88 +220,112 @@ def solve_samples(task: tuple[Any, ...]) -> SampleSolutions:
         obj = np.where(ok, value + free[:, 0], np.nan)
         u_all = np.where(ok[:, None], u, np.nan)
     elif backend == "highs":
-        import highspy
-
-        hs = _new_highs()
-        lp = highspy.HighsLp()
-        lp.num_col_, lp.num_row_ = nc, 2
-        lp.col_cost_ = -Gamma[0, 0]
-        lp.col_lower_, lp.col_upper_ = -u_max * np.ones(nc), u_max * np.ones(nc)
-        lp.row_lower_ = np.array([-free[0, 1], -np.inf])
-        lp.row_upper_ = np.array([-free[0, 1], ub1 - free[0, 0]])
-        lp.a_matrix_.format_ = highspy.MatrixFormat.kRowwise
-        lp.a_matrix_.start_ = np.array([0, nc, 2 * nc], dtype=np.int32)
-        cols = np.arange(nc, dtype=np.int32)
-        lp.a_matrix_.index_ = np.tile(cols, 2)
-        lp.a_matrix_.value_ = np.concatenate([Gamma[0, 1], Gamma[0, 0]])
-        hs.passModel(lp)
-        optimal = highspy.HighsModelStatus.kOptimal
-        rows = np.array([0, 1], dtype=np.int32)
-        starts = np.array([0, nc], dtype=np.int32)
-        index = np.tile(cols, 2)
-        for i in range(n):
-            if i > 0:  # warm start: same model, new data
-                hs.changeColsCost(nc, cols, -Gamma[i, 0])
-                hs.deleteRows(2, rows)
-                hs.addRows(
-                    2,
-                    np.array([-free[i, 1], -np.inf]),
-                    np.array([-free[i, 1], ub1 - free[i, 0]]),
-                    2 * nc,
-                    starts,
-                    index,
-                    np.concatenate([Gamma[i, 1], Gamma[i, 0]]),
-                )
-            hs.run()
-            if hs.getModelStatus() == optimal:
-                u = np.asarray(hs.getSolution().col_value)
-                u_all[i] = u
-                obj[i] = Gamma[i, 0] @ u + free[i, 0]
-                ok[i] = True
+        obj, u_all, ok = _highs_lps(Gamma, free, ub1, u_max)
     else:  # PIQP dense solver with update()
-        import piqp
-
-        solver = piqp.DenseSolver()
-        solver.settings.verbose = False
-        for i in range(n):
-            data = dict(
-                c=-Gamma[i, 0],
-                A=Gamma[i, 1:2],
-                b=np.array([-free[i, 1]]),
-                G=Gamma[i, 0:1],
-                h_u=np.array([ub1 - free[i, 0]]),
-            )
-            if i == 0:
-                solver.setup(
-                    np.zeros((nc, nc)),
-                    data["c"],
-                    data["A"],
-                    data["b"],
-                    data["G"],
-                    np.array([-np.inf]),
-                    data["h_u"],
-                    -u_max * np.ones(nc),
-                    u_max * np.ones(nc),
-                )
-            else:
-                solver.update(**data)
-            status = solver.solve()
-            if status.name == "PIQP_SOLVED":
-                u = np.asarray(solver.result.x)
-                u_all[i] = u
-                obj[i] = Gamma[i, 0] @ u + free[i, 0]
-                ok[i] = True
-    t = np.linspace(0.0, 1.0, nt)
-    ts = _switch_times(t, u_all)
-    x = None
-    if trajectories:
-        x = np.zeros((n, nt, 2))
-        x[:, 0] = x0
-        for kk in range(N):
-            x[:, kk + 1] = np.einsum("sij,sj->si", Ad, x[:, kk]) + Bd[:, :, 0] * (
-                u_all[:, kk, None] + u_all[:, kk + 1, None]
-            )
+        obj, u_all, ok = _piqp_dense_lps(Gamma, free, ub1, u_max)
+    ts = _switch_times(np.linspace(0.0, 1.0, nt), u_all)
+    x = _trajectories(Ad, Bd, x0, u_all, nt) if trajectories else None
     return SampleSolutions(obj, ts, ok, u_all if trajectories else None, x)
+
+
+def _highs_lps(Gamma, free, ub1, u_max):
+    """Solve the inner LPs by HiGHS, warm-started from one sample to the next; (obj, u, ok)."""
+    n, nc = Gamma.shape[0], Gamma.shape[2]
+    obj = np.full(n, np.nan)
+    u_all = np.full((n, nc), np.nan)
+    ok = np.zeros(n, dtype=bool)
+    import highspy
+
+    hs = _new_highs()
+    lp = highspy.HighsLp()
+    lp.num_col_, lp.num_row_ = nc, 2
+    lp.col_cost_ = -Gamma[0, 0]
+    lp.col_lower_, lp.col_upper_ = -u_max * np.ones(nc), u_max * np.ones(nc)
+    lp.row_lower_ = np.array([-free[0, 1], -np.inf])
+    lp.row_upper_ = np.array([-free[0, 1], ub1 - free[0, 0]])
+    lp.a_matrix_.format_ = highspy.MatrixFormat.kRowwise
+    lp.a_matrix_.start_ = np.array([0, nc, 2 * nc], dtype=np.int32)
+    cols = np.arange(nc, dtype=np.int32)
+    lp.a_matrix_.index_ = np.tile(cols, 2)
+    lp.a_matrix_.value_ = np.concatenate([Gamma[0, 1], Gamma[0, 0]])
+    hs.passModel(lp)
+    optimal = highspy.HighsModelStatus.kOptimal
+    rows = np.array([0, 1], dtype=np.int32)
+    starts = np.array([0, nc], dtype=np.int32)
+    index = np.tile(cols, 2)
+    for i in range(n):
+        if i > 0:  # warm start: same model, new data
+            hs.changeColsCost(nc, cols, -Gamma[i, 0])
+            hs.deleteRows(2, rows)
+            hs.addRows(
+                2,
+                np.array([-free[i, 1], -np.inf]),
+                np.array([-free[i, 1], ub1 - free[i, 0]]),
+                2 * nc,
+                starts,
+                index,
+                np.concatenate([Gamma[i, 1], Gamma[i, 0]]),
+            )
+        hs.run()
+        if hs.getModelStatus() == optimal:
+            u = np.asarray(hs.getSolution().col_value)
+            u_all[i] = u
+            obj[i] = Gamma[i, 0] @ u + free[i, 0]
+            ok[i] = True
+    return obj, u_all, ok
+
+
+def _piqp_dense_lps(Gamma, free, ub1, u_max):
+    """Solve the inner LPs by PIQP's dense solver, set up once and updated; (obj, u, ok)."""
+    n, nc = Gamma.shape[0], Gamma.shape[2]
+    obj = np.full(n, np.nan)
+    u_all = np.full((n, nc), np.nan)
+    ok = np.zeros(n, dtype=bool)
+    import piqp
+
+    solver = piqp.DenseSolver()
+    solver.settings.verbose = False
+    for i in range(n):
+        data = dict(
+            c=-Gamma[i, 0],
+            A=Gamma[i, 1:2],
+            b=np.array([-free[i, 1]]),
+            G=Gamma[i, 0:1],
+            h_u=np.array([ub1 - free[i, 0]]),
+        )
+        if i == 0:
+            solver.setup(
+                np.zeros((nc, nc)),
+                data["c"],
+                data["A"],
+                data["b"],
+                data["G"],
+                np.array([-np.inf]),
+                data["h_u"],
+                -u_max * np.ones(nc),
+                u_max * np.ones(nc),
+            )
+        else:
+            solver.update(**data)
+        status = solver.solve()
+        if status.name == "PIQP_SOLVED":
+            u = np.asarray(solver.result.x)
+            u_all[i] = u
+            obj[i] = Gamma[i, 0] @ u + free[i, 0]
+            ok[i] = True
+    return obj, u_all, ok
+
+
+def _trajectories(Ad, Bd, x0, u_all, nt: int) -> np.ndarray:
+    """States (n, nt, 2) of every sample under its inputs (trapezoidal hold)."""
+    n, N = x0.shape[0], nt - 1
+    x = np.zeros((n, nt, 2))
+    x[:, 0] = x0
+    for kk in range(N):
+        x[:, kk + 1] = np.einsum("sij,sj->si", Ad, x[:, kk]) + Bd[:, :, 0] * (
+            u_all[:, kk, None] + u_all[:, kk + 1, None]
+        )
+    return x
 
 
 def se_nodes(
@@ -499,26 +523,11 @@ def olmc_se(
     """
     t0 = time.perf_counter()
     z, w = se_nodes(method, n_samples=n_samples, sampling=sampling, seed=seed, q=q)
-    obj = SEObjective(
-        z,
-        w,
-        uncertainty=uncertainty,
-        nt=nt,
-        executor=executor,
-        batch_size=batch_size,
-        backend=backend,
-        search=search,
-    )
+    obj = SEObjective(z, w, uncertainty=uncertainty, nt=nt, executor=executor,
+                      batch_size=batch_size, backend=backend, search=search)  # fmt: skip
     if mu_k is None:
-        outer = maximize_scalar(
-            obj,
-            bounds[0] + 1e-9,
-            bounds[1],
-            n_scan=12,
-            xatol=xatol,
-            label=f"olmc-se-{method}",
-            progress=progress,
-        )
+        outer = maximize_scalar(obj, bounds[0] + 1e-9, bounds[1], n_scan=12, xatol=xatol,
+                                label=f"olmc-se-{method}", progress=progress)  # fmt: skip
         best = outer.x
     else:
         best = float(mu_k)
@@ -527,15 +536,8 @@ def olmc_se(
     if method == "gpc" and ev.solutions is not None and ev.n_failed == 0:
         pce = PolynomialChaos(IndependentInputs((Normal(0.0, 1.0),) * 3), degree, "tensor")
         pce.fit(z, w, ev.solutions.objective)
-        ev = SEEvaluation(
-            ev.mu_k,
-            float(pce.mean),
-            float(np.sqrt(pce.var)),
-            None,
-            ev.t_switch_mean,
-            0,
-            ev.solutions,
-        )
+        ev = SEEvaluation(ev.mu_k, float(pce.mean), float(np.sqrt(pce.var)), None,
+                          ev.t_switch_mean, 0, ev.solutions)  # fmt: skip
     settings = {
         "method": method,
         "n_nodes": int(z.shape[0]),

@@ -11,7 +11,6 @@ import itertools
 import math
 import sys
 import time
-from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -35,7 +34,7 @@ from .outer import maximize_scalar
 from .paper import PAPER
 from .sasa import SASAPlant, SASAUncertainty, sasa_system
 
-__all__ = ["ALL_ORDER", "STUDIES", "StudyResult", "run_all", "run_study"]
+__all__ = ["StudyResult", "log"]
 
 PIQP_TOLERANCES = {"eps_abs": 1e-8, "eps_rel": 1e-9}
 
@@ -55,7 +54,8 @@ class StudyResult:
         )
 
 
-def _log(progress: bool, msg: str) -> None:
+def log(progress: bool, msg: str) -> None:
+    """Print ``msg`` on stderr when ``progress``."""
     if progress:
         print(msg, file=sys.stderr, flush=True)
 
@@ -80,7 +80,7 @@ def study_ccd(
     res = deterministic_ccd(nt, "trapezoidal", mu_k=mu_k)
     elapsed = time.perf_counter() - t0
     cont = continuous_ccd_optimum()
-    _log(progress, f"[ccd] nt=100: {res.objective:.6f} at mu_k={res.mu_k:.5f} ({elapsed:.3f} s)")
+    log(progress, f"[ccd] nt=100: {res.objective:.6f} at mu_k={res.mu_k:.5f} ({elapsed:.3f} s)")
     meshes = [25, 50, 100, 200] if fast else [25, 50, 100, 200, 400, 800]
     conv = []
     t1 = time.perf_counter()
@@ -96,7 +96,7 @@ def study_ccd(
                 "mu_k_error": r.mu_k - cont["mu_k"],
             }
         )
-        _log(progress, f"[ccd] mesh nt={n}: {r.objective:.7f} at mu_k={r.mu_k:.6f}")
+        log(progress, f"[ccd] mesh nt={n}: {r.objective:.7f} at mu_k={r.mu_k:.6f}")
     data = {
         "study": "ccd",
         "objective": res.objective,
@@ -400,7 +400,7 @@ def study_robust_horizon(
     monotone = all(b <= a + 1e-6 for a, b in itertools.pairwise(open_objs))
     best = max(rows, key=lambda row: row["closed_loop_objective"] or -math.inf)
     msc = next(r for r in delayed if r["robust_horizon"] == 1)
-    _log(progress, "[robust-horizon] campaign: every robust horizon on sampled true plants ...")
+    log(progress, "[robust-horizon] campaign: every robust horizon on sampled true plants ...")
     from msmpc.executors import executor_for
 
     with executor_for(workers, scheduler) as ex:
@@ -539,32 +539,24 @@ def study_olmc_se_mcs(
     t0 = time.perf_counter()
 
     def run(m, how, show=False):
-        return olmc_se(
-            "mcs",
-            n_samples=m,
-            sampling=how,
-            seed=seed,
-            mu_k=mu_k,
-            executor=ex,
-            xatol=2e-4,
-            progress=progress and show,
-        )
+        return olmc_se("mcs", n_samples=m, sampling=how, seed=seed, mu_k=mu_k, executor=ex,
+                       xatol=2e-4, progress=progress and show)  # fmt: skip
 
     corr, conv = None, []
     with executor_for(workers, scheduler) as ex:
-        _log(progress, f"[olmc-se-mcs] {n} {sampling} samples ...")
+        log(progress, f"[olmc-se-mcs] {n} {sampling} samples ...")
         main = run(n, sampling, show=True)
         elapsed = time.perf_counter() - t0
         if convergence:
-            _log(progress, "[olmc-se-mcs] convergence: paper-correlated, smaller and Sobol runs")
+            log(progress, "[olmc-se-mcs] convergence: paper-correlated, smaller and Sobol runs")
             corr = main if sampling == "paper-correlated" else run(n, "paper-correlated")
             for m in [250, 500] if fast else [1000, 3000]:
                 conv.append(_se_row(run(m, "independent")))
-                _log(progress, f"[olmc-se-mcs] convergence n={m} done")
+                log(progress, f"[olmc-se-mcs] convergence n={m} done")
             if sampling == "independent":
                 conv.append(_se_row(main))
             conv.append(_se_row(run(2**9 if fast else 2**14, "sobol")))
-            _log(progress, "[olmc-se-mcs] Sobol reference done")
+            log(progress, "[olmc-se-mcs] Sobol reference done")
     ev = main.evaluation
     data = {
         "study": "olmc-se-mcs",
@@ -626,7 +618,7 @@ def study_olmc_se_gpc(
         elapsed = time.perf_counter() - t0
         refine = []
         grids = ([4, 6] if fast else [4, 6, 8, 10, 12, 14]) if convergence else [q]
-        _log(progress, f"[olmc-se-gpc] {q**3} nodes done; grids {grids}")
+        log(progress, f"[olmc-se-gpc] {q**3} nodes done; grids {grids}")
         for qq in grids:
             r = (
                 main
@@ -705,37 +697,11 @@ def _se_reference(se_result: Any, p: float) -> Any:
     return Reference(t, np.percentile(sol.u, p, axis=0), np.percentile(sol.x[:, :, 1], p, axis=0))
 
 
-def study_closed_loop(
-    *,
-    mu_k: float | None = None,
-    fast: bool = False,
-    progress: bool = False,
-    workers: int | None = None,
-    scheduler: str | None = None,
-    seed: int = 1,
-    designs: dict[str, Any] | None = None,
-    **_: Any,
-) -> StudyResult:
-    """Closed-loop investigations (paper Table 4): DET-SYS, SE-SYS-p, WCR-SYS on 10⁴ samples."""
-    from msmpc.executors import executor_for
+def _closed_loop_tasks(designs: dict[str, Any], n: int, dt: float, seed: int) -> list:
+    """Return the 14 systems of paper Table 4: DET-SYS, SE-SYS-p and WCR-SYS per sampling."""
+    from .closed_loop import Reference
 
-    from .closed_loop import Reference, run_systems
-
-    t0 = time.perf_counter()
-    _log(
-        progress,
-        "[closed-loop] designs (CCD, OLMC-WCR, MCS) ..."
-        if designs is None
-        else "[closed-loop] 14 closed-loop systems on the computed designs ...",
-    )
-    if designs is None:
-        designs = closed_loop_designs(
-            fast=fast, workers=workers, scheduler=scheduler, progress=progress
-        )
-    t_design = time.perf_counter() - t0
     unc = SASAUncertainty()
-    n = 1000 if fast else 10_000
-    dt = 2e-4 if fast else 1e-4
     ccd = designs["ccd"]
     det_ref = Reference(ccd.solution.t, ccd.solution.u[:, 0], ccd.solution.x[:, 1])
     wcr = designs["olmc_wcr"]
@@ -758,15 +724,44 @@ def study_closed_loop(
             for p in (10, 50, 90, 100)
         ]
         tasks.append(("WCR-SYS", "crisp", sampling, wcr_ref, wcr.worst["mu_k"], n, seed, unc, dt))
+    return tasks
+
+
+def study_closed_loop(
+    *,
+    mu_k: float | None = None,
+    fast: bool = False,
+    progress: bool = False,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    seed: int = 1,
+    designs: dict[str, Any] | None = None,
+    **_: Any,
+) -> StudyResult:
+    """Closed-loop investigations (paper Table 4): DET-SYS, SE-SYS-p, WCR-SYS on 10⁴ samples."""
+    from msmpc.executors import executor_for
+
+    from .closed_loop import run_systems
+
+    t0 = time.perf_counter()
+    log(progress, "[closed-loop] designs (CCD, OLMC-WCR, MCS) ..." if designs is None
+        else "[closed-loop] 14 closed-loop systems on the computed designs ...")  # fmt: skip
+    if designs is None:
+        designs = closed_loop_designs(
+            fast=fast, workers=workers, scheduler=scheduler, progress=progress
+        )
+    t_design = time.perf_counter() - t0
+    n, dt = (1000, 2e-4) if fast else (10_000, 1e-4)
+    tasks = _closed_loop_tasks(designs, n, dt, seed)
     t1 = time.perf_counter()
-    _log(progress, f"[closed-loop] {len(tasks)} systems x {n} samples")
+    log(progress, f"[closed-loop] {len(tasks)} systems x {n} samples")
     with executor_for(workers, scheduler) as ex:  # all systems' campaigns share the workers
         stats = run_systems(tasks, ex, progress=progress)
     rows = []
     for task, st in zip(tasks, stats, strict=True):
         row = st.as_row() | {"sampling": task[2], "mu_k": float(task[4])}
         rows.append(row)
-        _log(
+        log(
             progress,
             f"[closed-loop] {row['system']} {row['samples']} ({row['sampling']}): "
             f"{row['mean']:.4f} ± {row['std']:.4f}, t_settle {row['t_settle']:.3f} s",
@@ -798,102 +793,3 @@ def study_closed_loop(
         "paper": {"rows": PAPER["closed-loop"]},
     }
     return StudyResult(data, {"stats": stats, "tasks": tasks})
-
-
-STUDIES = {
-    "ccd": study_ccd,
-    "olmc-wcr": study_olmc_wcr,
-    "msc-wcr": study_msc_wcr,
-    "olsc-wcr": study_olsc_wcr,
-    "robust-horizon": study_robust_horizon,
-    "uncertainty-scale": study_uncertainty_scale,
-    "olmc-se-mcs": study_olmc_se_mcs,
-    "olmc-se-gpc": study_olmc_se_gpc,
-    "closed-loop": study_closed_loop,
-}
-
-
-ALL_ORDER = (
-    "ccd",
-    "olmc-wcr",
-    "msc-wcr",
-    "olsc-wcr",
-    "robust-horizon",
-    "uncertainty-scale",
-    "olmc-se-mcs",
-    "olmc-se-gpc",
-)
-
-
-def iter_all(
-    *,
-    fast: bool = False,
-    progress: bool = False,
-    workers: int | None = None,
-    scheduler: str | None = None,
-    skip: Iterable[str] = (),
-    only: Iterable[str] | None = None,
-) -> Iterator[tuple[str, StudyResult]]:
-    """Run every study in turn, yielding ``(name, result)`` as soon as each finishes.
-
-    Studies named in ``skip`` (already finished by an earlier run) are not run.  The
-    closed-loop study reuses the CCD, WCR and MCS designs computed here, or computes them
-    itself when those studies were skipped.  ``only`` restricts the run to those studies.
-    Convergence runs are on.
-    """
-    skip = set(skip)
-    chosen = set(only) if only is not None else {*ALL_ORDER, "closed-loop"}
-    options = {"fast": fast, "progress": progress, "workers": workers, "scheduler": scheduler}
-    results: dict[str, StudyResult] = {}
-    for i, name in enumerate(ALL_ORDER):
-        if name not in chosen:
-            continue
-        if name in skip:
-            _log(progress, f"[all {i + 1}/{len(ALL_ORDER) + 1}] {name}: done earlier, skipped")
-            continue
-        t0 = time.perf_counter()
-        _log(progress, f"[all {i + 1}/{len(ALL_ORDER) + 1}] {name} ...")
-        extra = {"convergence": True} if name in ("olmc-se-mcs", "olmc-se-gpc") else {}
-        results[name] = STUDIES[name](**options, **extra)
-        _log(progress, f"[all] {name} done in {time.perf_counter() - t0:.1f} s")
-        yield name, results[name]
-    if "closed-loop" in skip or "closed-loop" not in chosen:
-        return
-    designs = None
-    if all(n in results for n in ("ccd", "olmc-wcr", "olmc-se-mcs")):
-        mcs = results["olmc-se-mcs"].artefacts
-        designs = {
-            "ccd": results["ccd"].artefacts["ccd"],
-            "olmc_wcr": results["olmc-wcr"].artefacts["olmc_wcr"],
-            "mcs_independent": mcs["main"],
-            "mcs_paper-correlated": mcs["corr"],
-        }
-    t0 = time.perf_counter()
-    _log(progress, f"[all {len(ALL_ORDER) + 1}/{len(ALL_ORDER) + 1}] closed-loop ...")
-    yield "closed-loop", study_closed_loop(designs=designs, **options)
-    _log(progress, f"[all] closed-loop done in {time.perf_counter() - t0:.1f} s")
-
-
-def run_all(**options: Any) -> dict[str, StudyResult]:
-    """Run every study (see :func:`iter_all`) and return the results by name."""
-    return dict(iter_all(**options))
-
-
-def run_study(name: str, **options: Any) -> StudyResult:
-    """Run study ``name`` (a key of :data:`STUDIES`) with keyword options."""
-    if name not in STUDIES:
-        raise msmpc.ValidationError(f"unknown study {name!r}; choose from {sorted(STUDIES)}")
-    known = {
-        "mu_k",
-        "fast",
-        "progress",
-        "workers",
-        "scheduler",
-        "sampling",
-        "samples",
-        "convergence",
-    }
-    unknown = set(options) - known
-    if unknown:
-        raise msmpc.UnknownOptionError(f"run_study got unknown option(s) {sorted(unknown)}")
-    return STUDIES[name](**options)

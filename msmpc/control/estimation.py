@@ -38,7 +38,13 @@ from ..errors import ShapeError, ValidationError
 from ..model.nonlinear import LINEARIZATION_METHODS, NonlinearSystem
 from ..model.systems import DiscreteSystem
 
-__all__ = ["ExtendedKalmanFilter", "KalmanFilter", "LinearMeasurement", "measurement_function"]
+__all__ = [
+    "ExtendedKalmanFilter",
+    "KalmanFilter",
+    "LinearMeasurement",
+    "LinearOutputFilter",
+    "measurement_function",
+]
 
 
 def _matrix(name: str, value: Any, shape: tuple[int, int]) -> np.ndarray:
@@ -76,11 +82,15 @@ def covariance_matrix(name: str, value: Any, n: int, *, definite: bool) -> np.nd
     return arr
 
 
-class _LinearOutputFilter:
+class LinearOutputFilter:
     """The measurement update shared by the Kalman filters (see the module docstring)."""
 
     nx: int
     nu: int
+
+    def predict(self, u: Any) -> np.ndarray:  # the filters' own time update
+        """Propagate the estimate by one step with input ``u``; returns the prior."""
+        raise NotImplementedError
 
     def _setup_output(self, Q_w, R_v, C, D, x0, P0) -> None:
         nx, nu = self.nx, self.nu
@@ -144,7 +154,7 @@ def _vector(name: str, value: Any, n: int) -> np.ndarray:
     return arr
 
 
-class KalmanFilter(_LinearOutputFilter):
+class KalmanFilter(LinearOutputFilter):
     r"""Kalman filter of a :class:`~msmpc.model.DiscreteSystem` (module docstring).
 
     Parameters
@@ -214,7 +224,7 @@ class KalmanFilter(_LinearOutputFilter):
         return x.copy()
 
 
-class ExtendedKalmanFilter(_LinearOutputFilter):
+class ExtendedKalmanFilter(LinearOutputFilter):
     r"""Extended Kalman filter of a :class:`~msmpc.model.NonlinearSystem`.
 
     The time update propagates the mean through the model's step (a discrete ``f``, or a

@@ -93,6 +93,22 @@ def solve(
         an answer certified to 1e-8 into the active-set minimiser.  Off by default, so
         that :func:`solve` and a controller step compute the same answer.
     """
+    _check_options(problem, decompose, polish, feasibility_tol)
+    data = step_data(problem, x0, u_prev=u_prev, x_ref=x_ref, u_ref=u_ref, bounds=bounds,
+                     disturbance_bounds=disturbance_bounds, y_ref=y_ref)  # fmt: skip
+    check_solver(solver)
+    qp = step_qp(assemble(problem), data)
+    solver = _backend_for(qp, solver, solver_options)
+    sol = _certified_answer(problem, qp, solver, solver_options, decompose, feasibility_tol)
+    if polish and sol.status == "optimal" and solver != "daqp":
+        sol = polished_if_better(qp, qp.b, sol, feasibility_tol)
+    if raise_on_failure:
+        raise_for_status(sol, solver, qp)
+    plan = Plan.from_solution(problem, qp, qp.b, sol, solver, data=data, tol=feasibility_tol)
+    return replace(plan, unique=minimiser_is_unique(qp))
+
+
+def _check_options(problem: Any, decompose: Any, polish: Any, feasibility_tol: Any) -> None:
     if not isinstance(problem, MultiStageProblem):
         raise ValidationError(f"problem must be a MultiStageProblem, got {type(problem).__name__}")
     if decompose not in ("auto", True, False):
@@ -107,19 +123,10 @@ def solve(
             f"feasibility_tol must be a number in (0, 1) (the certificate's relative "
             f"tolerance, default {FEASIBILITY_TOL:g}), got {feasibility_tol!r}"
         )
-    data = step_data(
-        problem,
-        x0,
-        u_prev=u_prev,
-        x_ref=x_ref,
-        u_ref=u_ref,
-        bounds=bounds,
-        disturbance_bounds=disturbance_bounds,
-        y_ref=y_ref,
-    )
-    check_solver(solver)
-    qp = step_qp(assemble(problem), data)
-    solver = _backend_for(qp, solver, solver_options)
+
+
+def _certified_answer(problem, qp: TreeQP, solver: str, solver_options, decompose, tol) -> Any:
+    """Solve a decoupled tree per scenario when it may, else (or unsettled) the whole QP."""
     b = qp.b
     can_split = problem.tree.is_decoupled and problem.objective == "expected"
     if decompose is True and not can_split:
@@ -130,17 +137,10 @@ def solve(
     split = split and solver != "daqp"  # the condensed path decouples by itself
     sol = None
     if split:
-        sol = certify(qp, b, _solve_split(qp, b, solver, solver_options), feasibility_tol)
+        sol = certify(qp, b, _solve_split(qp, b, solver, solver_options), tol)
     if sol is None or not is_settled(sol):  # the whole tree QP, with its fallbacks
-        sol = solve_certified(
-            qp, b, solver=solver, solver_options=solver_options, tol=feasibility_tol
-        )
-    if polish and sol.status == "optimal" and solver != "daqp":
-        sol = polished_if_better(qp, b, sol, feasibility_tol)
-    if raise_on_failure:
-        raise_for_status(sol, solver, qp)
-    plan = Plan.from_solution(problem, qp, b, sol, solver, data=data, tol=feasibility_tol)
-    return replace(plan, unique=minimiser_is_unique(qp))
+        sol = solve_certified(qp, b, solver=solver, solver_options=solver_options, tol=tol)
+    return sol
 
 
 def minimiser_is_unique(qp: TreeQP) -> bool | None:

@@ -158,7 +158,8 @@ class SuccessiveLinearizationMPC:
         )  # fmt: skip
 
     def _systems_along_plan(self) -> list:
-        prob, qp, _, sol, *_ = self.mpc.last_step()
+        last = self.mpc.last_step()
+        prob, qp, sol = last.problem, last.qp, last.solution
         N = prob.horizon
         xs = variable_values(sol, qp.index.x)  # (S, N+1, nx)
         us = variable_values(sol, qp.index.u)  # (S, n_controls, nu)

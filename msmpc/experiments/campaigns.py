@@ -29,6 +29,13 @@ Metrics per loop, from the realised trajectory and the controller's own problem:
 
 :func:`compare_robust_horizons` runs one campaign per robust horizon of a problem and tables
 them with the open-loop tree objective, the number of scenarios and the QP size.
+
+Failures: Ctrl-C stops a campaign cleanly — the finished batches are returned, the others
+have status ``"interrupted"``.  A loop that raises (a solver's verdict, an exception in a
+user's plant) fails alone; a worker that dies (``os._exit``, a segfault, an OOM kill; Dask's
+``KilledWorker``) costs only the loops it had not finished — every finished loop is
+returned, the lost ones are named in :attr:`CampaignResult.failures` with the reason, and
+:meth:`CampaignResult.rerun_failed` runs just those.
 """
 
 from __future__ import annotations
@@ -434,7 +441,7 @@ def _run_batch(task: tuple[Any, ...]) -> list[dict[str, Any]]:
     if feedback["make_estimator"] is not None:
         loop_options["estimator"] = feedback["make_estimator"](controller)
         loop_options["measurement"] = feedback["measurement"]
-    out = []
+    out: list[dict[str, Any]] = []
     for plant, x0, w in loops:
         try:
             res = closed_loop(plant, controller, x0, steps, disturbance=w, **loop_options)
@@ -548,27 +555,52 @@ def run_closed_loops(
         ``measurement(x, u, k)`` of the loops (default: the controller's or the estimator's
         own, as :func:`~msmpc.experiments.closed_loop` chooses); e.g. a seeded
         :class:`~msmpc.control.LinearMeasurement`.
-
     only : sequence of int, optional
         Run only these loops (the others have status ``"not run"``); what
         :meth:`CampaignResult.rerun_failed` uses.
 
-    Ctrl-C stops the campaign cleanly: the finished batches are returned, the others have
-    status ``"interrupted"``.  A loop that raises (a solver's verdict, an exception in a
-    user's plant) fails alone; a worker that dies (``os._exit``, a segfault, an OOM kill;
-    Dask's ``KilledWorker``) costs only the loops it had not finished — every finished
-    loop is returned, the lost ones are named in :attr:`CampaignResult.failures` with
-    the reason, and :meth:`CampaignResult.rerun_failed` runs just those.
     """
-    steps = positive_int("steps", steps)
+    steps, seed = positive_int("steps", steps), _checked_seed(seed, make_controller)
+    all_loops = _loops(plants, x0s, steps, disturbances, seed)
+    chosen = _chosen(only, len(all_loops))
+    loops = [all_loops[i] for i in chosen]
+    _check_campaign(make_controller, loops, steps, executor)
+    extras = (reference, input_reference, make_estimator, measurement)
+    size, parts = _run_campaign(
+        make_controller, loops, steps, executor, batch_size, progress, extras
+    )
+    settings = {
+        "steps": steps, "loops": len(loops), "batch_size": size,
+        "executor": type(executor).__name__ if executor is not None else "in-process",
+        **{k: v is not None for k, v in zip(("reference", "input_reference", "estimator"),
+                                            extras, strict=False)},
+    }  # fmt: skip
+    rows = [r for part in parts for r in part]
+    if len(chosen) != len(all_loops):  # the loops not run keep their places
+        rows, loops = _in_place(rows, chosen, len(all_loops)), all_loops
+        settings["only"] = [int(i) for i in chosen]
+    return _assemble(rows, loops, steps, seed, settings)
+
+
+def _checked_seed(seed: Any, make_controller: Any) -> int:
     if not callable(make_controller):
         raise ValidationError("make_controller must be a callable returning a controller")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValidationError(f"seed must be a non-negative integer, got {seed!r}")
-    all_loops = _loops(plants, x0s, steps, disturbances, int(seed))
-    chosen = _chosen(only, len(all_loops))
-    loops = [all_loops[i] for i in chosen]
-    _check_campaign(make_controller, loops, steps, executor)
+    return int(seed)
+
+
+#: Status of a loop a campaign was asked not to run (``only=``).
+NOT_RUN = "not run"
+
+
+def _run_campaign(make_controller, loops, steps, executor, batch_size, progress, extras):
+    """Run the loops in batches; returns the batch size and each batch's rows.
+
+    ``extras`` are ``(reference, input_reference, make_estimator, measurement)``; a batch
+    an interrupt kept from running has rows of status ``"interrupted"``.
+    """
+    reference, input_reference, make_estimator, measurement = extras
     n = len(loops)
     # at most 8 batches by default whatever the executor: the same batches give bitwise the
     # same loops in-process, on processes and on Dask (a reused controller's solver updates
@@ -579,6 +611,33 @@ def run_closed_loops(
 
     bar = Progress(len(batches), "[campaign]", enabled=progress, every=5.0)
     bar.start(f"{n} closed loops of {steps} steps in {len(batches)} batches")
+    refs, feedback, make_controller, batches = _portable_tasks(
+        make_controller, batches, executor, reference, input_reference, make_estimator,
+        measurement,
+    )  # fmt: skip
+    tasks = [(make_controller, b, steps, refs, feedback) for b in batches]
+    parts = _run_batches(tasks, executor, bar)
+    done = sum(len(p) for p in parts if p is not None)
+    bar.finish(f"{done} of {n} closed loops done")
+    parts = [p if p is not None else [{"status": "interrupted"}] * len(b)
+             for p, b in zip(parts, batches, strict=True)]  # fmt: skip
+    return size, parts
+
+
+def _in_place(rows: list, chosen: list[int], n: int) -> list[dict[str, Any]]:
+    """Return the rows of the chosen loops at their places among ``n``, the others not run."""
+    full: list[dict[str, Any]] = [{"status": NOT_RUN} for _ in range(n)]
+    for i, row in zip(chosen, rows, strict=True):
+        full[i] = row
+    return full
+
+
+def _portable_tasks(make_controller, batches, executor, reference, input_reference,
+                    make_estimator, measurement):  # fmt: skip
+    """Return references, feedback, controller factory and batches, checked and portable.
+
+    On an executor, lambdas and closures travel by cloudpickle (:func:`portable`).
+    """
     refs = {k: v for k, v in (("reference", reference), ("input_reference", input_reference))
             if v is not None}  # fmt: skip
     feedback = {"make_estimator": make_estimator, "measurement": measurement}
@@ -586,36 +645,13 @@ def run_closed_loops(
         raise ValidationError("make_estimator must be a callable make_estimator(controller)")
     if measurement is not None and make_estimator is None:
         raise ValidationError("measurement was given without make_estimator")
-    if executor is not None:  # lambdas and closures travel by cloudpickle
+    if executor is not None:
         refs = _check_picklable(refs)
         feedback.update(_check_picklable({k: v for k, v in feedback.items() if v is not None}))
         make_controller = portable("make_controller", make_controller)
         batches = [[(portable(f"plants[{i}]", p), x0, w) for i, (p, x0, w) in enumerate(b)]
                    for b in batches]  # fmt: skip
-    tasks = [(make_controller, b, steps, refs, feedback) for b in batches]
-    parts = _run_batches(tasks, executor, bar)
-    done = sum(len(p) for p in parts if p is not None)
-    bar.finish(f"{done} of {n} closed loops done")
-    parts = [p if p is not None else [{"status": "interrupted"}] * len(b)
-             for p, b in zip(parts, batches, strict=True)]  # fmt: skip
-    kind = type(executor).__name__ if executor is not None else "in-process"
-    settings = {
-        "steps": steps, "loops": n, "batch_size": size, "executor": kind,
-        "reference": reference is not None, "input_reference": input_reference is not None,
-        "estimator": make_estimator is not None,
-    }  # fmt: skip
-    rows = [r for part in parts for r in part]
-    if len(chosen) != len(all_loops):  # the loops not run keep their places
-        full: list[dict[str, Any]] = [{"status": NOT_RUN} for _ in all_loops]
-        for i, row in zip(chosen, rows, strict=True):
-            full[i] = row
-        rows, loops = full, all_loops
-        settings["only"] = [int(i) for i in chosen]
-    return _assemble(rows, loops, steps, int(seed), settings)
-
-
-#: Status of a loop a campaign was asked not to run (``only=``).
-NOT_RUN = "not run"
+    return refs, feedback, make_controller, batches
 
 
 def _chosen(only: Any, n: int) -> list[int]:

@@ -169,39 +169,34 @@ def closed_loop(
         from ..model.systems import check_dt
 
         plant_dt = check_dt(dt)
-    if not isinstance(controller, Controller) or not callable(controller.step):
-        raise ValidationError(
-            f"controller must have a step(x) method (msmpc.control.Controller), got "
-            f"{type(controller).__name__}"
-        )
+    _check_controller(controller)
     problem = getattr(controller, "problem", None)
     if problem is not None:
         _check_against_controller(problem, controller, x0, steps)
     reference = check_signal("reference", reference, x0.size)
     input_reference = check_signal("input_reference", input_reference, getattr(problem, "nu", None))
-    if disturbance is not None and not callable(disturbance):
-        disturbance = check_finite("disturbance", as_array("disturbance", disturbance))
-        disturbance = disturbance.reshape(disturbance.shape[0], -1)
-        if disturbance.shape[0] < steps:
-            raise ShapeError(
-                f"disturbance has {disturbance.shape[0]} rows for {steps} steps: give one "
-                "row per step, shape (steps, nw), or a callable k -> w"
-            )
+    disturbance = _checked_disturbance(disturbance, steps)
     feed = _StateFeed(estimator, measurement, controller, problem)
     if isinstance(controller, Resettable):
         controller.reset()
-    xs, us, refs, ws = [x0], [], [], []
+    signals = (reference, input_reference, disturbance)
+    xs, us, step_time, refs, ws = _simulate(controller, advance, feed, x0, steps, signals)
+    result = _result(controller, xs, us, step_time, steps, plant_dt, refs, ws)
+    return feed.recorded(result)
+
+
+def _simulate(controller, advance, feed, x0: np.ndarray, steps: int, signals: tuple) -> tuple:
+    """Run the loop: returns states, inputs, step times, state references, disturbances."""
+    reference, input_reference, disturbance = signals
+    xs: list[np.ndarray] = [x0]
+    us: list[np.ndarray] = []
+    refs: list[np.ndarray] = []
+    ws: list[np.ndarray] = []
     step_time = np.empty(steps)
     x = x0
     for k in range(steps):
-        kwargs = {}
         rows = getattr(controller, "remaining_horizon", None)
-        if reference is not None:
-            window = reference_window(reference, k, None if rows is None else rows + 1)
-            kwargs["x_ref"] = window
-            refs.append(window[0] if window.ndim == 2 else window)
-        if input_reference is not None:
-            kwargs["u_ref"] = reference_window(input_reference, k, rows)
+        kwargs = _references_at(reference, input_reference, k, rows, refs)
         x_seen = feed.observe(x, k)
         t0 = time.perf_counter()
         u = np.asarray(controller.step(x_seen, **kwargs), dtype=float).ravel()
@@ -214,8 +209,41 @@ def closed_loop(
         xs.append(x)
         if w is not None:
             ws.append(w)
-    result = _result(controller, xs, us, step_time, steps, plant_dt, refs, ws)
-    return feed.recorded(result)
+    return xs, us, step_time, refs, ws
+
+
+def _check_controller(controller: Any) -> None:
+    if not isinstance(controller, Controller) or not callable(controller.step):
+        raise ValidationError(
+            f"controller must have a step(x) method (msmpc.control.Controller), got "
+            f"{type(controller).__name__}"
+        )
+
+
+def _checked_disturbance(disturbance: Any, steps: int) -> Any:
+    """Return a callable as it is, else a (steps, nw) finite array (at least ``steps`` rows)."""
+    if disturbance is None or callable(disturbance):
+        return disturbance
+    disturbance = check_finite("disturbance", as_array("disturbance", disturbance))
+    disturbance = disturbance.reshape(disturbance.shape[0], -1)
+    if disturbance.shape[0] < steps:
+        raise ShapeError(
+            f"disturbance has {disturbance.shape[0]} rows for {steps} steps: give one "
+            "row per step, shape (steps, nw), or a callable k -> w"
+        )
+    return disturbance
+
+
+def _references_at(reference, input_reference, k: int, rows: Any, refs: list) -> dict:
+    """Return the step's ``x_ref``/``u_ref`` windows, ``rows`` ahead (x_ref into ``refs``)."""
+    kwargs = {}
+    if reference is not None:
+        window = reference_window(reference, k, None if rows is None else rows + 1)
+        kwargs["x_ref"] = window
+        refs.append(window[0] if window.ndim == 2 else window)
+    if input_reference is not None:
+        kwargs["u_ref"] = reference_window(input_reference, k, rows)
+    return kwargs
 
 
 class _StateFeed:

@@ -436,7 +436,10 @@ def _simulate_batch(task: tuple[Any, ...]) -> dict[str, Any]:
     if finish is None:
         return part
     reduce, seed, settings = finish
-    return {"status": "reduced", "value": reduce(_assemble([part], *task[1:3], seed, settings))}
+    return {
+        "status": "reduced",
+        "value": reduce(_assemble([part], task[1], task[2], seed, settings)),
+    }
 
 
 def _simulated(simulate: Any, params: np.ndarray, x0: np.ndarray) -> dict[str, Any]:

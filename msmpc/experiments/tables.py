@@ -2,25 +2,45 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from typing import Any
 
 __all__ = ["markdown_table", "write_csv"]
 
 
-# ---- tables --------------------------------------------------------------------------------
-def markdown_table(rows: list[dict[str, Any]]) -> str:
-    """Return ``rows`` as a Markdown table (columns: every key, in first-seen order)."""
-    if not rows:
-        return ""
-    keys = list(dict.fromkeys(k for r in rows for k in r))
+_MISSING = object()
 
-    def cell(v):
-        if isinstance(v, float):
-            return f"{v:.6g}"
-        return str(v).replace("|", "\\|")
 
-    lines = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
-    lines += ["| " + " | ".join(cell(r.get(k, "")) for k in keys) + " |" for r in rows]
+def _default_cell(v: Any) -> str:
+    return f"{v:.6g}" if isinstance(v, float) else str(v)
+
+
+def markdown_table(
+    rows: Sequence[Any], headers: Sequence[str] | None = None, *, fmt: Callable | None = None
+) -> str:
+    """Return ``rows`` as a Markdown table ("" without rows and headers).
+
+    ``rows`` are dicts (columns: ``headers``, default every key in first-seen order; a
+    missing key is an empty cell) or sequences (one cell per header).  ``fmt`` turns a
+    value into its cell text (default: floats to 6 significant digits, else ``str``);
+    ``|`` is escaped and a newline becomes a space, so any text stays one cell.
+    """
+    fmt = fmt or _default_cell
+    if headers is None:
+        if not rows:
+            return ""
+        headers = list(dict.fromkeys(k for r in rows for k in r))
+    keys = list(headers)
+
+    def cell(text: Any) -> str:
+        return str(text).replace("|", "\\|").replace("\n", " ")
+
+    def cells(r: Any) -> list[str]:
+        values = [r.get(k, _MISSING) for k in keys] if isinstance(r, dict) else list(r)
+        return ["" if v is _MISSING else cell(fmt(v)) for v in values]
+
+    lines = ["| " + " | ".join(cell(k) for k in keys) + " |", "|" + "---|" * len(keys)]
+    lines += ["| " + " | ".join(cells(r)) + " |" for r in rows]
     return "\n".join(lines)
 
 

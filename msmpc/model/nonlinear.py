@@ -169,7 +169,7 @@ class NonlinearSystem:
         self._call(x, u, p)  # shape and finiteness of f first, with its own message
         return self._jacobians_of(self._bound(p), x, u, p)
 
-    def _jacobians_of(self, fun, x, u, p, *, of_f: bool = True) -> tuple[np.ndarray, ...]:
+    def _jacobians_of(self, fun, x, u, p, *, of_f: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """Return the Jacobians of ``fun(x, u)``.
 
         ``fun`` is ``f`` itself (``of_f``: a user Jacobian applies) or another map built
@@ -187,6 +187,7 @@ class NonlinearSystem:
 
     def _user_jacobian(self, x, u, p) -> tuple[np.ndarray, np.ndarray]:
         try:
+            assert self.jacobian is not None  # the caller's condition
             out = self.jacobian(x, u, p)
             A, B = out
         except (TypeError, ValueError) as exc:
@@ -288,7 +289,8 @@ class NonlinearSystem:
             raise ValidationError(
                 f"this NonlinearSystem is discrete with dt={self.dt}; got dt={dt}"
             )
-        return self.dt
+        assert self.dt is not None  # a discrete model has its step
+        return float(self.dt)
 
     def rk4_step(self, x: Any, u: Any, p: Any = None, *, dt: Any, substeps: int = 1) -> Any:
         """One classical Runge-Kutta step of a continuous ``f`` over ``dt`` (u held)."""

@@ -316,7 +316,9 @@ def resolve(p: Any, max_bytes: int) -> Resolved:
     constraints, sets = _constraints(p, nx, nu, S, N)
     du = [_readonly(b) for b in _rates(p, nu)]
     hold = _readonly(hold_pattern(p.control_horizon, p.move_blocking, nc, N))
-    return Resolved(tree, N, nx, nu, nw, S, nc, dyn, *bounds, *du, constraints, sets, hold)
+    u_lo, u_up, x_lo, x_up, t_lo, t_up = bounds
+    return Resolved(tree, N, nx, nu, nw, S, nc, dyn, u_lo, u_up, x_lo, x_up, t_lo, t_up,
+                    du[0], du[1], constraints, sets, hold)  # fmt: skip
 
 
 def resolve_dynamics(tree: ScenarioTree, N: int, stacked: tuple, w_vert: np.ndarray) -> Dynamics:
@@ -440,10 +442,10 @@ def delayed_tail(res: Resolved, new: Any, start: int) -> Resolved:
         c.resolve(res.nx, res.nu, res.n_scenarios, N)
     nc = res.n_controls - start
     hold = _readonly(hold_pattern(new.control_horizon, new.move_blocking, nc, N))
-    sliced = [_readonly(a) for a in (res.u_min[start:], res.u_max[start:],
-                                      res.x_min[:, start:], res.x_max[:, start:])]  # fmt: skip
+    u_lo, u_up = _readonly(res.u_min[start:]), _readonly(res.u_max[start:])
+    x_lo, x_up = _readonly(res.x_min[:, start:]), _readonly(res.x_max[:, start:])
     return Resolved(
         tree, N, res.nx, res.nu, res.nw, res.n_scenarios, nc, res.dynamics.tail(start),
-        *sliced, res.terminal_x_min, res.terminal_x_max, res.du_min, res.du_max,
-        constraints, res.terminal_sets, hold,
+        u_lo, u_up, x_lo, x_up, res.terminal_x_min, res.terminal_x_max, res.du_min,
+        res.du_max, constraints, res.terminal_sets, hold,
     )  # fmt: skip

@@ -37,7 +37,12 @@ from ..errors import ValidationError
 from ..problem.multistage import MultiStageProblem
 from ._template import INACTIVE_RHS, StepTemplate, default_data, soft_rhs
 
-__all__ = ["QPIndex", "TreeQP", "assemble"]
+__all__ = [
+    "CSCMap",
+    "QPIndex",
+    "TreeQP",
+    "assemble",
+]
 
 
 @dataclass(frozen=True, eq=False)
@@ -109,7 +114,7 @@ class TreeQP:
     lb: np.ndarray
     ub: np.ndarray
     index: QPIndex
-    csc_maps: dict[str, _CSCMap | None] | None = None
+    csc_maps: dict[str, CSCMap | None] | None = None
     offset: float = 0.0
     template: StepTemplate | None = field(default=None, repr=False)
 
@@ -147,7 +152,7 @@ class TreeQP:
 
 
 @dataclass(frozen=True, eq=False)
-class _CSCMap:
+class CSCMap:
     """How the COO triplets of one matrix map to its CSC arrays (reused across assemblies)."""
 
     rows: np.ndarray
@@ -158,10 +163,10 @@ class _CSCMap:
     shape: tuple[int, int]
 
 
-def _csc(rows, cols, data, shape, previous: _CSCMap | None = None):
+def _csc(rows, cols, data, shape, previous: CSCMap | None = None):
     """CSC matrix from COO triplets (summing duplicates); reuses ``previous`` when it fits.
 
-    Returns the matrix and its :class:`_CSCMap` (``None`` if the triplets had duplicates).
+    Returns the matrix and its :class:`CSCMap` (``None`` if the triplets had duplicates).
     """
     rows, cols, data = (np.ravel(a) for a in np.broadcast_arrays(rows, cols, data))
     m = previous
@@ -179,7 +184,7 @@ def _csc(rows, cols, data, shape, previous: _CSCMap | None = None):
             return sp.csc_matrix((data.astype(float), (rows, cols)), shape=shape), None
         indptr = np.zeros(shape[1] + 1, dtype=np.int32)
         np.cumsum(np.bincount(cols, minlength=shape[1]), out=indptr[1:])
-        m = _CSCMap(rows.copy(), cols.copy(), order, r_sorted.astype(np.int32), indptr, shape)
+        m = CSCMap(rows.copy(), cols.copy(), order, r_sorted.astype(np.int32), indptr, shape)
     mat = sp.csc_matrix((data[m.order].astype(float), m.indices, m.indptr), shape=shape)
     return mat, m
 
@@ -477,31 +482,16 @@ def assemble(
     """
     if coupling not in ("chain", "star"):
         raise ValidationError(f"coupling must be 'chain' or 'star', got {coupling!r}")
-    if (
-        like is not None
-        and like.index.coupling == coupling
-        and like.template is not None
-        and like.csc_maps is not None
-        and like.csc_maps.get("A") is not None
-        and like.template.problem.structure_key == problem.structure_key
-    ):
+    if _same_structure(like, problem, coupling):
         return _reassemble_values(problem, like)
     S = problem.n_scenarios
     x_idx, u_idx, n_main = _layout(problem)
     rep = _representatives(problem)
     worst = problem.objective == "worst"
-    # inequality rows first: they decide the number of slacks
-    ineq = _Ineq()
-    soft_rows = _soft_bound_rows(problem, x_idx, ineq)
-    _constraint_blocks(problem, x_idx, u_idx, ineq)
-    rate0 = _rate_blocks(problem, u_idx, rep, ineq)
-    slack_rows = np.concatenate(ineq.slack_rows) if ineq.slack_rows else np.zeros(0, int)
-    n_slack = slack_rows.size
-    slack_idx = n_main + np.arange(n_slack)
+    ineq, soft_rows, rate0, slack_idx = _inequalities(problem, x_idx, u_idx, rep, n_main)
+    n_slack = slack_idx.size
     epi = n_main + n_slack if worst else None
     n_var = n_main + n_slack + (1 if worst else 0)
-    if n_slack:
-        ineq.g.add(slack_rows, slack_idx, -1.0)
     weights = problem.tree.weights if not worst else np.ones(S)
     p_trip, q = _cost_blocks(problem, x_idx, u_idx, weights, n_var)
     if worst:
@@ -510,7 +500,7 @@ def assemble(
     if worst:
         _epigraph_rows(problem, x_idx, u_idx, ineq, q, epi)
     prev = like.csc_maps if like is not None and like.csc_maps is not None else {}
-    maps: dict[str, _CSCMap | None] = {}
+    maps: dict[str, CSCMap | None] = {}
     P, maps["P"] = p_trip.build((n_var, n_var), prev.get("P"))
     eq, n_eq, init_rows, dyn_rows, na_rows, pairs, eq_owner = _equality_blocks(
         problem, x_idx, u_idx, rep, coupling
@@ -529,22 +519,10 @@ def assemble(
     rate0["g_pos"] = _csc_positions(G, rate0["rows"], rate0["cols"])
     p_pos, p_val = _rate0_hessian(problem, P, u_idx, weights)
     template = StepTemplate(
-        q_base=q,
-        h_base=h,
-        lb_base=lb,
-        ub_base=ub,
-        soft_rows=soft_rows,
-        rate0=rate0,
-        g_data=G.data.copy(),
-        p_data=P.data.copy(),
-        p_pos=p_pos,
-        p_val=p_val,
-        x_idx=x_idx,
-        u_idx=u_idx,
-        n_main=n_main,
-        weights=weights,
-        problem=problem,
-    )
+        q_base=q, h_base=h, lb_base=lb, ub_base=ub, soft_rows=soft_rows, rate0=rate0,
+        g_data=G.data.copy(), p_data=P.data.copy(), p_pos=p_pos, p_val=p_val, x_idx=x_idx,
+        u_idx=u_idx, n_main=n_main, weights=weights, problem=problem,
+    )  # fmt: skip
     qp = TreeQP(
         P=P, q=q, A=A, b=np.zeros(n_eq), G=G, h=h, lb=lb, ub=ub, index=index,
         csc_maps=maps, template=template,
@@ -552,6 +530,35 @@ def assemble(
     template.variants[False] = (P, G)  # as built: the k = 0 rate terms off (no u_prev)
     qp.b[dyn_rows] = problem.c  # default data: x0 = 0, no u_prev, zero references
     return qp
+
+
+def _same_structure(like: TreeQP | None, problem: MultiStageProblem, coupling: str) -> bool:
+    """Whether ``like`` was assembled from a problem of ``problem``'s structure key."""
+    return (
+        like is not None
+        and like.index.coupling == coupling
+        and like.template is not None
+        and like.csc_maps is not None
+        and like.csc_maps.get("A") is not None
+        and like.template.problem.structure_key == problem.structure_key
+    )
+
+
+def _inequalities(problem, x_idx, u_idx, rep, n_main: int) -> tuple:
+    """Build the inequality rows first: they decide the number of slacks.
+
+    Returns the rows (:class:`_Ineq`, the slacks' columns added), the soft bound rows, the
+    k = 0 rate rows and the slack variables' indices (after the ``n_main`` variables).
+    """
+    ineq = _Ineq()
+    soft_rows = _soft_bound_rows(problem, x_idx, ineq)
+    _constraint_blocks(problem, x_idx, u_idx, ineq)
+    rate0 = _rate_blocks(problem, u_idx, rep, ineq)
+    slack_rows = np.concatenate(ineq.slack_rows) if ineq.slack_rows else np.zeros(0, int)
+    slack_idx = n_main + np.arange(slack_rows.size)
+    if slack_rows.size:
+        ineq.g.add(slack_rows, slack_idx, -1.0)
+    return ineq, soft_rows, rate0, slack_idx
 
 
 def _build_index(x_idx, u_idx, slack_idx, epi, ineq: _Ineq, equality_rows: tuple) -> QPIndex:
@@ -587,9 +594,11 @@ def _reassemble_values(problem: MultiStageProblem, like: TreeQP) -> TreeQP:
     constraints and pattern by the structure key); bounds and soft right-hand sides come from
     the new problem.
     """
-    t = like.template
+    t, maps = like.template, like.csc_maps
+    assert t is not None and maps is not None  # checked by _same_structure
     S, N, nx = problem.n_scenarios, problem.horizon, problem.nx
-    a_map = like.csc_maps["A"]
+    a_map = maps["A"]
+    assert a_map is not None
     dyn = [-problem.A.ravel(), -problem.B.ravel()]
     if problem.n_controls == N + 1:
         dyn.append(-problem.B_next.ravel())

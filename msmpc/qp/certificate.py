@@ -63,6 +63,7 @@ __all__ = [
     "FEASIBILITY_TOL",
     "FLOOR",
     "GROWTH_LIMIT",
+    "CertificateFrame",
     "KKTResiduals",
     "active_sets",
     "certify",
@@ -70,6 +71,7 @@ __all__ = [
     "check_unboundedness",
     "farkas_residual",
     "kkt_residuals",
+    "qp_frame",
     "recession_residual",
     "reduced_frame",
     "residuals_in",
@@ -115,7 +117,7 @@ class KKTResiduals:
         )
 
 
-class _Frame:
+class CertificateFrame:
     """Balanced units, unit groups and absolute-value matrices of one set of QP matrices.
 
     ``var_group`` labels every variable with its unit group (a state or input component
@@ -176,7 +178,7 @@ def _grouping(label: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return order, starts
 
 
-_FRAMES: dict[tuple[int, int, int], tuple[Any, _Frame]] = {}
+_FRAMES: dict[tuple[int, int, int], tuple[Any, CertificateFrame]] = {}
 _FRAMES_LOCK = threading.Lock()
 
 
@@ -185,7 +187,7 @@ def _forget(key: tuple[int, int, int]) -> None:
         _FRAMES.pop(key, None)
 
 
-def _frame(P, A, G, q, groups_of: Any, row_family: Any = None) -> _Frame:
+def _frame(P, A, G, q, groups_of: Any, row_family: Any = None) -> CertificateFrame:
     """Return the cached frame of these matrices (by identity, for as long as they live).
 
     An entry holds weak references only and is dropped when ``P`` is collected, so a
@@ -197,7 +199,7 @@ def _frame(P, A, G, q, groups_of: Any, row_family: Any = None) -> _Frame:
         refs, frame = hit
         if refs[0]() is P and refs[1]() is A and refs[2]() is G:
             return frame
-    frame = _Frame(P, A, G, q, groups_of(), row_family)
+    frame = CertificateFrame(P, A, G, q, groups_of(), row_family)
     refs = tuple(weakref.ref(m) for m in (P, A, G))
     with _FRAMES_LOCK:
         _FRAMES[key] = (refs, frame)
@@ -205,7 +207,7 @@ def _frame(P, A, G, q, groups_of: Any, row_family: Any = None) -> _Frame:
     return frame
 
 
-def reduced_frame(red: Any, P: Any, c: np.ndarray) -> _Frame:
+def reduced_frame(red: Any, P: Any, c: np.ndarray) -> CertificateFrame:
     """Return the frame of a :class:`~msmpc.qp.ReducedQP` (the tree QP's unit groups).
 
     Reduced variable ``i`` belongs to the unit group of the tree-QP variable it stands
@@ -224,7 +226,7 @@ def reduced_frame(red: Any, P: Any, c: np.ndarray) -> _Frame:
     return _frame(P, red.A, red.G, c, groups, red.qp.index.row_family)
 
 
-def qp_frame(qp: Any) -> _Frame:
+def qp_frame(qp: Any) -> CertificateFrame:
     """Return the balanced frame of a :class:`~msmpc.qp.TreeQP` (its unit groups shared)."""
     if not hasattr(qp, "index"):
         return _frame(qp.P, qp.A, qp.G, qp.q, list)
@@ -238,7 +240,7 @@ def _inf_norm(v: np.ndarray) -> float:
 class _Vectors:
     """What the certificate derives from one solve's bounds and row limits (cached)."""
 
-    def __init__(self, frame: _Frame, lb, ub, h) -> None:
+    def __init__(self, frame: CertificateFrame, lb, ub, h) -> None:
         self.arrays = (lb, ub, h)  # held: the cache key is their identity
         d = frame.balance.d
         self.lb_fin, self.ub_fin = np.isfinite(lb), np.isfinite(ub)
@@ -251,7 +253,7 @@ class _Vectors:
         self.tightest = float(mags.min()) if mags.size else np.inf
 
 
-def _vectors(frame: _Frame, qp: Any) -> _Vectors:
+def _vectors(frame: CertificateFrame, qp: Any) -> _Vectors:
     hit = frame.vectors
     if hit is not None and hit.arrays[0] is qp.lb and hit.arrays[1] is qp.ub \
             and hit.arrays[2] is qp.h:  # fmt: skip
@@ -272,7 +274,7 @@ def kkt_residuals(
     return residuals_in(qp_frame(qp), qp, b, z, y, lam, mu)
 
 
-def residuals_in(frame: _Frame, qp: Any, b, z, y, lam, mu) -> KKTResiduals:
+def residuals_in(frame: CertificateFrame, qp: Any, b, z, y, lam, mu) -> KKTResiduals:
     """:func:`kkt_residuals` in a given frame."""
     if not (np.isfinite(z).all() and np.isfinite(y).all() and np.isfinite(lam).all()
             and np.isfinite(mu).all()):  # fmt: skip
@@ -285,7 +287,9 @@ def residuals_in(frame: _Frame, qp: Any, b, z, y, lam, mu) -> KKTResiduals:
     return KKTResiduals(primal, dual, comp)
 
 
-def _primal_sizes(frame: _Frame, qp: Any, b: np.ndarray, z: np.ndarray, vec=None) -> np.ndarray:
+def _primal_sizes(
+    frame: CertificateFrame, qp: Any, b: np.ndarray, z: np.ndarray, vec=None
+) -> np.ndarray:
     r"""Size of every variable: its unit group's largest :math:`|z|`, with the floor.
 
     The floor, for a group whose values are rounding (an unexcited component), is

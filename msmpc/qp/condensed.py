@@ -45,7 +45,14 @@ from scipy.sparse.csgraph import connected_components
 from ..errors import ValidationError
 from .assembly import TreeQP
 
-__all__ = ["CondensedQP", "condense_qp"]
+__all__ = [
+    "CondensedQP",
+    "LazyMultipliers",
+    "condense_qp",
+    "condensed_size",
+    "constraint_keys",
+    "shift_map",
+]
 
 #: Largest memory (bytes) the dense condensed matrices may take; beyond it condensing is
 #: refused (the sparse path, ``solver="piqp"``, is the one for such trees).
@@ -428,10 +435,10 @@ def constraint_keys(cqp: CondensedQP) -> list[tuple[Any, ...]]:
     """
     qp = cqp.qp
     idx = qp.index
-    where = {}
+    where: dict[int, tuple[Any, ...]] = {}
     for name, arr in (("x", idx.x), ("u", idx.u)):
-        s, k, j = np.indices(arr.shape)
-        for v, ss, kk, jj in zip(arr.ravel(), s.ravel(), k.ravel(), j.ravel(), strict=True):
+        si, ki, ji = np.indices(arr.shape)
+        for v, ss, kk, jj in zip(arr.ravel(), si.ravel(), ki.ravel(), ji.ravel(), strict=True):
             where[int(v)] = (name, int(ss), int(kk), int(jj))
     for i, v in enumerate(idx.slack):
         s, k, c, side = (int(a) for a in idx.slack_owner[i])

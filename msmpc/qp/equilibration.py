@@ -528,10 +528,14 @@ def unit_balance(
     groups = list(groups)
     d_exp, e_exp, f_exp = np.zeros(P.shape[0]), np.zeros(A.shape[0]), np.zeros(G.shape[0])
     for _ in range(passes):  # alternate: centre the units' columns, then the rows
-        dd = _centre(*_grouped(*_kkt_column_range(Pm, Am, Gm), groups))
-        Pm.scale(dd, dd), Am.scale(np.zeros(A.shape[0]), dd), Gm.scale(np.zeros(G.shape[0]), dd)
+        lo, hi = _kkt_column_range(Pm, Am, Gm)
+        dd = _centre(*_grouped(lo, hi, groups))
+        Pm.scale(dd, dd)
+        Am.scale(np.zeros(A.shape[0]), dd)
+        Gm.scale(np.zeros(G.shape[0]), dd)
         de, df = _centre(*Am.row_range()), _centre(*Gm.row_range())
-        Am.scale(de, np.zeros(P.shape[0])), Gm.scale(df, np.zeros(P.shape[0]))
+        Am.scale(de, np.zeros(P.shape[0]))
+        Gm.scale(df, np.zeros(P.shape[0]))
         d_exp, e_exp, f_exp = d_exp + dd, e_exp + de, f_exp + df
         if not (dd.any() or de.any() or df.any()):
             break

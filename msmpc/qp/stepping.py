@@ -315,6 +315,7 @@ def _linear_term(t: StepTemplate, data: StepData) -> tuple[np.ndarray, float]:
     if has_yref:
         const += _output_reference_terms(sc, tc, data.y_ref, gx, gu, N)
     if has_rate:
+        assert sc is not None and sc.R_delta is not None  # has_rate says so
         gu[0] -= sc.R_delta @ data.u_prev
         const += 0.5 * float(data.u_prev @ sc.R_delta @ data.u_prev)
     q = t.q_base.copy()

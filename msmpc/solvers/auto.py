@@ -124,7 +124,7 @@ def native_candidates(solver: str, options: dict[str, Any]) -> tuple[str, ...]:
         return (solver,)
     names = {"piqp": _piqp_setting_names(), "daqp": _daqp_setting_names()}
     wanted = ("piqp", "daqp") if solver == "auto" else (solver,)
-    fits = tuple(b for b in wanted if names[b] is not None and set(options) <= names[b])
+    fits = tuple(b for b in wanted if (of_b := names[b]) is not None and set(options) <= of_b)
     if solver == "auto" and names["daqp"] is None:
         fits = tuple(b for b in fits if b != "daqp")
     if not fits:

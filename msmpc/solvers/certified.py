@@ -45,6 +45,7 @@ __all__ = [
     "is_settled",
     "polish",
     "polished_if_better",
+    "recession_direction",
     "solve_certified",
     "solve_qp",
 ]

@@ -32,6 +32,7 @@ __all__ = [
     "AffineData",
     "CondensedSolution",
     "DAQPWorkspace",
+    "ModelEntry",
     "affine_data",
     "daqp_available",
 ]

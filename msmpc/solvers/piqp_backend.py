@@ -120,7 +120,7 @@ class PIQPWorkspace:
             if name not in members:
                 raise UnknownOptionError(f"kkt_solver must be one of {members}, got {name!r}")
             self._settings["kkt_solver"] = piqp.KKTSolver.__members__[name]
-        self._solver = None
+        self._solver: Any = None
         self._qp: TreeQP | None = None
         self._data: dict[str, Any] = {}
         self.n_setups = 0

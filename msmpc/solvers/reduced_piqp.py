@@ -51,11 +51,11 @@ class ReducedWorkspace:
         if self._solver is None:
             self._setup(vec)
         else:
-            old = self._data
+            old: dict[str, Any] = self._data
             changed = {k: v for k, v in vec.items() if v is not None and v is not old[k]
                        and not np.array_equal(v, old[k])}  # fmt: skip
             if "h_u" in changed:
-                changed["h_l"] = vec["h_l"]
+                changed["h_l"] = vec["h_l"]  # type: ignore[assignment]  # both rows given
             if changed:
                 self._solver.update(**changed)
                 self.n_updates += 1
