@@ -57,7 +57,7 @@ def main() -> None:
     problem = build_problem()
     plain = msmpc.closed_loop(
         plant, msmpc.MPC(problem), [0.0, 0.0], steps, disturbance=force,
-        reference=lambda k: np.array([setpoint(k), 0.0]),
+        x_ref=lambda k: np.array([setpoint(k), 0.0]),
     )  # fmt: skip
     schedule = [[setpoint(k)] for k in range(steps)]
     ctrl = msmpc.OffsetFreeMPC(problem, [[1.0, 0.0]], schedule, R_v=1e-4, Q_d=1e-4)

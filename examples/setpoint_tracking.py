@@ -60,7 +60,7 @@ def main() -> None:
     controller = msmpc.MPC(problem, initial_input=[0.0])
     plant = mass(1.0).discretize(DT)  # the true gain lies between the scenarios
     result = msmpc.closed_loop(
-        plant, controller, [0.0, 0.0], steps, reference=reference, disturbance=disturbance
+        plant, controller, [0.0, 0.0], steps, x_ref=reference, disturbance=disturbance
     )
     du = np.abs(np.diff(np.concatenate([[0.0], result.u[:, 0]])))
     print(f"{problem.n_scenarios} scenarios; position at the end {result.x[-1, 0]:.4f}")

@@ -17,6 +17,7 @@ __all__ = [
     "check_choice",
     "check_finite",
     "check_options",
+    "one_of",
     "per_row",
     "positive_int",
     "short_repr",
@@ -158,3 +159,15 @@ def short_repr(obj: Any, fields: Iterable[str]) -> str:
             text = repr(val)
         parts.append(f"{name}={text}")
     return f"{type(obj).__name__}({', '.join(parts)})"
+
+
+def one_of(name: str, value: Any, former: str, former_value: Any) -> Any:
+    """Return the reference given as ``name`` (``x_ref``) or by its former name (``reference``).
+
+    References are ``x_ref`` / ``u_ref`` / ``y_ref`` everywhere, as on
+    :meth:`msmpc.MPC.step`; the former names (``reference``, ``input_reference``) are still
+    accepted.
+    """
+    if value is not None and former_value is not None:
+        raise ValidationError(f"{name} and {former} are the same reference: give {name} only")
+    return value if value is not None else former_value

@@ -301,8 +301,8 @@ def test_campaign_with_references_tracks_and_measures_from_them():
     plants = [msmpc.DiscreteSystem(A, g * B) for g in (0.9, 1.1)]
     ref, uref = np.array([1.0, 0.0]), np.array([0.05])
     make = functools.partial(msmpc.MPC, problem)
-    camp = ex.run_closed_loops(make, plants, [0.0, 0.0], 25, reference=ref, input_reference=uref)
-    for i, plant in enumerate(plants):
+    camp = ex.run_closed_loops(make, plants, [0.0, 0.0], 25, x_ref=ref, u_ref=uref)
+    for i, plant in enumerate(plants):  # the former names of x_ref / u_ref: the same loops
         res = msmpc.closed_loop(plant, make(), [0.0, 0.0], 25, reference=ref,
                                 input_reference=uref)  # fmt: skip
         np.testing.assert_array_equal(camp.x[i], res.x)
@@ -319,7 +319,7 @@ def test_lambdas_run_on_worker_processes_by_cloudpickle():
     pytest.importorskip("cloudpickle")
     problem = msmpc.MultiStageProblem([msmpc.DiscreteSystem([[1.0]], [[1.0]])], 3)
     plants = [msmpc.DiscreteSystem([[1.0]], [[1.0]])] * 2
-    kw = dict(reference=lambda k: np.array([1.0]))
+    kw = dict(x_ref=lambda k: np.array([1.0]))
     here = ex.run_closed_loops(lambda: msmpc.MPC(problem), plants, [0.0], 4, **kw)
     with ProcessPoolExecutor(1) as pool:  # as a user writes it: a lambda, a local reference
         there = ex.run_closed_loops(lambda: msmpc.MPC(problem), plants, [0.0], 4,
@@ -338,7 +338,7 @@ def test_comparison_with_a_reference_drives_loops_and_open_loop():
     )  # fmt: skip
     plants = [msmpc.DiscreteSystem(A, B)]
     ref = np.array([1.0, 0.0])
-    cmp_ = ex.compare_robust_horizons(problem, [1, "full"], plants, [0.0, 0.0], 15, reference=ref)
+    cmp_ = ex.compare_robust_horizons(problem, [1, "full"], plants, [0.0, 0.0], 15, x_ref=ref)
     plan = msmpc.solve(problem, [0.0, 0.0], x_ref=ref)
     assert cmp_.rows[0]["open_loop_objective"] == pytest.approx(plan.objective, rel=1e-9)
     assert all(r["cost_mean"] > 0 for r in cmp_.rows) and cmp_.settings["reference"]
@@ -377,3 +377,17 @@ def test_output_feedback_campaign_equals_closed_loops_with_the_estimator():
 
 def _kalman_for(system, controller):
     return msmpc.KalmanFilter(system, 1e-4, 4e-4, [[1.0, 0.0]], steady_state=True)
+
+
+def test_references_have_one_spelling_and_the_former_names_still_work():
+    plant = msmpc.DiscreteSystem([[1.0]], [[1.0]])
+    problem = msmpc.MultiStageProblem([plant], 3, stage_cost=msmpc.QuadraticCost(Q=[[1.0]]))
+    new = msmpc.closed_loop(plant, msmpc.MPC(problem), [0.0], 4, x_ref=[1.0])
+    old = msmpc.closed_loop(plant, msmpc.MPC(problem), [0.0], 4, reference=[1.0])
+    np.testing.assert_array_equal(new.x, old.x)
+    assert np.abs(new.x[-1] - 1.0) < np.abs(new.x[0] - 1.0)  # the reference drove it
+    with pytest.raises(msmpc.ValidationError, match="x_ref and reference"):
+        msmpc.closed_loop(plant, msmpc.MPC(problem), [0.0], 4, x_ref=[1.0], reference=[1.0])
+    with pytest.raises(msmpc.ValidationError, match="u_ref and input_reference"):
+        ex.run_closed_loops(lambda: msmpc.MPC(problem), [plant], [0.0], 2, u_ref=[0.0],
+                            input_reference=[0.0])  # fmt: skip

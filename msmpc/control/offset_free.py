@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from .._validation import as_array, check_choice, check_finite
+from .._validation import as_array, check_choice, check_finite, one_of
 from ..errors import InfeasibleError, ShapeError, ValidationError
 from ..model.systems import DiscreteSystem
 from ..problem.multistage import MultiStageProblem
@@ -326,8 +326,14 @@ class OffsetFreeMPC:
         )
         return (x_s - steady)[:, p.horizon - N :]
 
-    def step(self, x_augmented: Any, *, reference: Any = None, **online: Any) -> np.ndarray:
-        r"""Control from the augmented estimate :math:`(\hat x, \hat d)`, shape (nx + nd,)."""
+    def step(
+        self, x_augmented: Any, *, y_ref: Any = None, reference: Any = None, **online: Any
+    ) -> np.ndarray:
+        r"""Control from the augmented estimate :math:`(\hat x, \hat d)`, shape (nx + nd,).
+
+        ``y_ref`` (``reference``, its former name) replaces this step's output setpoint.
+        """
+        reference = one_of("y_ref", y_ref, "reference", reference)
         z = check_finite("x_augmented", as_array("x_augmented", x_augmented)).reshape(-1)
         nx = self.problem.nx
         if z.shape != (nx + self.model.nd,):

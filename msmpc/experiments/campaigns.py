@@ -48,7 +48,7 @@ from typing import Any
 
 import numpy as np
 
-from .._validation import as_array, check_finite, per_row, positive_int
+from .._validation import as_array, check_finite, one_of, per_row, positive_int
 from ..errors import MSMPCError, ShapeError, ValidationError
 from ..storage import register
 from .tables import markdown_table, write_csv
@@ -511,11 +511,13 @@ def run_closed_loops(
     seed: int = 0,
     batch_size: int | None = None,
     progress: bool = False,
-    reference: Any = None,
-    input_reference: Any = None,
+    x_ref: Any = None,
+    u_ref: Any = None,
     make_estimator: Callable[[Any], Any] | None = None,
     measurement: Any = None,
     only: Sequence[int] | None = None,
+    reference: Any = None,
+    input_reference: Any = None,
 ) -> CampaignResult:
     """Run one closed loop per plant (module docstring).
 
@@ -542,44 +544,54 @@ def run_closed_loops(
         batches, whatever the executor (so every executor gives the same numbers).
     progress : bool
         Periodic progress lines on stderr.
-    reference, input_reference : optional
+    x_ref, u_ref : optional
         The state / input references of every loop, as :func:`~msmpc.experiments.closed_loop`
-        takes them (constant, a (T, n) schedule, or a picklable callable of the step).  The
-        cost and the settling step are then measured from the references.
+        takes them (constant, a (T, n) schedule, or a picklable callable of the step); the
+        cost and the settling step are measured from them.
     make_estimator : callable, optional
         Output feedback: ``make_estimator(controller)`` returns the estimator of a batch's
-        controller (a fresh :class:`~msmpc.control.KalmanFilter`, or
-        ``operator.attrgetter("estimator")`` for an :class:`~msmpc.control.OffsetFreeMPC`);
-        it is reset at the start of every loop.
+        controller (a fresh :class:`~msmpc.control.KalmanFilter`, or ``attrgetter("estimator")``
+        for an :class:`~msmpc.control.OffsetFreeMPC`), reset at the start of every loop.
     measurement : callable, optional
         ``measurement(x, u, k)`` of the loops (default: the controller's or the estimator's
         own, as :func:`~msmpc.experiments.closed_loop` chooses); e.g. a seeded
         :class:`~msmpc.control.LinearMeasurement`.
     only : sequence of int, optional
-        Run only these loops (the others have status ``"not run"``); what
-        :meth:`CampaignResult.rerun_failed` uses.
-
+        Run only these loops (the others ``"not run"``; :meth:`CampaignResult.rerun_failed`).
+    reference, input_reference : optional
+        The former names of ``x_ref``, ``u_ref``.
     """
     steps, seed = positive_int("steps", steps), _checked_seed(seed, make_controller)
+    reference, input_reference = _references(x_ref, reference, u_ref, input_reference)
     all_loops = _loops(plants, x0s, steps, disturbances, seed)
     chosen = _chosen(only, len(all_loops))
     loops = [all_loops[i] for i in chosen]
     _check_campaign(make_controller, loops, steps, executor)
     extras = (reference, input_reference, make_estimator, measurement)
-    size, parts = _run_campaign(
-        make_controller, loops, steps, executor, batch_size, progress, extras
-    )
-    settings = {
-        "steps": steps, "loops": len(loops), "batch_size": size,
-        "executor": type(executor).__name__ if executor is not None else "in-process",
-        **{k: v is not None for k, v in zip(("reference", "input_reference", "estimator"),
-                                            extras, strict=False)},
-    }  # fmt: skip
+    size, parts = _run_campaign(make_controller, loops, steps, executor, batch_size, progress,
+                                extras)  # fmt: skip
+    settings = _campaign_settings(steps, len(loops), size, executor, extras)
     rows = [r for part in parts for r in part]
     if len(chosen) != len(all_loops):  # the loops not run keep their places
         rows, loops = _in_place(rows, chosen, len(all_loops)), all_loops
         settings["only"] = [int(i) for i in chosen]
     return _assemble(rows, loops, steps, seed, settings)
+
+
+def _campaign_settings(steps: int, n: int, size: int, executor: Any, extras: tuple) -> dict:
+    """Return the settings a campaign records (which references and estimator it had)."""
+    return {
+        "steps": steps, "loops": n, "batch_size": size,
+        "executor": type(executor).__name__ if executor is not None else "in-process",
+        **{k: v is not None for k, v in zip(("reference", "input_reference", "estimator"),
+                                            extras, strict=False)},
+    }  # fmt: skip
+
+
+def _references(x_ref: Any, reference: Any, u_ref: Any, input_reference: Any) -> tuple:
+    """Return the state and input references, given by their names or their former ones."""
+    return (one_of("x_ref", x_ref, "reference", reference),
+            one_of("u_ref", u_ref, "input_reference", input_reference))  # fmt: skip
 
 
 def _checked_seed(seed: Any, make_controller: Any) -> int:
@@ -874,6 +886,8 @@ def compare_robust_horizons(
     disturbances: Any = None,
     initial_input: Any = None,
     seed: int = 0,
+    x_ref: Any = None,
+    u_ref: Any = None,
     reference: Any = None,
     input_reference: Any = None,
 ) -> ComparisonResult:
@@ -887,10 +901,13 @@ def compare_robust_horizons(
     the fallback), ``failed`` loops, ``step_time_median`` / ``_p95`` / ``_max`` and the
     median settling step.  A setting the controller cannot run (several scenarios without a
     shared first control: ``None`` or 0) is kept as a row with its ``status``.
-    ``reference`` / ``input_reference`` drive every loop (:func:`run_closed_loops`).
+    ``x_ref`` / ``u_ref`` drive every loop (:func:`run_closed_loops`; ``reference`` /
+    ``input_reference``: their former names).
     """
     from ..control.open_loop import solve
     from ..problem.multistage import MultiStageProblem
+
+    reference, input_reference = _references(x_ref, reference, u_ref, input_reference)
 
     if not isinstance(problem, MultiStageProblem):
         raise ValidationError(f"problem must be a MultiStageProblem, got {type(problem).__name__}")

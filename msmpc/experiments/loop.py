@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from .._validation import all_finite, as_array, check_finite, positive_int, short_repr
+from .._validation import all_finite, as_array, check_finite, one_of, positive_int, short_repr
 from ..control.controller import Controller, Resettable
 from ..errors import ShapeError, ValidationError
 from ..model.systems import DiscreteSystem
@@ -118,12 +118,14 @@ def closed_loop(
     x0: Any,
     steps: int,
     *,
-    reference: Any = None,
-    input_reference: Any = None,
+    x_ref: Any = None,
+    u_ref: Any = None,
     disturbance: Any = None,
     dt: float | None = None,
     estimator: Any = None,
     measurement: Any = None,
+    reference: Any = None,
+    input_reference: Any = None,
 ) -> ClosedLoopResult:
     r"""Run ``controller`` on ``plant`` for ``steps`` steps from ``x0``.
 
@@ -140,13 +142,13 @@ def closed_loop(
         Initial state of the plant.
     steps : int
         Number of steps, >= 1 (at most the horizon for a shrinking-horizon MPC).
-    reference : array_like (nx,) or (T, nx), or callable, optional
-        State reference over time (``x_ref``).  A (T, nx) array gives the MPC at step k the
-        window of rows k..k+n (n its current horizon; the last row repeats past the end), a
-        (nx,) array a constant setpoint; a callable ``reference(k)`` returns what to pass as
-        ``x_ref`` directly.
-    input_reference : array_like (nu,) or (T, nu), or callable, optional
-        Input reference (``u_ref``), windowed the same way (rows k..k+n-1).
+    x_ref : array_like (nx,) or (T, nx), or callable, optional
+        State reference over time.  A (T, nx) array gives the MPC at step k the window of
+        rows k..k+n as its ``x_ref`` (n its current horizon; the last row repeats past the
+        end), a (nx,) array a constant setpoint; a callable ``x_ref(k)`` returns what to pass
+        as ``x_ref`` directly.
+    u_ref : array_like (nu,) or (T, nu), or callable, optional
+        Input reference, windowed the same way (rows k..k+n-1).
     disturbance : array_like (steps, nw) or callable, optional
         Disturbance applied to the plant, ``w_k`` (``disturbance(k)`` for a callable).
     dt : float, optional
@@ -161,7 +163,11 @@ def closed_loop(
         ``measurement(x, u, k)`` (or ``(x, k)``, or ``(x)``) -> y; default: the
         controller's ``measurement`` attribute if it has one, else the estimator's
         noiseless ``C x + D u``.  Only used with an estimator.
+    reference, input_reference : optional
+        The former names of ``x_ref`` and ``u_ref`` (still accepted).
     """
+    reference = one_of("x_ref", x_ref, "reference", reference)
+    input_reference = one_of("u_ref", u_ref, "input_reference", input_reference)
     steps = positive_int("steps", steps)
     x0 = check_finite("x0", as_array("x0", x0))
     advance, plant_dt = _plant_function(plant, x0, disturbance is not None)
