@@ -192,3 +192,16 @@ def test_no_module_is_shadowed_by_a_function_of_its_package():
         if obj is not None and obj is not module:
             clashes.append(f"{parent}.{leaf} is {type(obj).__name__}, not the module")
     assert not clashes, clashes
+
+
+def test_the_tuning_table_is_the_code():
+    """docs/layout.md's table of tuning defaults states the values the code uses."""
+    import importlib
+    import re
+
+    text = (ROOT / "docs" / "layout.md").read_text()
+    rows = re.findall(r"^\| `(msmpc\.[\w.]+)` \| `([^`]+)` \|", text, flags=re.M)
+    assert len(rows) >= 20
+    for full, value in rows:
+        module, name = full.rsplit(".", 1)
+        assert repr(getattr(importlib.import_module(module), name)) == value, full
