@@ -64,3 +64,16 @@ def test_generated_report_tables_render(tmp_path):
 
 def test_checker_catches_an_unescaped_pipe():
     assert bad_rows("| a | b |\n|---|---|\n| x | max|y| |\n")
+
+
+def test_msmpc_table_writer_takes_dicts_or_rows_under_headers_and_refuses_short_rows():
+    import msmpc
+    from msmpc.experiments.tables import markdown_table
+
+    by_key = markdown_table([{"a": 1.0, "b": "x|y"}, {"a": 2}])
+    assert by_key.splitlines() == ["| a | b |", "|---|---|", "| 1 | x\\|y |", "| 2 |  |"]
+    text = markdown_table([[0.5, None]], ["h", "k"], fmt=lambda v: "—" if v is None else str(v))
+    assert text.splitlines()[-1] == "| 0.5 | — |"
+    assert markdown_table([]) == "" and markdown_table([], ["h"]) == "| h |\n|---|"
+    with pytest.raises(msmpc.ValidationError, match="row 0 has 1 cells for 2 headers"):
+        markdown_table([[1.0]], ["a", "b"])

@@ -25,7 +25,7 @@ import numpy as np
 
 import msmpc
 
-from .registry import REGISTRY, STUDIES, run_study
+from .registry import REGISTRY, run_study
 
 __all__ = ["main"]
 
@@ -63,10 +63,10 @@ def _path(text: str) -> Path:
 
 def _study_list(text: str) -> list[str]:
     names = [t.strip() for t in text.split(",") if t.strip()]
-    bad = [n for n in names if n not in STUDIES]
+    bad = [n for n in names if n not in REGISTRY]
     if not names or bad:
         raise argparse.ArgumentTypeError(
-            f"--only takes study names from {', '.join(sorted(STUDIES))}, got {text!r}"
+            f"--only takes study names from {', '.join(sorted(REGISTRY))}, got {text!r}"
         )
     return names
 
@@ -92,9 +92,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rep.add_argument(
         "study",
-        choices=[*sorted(STUDIES), "all"],
+        choices=[*sorted(REGISTRY), "all"],
         metavar="STUDY",
-        help=f"one of {', '.join(sorted(STUDIES))}, or all (every study + REPORT.md)",
+        help=f"one of {', '.join(sorted(REGISTRY))}, or all (every study + REPORT.md)",
     )
     rep.add_argument("--json", type=_path, help="write the results as one JSON object to PATH")
     rep.add_argument("--plots", type=_path, help="write the study's figures (PNG + PDF) into DIR")

@@ -18,7 +18,7 @@ import msmpc
 from . import figures, sections, studies
 from .studies import StudyResult, log
 
-__all__ = ["ALL_ORDER", "REGISTRY", "STUDIES", "Study", "iter_all", "run_all", "run_study"]
+__all__ = ["ALL_ORDER", "REGISTRY", "Study", "iter_all", "run_all", "run_study"]
 
 
 @dataclass(frozen=True)
@@ -59,9 +59,6 @@ REGISTRY: dict[str, Study] = {
               figures.fig_closed_loop, in_all=False),
     )
 }  # fmt: skip
-
-#: Name -> run function of every study.
-STUDIES = {name: s.run for name, s in REGISTRY.items()}
 
 #: The studies ``reproduce all`` runs before the closed-loop study, in order.
 ALL_ORDER = tuple(name for name, s in REGISTRY.items() if s.in_all)

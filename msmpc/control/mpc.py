@@ -50,7 +50,6 @@ from ..solvers.certified import solve_certified
 from ..solvers.daqp_backend import FLAG_TEXT, CondensedSolution, DAQPWorkspace
 from ..solvers.piqp_backend import PIQPWorkspace
 from ..solvers.registry import AUTO, check_solver
-from ..solvers.solution import variable_values
 from ._horizon import Horizon, HorizonCache, LastStep, reduced_solution
 from ._kernels import (
     affine_solution,
@@ -368,7 +367,7 @@ class MPC:
         self._last = last
         sol, qp = last.solution, last.qp
         slack = qp.index.slack
-        max_slack = float(np.max(variable_values(sol, slack))) if slack.size else 0.0
+        max_slack = float(np.max(sol.variable(slack))) if slack.size else 0.0
         self._log.add((self._stage, sol.status, sol.solver_status, sol.solve_time,
                        sol.setup_time, sol.iterations, fallback, max_slack, last.path,
                        getattr(sol, "attempts", ())))  # fmt: skip
@@ -378,7 +377,7 @@ class MPC:
         if isinstance(sol, CondensedSolution):
             u = sol.w[sol.condensed.first_input]
         else:
-            u = variable_values(sol, qp.index.u[0, 0])
+            u = sol.variable(qp.index.u[0, 0])
         u = np.minimum(np.maximum(u, bounds[0][0]), bounds[1][0])  # certified: clip rounding
         self.applied_input = u
         return u
@@ -598,10 +597,3 @@ def _checked_initial_input(initial_input: Any, nu: int) -> np.ndarray | None:
     if initial_input.shape != (nu,):
         raise ShapeError(f"initial_input must have shape ({nu},), got {initial_input.shape}")
     return initial_input
-
-
-def _checked_u_prev(u_prev: Any, nu: int) -> np.ndarray:
-    u_prev = check_finite("u_prev", as_array("u_prev", u_prev)).reshape(-1)
-    if u_prev.shape != (nu,):
-        raise ShapeError(f"u_prev must have shape ({nu},), got {u_prev.shape}")
-    return u_prev

@@ -31,7 +31,6 @@ from .._validation import as_array, check_choice, check_finite
 from ..errors import ShapeError, ValidationError
 from ..model.nonlinear import LINEARIZATION_METHODS, NonlinearSystem, parameter_values
 from ..problem.multistage import MultiStageProblem
-from ..solvers.solution import variable_values
 from .mpc import MPC
 
 __all__ = ["LINEARIZATIONS", "SuccessiveLinearizationMPC"]
@@ -161,8 +160,8 @@ class SuccessiveLinearizationMPC:
         last = self.mpc.last_step()
         prob, qp, sol = last.problem, last.qp, last.solution
         N = prob.horizon
-        xs = variable_values(sol, qp.index.x)  # (S, N+1, nx)
-        us = variable_values(sol, qp.index.u)  # (S, n_controls, nu)
+        xs = sol.variable(qp.index.x)  # (S, N+1, nx)
+        us = sol.variable(qp.index.u)  # (S, n_controls, nu)
         stages = np.minimum(np.arange(1, N + 1), N - 1)
         return [
             [self.model.linearize(xs[s, k], us[s, k], p, **self._lin) for k in stages]

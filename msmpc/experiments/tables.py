@@ -5,6 +5,8 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from ..errors import ValidationError
+
 __all__ = ["markdown_table", "write_csv"]
 
 
@@ -35,12 +37,17 @@ def markdown_table(
     def cell(text: Any) -> str:
         return str(text).replace("|", "\\|").replace("\n", " ")
 
-    def cells(r: Any) -> list[str]:
+    def cells(i: int, r: Any) -> list[str]:
         values = [r.get(k, _MISSING) for k in keys] if isinstance(r, dict) else list(r)
+        if len(values) != len(keys):
+            raise ValidationError(
+                f"markdown_table: row {i} has {len(values)} cells for {len(keys)} headers "
+                f"{keys}; give one cell per header (or a dict)"
+            )
         return ["" if v is _MISSING else cell(fmt(v)) for v in values]
 
     lines = ["| " + " | ".join(cell(k) for k in keys) + " |", "|" + "---|" * len(keys)]
-    lines += ["| " + " | ".join(cells(r)) + " |" for r in rows]
+    lines += ["| " + " | ".join(cells(i, r)) + " |" for i, r in enumerate(rows)]
     return "\n".join(lines)
 
 

@@ -31,7 +31,6 @@ __all__ = [
     "QPSolution",
     "Solution",
     "Workspace",
-    "variable_values",
 ]
 
 #: Certified: the full KKT conditions hold to the certificate's tolerance.
@@ -109,8 +108,3 @@ class QPSolution:
     def variable(self, indices: Any) -> np.ndarray:
         """Return the values of the QP variables ``indices`` (any index array shape)."""
         return self.z[indices]
-
-
-def variable_values(sol: Any, indices: Any) -> np.ndarray:
-    """QP variable values of any :class:`Solution` (``sol.variable(indices)``)."""
-    return sol.variable(indices)
