@@ -12,8 +12,10 @@ from msmpc.qp.stepping import step_data, step_qp
 
 solve_module = importlib.import_module("msmpc.solvers.certified")
 
-SOLVE_PATHS = [s for s in ("piqp", "daqp", "clarabel", "osqp") if s in msmpc.available_solvers()]
-MPC_PATHS = ["auto", "piqp", "daqp"]
+SOLVE_PATHS = [
+    s for s in ("piqp", "daqp", "tree", "clarabel", "osqp") if s in msmpc.available_solvers()
+]
+MPC_PATHS = ["auto", "piqp", "daqp", "tree"]
 
 
 def oscillator(**bounds):

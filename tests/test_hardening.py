@@ -46,7 +46,7 @@ def test_mpc_never_applies_an_input_outside_its_bounds():
         assert -0.3 <= u[0] <= 0.3
 
 
-@pytest.mark.parametrize("solver", ["piqp", "highs", "clarabel", "osqp"])
+@pytest.mark.parametrize("solver", ["piqp", "tree", "highs", "clarabel", "osqp"])
 def test_unbounded_qp_is_reported_by_every_backend(solver):
     if solver not in msmpc.available_solvers():
         pytest.skip(f"{solver} not installed")
@@ -57,7 +57,7 @@ def test_unbounded_qp_is_reported_by_every_backend(solver):
         msmpc.solve(unbounded, [0.0, 0.0], solver=solver)
 
 
-@pytest.mark.parametrize("solver", ["piqp", "highs", "clarabel", "osqp"])
+@pytest.mark.parametrize("solver", ["piqp", "tree", "highs", "clarabel", "osqp"])
 def test_infeasible_qp_is_reported_by_every_backend(solver):
     if solver not in msmpc.available_solvers():
         pytest.skip(f"{solver} not installed")

@@ -30,7 +30,7 @@ UNITS = [  # (states, inputs, cost)
     (1e6, 1e8, 1e-8),
     (1e8, 1e-8, 1e-8),
 ]
-SOLVE_PATHS = ["piqp", "daqp", "clarabel"]
+SOLVE_PATHS = ["piqp", "daqp", "tree", "clarabel"]
 MPC_PATHS = ["auto", "piqp", "daqp"]
 
 

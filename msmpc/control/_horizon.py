@@ -16,11 +16,12 @@ from ..problem.multistage import MultiStageProblem
 from ..qp.assembly import TreeQP, assemble
 from ..qp.certificate import certify
 from ..qp.reduced import ReducedQP, reduce_qp
-from ..solvers.auto import prefers_condensed, prefers_reduced, reduction_pays
+from ..solvers.auto import prefers_condensed, prefers_reduced, prefers_tree, reduction_pays
 from ..solvers.daqp_backend import DAQPWorkspace
 from ..solvers.piqp_backend import PIQPWorkspace
 from ..solvers.reduced_piqp import ReducedWorkspace
 from ..solvers.registry import AUTO
+from ..solvers.tree_ipm import TreeWorkspace
 from . import shared_structure
 
 __all__ = [
@@ -31,6 +32,7 @@ __all__ = [
     "choose_path",
     "qp_entries",
     "reduced_solution",
+    "tree_solution",
 ]
 
 #: Marker of a reduction not looked up yet in the shared structure.
@@ -96,7 +98,7 @@ def choose_path(solver: str, candidates: tuple[str, ...], qp: TreeQP, daqp: Any)
         if solver == AUTO and not ws.condensed(qp).positive_definite:
             return "piqp"
         return "daqp"
-    return "piqp"
+    return "tree" if candidates == ("piqp", "daqp") and prefers_tree(qp) else "piqp"
 
 
 def _reduction(qp: TreeQP) -> ReducedQP | None:
@@ -143,6 +145,18 @@ def reduced_solution(h: Horizon, key: tuple, qp: TreeQP, b: Any, ws: PIQPWorkspa
         return None
     sol = certify(qp, b, sol, tol)
     return sol if sol.status == "optimal" else None
+
+
+def tree_solution(workspaces: dict, key: tuple, qp: TreeQP, b: Any, options: dict,
+                  tol: float) -> Any:  # fmt: skip
+    """Solve one horizon's QP by the tree interior point (one workspace per key), certified.
+
+    The caller hands anything but a certified optimum to PIQP, which gives every verdict.
+    """
+    ws = workspaces.get(key)
+    if ws is None:
+        ws = workspaces[key] = TreeWorkspace(**options)
+    return certify(qp, b, ws.solve(qp, b), tol)
 
 
 class HorizonCache:

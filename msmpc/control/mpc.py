@@ -50,7 +50,7 @@ from ..solvers.certified import solve_certified
 from ..solvers.daqp_backend import FLAG_TEXT, CondensedSolution, DAQPWorkspace
 from ..solvers.piqp_backend import PIQPWorkspace
 from ..solvers.registry import AUTO, check_solver
-from ._horizon import Horizon, HorizonCache, LastStep, reduced_solution
+from ._horizon import Horizon, HorizonCache, LastStep, reduced_solution, tree_solution
 from ._kernels import (
     affine_solution,
     build_data_kernel,
@@ -138,6 +138,7 @@ class MPC:
         self.workspaces: dict[Any, PIQPWorkspace] = {} if workspaces is None else workspaces
         self._candidates = native_candidates(solver, self.solver_options)
         self._daqp: DAQPWorkspace | None = None
+        self._tree: dict[tuple[int, bool], Any] = {}  # TreeWorkspace per horizon
         self._cache = HorizonCache(problem, mode, solver, self._candidates, self.workspaces,
                                    self._daqp_workspace)  # fmt: skip
         self._well_scaled: dict[bool, bool] = {}  # per soft flag, from the first QP solved
@@ -249,13 +250,18 @@ class MPC:
         h = self.horizons[key]
         path = "piqp" if verdict else h.path
         ws = None
+        tol = self.feasibility_tol
+        if path == "tree":  # anything not certified: PIQP answers and gives every verdict
+            sol = tree_solution(self._tree, key, qp, b, self._options_for("tree"), tol)
+            if sol.status == "optimal":
+                return LastStep(h.problem, qp, b, sol, data, path, x, online)
+            path = "piqp"
         if path == "piqp":
             if key not in self.workspaces:
                 self.workspaces[key] = PIQPWorkspace(**self._options_for("piqp"))
             ws = self.workspaces[key]
             if not verdict and self.solver == AUTO and not self._needs_scaling(qp, key[1], path):
-                sol = reduced_solution(h, key, qp, b, ws, self._cache.structure_key(),
-                                       self.feasibility_tol)  # fmt: skip
+                sol = reduced_solution(h, key, qp, b, ws, self._cache.structure_key(), tol)
                 if sol is not None:
                     return LastStep(h.problem, qp, b, sol, data, path, x, online)
         sol = solve_certified(

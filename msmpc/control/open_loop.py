@@ -134,7 +134,7 @@ def _certified_answer(problem, qp: TreeQP, solver: str, solver_options, decompos
             "decompose=True needs a decoupled tree (no shared control) and objective='expected'"
         )
     split = can_split and problem.n_scenarios > 1 and decompose in ("auto", True)
-    split = split and solver != "daqp"  # the condensed path decouples by itself
+    split = split and solver not in ("daqp", "tree")  # these decouple by themselves
     sol = None
     if split:
         sol = certify(qp, b, _solve_split(qp, b, solver, solver_options), tol)

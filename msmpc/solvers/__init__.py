@@ -15,6 +15,7 @@ from .daqp_backend import affine_data as affine_data
 from .piqp_backend import PIQPWorkspace as PIQPWorkspace
 from .reduced_piqp import ReducedWorkspace as ReducedWorkspace
 from .solution import QPSolution as QPSolution
+from .tree_ipm import TreeWorkspace as TreeWorkspace
 
 __all__ = [
     "AffineData",
@@ -24,6 +25,7 @@ __all__ = [
     "PIQPWorkspace",
     "QPSolution",
     "ReducedWorkspace",
+    "TreeWorkspace",
     "affine_data",
     "available_solvers",
     "polish",

@@ -37,6 +37,7 @@ from .piqp_backend import PIQPWorkspace, equilibration_for, scaled_qp
 from .qpsolvers_bridge import solve_qpsolvers
 from .registry import AUTO, available_solvers, check_solver
 from .solution import FAILED, SETTLED, QPSolution
+from .tree_ipm import TreeWorkspace
 
 __all__ = [
     "FEASIBILITY_TOL",
@@ -339,7 +340,9 @@ def _fallbacks(qp, b, solver, options, equilibrate, first):
     opts = dict(options or {})
     if first.status == "inaccurate" and np.isfinite(first.z).all():
         yield "polish", lambda: polish(qp, b, first)
-    if solver != "daqp":
+    if solver == "tree":  # an answer the certificate rejects: PIQP decides
+        yield "piqp", lambda: _solve_qp(qp, b, "piqp", {}, None, equilibrate)
+    elif solver != "daqp":
         scaled = equilibrate and (solver != "piqp" or equilibration_for(qp, None, always=False))
         other = not scaled
         label = f"{solver}, {'equilibrated' if other else 'as stated'}"
@@ -395,6 +398,8 @@ def _solve_qp(qp, b, solver, options, workspace, equilibrate, force=False):
         solver = auto_backend(qp)
     if solver == "daqp":
         return _solve_condensed(qp, b, options, workspace)
+    if solver == "tree":
+        return _solve_tree(qp, b, options, workspace)
     check_solver(solver, allow_auto=False)
     if workspace is not None and solver != "piqp":
         raise UnknownOptionError("workspace is only used with solver='piqp'")
@@ -411,6 +416,24 @@ def _solve_qp(qp, b, solver, options, workspace, equilibrate, force=False):
         options = {**SCALED_TOLERANCES.get(solver, {}), **options}
         sol = _explained(qp, b, solve_qpsolvers(s_qp, s_b, solver, options))
     return scaling.unscale(sol, sigma)
+
+
+def _solve_tree(qp: TreeQP, b: np.ndarray, options: dict[str, Any], workspace: Any) -> Any:
+    """Solve by the tree interior point; anything but "optimal" is solved again by sparse PIQP.
+
+    So every infeasibility or unboundedness verdict is PIQP's checked one; only an
+    iteration limit the caller set (``max_iter`` in ``options``) is reported as it is.
+    """
+    check_solver("tree", allow_auto=False)
+    if workspace is not None and not isinstance(workspace, TreeWorkspace):
+        raise UnknownOptionError("solver='tree' takes a TreeWorkspace as its workspace")
+    ws = workspace if workspace is not None else TreeWorkspace(**options)
+    sol = ws.solve(qp, b)
+    if sol.status == "optimal" or (sol.status == "max_iter" and "max_iter" in options):
+        return sol
+    again = _solve_qp(qp, b, "piqp", {}, None, True)
+    note = f"{sol.solver_status} ({sol.status}); sparse PIQP: "
+    return replace(again, solver_status=note + again.solver_status)
 
 
 def _explained(qp: TreeQP, b: np.ndarray, sol: QPSolution) -> QPSolution:

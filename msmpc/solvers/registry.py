@@ -2,16 +2,19 @@
 
 Every backend is a :class:`Backend` entry, filled on first use under ``except ImportError``
 (as qpsolvers fills its own): the native paths msmpc drives itself — ``"piqp"`` (the sparse
-tree QP in a cached :class:`~msmpc.solvers.PIQPWorkspace`) and ``"daqp"`` (the condensed
-QP by DAQP's dual active-set method, :class:`~msmpc.solvers.DAQPWorkspace`) — then every
+tree QP in a cached :class:`~msmpc.solvers.PIQPWorkspace`), ``"daqp"`` (the condensed
+QP by DAQP's dual active-set method, :class:`~msmpc.solvers.DAQPWorkspace`) and ``"tree"``
+(the node form by an interior-point method with Riccati sweeps,
+:class:`~msmpc.solvers.TreeWorkspace`) — then every
 backend qpsolvers finds (solved through :mod:`msmpc.solvers.qpsolvers_bridge`).
 ``"auto"`` is not a backend but the rule of :mod:`msmpc.solvers.auto`, accepted wherever a
-solver is named.  A new native backend (a tree solver) registers here with
-:func:`register_backend`, and every ``solver=`` argument knows it.
+solver is named.  A new native backend registers here with :func:`register_backend`,
+and every ``solver=`` argument knows it.
 """
 
 from __future__ import annotations
 
+import importlib.util
 from dataclasses import dataclass
 
 from ..errors import SolverNotFoundError, ValidationError
@@ -75,6 +78,8 @@ def _fill() -> None:
         _BACKENDS["daqp"] = Backend("daqp", NATIVE, "condensed dual active set, affine kernels")
     except ImportError:  # pragma: no cover - daqp is a core dependency
         pass
+    if importlib.util.find_spec("numba") is not None:  # the "tree" extra; imported on use
+        _BACKENDS["tree"] = Backend("tree", NATIVE, "tree interior point, Riccati sweeps (numba)")
     try:
         import qpsolvers
     except ImportError:  # pragma: no cover - qpsolvers is a core dependency

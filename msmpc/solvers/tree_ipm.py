@@ -1,0 +1,176 @@
+r"""``solver="tree"``: an interior-point method whose Newton steps are Riccati sweeps over the tree.
+
+The tree QP is solved on its node form (:mod:`msmpc.qp.node_form`: each state, input,
+slack once, on the tree node where it is decided) by Mehrotra's predictor–corrector method;
+each iteration factorises the Newton system by one backward Riccati sweep over the nodes
+and solves it twice (predictor, corrector) by a backward and a forward sweep
+(:mod:`msmpc.solvers._tree_kernels`, compiled by numba): :math:`O(\sum_n n_{v,n}^3)`
+work with small dense blocks, where a sparse factorisation of the same KKT system
+(PIQP's) pays for pivoting and fill of a system with :math:`S N (n_x + n_u)` columns.
+
+The answer maps back to the tree QP exactly: the primal point by the node layout, the row
+and bound multipliers as they are, the equality multipliers from the stationarity of the
+states and input copies (the rule of :mod:`msmpc.qp.condensed`) — a full
+:class:`~msmpc.solvers.QPSolution`, certified by :func:`msmpc.qp.certify` like any other.
+A QP the node form cannot hold, an iteration limit or numerical trouble is reported as
+``"failed"``; callers hand those to PIQP, so every infeasibility or unboundedness verdict
+stays PIQP's checked one.
+
+Settings: ``eps_abs`` (1e-10) and ``eps_rel`` (1e-9) of the residuals (relative to the
+sizes of the terms they balance), ``eps_gap`` (1e-14) of every complementarity product
+(relative to the product of the dual and primal sizes: each constraint's relative slack or
+multiplier then lies near 1e-7, inside the certificate's 1e-6), ``max_iter`` (100) and the static
+regularisation ``delta`` (1e-11, relative to the largest Hessian entry) of the Newton matrix.
+No warm start: an interior point restarted near the last answer's active set gains a
+couple of iterations at best and loses robustness (measured: ``benchmarks/tree_solver.py``).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from ..errors import UnknownOptionError, ValidationError
+from ..qp.assembly import TreeQP
+from ..qp.condensed import dependent_factor, free_variables
+from ..qp.node_form import NodeForm, node_form, node_form_reason
+from .solution import FAILED, MAX_ITER, OPTIMAL, QPSolution
+
+__all__ = ["TREE_DEFAULTS", "TreeWorkspace", "tree_available"]
+
+#: Default settings of :class:`TreeWorkspace` (module docstring).
+TREE_DEFAULTS: dict[str, Any] = {"eps_abs": 1e-10, "eps_rel": 1e-9, "eps_gap": 1e-14,
+                                 "max_iter": 100, "delta": 1e-11}  # fmt: skip
+
+
+def tree_available() -> bool:
+    """Whether numba (the ``tree`` extra, in ``[all]``) is installed (not imported here)."""
+    import importlib.util
+
+    return importlib.util.find_spec("numba") is not None
+
+
+def _checked_settings(settings: dict[str, Any]) -> dict[str, Any]:
+    unknown = sorted(set(settings) - set(TREE_DEFAULTS))
+    if unknown:
+        raise UnknownOptionError(
+            f"solver_options {unknown} are not settings of the tree solver; known settings: "
+            f"{sorted(TREE_DEFAULTS)}"
+        )
+    out = {**TREE_DEFAULTS, **settings}
+    for name in ("eps_abs", "eps_rel", "eps_gap", "delta"):
+        val = out[name]
+        if isinstance(val, bool) or not isinstance(val, (int, float)) or not 0 <= val < 1:
+            raise ValidationError(f"tree setting {name} must be a number in [0, 1), got {val!r}")
+    it = out["max_iter"]
+    if isinstance(it, bool) or not isinstance(it, (int, np.integer)) or it < 1:
+        raise ValidationError(f"tree setting max_iter must be an int >= 1, got {it!r}")
+    out["max_iter"] = int(it)
+    return out
+
+
+class TreeWorkspace:
+    """The tree interior-point method, its node form and multiplier map kept per matrices.
+
+    Parameters
+    ----------
+    **settings
+        ``eps_abs``, ``eps_rel``, ``max_iter``, ``delta`` (module docstring); an unknown
+        name raises :class:`~msmpc.errors.UnknownOptionError`.
+    """
+
+    def __init__(self, **settings: Any) -> None:
+        self.settings = _checked_settings(settings)
+        self._form: NodeForm | None = None
+        self._factor: Any = None
+        self._factor_ids: tuple[int, int] | None = None
+        self._reason: tuple[tuple[int, int, int], str] | None = None
+        self.n_setups = 0
+        self.n_updates = 0
+
+    @property
+    def node_form(self) -> NodeForm | None:
+        """The node form of the last QP solved (None before the first solve)."""
+        return self._form
+
+    def applies_to(self, qp: TreeQP, b: np.ndarray) -> bool:
+        """Whether ``qp`` with right-hand side ``b`` has a node form (built and kept here)."""
+        return self._form_for(qp, b) is not None
+
+    def _form_for(self, qp: TreeQP, b: np.ndarray) -> NodeForm | None:
+        form = self._form
+        if form is not None and form.applies_to(qp, b):
+            self.n_updates += 1
+            return form
+        ids = (id(qp.P), id(qp.A), id(qp.G))
+        if self._reason is not None and self._reason[0] == ids:
+            return None
+        form = node_form(qp, b)
+        if form is None:
+            self._reason = (ids, node_form_reason(qp, b) or "")
+            return None
+        self._form = form
+        self.n_setups += 1
+        return form
+
+    def solve(self, qp: TreeQP, b: np.ndarray) -> QPSolution:
+        """Solve ``qp`` with right-hand side ``b`` (status ``"failed"`` when no tree holds it)."""
+        t0 = time.perf_counter()
+        if not isinstance(qp, TreeQP):
+            raise ValidationError(f"qp must be a TreeQP, got {type(qp).__name__}")
+        form = self._form_for(qp, b)
+        if form is None:
+            reason = self._reason[1] if self._reason else "no node form"
+            return _failed(qp, f"tree: {reason}", time.perf_counter() - t0)
+        vec = form.vectors(qp, b)
+        t1 = time.perf_counter()
+        st = self.settings
+        scale = max(float(np.abs(form.H).max(initial=0.0)), 1.0)
+        status, iters, v, _pi, lam_r, lam_b = _run(form, vec, st, st["delta"] * scale)
+        t2 = time.perf_counter()
+        z = form.primal(v)
+        lam = np.zeros(qp.n_inequalities)
+        lam[form.row_of] = lam_r
+        mu = form.bound_multipliers(lam_b, qp.n_variables)
+        y = self._equality_multipliers(qp, z, lam, mu)
+        word = {0: OPTIMAL, 1: MAX_ITER}.get(status, FAILED)
+        raw = {0: "converged", 1: "max_iter"}.get(status, "numerical trouble")
+        return QPSolution(z=z, y=y, lam=lam, mu=mu, status=word, solver_status=f"tree: {raw}",
+                          solve_time=t2 - t1, setup_time=t1 - t0 + time.perf_counter() - t2,
+                          iterations=int(iters))  # fmt: skip
+
+    def _equality_multipliers(self, qp: TreeQP, z, lam, mu) -> np.ndarray:
+        r""":math:`A_D^\top y = -(Pz + q + G^\top\lambda + \mu)_D` (states and copies)."""
+        ids = (id(qp.A), qp.n_variables)
+        if self._factor_ids != ids:
+            self._factor = dependent_factor(qp, free_variables(qp)[0])
+            self._factor_ids = ids
+        lu, dep = self._factor
+        grad = qp.P @ z + qp.q + mu
+        if lam.size:
+            grad += qp.G.T @ lam
+        y = np.zeros(qp.n_equalities)
+        if dep.size:
+            y[:] = lu.solve(-grad[dep], trans="T")
+        return y
+
+
+def _run(form: NodeForm, vec: Any, st: dict[str, Any], delta: float) -> tuple:
+    from ._tree_kernels import ipm_solve
+
+    off_P = np.concatenate([[0], np.cumsum(form.nxt * form.nxt)])
+    structure = (form.parent, form.nxt, form.nv, form.off_v, form.off_H, off_P, form.off_E,
+                 form.off_C, form.off_r, form.off_b, form.H, form.E, form.C, form.bpos,
+                 form.bsgn)  # fmt: skip
+    return ipm_solve(structure, (vec.g, vec.e, vec.d, vec.beta), float(st["eps_abs"]),
+                     float(st["eps_rel"]), float(st["eps_gap"]), int(st["max_iter"]),
+                     float(delta))  # fmt: skip
+
+
+def _failed(qp: TreeQP, why: str, elapsed: float) -> QPSolution:
+    n = qp.n_variables
+    return QPSolution(z=np.zeros(n), y=np.zeros(qp.n_equalities), lam=np.zeros(qp.n_inequalities),
+                      mu=np.zeros(n), status=FAILED, solver_status=why, solve_time=0.0,
+                      setup_time=elapsed, iterations=0)  # fmt: skip

@@ -1,0 +1,238 @@
+"""The tree interior point (solver="tree"): node form, Newton steps, answers and hand-overs."""
+
+from __future__ import annotations
+
+import sys
+import tracemalloc
+from pathlib import Path
+
+import numpy as np
+import pytest
+import qpsolvers
+import scipy.sparse as sp
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import rotating_masses as rm
+from fuzz_trees import draw_case
+from reference_qp import solve_reference
+from test_vocabulary import random_instance
+
+import msmpc
+from msmpc.qp import step_data, step_qp
+from msmpc.qp.node_form import node_form, node_form_reason
+from msmpc.solvers import TreeWorkspace
+from msmpc.solvers import _tree_kernels as kernels
+from msmpc.solvers.auto import TREE_MIN_VARIABLES, auto_backend
+
+pytestmark = pytest.mark.skipif("tree" not in msmpc.available_solvers(), reason="no numba")
+
+
+def _dense_node_qp(form, vec):
+    """The node QP written out densely from its blocks (an independent reading of them)."""
+    n = form.n_entries
+    H = np.zeros((n, n))
+    eq_rows, eq_rhs, rows, rhs = [], [], [], []
+    for k in range(form.n_nodes):
+        o, nv, nx, p = form.off_v[k], form.nv[k], form.nxt[k], form.parent[k]
+        H[o : o + nv, o : o + nv] = form.H[form.off_H[k] : form.off_H[k + 1]].reshape(nv, nv)
+        for i in range(nx):
+            row = np.zeros(n)
+            row[o + i] = 1.0
+            if p >= 0:
+                kp = form.nv[p]
+                E = form.E[form.off_E[k] : form.off_E[k + 1]].reshape(nx, kp)
+                row[form.off_v[p] : form.off_v[p] + kp] -= E[i]
+            eq_rows.append(row)
+            eq_rhs.append(vec.e[o + i])
+        m = form.off_r[k + 1] - form.off_r[k]
+        C = form.C[form.off_C[k] : form.off_C[k + 1]].reshape(m, nv)
+        for r in range(m):
+            row = np.zeros(n)
+            row[o : o + nv] = C[r]
+            rows.append(row)
+            rhs.append(vec.d[form.off_r[k] + r])
+    for j in range(form.bpos.size):
+        row = np.zeros(n)
+        row[form.bpos[j]] = form.bsgn[j]
+        rows.append(row)
+        rhs.append(vec.beta[j])
+    return H, vec.g, np.array(rows), np.array(rhs), np.array(eq_rows), np.array(eq_rhs)
+
+
+def _stepped(seed, **case):
+    problem, spec, data = random_instance(seed, **case)
+    x0 = data.pop("x0")
+    qp = step_qp(msmpc.qp.assemble(problem), step_data(problem, x0, **data))
+    return problem, spec, data, x0, qp
+
+
+FEATURE_CASES = [
+    dict(seed=11, robust_horizon=1, branching="delayed", n_sys=2, N=5, disturbance=True),
+    dict(seed=12, robust_horizon=2, branching="delayed", n_sys=2, N=4, disturbance=True),
+    dict(seed=13, robust_horizon="full", branching="delayed", n_sys=2, N=3, disturbance=False),
+    dict(seed=14, robust_horizon=1, branching="stagewise", n_sys=2, N=3, disturbance=True),
+    dict(seed=15, robust_horizon=2, branching="stagewise", n_sys=1, N=3, disturbance=True),
+]
+
+
+@pytest.mark.parametrize("case", FEATURE_CASES)
+def test_node_form_is_the_tree_qp(case):
+    # every feature on (affine terms, disturbance vertices, mixed and soft rows, terminal
+    # set, rate limits and weights): the node QP, written out densely and solved by
+    # Clarabel, has the tree QP's minimiser and objective
+    case = dict(case)
+    _, _, _, _, qp = _stepped(case.pop("seed"), **case)
+    form = node_form(qp)
+    assert form is not None, node_form_reason(qp)
+    H, g, G, h, A, b = _dense_node_qp(form, form.vectors(qp, qp.b))
+    v = qpsolvers.solve_qp(sp.csc_matrix(H), g, sp.csc_matrix(G), h, sp.csc_matrix(A), b,
+                           solver="clarabel", tol_gap_abs=1e-11, tol_gap_rel=1e-11,
+                           tol_feas=1e-11)  # fmt: skip
+    ref = msmpc.solvers.solve_qp(qp, qp.b, solver="piqp")
+    assert abs(0.5 * v @ H @ v + g @ v + qp.offset - qp.objective(ref.z)) <= 1e-6 * max(
+        1.0, abs(qp.objective(ref.z))
+    )
+    np.testing.assert_allclose(form.primal(v), ref.z, atol=1e-5)
+
+
+@pytest.mark.parametrize("case", FEATURE_CASES)
+def test_riccati_newton_step_solves_the_dense_kkt_system(case):
+    case = dict(case)
+    _, _, _, _, qp = _stepped(case.pop("seed"), **case)
+    form = node_form(qp)
+    H, _, G, _, A, _ = _dense_node_qp(form, form.vectors(qp, qp.b))
+    rng = np.random.default_rng(0)
+    n = form.n_entries
+    off_P = np.concatenate([[0], np.cumsum(form.nxt * form.nxt)])
+    W_r, W_b = rng.uniform(0.1, 2.0, form.row_of.size), rng.uniform(0.1, 2.0, form.bpos.size)
+    M, Pm = np.zeros(form.off_H[-1]), np.zeros(off_P[-1])
+    structure = (form.parent, form.nxt, form.nv, form.off_v, form.off_H, off_P, form.off_E,
+                 form.off_C, form.off_r, form.off_b, form.H, form.E, form.C, form.bpos,
+                 form.bsgn)  # fmt: skip
+    kernels._factor(structure, W_r, W_b, 0.0, M, Pm, np.zeros(int(form.nv.max()) ** 2))
+    is_x = np.zeros(n, dtype=bool)
+    for k in range(form.n_nodes):
+        is_x[form.off_v[k] : form.off_v[k] + form.nxt[k]] = True
+    ghat, re = rng.normal(size=n), np.zeros(n)
+    re[is_x] = rng.normal(size=is_x.sum())
+    dv, dpi = np.zeros(n), np.zeros(n)
+    kernels._solve(structure, M, Pm, ghat, re, dv, dpi, np.zeros(n), np.zeros(n), np.zeros(n))
+    K = np.block([[H + G.T @ np.diag(np.concatenate([W_r, W_b])) @ G, A.T],
+                  [A, np.zeros((A.shape[0], A.shape[0]))]])  # fmt: skip
+    exact = np.linalg.solve(K, np.concatenate([-ghat, re[is_x]]))
+    np.testing.assert_allclose(dv, exact[:n], atol=1e-9 * max(1.0, np.abs(exact).max()))
+    np.testing.assert_allclose(dpi[is_x], exact[n:], atol=1e-9 * max(1.0, np.abs(exact).max()))
+
+
+def test_stagewise_tree_has_do_mpcs_nodes_and_a_delayed_root_decides_the_shared_inputs():
+    qp = msmpc.qp.assemble(rm.build_problem(2, horizon=6))
+    form = node_form(qp, qp.with_initial_state(rm.X0))
+    # stage k of do-mpc's tree has min(9**k, 81) nodes
+    assert form.n_nodes == sum(min(9**k, 81) for k in range(7))
+    # rate terms carry the parent's input: 2 carried + 8 states + 2 inputs
+    assert form.nv[form.stage == 3].tolist() == [12] * 81
+    prob, x0 = msmpc.MultiStageProblem(
+        systems=[msmpc.DiscreteSystem(np.eye(2) * a, [[0.0], [1.0]]) for a in (0.9, 1.1)],
+        horizon=4, robust_horizon=2, stage_cost=msmpc.QuadraticCost(Q=np.eye(2), R=[[1.0]]),
+        u_min=-1.0, u_max=1.0,
+    ), np.array([1.0, -1.0])  # fmt: skip
+    qp = msmpc.qp.assemble(prob)
+    form = node_form(qp, qp.with_initial_state(x0))
+    root = np.flatnonzero(form.parent < 0)
+    assert root.size == 1 and form.nv[root[0]] - form.nxt[root[0]] == 2  # u_0 and u_1
+    plan = msmpc.solve(prob, x0, solver="tree")
+    assert plan.solver_status.startswith("tree: converged")
+    np.testing.assert_allclose(plan.u, msmpc.solve(prob, x0, solver="piqp").u, atol=1e-7)
+
+
+def test_random_trees_agree_with_the_independent_formulation_and_piqp():
+    rng = np.random.default_rng(24)
+    by_tree = eligible = checked = 0
+    for _ in range(30):
+        case = draw_case(rng)
+        kw = dict(case)
+        problem, spec, data = random_instance(kw.pop("seed"), **kw)
+        try:
+            plan = msmpc.solve(problem, solver="tree", **data)
+        except msmpc.InfeasibleError:
+            with pytest.raises(msmpc.InfeasibleError):
+                msmpc.solve(problem, solver="piqp", **data)
+            continue
+        obj, _, _ = solve_reference(spec, data["x0"], data["x_ref"], data["u_ref"], data["u_prev"])
+        assert abs(plan.objective - obj) <= 1e-6 * max(1.0, abs(obj)), case
+        np.testing.assert_allclose(plan.u, msmpc.solve(problem, solver="piqp", **data).u,
+                                   atol=1e-5)  # fmt: skip
+        assert plan.is_optimal(1e-6)
+        checked += 1
+        qp = msmpc.qp.assemble(problem)
+        if node_form_reason(qp) is None:  # not blocked: the answer should be the tree's own
+            eligible += 1
+            by_tree += plan.solver_status.startswith("tree: converged")
+    assert checked >= 20 and eligible >= 10 and by_tree >= 0.9 * eligible
+
+
+def test_move_blocking_has_no_node_form_and_piqp_answers():
+    problem, _, data = random_instance(3, robust_horizon=1, N=4, control_horizon=2)
+    qp = msmpc.qp.assemble(problem)
+    assert "blocking" in node_form_reason(qp)
+    plan = msmpc.solve(problem, solver="tree", **data)
+    assert plan.is_optimal() and "sparse PIQP" in plan.solver_status
+
+
+def test_mpc_on_the_tree_path_gives_piqps_closed_loop():
+    loops = {}
+    for solver in ("tree", "piqp"):
+        ctrl = msmpc.MPC(rm.build_problem(1, horizon=10), solver=solver, initial_input=np.zeros(2))
+        loops[solver] = msmpc.closed_loop(rm.plant(), ctrl, rm.X0, 15)
+        assert {r.solver for r in ctrl.records} == {solver}
+    assert np.abs(loops["tree"].x - loops["piqp"].x).max() <= 1e-6
+
+
+def test_a_long_closed_loop_on_the_tree_path_keeps_flat_memory():
+    sys_ = msmpc.DiscreteSystem([[1.0, 0.1], [0.0, 1.0]], [[0.005], [0.1]])
+    prob = msmpc.MultiStageProblem(
+        systems=[sys_, msmpc.DiscreteSystem(sys_.A, 1.2 * sys_.B)], horizon=8, robust_horizon=1,
+        stage_cost=msmpc.QuadraticCost(Q=np.eye(2), R=[[0.1]]), u_min=-1.0, u_max=1.0,
+    )  # fmt: skip
+    ctrl = msmpc.MPC(prob, solver="tree", max_records=100)
+    plant = msmpc.DiscreteSystem(sys_.A, sys_.B)
+    x = np.array([1.0, 0.0])
+    tracemalloc.start()
+    sizes = []
+    for k in range(2000):
+        x = plant.A @ x + plant.B @ ctrl.step(x) + 0.01 * np.sin(0.1 * k)
+        if k in (500, 1999):
+            sizes.append(tracemalloc.get_traced_memory()[0])
+    tracemalloc.stop()
+    assert {r.solver for r in ctrl.records} == {"tree"}
+    assert sizes[1] - sizes[0] < 200_000  # bytes: no growth with the number of steps
+
+
+def test_infeasible_and_unbounded_trees_go_to_piqp_and_raise_what_it_raises():
+    sys_ = msmpc.LinearSystem([[0, 1], [-3.0, 0]], [[0], [1.0]]).discretize(0.1)
+    bad = msmpc.MultiStageProblem([sys_], horizon=5, u_min=-1, u_max=1,
+                                  stage_cost=msmpc.QuadraticCost(Q=np.eye(2), R=[[1.0]]),
+                                  terminal_x_min=[3.0, -np.inf])  # fmt: skip
+    with pytest.raises(msmpc.InfeasibleError):
+        msmpc.solve(bad, [0.0, 0.0], solver="tree")
+    free = msmpc.MultiStageProblem([sys_], horizon=5, stage_cost=msmpc.QuadraticCost(r=[1.0]))
+    with pytest.raises(msmpc.UnboundedError):
+        msmpc.solve(free, [0.0, 0.0], solver="tree")
+
+
+def test_auto_takes_the_tree_for_large_trees_only():
+    big = msmpc.qp.assemble(rm.build_problem(2))
+    assert big.n_variables >= TREE_MIN_VARIABLES and auto_backend(big) == "tree"
+    small = msmpc.qp.assemble(rm.build_problem(1, horizon=5))
+    assert auto_backend(small) == "daqp"
+
+
+def test_tree_settings_are_checked():
+    with pytest.raises(msmpc.UnknownOptionError, match="eps_abs"):
+        TreeWorkspace(tolerance=1e-3)
+    with pytest.raises(msmpc.ValidationError, match="max_iter"):
+        TreeWorkspace(max_iter=0)
+    with pytest.raises(msmpc.UnknownOptionError):
+        msmpc.MPC(rm.build_problem(1, horizon=3), solver="tree", solver_options={"rho": 1.0})
+    assert "tree" in msmpc.available_solvers()
