@@ -23,7 +23,7 @@ from msmpc.qp import step_data, step_qp
 from msmpc.qp.node_form import node_form, node_form_reason
 from msmpc.solvers import TreeWorkspace
 from msmpc.solvers import _tree_kernels as kernels
-from msmpc.solvers.auto import TREE_MIN_VARIABLES, auto_backend
+from msmpc.solvers.auto import auto_backend
 
 pytestmark = pytest.mark.skipif("tree" not in msmpc.available_solvers(), reason="no numba")
 
@@ -221,9 +221,10 @@ def test_infeasible_and_unbounded_trees_go_to_piqp_and_raise_what_it_raises():
         msmpc.solve(free, [0.0, 0.0], solver="tree")
 
 
-def test_auto_takes_the_tree_for_large_trees_only():
+def test_auto_keeps_piqp_for_large_trees():
+    # measured at parity with PIQP (benchmarks/tree_solver.py): auto has no rule for it yet
     big = msmpc.qp.assemble(rm.build_problem(2))
-    assert big.n_variables >= TREE_MIN_VARIABLES and auto_backend(big) == "tree"
+    assert auto_backend(big) == "piqp"
     small = msmpc.qp.assemble(rm.build_problem(1, horizon=5))
     assert auto_backend(small) == "daqp"
 

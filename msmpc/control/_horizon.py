@@ -16,7 +16,7 @@ from ..problem.multistage import MultiStageProblem
 from ..qp.assembly import TreeQP, assemble
 from ..qp.certificate import certify
 from ..qp.reduced import ReducedQP, reduce_qp
-from ..solvers.auto import prefers_condensed, prefers_reduced, prefers_tree, reduction_pays
+from ..solvers.auto import prefers_condensed, prefers_reduced, reduction_pays
 from ..solvers.daqp_backend import DAQPWorkspace
 from ..solvers.piqp_backend import PIQPWorkspace
 from ..solvers.reduced_piqp import ReducedWorkspace
@@ -98,7 +98,7 @@ def choose_path(solver: str, candidates: tuple[str, ...], qp: TreeQP, daqp: Any)
         if solver == AUTO and not ws.condensed(qp).positive_definite:
             return "piqp"
         return "daqp"
-    return "tree" if candidates == ("piqp", "daqp") and prefers_tree(qp) else "piqp"
+    return "piqp"
 
 
 def _reduction(qp: TreeQP) -> ReducedQP | None:

@@ -1,4 +1,4 @@
-r"""``solver="auto"``: condensed DAQP for small QPs, the tree solver for large trees, PIQP between.
+r"""``solver="auto"``: condensed DAQP for small QPs, sparse PIQP for the rest.
 
 The condensed QP (:mod:`msmpc.qp.condensed`) has :math:`n_w` variables (the independent inputs
 after non-anticipativity and blocking, the slacks, the epigraph) and :math:`m` rows (the
@@ -28,9 +28,10 @@ problems (4 of 396 states observed per scenario) are the case it is for; a probl
 stage cost on every state is never reduced.  Only ``solver="auto"`` reduces, and only a
 QP that needs no equilibration; ``solver="piqp"`` solves the tree QP as assembled.
 
-A QP neither condensed nor reduced with at least :data:`TREE_MIN_VARIABLES` variables goes
-to the tree interior point (:mod:`msmpc.solvers.tree_ipm`, :func:`prefers_tree`), whose
-answers are certified and, when not, solved again by PIQP.
+``auto`` does not take the tree interior point (``solver="tree"``): measured by
+``benchmarks/tree_solver.py``, it is at parity with PIQP (0.8–1.1× on stagewise trees of
+9–243 scenarios) and slower than the reduced path on terminal-only trees, so no size rule
+would pick it yet.
 """
 
 from __future__ import annotations
@@ -50,14 +51,11 @@ __all__ = [
     "DENSE_WORK_LIMIT",
     "MAX_CONDENSED_VARIABLES",
     "MAX_OBSERVED_FRACTION",
-    "TREE_MIN_OBSERVED",
-    "TREE_MIN_VARIABLES",
     "auto_backend",
     "condensed_size",
     "native_candidates",
     "prefers_condensed",
     "prefers_reduced",
-    "prefers_tree",
     "reduction_pays",
 ]
 
@@ -75,13 +73,6 @@ COST_LIMIT = 2.0**20
 
 #: Largest number of condensed variables routed to the condensed path.
 MAX_CONDENSED_VARIABLES = 1_000
-
-#: Smallest tree QP (variables) routed to the tree interior point (``solver="tree"``) when it
-#: is not condensed or reduced; calibrated by ``benchmarks/tree_solver.py --table scaling``.
-TREE_MIN_VARIABLES = 2_000
-
-#: Smallest fraction of observed states of a QP routed to the tree (:func:`prefers_tree`).
-TREE_MIN_OBSERVED = 0.25
 
 #: Largest fraction of observed states (in a cost, bound or row) of a QP solved reduced.
 MAX_OBSERVED_FRACTION = 0.5
@@ -119,34 +110,14 @@ def reduction_pays(qp: TreeQP, reduced) -> bool:
     return reduced.nnz <= full
 
 
-def prefers_tree(qp: TreeQP) -> bool:
-    """Whether ``auto`` hands a QP that is not condensed to the tree interior point.
-
-    When numba is installed, the QP has at least :data:`TREE_MIN_VARIABLES` variables and
-    more than :data:`TREE_MIN_OBSERVED` of its states enter a cost, bound or row — below
-    that the reduced PIQP path is faster (measured: the paper's terminal-only SASA trees,
-    1 % observed, S = 16…256: reduced PIQP 3–71 ms per step against the tree's 12–88 ms;
-    do-mpc's rotating masses, 38 % observed, S = 81: the tree 56 ms against 76 ms).  A QP
-    without a node form (move blocking, a trapezoidal discretisation) goes on to PIQP from
-    the tree workspace, which knows it after one look.
-    """
-    from ..qp.reduced import observed_states
-    from .tree_ipm import tree_available
-
-    if qp.n_variables < TREE_MIN_VARIABLES or not tree_available():
-        return False
-    return observed_states(qp).size > TREE_MIN_OBSERVED * max(qp.index.x.size, 1)
-
-
 def auto_backend(qp: TreeQP) -> str:
-    """Return the backend ``solver="auto"`` gives one QP: ``"daqp"``, ``"tree"`` or ``"piqp"``.
+    """Return the backend ``solver="auto"`` gives one QP: ``"daqp"`` or ``"piqp"``.
 
     The condensed path when :func:`prefers_condensed` and the condensed Hessian is positive
-    definite (a unique minimiser DAQP's active set finds exactly); the tree interior point
-    for large trees (:func:`prefers_tree`); the sparse path otherwise.
+    definite (a unique minimiser DAQP's active set finds exactly); the sparse path otherwise.
     """
     if not prefers_condensed(qp):
-        return "tree" if prefers_tree(qp) else "piqp"
+        return "piqp"
     from ..qp.condensed import condense_qp
 
     return "daqp" if condense_qp(qp).positive_definite else "piqp"

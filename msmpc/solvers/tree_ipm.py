@@ -4,7 +4,7 @@ The tree QP is solved on its node form (:mod:`msmpc.qp.node_form`: each state, i
 slack once, on the tree node where it is decided) by Mehrotra's predictor–corrector method;
 each iteration factorises the Newton system by one backward Riccati sweep over the nodes
 and solves it twice (predictor, corrector) by a backward and a forward sweep
-(:mod:`msmpc.solvers._tree_kernels`, compiled by numba): :math:`O(\sum_n n_{v,n}^3)`
+(``msmpc.solvers._tree_kernels``, compiled by numba): :math:`O(\sum_n n_{v,n}^3)`
 work with small dense blocks, where a sparse factorisation of the same KKT system
 (PIQP's) pays for pivoting and fill of a system with :math:`S N (n_x + n_u)` columns.
 

@@ -1,0 +1,150 @@
+"""The tree interior point (solver="tree") against PIQP and auto, side by side in one process.
+
+Tables (``--table``, default all):
+
+``loop``
+    do-mpc's rotating masses (``examples/rotating_masses.py``: 8 states, 2 inputs, N = 20,
+    9 realisations, stagewise tree) for robust horizon 1 (9 scenarios) and 2 (81): a warm
+    receding loop of ``--steps`` steps per backend after one untimed loop; median step time,
+    the backend the records name, and the closed loop's largest distance from PIQP's.
+``scaling``
+    One certified solve of the rotating-masses tree QP from do-mpc's start for
+    S = 9, 27, 81, 243 (and 729 with ``--full``; 27 and 243 vary the first inertia only,
+    3 realisations per stage): median wall time of the tree workspace and of a PIQP
+    workspace over ``--repeat`` solves (set-up excluded), interior-point iterations, and
+    the first-solve time of the tree (node form + multiplier map).
+``chain``
+    The paper's SASA plant on delayed trees (terminal-only cost, robust horizon 1):
+    per-step time of auto (the reduced PIQP path there), tree and PIQP.
+
+    python benchmarks/tree_solver.py [--table loop|scaling|chain|all] [--full] [--json PATH]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
+import rotating_masses as rm
+from _common import limit_blas_threads, machine, sasa_grid_problem, table, write_json
+
+import msmpc
+from msmpc.qp.certificate import certify
+from msmpc.solvers import PIQPWorkspace, TreeWorkspace
+
+
+def _loop(prob, solver: str, x0, plant, steps: int, u0=None):
+    ctrl = msmpc.MPC(prob, solver=solver, initial_input=u0)
+    msmpc.closed_loop(plant, ctrl, x0, steps)  # set-up and compilation, untimed
+    ctrl.reset()
+    t0 = time.perf_counter()
+    res = msmpc.closed_loop(plant, ctrl, x0, steps)
+    per_step = (time.perf_counter() - t0) / steps
+    return per_step, res, sorted({r.solver for r in ctrl.records})
+
+
+def loop_rows(steps: int) -> list[dict]:
+    rows = []
+    for r in (1, 2):
+        prob = rm.build_problem(r)
+        out = {s: _loop(prob, s, rm.X0, rm.plant(), steps, np.zeros(2))
+               for s in ("tree", "piqp", "auto")}  # fmt: skip
+        ref = out["piqp"][1].x
+        for s, (t, res, used) in out.items():
+            rows.append({"S": prob.n_scenarios, "solver": s, "ms": 1e3 * t, "used": ",".join(used),
+                         "speedup": out["piqp"][0] / t,
+                         "dx": float(np.abs(res.x - ref).max())})  # fmt: skip
+    return rows
+
+
+def _stagewise(b: int, r: int) -> msmpc.MultiStageProblem:
+    if b == 9:
+        return rm.build_problem(r)
+    systems = [rm.continuous(rm.THETA * f, rm.THETA).discretize(rm.T_STEP, "zoh")
+               for f in rm.FACTORS]  # fmt: skip
+    return rm.build_problem(r).with_options(systems=systems)
+
+
+def scaling_rows(repeat: int, full: bool) -> list[dict]:
+    cases = [(9, 1), (3, 3), (9, 2), (3, 5)] + ([(9, 3)] if full else [])
+    rows = []
+    for b, r in cases:
+        prob = _stagewise(b, r)
+        qp = msmpc.qp.assemble(prob)
+        bvec = qp.with_initial_state(rm.X0)
+        tree, piqp = TreeWorkspace(), PIQPWorkspace()
+        t0 = time.perf_counter()
+        first = certify(qp, bvec, tree.solve(qp, bvec), 1e-6)
+        first_s = time.perf_counter() - t0
+        piqp.solve(qp, bvec)
+        times = {"tree": [], "piqp": []}
+        for _ in range(repeat):
+            for name, ws in (("tree", tree), ("piqp", piqp)):
+                t0 = time.perf_counter()
+                sol = certify(qp, bvec, ws.solve(qp, bvec), 1e-6)
+                times[name].append(time.perf_counter() - t0)
+                if name == "tree":
+                    it = sol.iterations
+        t_tree, t_piqp = np.median(times["tree"]), np.median(times["piqp"])
+        rows.append({"S": prob.n_scenarios, "n": qp.n_variables,
+                     "nodes": tree.node_form.n_nodes, "tree_ms": 1e3 * t_tree,
+                     "piqp_ms": 1e3 * t_piqp, "ratio": t_piqp / t_tree, "iters": it,
+                     "first_s": first_s, "status": first.status})  # fmt: skip
+        print(f"S = {prob.n_scenarios}: tree {1e3 * t_tree:.1f} ms, piqp {1e3 * t_piqp:.1f} ms",
+              file=sys.stderr, flush=True)  # fmt: skip
+    return rows
+
+
+def chain_rows(steps: int) -> list[dict]:
+    plant = msmpc.LinearSystem([[0, 1], [-3.0, 0]], [[0], [1.0]]).discretize(1 / 99, "zoh")
+    rows = []
+    for S, N in ((16, 99), (64, 99), (256, 50)):
+        prob = sasa_grid_problem(S, N, "delayed", 1)
+        row = {"S": S, "N": N}
+        for s in ("auto", "tree", "piqp"):
+            t, _, used = _loop(prob, s, [0.0, 0.0], plant, steps)
+            row[f"{s}_ms"], row[f"{s}_used"] = 1e3 * t, ",".join(used)
+        rows.append(row)
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--table", default="all", choices=["loop", "scaling", "chain", "all"])
+    parser.add_argument("--steps", type=int, default=20)
+    parser.add_argument("--repeat", type=int, default=5)
+    parser.add_argument("--full", action="store_true", help="add S = 729")
+    parser.add_argument("--json", type=Path, default=Path("results/benchmarks/tree_solver.json"))
+    args = parser.parse_args()
+    limit_blas_threads()
+    out: dict = {"machine": machine(), "settings": vars(args) | {"json": str(args.json)}}
+    wanted = ["loop", "scaling", "chain"] if args.table == "all" else [args.table]
+    if "loop" in wanted:
+        out["loop"] = loop_rows(args.steps)
+        print(table(out["loop"], [("S", "S", "d"), ("solver", "solver", ""),
+                                  ("used", "records", ""), ("ms", "ms/step", ".1f"),
+                                  ("speedup", "vs PIQP", ".2f"),
+                                  ("dx", "max |Δx| vs PIQP", ".1e")]))  # fmt: skip
+    if "scaling" in wanted:
+        out["scaling"] = scaling_rows(args.repeat, args.full)
+        print(table(out["scaling"], [("S", "S", "d"), ("n", "QP variables", "d"),
+                                     ("nodes", "nodes", "d"), ("iters", "tree iters", "d"),
+                                     ("tree_ms", "tree ms", ".1f"), ("piqp_ms", "PIQP ms", ".1f"),
+                                     ("ratio", "PIQP / tree", ".2f"),
+                                     ("first_s", "tree first solve s", ".2f")]))  # fmt: skip
+    if "chain" in wanted:
+        out["chain"] = chain_rows(args.steps // 2)
+        print(table(out["chain"], [("S", "S", "d"), ("N", "N", "d"), ("auto_ms", "auto ms", ".1f"),
+                                   ("auto_used", "auto path", ""), ("tree_ms", "tree ms", ".1f"),
+                                   ("piqp_ms", "PIQP ms", ".1f")]))  # fmt: skip
+    write_json(args.json, out)
+
+
+if __name__ == "__main__":
+    main()
