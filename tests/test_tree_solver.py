@@ -237,3 +237,7 @@ def test_tree_settings_are_checked():
     with pytest.raises(msmpc.UnknownOptionError):
         msmpc.MPC(rm.build_problem(1, horizon=3), solver="tree", solver_options={"rho": 1.0})
     assert "tree" in msmpc.available_solvers()
+    with pytest.raises(msmpc.ValidationError, match="TreeQP"):
+        TreeWorkspace().solve("not a qp", np.zeros(2))
+    with pytest.raises(msmpc.ValidationError, match="TreeQP"):
+        node_form("not a qp")

@@ -129,6 +129,20 @@ def _factor(f, W_r, W_b, delta, M, Pm, scratch):
 
 
 @njit(cache=True, error_model="numpy")
+def _push_forward(f, n, src, offset, out):
+    """``out_n = offset_n + E_n src_{p(n)}`` on node ``n``'s augmented state (roots: offset)."""
+    parent, nxt, nv, off_v, off_E, E = f[0], f[1], f[2], f[3], f[6], f[11]
+    o, p = off_v[n], parent[n]
+    for i in range(nxt[n]):
+        acc = offset[o + i]
+        if p >= 0:
+            kp, op, row = nv[p], off_v[p], off_E[n] + i * nv[p]
+            for a in range(kp):
+                acc += E[row + a] * src[op + a]
+        out[o + i] = acc
+
+
+@njit(cache=True, error_model="numpy")
 def _solve(f, M, Pm, ghat, re, dv, dpi, mm, tv, pv):
     """Solve the factorised Newton system for ``ghat``, ``re`` (module docstring)."""
     parent, nxt, nv, off_v, off_H, off_P, off_E, off_C, off_r, off_b, H, E, C, bpos, bsgn = f
@@ -170,19 +184,7 @@ def _solve(f, M, Pm, ghat, re, dv, dpi, mm, tv, pv):
         nx = nxt[n]
         base = off_H[n]
         o = off_v[n]
-        p = parent[n]
-        if p >= 0:
-            kp = nv[p]
-            eb = off_E[n]
-            op = off_v[p]
-            for i in range(nx):
-                acc = re[o + i]
-                for a in range(kp):
-                    acc += E[eb + i * kp + a] * dv[op + a]
-                dv[o + i] = acc
-        else:
-            for i in range(nx):
-                dv[o + i] = re[o + i]
+        _push_forward(f, n, dv, re, dv)
         for i in range(k - 1, nx - 1, -1):  # dw = -L^-T (Y dx + t)
             acc = tv[o + i]
             for j in range(nx):
@@ -243,24 +245,16 @@ def _residuals(f, data, it, res, norms):
     for n in range(nn):
         o = off_v[n]
         p = parent[n]
-        nx = nxt[n]
+        _push_forward(f, n, v, e, re)  # re = E v_p + e - x
+        for i in range(nxt[n]):
+            re[o + i] -= v[o + i]
+            n_x = max(n_x, abs(e[o + i]), abs(v[o + i]) if p >= 0 else 0.0)
         if p >= 0:
-            kp = nv[p]
-            op = off_v[p]
-            eb = off_E[n]
-            for i in range(nx):
-                acc = e[o + i]
+            kp, op, eb = nv[p], off_v[p], off_E[n]
+            for i in range(nxt[n]):
                 pe = pi[o + i]
                 for a in range(kp):
-                    ea = E[eb + i * kp + a]
-                    acc += ea * v[op + a]
-                    rd[op + a] -= ea * pe
-                re[o + i] = acc - v[o + i]
-                n_x = max(n_x, abs(v[o + i]), abs(e[o + i]))
-        else:
-            for i in range(nx):
-                re[o + i] = e[o + i] - v[o + i]
-                n_x = max(n_x, abs(e[o + i]))
+                    rd[op + a] -= E[eb + i * kp + a] * pe
     norms[0] = max(n_hv, n_g, n_ct, n_ep)  # dual
     norms[1] = max(n_cv, n_d, n_x)  # primal
 

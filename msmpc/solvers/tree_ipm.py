@@ -38,18 +38,11 @@ from ..qp.condensed import dependent_factor, free_variables
 from ..qp.node_form import NodeForm, node_form, node_form_reason
 from .solution import FAILED, MAX_ITER, OPTIMAL, QPSolution
 
-__all__ = ["TREE_DEFAULTS", "TreeWorkspace", "tree_available"]
+__all__ = ["TREE_DEFAULTS", "TreeWorkspace"]
 
 #: Default settings of :class:`TreeWorkspace` (module docstring).
 TREE_DEFAULTS: dict[str, Any] = {"eps_abs": 1e-10, "eps_rel": 1e-9, "eps_gap": 1e-14,
                                  "max_iter": 100, "delta": 1e-11}  # fmt: skip
-
-
-def tree_available() -> bool:
-    """Whether numba (the ``tree`` extra, in ``[all]``) is installed (not imported here)."""
-    import importlib.util
-
-    return importlib.util.find_spec("numba") is not None
 
 
 def _checked_settings(settings: dict[str, Any]) -> dict[str, Any]:
@@ -94,10 +87,6 @@ class TreeWorkspace:
     def node_form(self) -> NodeForm | None:
         """The node form of the last QP solved (None before the first solve)."""
         return self._form
-
-    def applies_to(self, qp: TreeQP, b: np.ndarray) -> bool:
-        """Whether ``qp`` with right-hand side ``b`` has a node form (built and kept here)."""
-        return self._form_for(qp, b) is not None
 
     def _form_for(self, qp: TreeQP, b: np.ndarray) -> NodeForm | None:
         form = self._form
