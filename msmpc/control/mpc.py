@@ -83,8 +83,10 @@ class MPC:
     solver : str
         ``"auto"`` (default): per horizon length, the condensed DAQP path for small QPs
         and the sparse PIQP path otherwise, by the rule of :mod:`msmpc.solvers.auto`;
-        ``"daqp"`` / ``"piqp"`` force one of the two cached native paths; another
-        :func:`~msmpc.solvers.available_solvers` name solves through qpsolvers.
+        ``"daqp"`` / ``"piqp"`` force one of the two cached native paths; ``"tree"`` the
+        tree interior point (:mod:`msmpc.solvers.tree_ipm`; a step it does not certify is
+        solved by PIQP); another :func:`~msmpc.solvers.available_solvers` name solves
+        through qpsolvers.
     solver_options : dict, optional
         Settings of the backend.  With ``solver="auto"`` they restrict the choice to the
         native backend (PIQP or DAQP) that knows all their names.

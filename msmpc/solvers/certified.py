@@ -101,7 +101,10 @@ def solve_qp(
     ``solver="daqp"`` is msmpc's native condensed path (:mod:`msmpc.qp.condensed`, solved by
     DAQP's dual active-set method, states recovered, multipliers mapped back; never
     equilibrated — its tolerances act on the condensed rows); a non-optimal DAQP verdict is
-    confirmed by a sparse PIQP solve, whose status is returned.
+    confirmed by a sparse PIQP solve, whose status is returned.  ``solver="tree"`` is the
+    tree interior point (:mod:`msmpc.solvers.tree_ipm`, ``workspace`` a
+    :class:`~msmpc.solvers.TreeWorkspace`); any answer of it but "optimal" is replaced by
+    PIQP's.
     """
     if not isinstance(equilibrate, (bool, np.bool_)):
         raise ValidationError(f"equilibrate must be True or False, got {equilibrate!r}")
