@@ -13,12 +13,14 @@ its rterm r (u_k − u_{k−1})² counts k = 0 against the last applied input
 (``R_delta = 2 r``, ``MPC(initial_input=0)``), its state bounds hold on x_1..x_N.
 
     python examples/rotating_masses.py [--robust-horizon 2] [--steps 20] [--solver auto]
+                                       [--out DIR] [--fast]
 """
 
 from __future__ import annotations
 
 import argparse
 import itertools
+from pathlib import Path
 
 import numpy as np
 
@@ -88,12 +90,18 @@ def main() -> None:
     parser.add_argument("--robust-horizon", type=int, default=1)
     parser.add_argument("--steps", type=int, default=20)
     parser.add_argument("--solver", default="auto")
+    parser.add_argument("--out", type=Path, default=Path("results/examples"))
+    parser.add_argument("--fast", action="store_true", help="5 steps (for CI)")
     args = parser.parse_args()
-    res = run(args.robust_horizon, args.steps, args.solver)
+    res = run(args.robust_horizon, 5 if args.fast else args.steps, args.solver)
     print(
         f"{len(res.u)} steps, |phi(t_end)| = {np.abs(res.x[-1, :3]).max():.4f}, "
         f"median solve {1e3 * np.median(res.solve_time):.2f} ms"
     )
+    args.out.mkdir(parents=True, exist_ok=True)
+    path = args.out / "rotating_masses.png"
+    res.plot(path)
+    print(f"wrote {path}")
 
 
 if __name__ == "__main__":

@@ -83,10 +83,9 @@ class MPC:
     solver : str
         ``"auto"`` (default): per horizon length, the condensed DAQP path for small QPs
         and the sparse PIQP path otherwise, by the rule of :mod:`msmpc.solvers.auto`;
-        ``"daqp"`` / ``"piqp"`` force one of the two cached native paths; ``"tree"`` the
-        tree interior point (:mod:`msmpc.solvers.tree_ipm`; a step it does not certify is
-        solved by PIQP); another :func:`~msmpc.solvers.available_solvers` name solves
-        through qpsolvers.
+        ``"daqp"`` / ``"piqp"`` / ``"tree"`` force a cached native path (``"tree"``:
+        :mod:`msmpc.solvers.tree_ipm`, uncertified steps solved by PIQP); another
+        :func:`~msmpc.solvers.available_solvers` name solves through qpsolvers.
     solver_options : dict, optional
         Settings of the backend.  With ``solver="auto"`` they restrict the choice to the
         native backend (PIQP or DAQP) that knows all their names.
@@ -244,10 +243,9 @@ class MPC:
         return self._solve_sparse((remaining, soft), qp, b, data, x, online, verdict=False)
 
     def _solve_sparse(self, key, qp, b, data, x, online, verdict: bool) -> LastStep:
-        """Solve on PIQP (reduced first, under ``auto``) or another backend; certified.
+        """Solve on PIQP (reduced first under ``auto``), the tree or another backend; certified.
 
-        ``verdict``: the condensed path's answer was not optimal, so the full sparse QP —
-        never the reduced one — gives the verdict.
+        ``verdict``: the condensed path's answer was not optimal, so the full sparse QP gives it.
         """
         h = self.horizons[key]
         path = "piqp" if verdict else h.path
