@@ -25,20 +25,18 @@ subpackage that imports only from itself, the layers below and the root utilitie
   :func:`available_solvers`);
 * :mod:`msmpc.control` — plans, MPC, successive linearisation, offset-free, estimation;
 * :mod:`msmpc.experiments` — closed loops, campaigns, robust-horizon comparisons.
+
+Importing :mod:`msmpc` loads only this namespace and :mod:`msmpc.errors`; each name below is
+imported on first use (:pep:`562`), so ``import msmpc`` stays cheap and a script pays for
+scipy.sparse, the solvers and the engine only as it reaches them.
 """
 
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
 from ._version import __version__ as __version__
-from .control.estimation import ExtendedKalmanFilter as ExtendedKalmanFilter
-from .control.estimation import KalmanFilter as KalmanFilter
-from .control.estimation import LinearMeasurement as LinearMeasurement
-from .control.mpc import MPC as MPC
-from .control.mpc import StepRecord as StepRecord
-from .control.offset_free import OffsetFreeMPC as OffsetFreeMPC
-from .control.open_loop import solve as solve
-from .control.plan import Plan as Plan
-from .control.successive_linearization import (
-    SuccessiveLinearizationMPC as SuccessiveLinearizationMPC,
-)
 from .errors import InfeasibleError as InfeasibleError
 from .errors import ModelError as ModelError
 from .errors import MSMPCError as MSMPCError
@@ -49,20 +47,66 @@ from .errors import SolverNotFoundError as SolverNotFoundError
 from .errors import UnboundedError as UnboundedError
 from .errors import UnknownOptionError as UnknownOptionError
 from .errors import ValidationError as ValidationError
-from .experiments.loop import ClosedLoopResult as ClosedLoopResult
-from .experiments.loop import closed_loop as closed_loop
-from .model.nonlinear import ContinuousPlant as ContinuousPlant
-from .model.nonlinear import NonlinearSystem as NonlinearSystem
-from .model.systems import DiscreteSystem as DiscreteSystem
-from .model.systems import LinearSystem as LinearSystem
-from .model.uncertainty import Box as Box
-from .model.uncertainty import Polytope as Polytope
-from .problem.costs import LinearConstraint as LinearConstraint
-from .problem.costs import QuadraticCost as QuadraticCost
-from .problem.multistage import MultiStageProblem as MultiStageProblem
-from .problem.tree import ScenarioTree as ScenarioTree
-from .solvers.registry import available_solvers as available_solvers
-from .storage import load as load
+
+if TYPE_CHECKING:  # the names of the lazy table, for type checkers and IDEs
+    from .control.estimation import ExtendedKalmanFilter as ExtendedKalmanFilter
+    from .control.estimation import KalmanFilter as KalmanFilter
+    from .control.estimation import LinearMeasurement as LinearMeasurement
+    from .control.mpc import MPC as MPC
+    from .control.mpc import StepRecord as StepRecord
+    from .control.offset_free import OffsetFreeMPC as OffsetFreeMPC
+    from .control.open_loop import solve as solve
+    from .control.plan import Plan as Plan
+    from .control.successive_linearization import (
+        SuccessiveLinearizationMPC as SuccessiveLinearizationMPC,
+    )
+    from .experiments.loop import ClosedLoopResult as ClosedLoopResult
+    from .experiments.loop import closed_loop as closed_loop
+    from .model.nonlinear import ContinuousPlant as ContinuousPlant
+    from .model.nonlinear import NonlinearSystem as NonlinearSystem
+    from .model.systems import DiscreteSystem as DiscreteSystem
+    from .model.systems import LinearSystem as LinearSystem
+    from .model.uncertainty import Box as Box
+    from .model.uncertainty import Polytope as Polytope
+    from .problem.costs import LinearConstraint as LinearConstraint
+    from .problem.costs import QuadraticCost as QuadraticCost
+    from .problem.multistage import MultiStageProblem as MultiStageProblem
+    from .problem.tree import ScenarioTree as ScenarioTree
+    from .solvers.registry import available_solvers as available_solvers
+    from .storage import load as load
+
+#: The lazily imported names of the user API and the module each comes from.
+_LAZY = {
+    "ExtendedKalmanFilter": "msmpc.control.estimation",
+    "KalmanFilter": "msmpc.control.estimation",
+    "LinearMeasurement": "msmpc.control.estimation",
+    "MPC": "msmpc.control.mpc",
+    "StepRecord": "msmpc.control.mpc",
+    "OffsetFreeMPC": "msmpc.control.offset_free",
+    "solve": "msmpc.control.open_loop",
+    "Plan": "msmpc.control.plan",
+    "SuccessiveLinearizationMPC": "msmpc.control.successive_linearization",
+    "ClosedLoopResult": "msmpc.experiments.loop",
+    "closed_loop": "msmpc.experiments.loop",
+    "ContinuousPlant": "msmpc.model.nonlinear",
+    "NonlinearSystem": "msmpc.model.nonlinear",
+    "DiscreteSystem": "msmpc.model.systems",
+    "LinearSystem": "msmpc.model.systems",
+    "Box": "msmpc.model.uncertainty",
+    "Polytope": "msmpc.model.uncertainty",
+    "LinearConstraint": "msmpc.problem.costs",
+    "QuadraticCost": "msmpc.problem.costs",
+    "MultiStageProblem": "msmpc.problem.multistage",
+    "ScenarioTree": "msmpc.problem.tree",
+    "available_solvers": "msmpc.solvers.registry",
+    "load": "msmpc.storage",
+}
+
+#: The layers and root utilities, reachable as attributes (``msmpc.qp.assemble``).
+_SUBMODULES = frozenset(
+    {"model", "problem", "qp", "solvers", "control", "experiments", "errors", "io",
+     "progress", "executors", "storage", "plotting"}
+)  # fmt: skip
 
 __all__ = [
     "MPC",
@@ -99,3 +143,20 @@ __all__ = [
     "load",
     "solve",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    """Import a name of the user API (or a layer) on first use."""
+    module = _LAZY.get(name)
+    if module is not None:
+        value = getattr(importlib.import_module(module), name)
+    elif name in _SUBMODULES:
+        value = importlib.import_module(f"msmpc.{name}")
+    else:
+        raise AttributeError(f"module 'msmpc' has no attribute {name!r}")
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__) | _SUBMODULES)

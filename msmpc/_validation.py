@@ -20,6 +20,7 @@ __all__ = [
     "one_of",
     "per_row",
     "positive_int",
+    "schedule",
     "short_repr",
 ]
 
@@ -171,3 +172,24 @@ def one_of(name: str, value: Any, former: str, former_value: Any) -> Any:
     if value is not None and former_value is not None:
         raise ValidationError(f"{name} and {former} are the same reference: give {name} only")
     return value if value is not None else former_value
+
+
+def schedule(name: str, value: Any, rows: int, width: int) -> np.ndarray | None:
+    """Return a constant ``(width,)`` or per-row ``(rows, width)`` array as ``(rows, width)``.
+
+    None stays None.
+
+    The result is a new read-only array (finite, float), so callers may keep it.
+    """
+    if value is None:
+        return None
+    arr = check_finite(name, as_array(name, value))
+    if arr.shape == (width,):
+        out = np.empty((rows, width))
+        out[...] = arr
+    elif arr.shape == (rows, width):
+        out = np.array(arr, dtype=float)
+    else:
+        raise ShapeError(f"{name} must have shape ({width},) or ({rows}, {width}), got {arr.shape}")
+    out.setflags(write=False)
+    return out

@@ -200,3 +200,24 @@ def test_the_residuals_do_not_change_with_the_units():
     for a, b in zip((res.primal, res.dual, res.complementarity),
                     (res2.primal, res2.dual, res2.complementarity), strict=True):  # fmt: skip
         assert b == pytest.approx(a, rel=1e-6, abs=1e-15)
+
+
+@pytest.mark.parametrize("solver", SOLVE_PATHS)
+def test_a_problem_without_cost_is_a_feasibility_problem(solver):
+    # P = 0, q = 0: every feasible point is a minimiser and zero multipliers are exact,
+    # so the certificate is primal feasibility alone (not a relative dual residual of 1)
+    sys_ = msmpc.LinearSystem([[0, 1], [0, 0]], [[0], [1]]).discretize(0.1)
+    prob = msmpc.MultiStageProblem([sys_, sys_], horizon=5, robust_horizon=1, u_min=-1, u_max=1,
+                                   x_max=[2.0, 2.0])  # fmt: skip
+    plan = msmpc.solve(prob, x0=[1.0, 0.0], solver=solver)
+    assert plan.status == "optimal" and plan.is_optimal()
+    assert plan.dual_residual == 0.0 and plan.complementarity == 0.0
+    assert np.all(np.abs(plan.u) <= 1 + 1e-7) and np.all(plan.x <= 2 + 1e-7)
+    u = msmpc.MPC(prob, solver=solver if solver in MPC_PATHS else "auto").step([1.0, 0.0])
+    assert abs(u[0]) <= 1 + 1e-7
+    # a point that violates a bound is not certified, cost or not
+    qp = step_qp(msmpc.qp.assemble(prob), step_data(prob, [1.0, 0.0]))
+    z = np.zeros(qp.n_variables)
+    z[qp.index.u.ravel()] = 5.0
+    res = kkt_residuals(qp, qp.b, z, np.zeros(qp.b.size), np.zeros(qp.h.size), np.zeros(z.size))
+    assert res.primal > 1e-3 and res.dual == 0.0 and not res.holds(1e-6)

@@ -2,6 +2,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 import msmpc
 from msmpc import plotting
@@ -11,6 +12,41 @@ def test_import_is_light():
     code = "import sys, msmpc; print('matplotlib' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def _fresh(code):
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return out.stdout.strip()
+
+
+def test_import_loads_no_engine():
+    # ``import msmpc`` is the namespace and the errors; every name is imported on first use
+    loaded = _fresh("import sys, msmpc; print(sorted(m for m in sys.modules if m.startswith(("
+                    "'scipy', 'networkx', 'matplotlib', 'qpsolvers', 'piqp', 'msmpc.'))))")  # fmt: skip
+    assert loaded == "['msmpc._version', 'msmpc.errors']"
+
+
+def test_lazy_names_are_the_real_objects():
+    from msmpc.control.mpc import MPC
+    from msmpc.qp import assemble
+
+    assert msmpc.MPC is MPC and msmpc.qp.assemble is assemble
+    assert set(msmpc._LAZY) <= set(msmpc.__all__)
+    for name in msmpc.__all__:
+        assert getattr(msmpc, name).__name__ == name or name == "__version__"
+    with pytest.raises(AttributeError, match="no attribute 'nope'"):
+        msmpc.nope  # noqa: B018
+
+
+def test_native_solve_never_imports_qpsolvers_or_networkx():
+    code = (
+        "import sys, msmpc\n"
+        "sys_ = msmpc.LinearSystem([[0, 1], [0, 0]], [[0], [1]]).discretize(0.1)\n"
+        "p = msmpc.MultiStageProblem([sys_, sys_], horizon=5, robust_horizon=1, u_min=-1, u_max=1)\n"
+        "msmpc.MPC(p, solver='piqp').step([1, 0]); msmpc.MPC(p).step([1, 0])\n"
+        "print('qpsolvers' in sys.modules, 'networkx' in sys.modules)"
+    )
+    assert _fresh(code) == "False False"
 
 
 def test_public_namespace_is_explicit():

@@ -245,8 +245,7 @@ def scenario_costs(
     N = problem.horizon
     J = np.zeros(x.shape[0])
     sc, tc = problem.stage_cost, problem.terminal_cost
-    xr = None if data is None else data.x_ref
-    ur = None if data is None else data.u_ref
+    xr, ur = problem.references if data is None else (data.x_ref, data.u_ref)
     xr = np.zeros((N + 1, problem.nx)) if xr is None else xr
     ur = np.zeros((N, problem.nu)) if ur is None else ur
     dx, du = x[:, :N] - xr[:N], u[:, :N] - ur

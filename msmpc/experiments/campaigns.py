@@ -433,7 +433,7 @@ def _settling_step(x: np.ndarray, x_ref: np.ndarray | None = None) -> int:
 # ---- running -------------------------------------------------------------------------------
 def _run_batch(task: tuple[Any, ...]) -> list[dict[str, Any]]:
     """Run the loops of one batch with one controller (a pure function for any worker)."""
-    from .loop import closed_loop
+    from .loop import closed_loop, own_reference
 
     make_controller, loops, steps, refs, feedback = task
     controller = make_controller()
@@ -453,6 +453,8 @@ def _run_batch(task: tuple[Any, ...]) -> list[dict[str, Any]]:
             continue
         problem = getattr(controller, "problem", None)  # (re-linearised ones change)
         u_ref = _input_references(refs.get("input_reference"), steps)
+        if u_ref is None and own_reference(controller, 0, which=1) is not None:
+            u_ref = np.array([own_reference(controller, k, which=1) for k in range(steps)])
         cost = trajectory_cost(
             problem, res.x, res.u, getattr(controller, "initial_input", None), x_ref=res.x_ref,
             u_ref=u_ref,

@@ -23,7 +23,7 @@ from ..model.systems import DiscreteSystem
 from ..storage import register
 from .signals import check_signal, reference_window
 
-__all__ = ["ClosedLoopResult", "closed_loop"]
+__all__ = ["ClosedLoopResult", "closed_loop", "own_reference"]
 
 
 @register
@@ -48,7 +48,8 @@ class ClosedLoopResult:
         Sampling time, if the plant knows it.
     x_ref : ndarray, shape (steps, nx), or None
         The state reference at each step (the first row of the window given to the
-        controller), when a reference drove the loop.
+        controller), when a reference drove the loop — given to :func:`closed_loop`, or
+        the controller's problem's own ``x_ref`` (:func:`own_reference`).
     disturbance : ndarray, shape (steps, nw), or None
         The disturbance applied to the plant at each step.
     x_estimate : ndarray, shape (steps, nx), or None
@@ -202,7 +203,7 @@ def _simulate(controller, advance, feed, x0: np.ndarray, steps: int, signals: tu
     x = x0
     for k in range(steps):
         rows = getattr(controller, "remaining_horizon", None)
-        kwargs = _references_at(reference, input_reference, k, rows, refs)
+        kwargs = _references_at(reference, input_reference, k, rows, refs, controller)
         x_seen = feed.observe(x, k)
         t0 = time.perf_counter()
         u = np.asarray(controller.step(x_seen, **kwargs), dtype=float).ravel()
@@ -240,13 +241,35 @@ def _checked_disturbance(disturbance: Any, steps: int) -> Any:
     return disturbance
 
 
-def _references_at(reference, input_reference, k: int, rows: Any, refs: list) -> dict:
-    """Return the step's ``x_ref``/``u_ref`` windows, ``rows`` ahead (x_ref into ``refs``)."""
+def own_reference(controller: Any, k: int, which: int = 0) -> np.ndarray | None:
+    """Return the stage-0 reference a controller's problem sets at step ``k`` (or None).
+
+    ``which``: 0 for ``x_ref``, 1 for ``u_ref``.  A shrinking controller's step ``k`` is
+    row ``k`` of the problem's schedule, a receding one's always row 0 (the schedule is
+    over the prediction); a constant reference is every row.
+    """
+    problem = getattr(controller, "problem", None)
+    refs = getattr(problem, "references", None)
+    if not isinstance(refs, tuple) or refs[which] is None:
+        return None
+    rows = refs[which]
+    return rows[min(k, rows.shape[0] - 1)] if getattr(controller, "mode", "") == "shrinking" \
+        else rows[0]  # fmt: skip
+
+
+def _references_at(reference, input_reference, k: int, rows: Any, refs: list,
+                   controller: Any = None) -> dict:  # fmt: skip
+    """Return the step's ``x_ref``/``u_ref`` windows, ``rows`` ahead (x_ref into ``refs``).
+
+    Without a reference, the controller's problem's own stage-0 reference is recorded.
+    """
     kwargs = {}
     if reference is not None:
         window = reference_window(reference, k, None if rows is None else rows + 1)
         kwargs["x_ref"] = window
         refs.append(window[0] if window.ndim == 2 else window)
+    elif (own := own_reference(controller, k)) is not None:
+        refs.append(own)
     if input_reference is not None:
         kwargs["u_ref"] = reference_window(input_reference, k, rows)
     return kwargs

@@ -14,8 +14,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import scipy.optimize
-import scipy.spatial
 
 from .._validation import as_array, check_finite, positive_int
 from ..errors import ShapeError, ValidationError
@@ -48,6 +46,8 @@ def _sample_count(n: Any, dim: int) -> int:
 
 def _sample_triangulation(verts: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
     """Exact uniform samples of conv(verts): volume-weighted simplices, Dirichlet points."""
+    import scipy.spatial
+
     tri = scipy.spatial.Delaunay(verts)
     simplices = verts[tri.simplices]  # (m, d+1, d)
     edges = simplices[:, 1:] - simplices[:, :1]
@@ -233,6 +233,8 @@ class Polytope:
 
     def _chebyshev(self) -> tuple[np.ndarray, float]:
         """Chebyshev centre and radius; raises if the set is empty, flat or unbounded."""
+        import scipy.optimize
+
         Hn, hn, scale = self._scaled()
         c = np.zeros(self.dim + 1)
         c[-1] = -1.0
@@ -258,6 +260,8 @@ class Polytope:
         return res.x[:-1] * scale, radius * scale
 
     def _bounds_lp(self) -> tuple[np.ndarray, np.ndarray]:
+        import scipy.optimize
+
         Hn, hn, scale = self._scaled()
         lo = np.empty(self.dim)
         up = np.empty(self.dim)
@@ -287,6 +291,8 @@ class Polytope:
         -------
         ndarray, shape (n_vertices, d)
         """
+        import scipy.spatial
+
         centre, _ = self._chebyshev()
         if self.dim == 1:
             box = self.bounding_box()
@@ -316,6 +322,8 @@ class Polytope:
 
     def box_fill(self) -> float:
         """Volume of the polytope over that of its bounding box (1 in one dimension)."""
+        import scipy.spatial
+
         if self.dim == 1:
             return 1.0
         box = self.bounding_box()

@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from .._validation import schedule
 from ..errors import ValidationError
 from ..model.systems import DiscreteSystem
 from ..model.uncertainty import Polytope
@@ -107,6 +108,10 @@ class MultiStageProblem:
         simply shares the block's value.
     max_scenarios : int
         Guard against trees that cannot fit in memory (default 10⁵).
+    x_ref, u_ref : array_like, shape (nx,) or (N+1, nx); (nu,) or (N, nu), optional
+        References of the quadratic costs (:math:`\tfrac12 (x_k - r_k)^\top Q (x_k - r_k)`),
+        constant or per stage, folded into the QP's linear term once (a fixed target costs
+        nothing per step); a step's own ``x_ref``/``u_ref`` replaces them for that step.
     """
 
     systems: Sequence[Any]
@@ -134,6 +139,8 @@ class MultiStageProblem:
     control_horizon: int | None = None
     move_blocking: Sequence[int] | None = None
     max_scenarios: int = 100_000
+    x_ref: Any = None
+    u_ref: Any = None
     resolved: Resolved = field(init=False, repr=False, compare=False)
 
     def __repr__(self) -> str:
@@ -148,6 +155,12 @@ class MultiStageProblem:
         resolved = resolve(self, MAX_PROBLEM_BYTES)
         object.__setattr__(self, "resolved", resolved)
         object.__setattr__(self, "horizon", resolved.horizon)
+        self.references  # noqa: B018 - validated at construction
+
+    @functools.cached_property
+    def references(self) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """``(x_ref, u_ref)``, shapes (N+1, nx) and (N, nu) (read-only; None: zero)."""
+        return _schedules(self)
 
     # Resolved sizes and data --------------------------------------------------------------
     @property
@@ -405,6 +418,9 @@ class MultiStageProblem:
             val = getattr(self, name)
             if val is not None and np.ndim(val) >= 2:
                 changes[name] = self.state_bounds[0 if name == "x_min" else 1][:, start:]
+        for name, ref in zip(("x_ref", "u_ref"), self.references, strict=True):
+            if ref is not None:
+                changes[name] = ref[start:]
         if self.control_horizon is not None:
             changes["control_horizon"] = max(1, self.control_horizon - start)
         if self.move_blocking is not None:
@@ -433,3 +449,9 @@ class MultiStageProblem:
         object.__setattr__(new, "resolved", delayed_tail(self.resolved, new, start))
         object.__setattr__(new, "horizon", new.resolved.horizon)
         return new
+
+
+def _schedules(p: MultiStageProblem) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """Return the problem's references as per-stage schedules (validated, read-only)."""
+    N = p.horizon
+    return schedule("x_ref", p.x_ref, N + 1, p.nx), schedule("u_ref", p.u_ref, N, p.nu)

@@ -23,13 +23,15 @@ from __future__ import annotations
 import functools
 import itertools
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
-import networkx as nx
 import numpy as np
 
 from .._validation import as_array, check_choice, positive_int
 from ..errors import ValidationError
+
+if TYPE_CHECKING:  # networkx is imported when a graph is first asked for
+    import networkx as nx
 
 __all__ = ["BRANCHINGS", "RobustHorizon", "ScenarioTree"]
 
@@ -184,7 +186,9 @@ class ScenarioTree:
 
     @staticmethod
     def _build_graph(groups: Any, w: np.ndarray) -> nx.DiGraph:
-        g = nx.DiGraph()
+        import networkx
+
+        g = networkx.DiGraph()
         owner: dict[int, tuple[int, int]] = {}
         for k, stage_groups in enumerate(groups):
             new_owner = {}

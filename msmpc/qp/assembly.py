@@ -35,7 +35,7 @@ import scipy.sparse as sp
 
 from ..errors import ValidationError
 from ..problem.multistage import MultiStageProblem
-from ._template import INACTIVE_RHS, StepTemplate, default_data, soft_rhs
+from ._template import INACTIVE_RHS, StepTemplate, default_data, linear_term, soft_rhs
 
 __all__ = [
     "CSCMap",
@@ -528,8 +528,18 @@ def assemble(
         csc_maps=maps, template=template,
     )  # fmt: skip
     template.variants[False] = (P, G)  # as built: the k = 0 rate terms off (no u_prev)
-    qp.b[dyn_rows] = problem.c  # default data: x0 = 0, no u_prev, zero references
-    return qp
+    qp.b[dyn_rows] = problem.c  # default data: x0 = 0, no u_prev, the problem's references
+    return _with_own_references(qp)
+
+
+def _with_own_references(qp: TreeQP) -> TreeQP:
+    """``qp`` with the problem's own references folded into ``q`` and ``offset`` (once)."""
+    t = qp.template
+    assert t is not None
+    if all(ref is None for ref in t.problem.references):
+        return qp
+    q, offset = linear_term(t, default_data(t.problem))
+    return replace(qp, q=q, offset=offset)
 
 
 def _same_structure(like: TreeQP | None, problem: MultiStageProblem, coupling: str) -> bool:
@@ -624,10 +634,10 @@ def _reassemble_values(problem: MultiStageProblem, like: TreeQP) -> TreeQP:
     template = replace(
         t, problem=problem, h_base=h, lb_base=lb, ub_base=ub, variants={False: (P, G)}
     )
-    return TreeQP(
+    return _with_own_references(TreeQP(
         P=P, q=t.q_base, A=A, b=b, G=G, h=h, lb=lb, ub=ub, index=like.index,
         csc_maps=like.csc_maps, template=template,
-    )  # fmt: skip
+    ))  # fmt: skip
 
 
 def _csc_positions(mat: sp.csc_matrix, rows: Any, cols: Any) -> np.ndarray:

@@ -28,6 +28,8 @@ balances *within one unit*:
 * *dual*: every stationarity component :math:`(Pz + q + A^\top y + G^\top \lambda + \mu)_j`
   — plus any wrong-signed :math:`\lambda` and any multiplier on an infinite bound —
   relative to its group's largest sum of absolute terms, floored like the sizes;
+* with no cost at all (:math:`P = 0,\ q = 0`: a feasibility problem) every feasible point
+  is a minimiser and zero multipliers are exact: dual and complementarity are 0;
 * *complementarity*: every bound and row, the smaller of its relative slack and its
   relative multiplier (a constraint neither tight nor free of its multiplier is one an
   interior-point method left undecided), and the duality gap relative to the objective's
@@ -131,6 +133,7 @@ class CertificateFrame:
         n = P.shape[0]
         self.balance: Balance = unit_balance(P, A, G, q, groups, passes=FRAME_PASSES)
         self.P_abs, self.A_abs, self.G_abs = abs(P), abs(A), abs(G)  # not P, A, G: weak keys
+        self.zero_hessian = not np.any(self.P_abs.data if hasattr(P, "nnz") else self.P_abs)
         label = np.full(n, -1)
         for gid, idx in enumerate(groups):
             label[np.asarray(idx).reshape(-1, np.asarray(idx).shape[-1])] = np.arange(
@@ -282,6 +285,8 @@ def residuals_in(frame: CertificateFrame, qp: Any, b, z, y, lam, mu) -> KKTResid
     vec = _vectors(frame, qp)
     sizes = _primal_sizes(frame, qp, b, z, vec)
     primal, row_val, row_size = _primal(frame, qp, b, z, sizes, vec)
+    if frame.zero_hessian and not np.any(qp.q):
+        return KKTResiduals(primal, 0.0, 0.0)  # no cost: every feasible point, zero duals
     dual, dual_scale = _dual(frame, qp, z, y, lam, mu, sizes, vec)
     comp = _complementarity(frame, qp, z, lam, mu, sizes, dual_scale, row_val, row_size, vec)
     return KKTResiduals(primal, dual, comp)

@@ -33,6 +33,8 @@ the equality multipliers solve the stationarity of the eliminated variables,
 
 from __future__ import annotations
 
+import threading
+import weakref
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Any
@@ -48,10 +50,12 @@ from .assembly import TreeQP
 __all__ = [
     "CondensedQP",
     "LazyMultipliers",
+    "StateRecursion",
     "condense_qp",
     "condensed_size",
     "constraint_keys",
     "shift_map",
+    "state_recursion",
 ]
 
 #: Largest memory (bytes) the dense condensed matrices may take; beyond it condensing is
@@ -326,25 +330,143 @@ def free_variables(qp: TreeQP) -> tuple[np.ndarray, np.ndarray]:
     return free, group
 
 
+@dataclass(frozen=True, eq=False)
+class StateRecursion:
+    r"""The state block :math:`A_x` as the recursion it is.
+
+    :math:`x_{s,0} = r`, :math:`x_{s,k+1} = M_{s,k} x_{s,k} + r` (``M``: shape (S, N, nx, nx)).
+
+    ``position`` maps every initial or dynamics row to the position (in ``idx.x.ravel()``
+    order, scenario-major) of the state it defines.
+    """
+
+    M: np.ndarray
+    position: np.ndarray
+
+    def solve(self, rhs: np.ndarray) -> np.ndarray:
+        """:math:`A_x^{-1}` ``rhs`` (rows: the initial and dynamics rows), by forward sweeps."""
+        S, N, nx, _ = self.M.shape
+        flat = np.empty((rhs.shape[0], rhs.shape[1]))
+        flat[self.position] = rhs
+        r = flat.reshape(S, N + 1, nx, -1)
+        for k in range(N):  # one batched (S, nx, nx) @ (S, nx, m) product per stage
+            r[:, k + 1] += self.M[:, k] @ r[:, k]
+        return flat
+
+    def inverse_blocks(self) -> np.ndarray:
+        r"""Return :math:`A_x^{-1}` per scenario, shape (S, L, L), :math:`L = (N+1)\,n_x`.
+
+        Rows: the states of the scenario; columns: its rows in ``position`` order
+        (block-lower-triangular).
+        """
+        S, N, nx, _ = self.M.shape
+        L = (N + 1) * nx
+        out = np.zeros((S, N + 1, nx, L))
+        out[:, np.arange(N + 1).repeat(nx), np.tile(np.arange(nx), N + 1), np.arange(L)] = 1.0
+        for k in range(N):
+            out[:, k + 1, :, : (k + 1) * nx] = self.M[:, k] @ out[:, k, :, : (k + 1) * nx]
+        return out.reshape(S, L, L)
+
+
+def state_recursion(qp: TreeQP) -> StateRecursion | None:
+    """Return the recursion of ``qp``'s initial and dynamics rows (None if they are not one).
+
+    They are when every such row defines one state with coefficient 1 and otherwise touches
+    only the previous stage's states of its scenario (as :func:`~msmpc.qp.assemble` writes
+    them: :math:`x_{k+1} - A_k x_k - B_k u_k = c_k`).
+    """
+    idx = qp.index
+    S, N1, nx = idx.x.shape
+    n_x_rows = idx.initial_rows.size + idx.dynamics_rows.size
+    position = np.empty(n_x_rows, dtype=np.intp)
+    stage_pos = np.arange(S * N1 * nx).reshape(S, N1, nx)
+    position[idx.initial_rows] = stage_pos[:, 0]
+    position[idx.dynamics_rows] = stage_pos[:, 1:]
+    A_x = qp.A[:n_x_rows][:, idx.x.ravel()].tocoo()
+    A_x.sum_duplicates()
+    r, c, v = position[A_x.row], A_x.col, A_x.data
+    diag = r == c
+    sub = (c // nx == r // nx - 1) & (r // (N1 * nx) == c // (N1 * nx))
+    if not np.all(diag | sub) or np.count_nonzero(diag) != n_x_rows or np.any(v[diag] != 1.0):
+        return None
+    M = np.zeros((S, N1 - 1, nx, nx))
+    rs = r[sub]
+    M[rs // (N1 * nx), (rs // nx) % N1 - 1, rs % nx, c[sub] % nx] = -v[sub]
+    return StateRecursion(M=M, position=position)
+
+
 def _state_map(qp: TreeQP, free: np.ndarray, group: np.ndarray):
-    r"""``T`` and ``Z``: states from :math:`A_x x = b_x - A_{xu} E w` by one sparse LU."""
+    r"""``T`` and ``Z``: states from :math:`A_x x = b_x - A_{xu} E w`, and the blocks of ``Z``.
+
+    :math:`A_x^{-1}` by the forward recursion of the dynamics (:func:`state_recursion`;
+    per scenario, so ``Z``'s state rows are block-diagonal: ``blocks[s]`` holds scenario
+    ``s``'s), or by one sparse LU where the rows are not a recursion (``blocks`` None).
+    """
     idx = qp.index
     n, nw = qp.n_variables, free.size
     x_vars = idx.x.ravel()
     n_x_rows = idx.initial_rows.size + idx.dynamics_rows.size
     A_rows = qp.A[:n_x_rows]
-    A_x = A_rows[:, x_vars].tocsc()
     members = np.flatnonzero(group >= 0)
     E = sp.csc_matrix((np.ones(members.size), (members, group[members])), shape=(n, nw))
     A_w = (A_rows @ E).toarray()  # the free and copied inputs' columns, summed per group
-    lu = spla.splu(A_x)
-    rhs = np.hstack([-A_w, np.eye(n_x_rows)])
-    sol = lu.solve(rhs)
     T = E.toarray()
     Z = np.zeros((n, n_x_rows))
-    T[x_vars] = sol[:, :nw]
-    Z[x_vars] = sol[:, nw:]
-    return T, Z
+    rec = state_recursion(qp)
+    if rec is None:
+        sol = spla.splu(A_rows[:, x_vars].tocsc()).solve(np.hstack([-A_w, np.eye(n_x_rows)]))
+        T[x_vars], Z[x_vars] = sol[:, :nw], sol[:, nw:]
+        return T, Z, None
+    T[x_vars] = rec.solve(-A_w)
+    blocks = rec.inverse_blocks()
+    S, L = blocks.shape[0], blocks.shape[1]
+    rows_of = np.argsort(rec.position).reshape(S, L)  # scenario s's rows, in position order
+    Z[x_vars.reshape(S, L, 1), rows_of[:, None, :]] = blocks
+    return T, Z, (blocks, rows_of)
+
+
+_ELIMINATIONS: dict[int, tuple] = {}
+_ELIMINATIONS_LOCK = threading.Lock()
+
+
+def _forget(key: int) -> None:
+    with _ELIMINATIONS_LOCK:
+        _ELIMINATIONS.pop(key, None)
+
+
+def _elimination(qp: TreeQP) -> tuple:
+    """``free, group, T, Z, blocks`` of ``qp``, computed once per equality matrix ``A``.
+
+    They depend on ``A`` and the index alone, so the QPs of one controller that differ in
+    ``P``, ``G`` or the vectors (with and without ``u_prev``, softened variants of one
+    pattern) share them; the arrays are read-only.  Entries live as long as their ``A``.
+    """
+    key = id(qp.A)
+    hit = _ELIMINATIONS.get(key)
+    if hit is not None and hit[0]() is qp.A and hit[1] is qp.index:
+        return hit[2]
+    free, group = free_variables(qp)
+    T, Z, blocks = _state_map(qp, free, group)
+    for arr in (free, group, T, Z, *(blocks or ())):
+        arr.setflags(write=False)
+    value = (free, group, T, Z, blocks)
+    with _ELIMINATIONS_LOCK:
+        _ELIMINATIONS[key] = (weakref.ref(qp.A), qp.index, value)
+    weakref.finalize(qp.A, _forget, key)
+    return value
+
+
+def _times_z(M: np.ndarray, Z: np.ndarray, x_vars: np.ndarray, blocks: Any) -> np.ndarray:
+    """``M @ Z`` (``M`` dense, shape (p, n)), per scenario block when ``Z`` has them."""
+    if blocks is None:
+        return M @ Z
+    inv, rows_of = blocks
+    S, L = rows_of.shape
+    out = np.zeros((M.shape[0], Z.shape[1]))
+    Mx = M[:, x_vars].reshape(M.shape[0], S, L)
+    for s in range(S):
+        out[:, rows_of[s]] = Mx[:, s] @ inv[s]
+    return out
 
 
 def condensed_bytes(qp: TreeQP) -> int:
@@ -395,8 +517,7 @@ def condense_qp(qp: TreeQP) -> CondensedQP:
     idx = qp.index
     S, _, nx = idx.x.shape
     _check_memory(qp)
-    free, group = free_variables(qp)
-    T, Z = _state_map(qp, free, group)
+    free, group, T, Z, blocks = _elimination(qp)
     PT = qp.P @ T
     H = T.T @ PT
     H = 0.5 * (H + H.T)
@@ -406,7 +527,7 @@ def condense_qp(qp: TreeQP) -> CondensedQP:
     C = np.vstack([qp.G @ T, T[state_rows]]) if qp.n_inequalities else T[state_rows].copy()
     c_b = np.vstack([qp.G @ Z, Z[state_rows]]) if qp.n_inequalities else Z[state_rows].copy()
     n_init = S * nx
-    K = np.vstack([PT.T @ Z, np.zeros((free.size, Z.shape[1])), c_b])
+    K = np.vstack([_times_z(PT.T, Z, x_vars, blocks), np.zeros((free.size, Z.shape[1])), c_b])
 
     return CondensedQP(
         H=H,

@@ -20,7 +20,7 @@ from .._validation import as_array, check_finite
 from ..errors import ShapeError, ValidationError
 from ..problem._resolve import time_varying
 from ..problem.multistage import MultiStageProblem
-from ._template import INACTIVE_RHS, StepData, StepTemplate, soft_rhs
+from ._template import INACTIVE_RHS, StepData, StepTemplate, linear_term, soft_rhs
 from .assembly import TreeQP
 
 __all__ = ["BOUND_KEYS", "StepData", "step_data", "step_qp"]
@@ -127,9 +127,9 @@ def step_data(
     u_prev : array_like, shape (nu,), optional
         Previously applied input :math:`u_{-1}` (enables the k = 0 rate term and limits).
     x_ref : array_like, shape (nx,) or (N+1, nx), optional
-        State reference over stages 0..N.
+        State reference over stages 0..N (default: the problem's ``x_ref``).
     u_ref : array_like, shape (nu,) or (N, nu), optional
-        Input reference over stages 0..N-1.
+        Input reference over stages 0..N-1 (default: the problem's ``u_ref``).
     bounds : dict, optional
         New values of ``u_min``, ``u_max`` (shapes as in the problem), ``x_min``,
         ``x_max``; which entries are finite must not change.
@@ -152,8 +152,9 @@ def step_data(
         u_prev = check_finite("u_prev", as_array("u_prev", u_prev)).reshape(-1)
         if u_prev.shape != (nu,):
             raise ShapeError(f"u_prev must have shape ({nu},), got {np.shape(u_prev)}")
-    xr = _reference("x_ref", x_ref, N + 1, nx)
-    ur = _reference("u_ref", u_ref, N, nu)
+    own_x, own_u = problem.references  # the problem's own, unless the step gives one
+    xr = own_x if x_ref is None else _reference("x_ref", x_ref, N + 1, nx)
+    ur = own_u if u_ref is None else _reference("u_ref", u_ref, N, nu)
     yr = None
     if y_ref is not None:
         ny = _output_count(problem)
@@ -233,7 +234,7 @@ def step_qp(qp: TreeQP, data: StepData) -> TreeQP:
     b = qp.b.copy()
     b[idx.initial_rows] = data.x0
     b[idx.dynamics_rows] = data.c
-    q, offset = _linear_term(t, data)
+    q, offset = linear_term(t, data)
     P, G = _matrices_for(t, qp, data.u_prev is not None)
     h = t.h_base
     if t.soft_rows or t.rate0["rows"].size:
@@ -275,72 +276,6 @@ def _bounds_for(t: StepTemplate, prob: MultiStageProblem, data: StepData):
             lb[t.x_idx[:, N]] = np.maximum(lb[t.x_idx[:, N]], t_lo)
             ub[t.x_idx[:, N]] = np.minimum(ub[t.x_idx[:, N]], t_up)
     return lb, ub
-
-
-def _linear_term(t: StepTemplate, data: StepData) -> tuple[np.ndarray, float]:
-    r"""Linear term and constant of the tracking and k = 0 rate terms.
-
-    :math:`\tfrac12 (x-r)^\top Q (x-r) = \tfrac12 x^\top Q x - r^\top Q x + \tfrac12 r^\top Q r`,
-    and likewise for R, the cross term S and :math:`R_\Delta` against :math:`u_{-1}`.
-    """
-    prob = t.problem
-    N = prob.horizon
-    sc, tc = prob.stage_cost, prob.terminal_cost
-    xr = np.zeros((N + 1, prob.nx)) if data.x_ref is None else data.x_ref
-    ur = np.zeros((N, prob.nu)) if data.u_ref is None else data.u_ref
-    has_ref = (data.x_ref is not None and data.x_ref.any()) or (
-        data.u_ref is not None and data.u_ref.any()
-    )
-    has_rate = sc is not None and sc.R_delta is not None and data.u_prev is not None
-    has_yref = data.y_ref is not None and bool(data.y_ref.any())
-    if not (has_ref or has_rate or has_yref):
-        return t.q_base, 0.0
-    gx = np.zeros((N + 1, prob.nx))
-    gu = np.zeros((N, prob.nu))
-    const = 0.0
-    if sc is not None and has_ref:
-        if sc.Q is not None:
-            gx[:N] -= xr[:N] @ sc.Q
-            const += 0.5 * float(np.einsum("ki,ij,kj->", xr[:N], sc.Q, xr[:N]))
-        if sc.R is not None:
-            gu -= ur @ sc.R
-            const += 0.5 * float(np.einsum("ki,ij,kj->", ur, sc.R, ur))
-        if sc.S is not None:
-            gx[:N] -= ur @ sc.S.T
-            gu -= xr[:N] @ sc.S
-            const += float(np.einsum("ki,ij,kj->", xr[:N], sc.S, ur))
-    if tc is not None and tc.Q is not None and has_ref:
-        gx[N] -= tc.Q @ xr[N]
-        const += 0.5 * float(xr[N] @ tc.Q @ xr[N])
-    if has_yref:
-        const += _output_reference_terms(sc, tc, data.y_ref, gx, gu, N)
-    if has_rate:
-        assert sc is not None and sc.R_delta is not None  # has_rate says so
-        gu[0] -= sc.R_delta @ data.u_prev
-        const += 0.5 * float(data.u_prev @ sc.R_delta @ data.u_prev)
-    q = t.q_base.copy()
-    w = t.weights
-    q[t.x_idx] += w[:, None, None] * gx
-    q[t.u_idx[:, :N]] += w[:, None, None] * gu
-    return q, const * float(w.sum())
-
-
-def _output_reference_terms(sc, tc, yr, gx, gu, N) -> float:
-    r"""Add :math:`-C^\top Q_y y_{ref}` (and :math:`-D^\top Q_y y_{ref}`) to the gradients.
-
-    Returns the constant :math:`\tfrac12 y_{ref}^\top Q_y y_{ref}` summed over the stages.
-    """
-    const = 0.0
-    for cost, rows, stages in ((sc, yr[:N], slice(0, N)), (tc, yr[N:], slice(N, N + 1))):
-        if cost is None or cost.Q_y is None:
-            continue
-        w = rows @ cost.Q_y  # (k, ny)
-        if cost.C is not None:
-            gx[stages] -= w @ cost.C
-        if cost.D is not None and stages.stop <= N:
-            gu[stages] -= w @ cost.D
-        const += 0.5 * float(np.einsum("ki,ki->", w, rows))
-    return const
 
 
 def _matrices_for(t: StepTemplate, qp: TreeQP, known: bool):

@@ -1,7 +1,8 @@
 """The registry of QP backends: what ``solver=`` may name, and what is installed here.
 
 Every backend is a :class:`Backend` entry, filled on first use under ``except ImportError``
-(as qpsolvers fills its own): the native paths msmpc drives itself — ``"piqp"`` (the sparse
+(as qpsolvers fills its own; qpsolvers' backends only when a name is not native, so a native
+solve never imports qpsolvers): the native paths msmpc drives itself — ``"piqp"`` (the sparse
 tree QP in a cached :class:`~msmpc.solvers.PIQPWorkspace`), ``"daqp"`` (the condensed
 QP by DAQP's dual active-set method, :class:`~msmpc.solvers.DAQPWorkspace`) and ``"tree"``
 (the node form by an interior-point method with Riccati sweeps,
@@ -47,14 +48,14 @@ class Backend:
 
 
 _BACKENDS: dict[str, Backend] = {}
-_FILLED = [False]
+_FILLED = [False, False]  # native backends, qpsolvers' backends
 
 
 def register_backend(entry: Backend) -> Backend:
     """Add ``entry`` to the registry (a name already taken raises)."""
     if not isinstance(entry, Backend) or entry.family not in (NATIVE, QPSOLVERS):
         raise ValidationError(f"entry must be a Backend of family native or qpsolvers: {entry!r}")
-    _fill()
+    _fill_qpsolvers()
     if entry.name in _BACKENDS or entry.name == AUTO:
         raise ValidationError(f"a backend named {entry.name!r} is registered already")
     _BACKENDS[entry.name] = entry
@@ -80,6 +81,14 @@ def _fill() -> None:
         pass
     if importlib.util.find_spec("numba") is not None:  # the "tree" extra; imported on use
         _BACKENDS["tree"] = Backend("tree", NATIVE, "tree interior point, Riccati sweeps (numba)")
+
+
+def _fill_qpsolvers() -> None:
+    """Register every backend qpsolvers finds (once; importing qpsolvers takes ~0.1 s)."""
+    _fill()
+    if _FILLED[1]:
+        return
+    _FILLED[1] = True
     try:
         import qpsolvers
     except ImportError:  # pragma: no cover - qpsolvers is a core dependency
@@ -90,7 +99,7 @@ def _fill() -> None:
 
 def available_solvers() -> list[str]:
     """QP backends usable here (sorted): the native ones and every installed qpsolvers one."""
-    _fill()
+    _fill_qpsolvers()
     return sorted(_BACKENDS)
 
 
@@ -98,6 +107,9 @@ def backend(name: str) -> Backend:
     """Return the registered backend ``name`` (not ``"auto"``); unknown: SolverNotFoundError."""
     _fill()
     entry = _BACKENDS.get(name) if isinstance(name, str) else None
+    if entry is None and isinstance(name, str):  # not native: qpsolvers' names, on first use
+        _fill_qpsolvers()
+        entry = _BACKENDS.get(name)
     if entry is None:
         raise SolverNotFoundError(
             f"solver {name!r} is not available; available solvers: {[AUTO, *available_solvers()]}"
