@@ -308,7 +308,8 @@ def interleaved_medians(makers: dict, x0, steps, plant, repeat) -> tuple[dict, d
 
 def _path_name(solver: str, ctrl) -> str:
     """``"piqp (reduced)"`` for ``auto``'s PIQP steps on reduced QPs (msmpc.qp.reduced)."""
-    reduced = any(hit[2] is not None for hit in getattr(ctrl, "_reductions", {}).values())
+    horizons = getattr(ctrl, "horizons", {}).values()
+    reduced = any(h.reduction is not None and h.reduction[2] is not None for h in horizons)
     return "piqp (reduced)" if solver == "piqp" and reduced else solver
 
 
@@ -326,7 +327,7 @@ def breakdown_rows(repeat: int) -> list[dict]:
                                          steps, plant, repeat)  # fmt: skip
         recs = ctrl.records
         plan_t = _median_time(lambda c=ctrl: c.last_plan, 20)
-        qp = ctrl._qps[(prob.horizon, False)][1]
+        qp = ctrl.horizons[(prob.horizon, False)].qp
         in_solver = float(np.median([r.setup_time + r.solve_time for r in recs]))
         rows.append({
             "case": name, "step_us": 1e6 * t_step,

@@ -133,28 +133,51 @@ class CertificateFrame:
         n = P.shape[0]
         self.balance: Balance = unit_balance(P, A, G, q, groups, passes=FRAME_PASSES)
         self.P_abs, self.A_abs, self.G_abs = abs(P), abs(A), abs(G)  # not P, A, G: weak keys
+        # transposes built once (views of the data, not of the matrices the keys watch)
+        self.A_T, self.G_T = A.T, G.T
+        self.A_abs_T, self.G_abs_T = self.A_abs.T, self.G_abs.T
         self.zero_hessian = not np.any(self.P_abs.data if hasattr(P, "nnz") else self.P_abs)
-        label = np.full(n, -1)
-        for gid, idx in enumerate(groups):
-            label[np.asarray(idx).reshape(-1, np.asarray(idx).shape[-1])] = np.arange(
-                gid * 10**6, gid * 10**6 + np.asarray(idx).shape[-1]
-            )  # one label per component
-        n_phys = int((label >= 0).sum())
-        rest = label < 0
-        label[rest] = 10**9 + np.arange(int(rest.sum()))
-        self.var_group, self.n_var_groups = _relabel(label)
-        self.var_grouping = _grouping(self.var_group)
-        self.physical = np.zeros(self.n_var_groups, dtype=bool)
-        if n_phys:
-            self.physical[np.unique(self.var_group[~rest])] = True
-        m = G.shape[0]
-        if row_family is not None and len(row_family) == m:
-            _, fam = np.unique(np.asarray(row_family, dtype=str), return_inverse=True)
-        else:
-            fam = np.arange(m)
-        self.row_group, self.n_row_groups = _relabel(fam)
-        self.row_grouping = _grouping(self.row_group)
+        labels = _labels(n, G.shape[0], groups, row_family)
+        self.var_group, self.n_var_groups, self.var_grouping, self.physical = labels[:4]
+        self.row_group, self.n_row_groups, self.row_grouping = labels[4:]
         self.vectors: Any = None  # the last solve's derived bound data (``_vectors``)
+
+
+_LABELS: dict[tuple, tuple] = {}
+_MAX_LABELS = 256
+
+
+def _labels(n: int, m: int, groups: Any, row_family: Any) -> tuple:
+    """Return the unit groups of variables and rows (cached while the same index arrays come)."""
+    groups = [np.asarray(idx) for idx in groups]
+    key = (n, m, *(id(g) for g in groups), id(row_family))
+    hit = _LABELS.get(key)
+    if hit is not None and all(a is b for a, b in zip(hit[0], (*groups, row_family),
+                                                       strict=True)):  # fmt: skip
+        return hit[1]
+    label = np.full(n, -1)
+    for gid, idx in enumerate(groups):
+        width = idx.shape[-1]
+        label[idx.reshape(-1, width)] = np.arange(gid * 10**6, gid * 10**6 + width)
+    n_phys = int((label >= 0).sum())
+    rest = label < 0
+    label[rest] = 10**9 + np.arange(int(rest.sum()))
+    var_group, n_var_groups = _relabel(label)
+    physical = np.zeros(n_var_groups, dtype=bool)
+    if n_phys:
+        physical[np.unique(var_group[~rest])] = True
+    if row_family is not None and len(row_family) == m:
+        _, fam = np.unique(np.asarray(row_family, dtype=str), return_inverse=True)
+    else:
+        fam = np.arange(m)
+    row_group, n_row_groups = _relabel(fam)
+    out = (var_group, n_var_groups, _grouping(var_group), physical, row_group, n_row_groups,
+           _grouping(row_group))  # fmt: skip
+    with _FRAMES_LOCK:
+        if len(_LABELS) >= _MAX_LABELS:
+            _LABELS.pop(next(iter(_LABELS)))
+        _LABELS[key] = ((*groups, row_family), out)
+    return out
 
 
 def _relabel(label: np.ndarray) -> tuple[np.ndarray, int]:
@@ -349,17 +372,17 @@ def _dual(frame, qp, z, y, lam, mu, sizes, vec=None):
     """
     bal = frame.balance
     cd = bal.cost * bal.d
-    grad = qp.P @ z + qp.q + mu + qp.A.T @ y
-    size = frame.P_abs @ sizes + np.abs(qp.q) + np.abs(mu) + frame.A_abs.T @ np.abs(y)
+    grad = qp.P @ z + qp.q + mu + frame.A_T @ y
+    size = frame.P_abs @ sizes + np.abs(qp.q) + np.abs(mu) + frame.A_abs_T @ np.abs(y)
     if lam.size:
-        grad += qp.G.T @ lam
-        size += frame.G_abs.T @ np.abs(lam)
+        grad += frame.G_T @ lam
+        size += frame.G_abs_T @ np.abs(lam)
     grad, size = np.abs(grad), cd * size
     vec = _vectors(frame, qp) if vec is None else vec
     mu_up, mu_lo = np.maximum(mu, 0.0), np.maximum(-mu, 0.0)
     wrong = np.where(vec.ub_fin, 0.0, mu_up) + np.where(vec.lb_fin, 0.0, mu_lo)
     if lam.size:
-        wrong = wrong + frame.G_abs.T @ np.maximum(-lam, 0.0)
+        wrong = wrong + frame.G_abs_T @ np.maximum(-lam, 0.0)
     res = cd * (grad + wrong)
     g_scale = _group_max(size, frame.var_grouping)
     phys = g_scale[frame.physical] if frame.physical.any() else g_scale

@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import threading
 import weakref
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 from typing import Any
 
@@ -511,9 +511,35 @@ def condense_qp(qp: TreeQP) -> CondensedQP:
     Returns
     -------
     CondensedQP
+        Its arrays are read-only and shared with every other condensation of the same
+        matrices (``P``, ``A``, ``G`` by identity, for as long as they live) — the
+        controllers of one problem condense once — while its per-solve caches are its own.
     """
     if not isinstance(qp, TreeQP):
         raise ValidationError(f"qp must be a TreeQP, got {type(qp).__name__}")
+    key = (id(qp.P), id(qp.A), id(qp.G))
+    hit = _CONDENSED.get(key)
+    if hit is not None and all(r() is m for r, m in zip(hit[0], (qp.P, qp.A, qp.G), strict=True)):
+        return replace(hit[1], qp=qp, _cache={})  # the shared arrays, this use's own caches
+    cqp = _condense(qp)
+    for arr in (cqp.H, cqp.C, cqp.K, cqp.K_x0, cqp.state_rows):
+        arr.setflags(write=False)
+    refs = tuple(weakref.ref(m) for m in (qp.P, qp.A, qp.G))
+    with _ELIMINATIONS_LOCK:  # kept without its QP, which would keep P alive
+        _CONDENSED[key] = (refs, replace(cqp, qp=None, _cache={}))
+    weakref.finalize(qp.P, _forget_condensed, key)
+    return cqp
+
+
+_CONDENSED: dict[tuple[int, int, int], tuple] = {}
+
+
+def _forget_condensed(key: tuple[int, int, int]) -> None:
+    with _ELIMINATIONS_LOCK:
+        _CONDENSED.pop(key, None)
+
+
+def _condense(qp: TreeQP) -> CondensedQP:
     idx = qp.index
     S, _, nx = idx.x.shape
     _check_memory(qp)

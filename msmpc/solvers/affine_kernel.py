@@ -42,6 +42,10 @@ _max = np.maximum.reduce
 #: inside its bounds had an empty working set.
 CLEAR = 1e-7
 
+#: Largest ``2 m n_w`` for which the certificate is one product with ``[D^T, -D^T]``
+#: (fewer NumPy calls); larger kernels multiply by ``C`` alone (fewer operations).
+DENSE_CHECK_ENTRIES = 16384
+
 
 class AffineKernel:
     """One horizon length's condensed step on preallocated buffers (module docstring).
@@ -101,10 +105,17 @@ class AffineKernel:
             self.out[nw : nw + m],
             self.out[nw + m : nw + 2 * m],
         )
-        self._limits = self.out[nw + m :]  # [upper; -lower]
-        D = cq.D
-        self.D2T = np.ascontiguousarray(np.hstack([D.T, -D.T]))  # w @ D2T <= [upper; -lower]
-        self._excess = np.empty(2 * m)
+        # the certificate: D w = [w; C w] within [lower, upper].  Small: one product with
+        # [D^T, -D^T] against [upper; -lower] (fewest calls); large: C alone (fewest flops)
+        self._dense = 2 * m * nw <= DENSE_CHECK_ENTRIES
+        if self._dense:
+            D = cq.D
+            self._check = np.ascontiguousarray(np.hstack([D.T, -D.T]))
+            self._limits = self.out[nw + m :]  # [upper; -lower]
+        else:
+            self._check = np.ascontiguousarray(cq.C)
+        self._values = np.empty(m)  # [w; C w]
+        self._excess = np.empty((2, m))
         self._sense = np.zeros(m, dtype=np.int32)
         self._sources: dict[int, tuple[Any, np.ndarray]] = {}
         self._clear_lam: np.ndarray | None = None  # lam of a last run with no active row
@@ -154,10 +165,7 @@ class AffineKernel:
         t2 = time.perf_counter()
         if flag < 1:
             return None
-        excess = self._excess
-        np.dot(w, self.D2T, out=excess)
-        np.subtract(excess, self._limits, out=excess)
-        worst = _max(excess)
+        worst = self._excess_of(w)
         if not worst <= tol:  # NaN fails too
             return None
         lam = info["lam"]
@@ -166,6 +174,21 @@ class AffineKernel:
         # an active row has no slack; every row 1e-7 inside its bounds: none was active
         self._clear_lam = lam if worst < -CLEAR else None
         return w, lam, flag, info["iterations"], t1 - t0, t2 - t1, worst <= 0.0
+
+    def _excess_of(self, w: np.ndarray) -> float:
+        """Largest violation of the condensed bounds and rows by ``w`` (absolute)."""
+        excess = self._excess
+        if self._dense:
+            flat = excess.reshape(-1)
+            np.dot(w, self._check, out=flat)
+            np.subtract(flat, self._limits, out=flat)
+            return float(_max(flat))
+        values = self._values
+        values[: w.size] = w
+        np.dot(self._check, w, out=values[w.size :])
+        np.subtract(values, self.upper, out=excess[0])
+        np.subtract(self.lower, values, out=excess[1])
+        return float(_max(excess, axis=None))
 
     def _shifted_sense(self, last: tuple[Any, np.ndarray] | None) -> np.ndarray:
         """DAQP sense flags: the last working set shifted one stage (zeros when cold)."""

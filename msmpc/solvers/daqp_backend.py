@@ -383,8 +383,8 @@ class DAQPWorkspace:
         if entry.model is None:
             cq = entry.condensed
             model = self._daqp.Model()
-            flag = model.setup(
-                np.ascontiguousarray(cq.H), f, np.ascontiguousarray(cq.C), upper, lower,
+            flag = model.setup(  # DAQP's own copies: the condensed arrays are shared, read-only
+                np.array(cq.H, order="C"), f, np.array(cq.C, order="C"), upper, lower,
                 np.zeros(upper.size, dtype=np.int32) if sense is None else sense,
             )[0]  # fmt: skip
             if flag < 0:
