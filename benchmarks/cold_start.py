@@ -13,7 +13,8 @@ per process, alternating between the two checkouts so both see the same machine:
 
 Cases: the README's MSC quick start (4 scenarios, N = 99, shrinking, ``auto``) — also
 vs_dompc's ``shrinking`` case — with ``grid16`` (16 scenarios) and ``receding20``; do-mpc's
-oscillating masses at r = 0…3 (receding, 50 steps); do-mpc's rotating masses at r = 1
+oscillating masses at r = 1…3 and r = 0 (the nominal model alone, as do-mpc's n_robust = 0
+predicts with one branch) (receding, 50 steps); do-mpc's rotating masses at r = 1
 (9 scenarios, N = 20, 20 steps).  The plant is the nominal model of each case, simulated
 by its own matrices (no API beyond ``MPC``/``step``/``reset``, so old commits run it too).
 
@@ -74,7 +75,8 @@ def build_case(case: str):
     if case.startswith("oscillating"):
         import oscillating_masses as om
 
-        prob = om.build_problem(robust_horizon=int(case[-1]))
+        r = int(case[-1])  # r = 0: do-mpc's n_robust = 0, the nominal model alone
+        prob = om.build_problem(robust_horizon=r) if r else om.build_problem(gains=(1.0,))
         return prob, dict(initial_input=np.zeros(1)), (om.A, om.B), om.initial_state(), 50
     if case.startswith("rotating"):
         import rotating_masses as rm

@@ -27,10 +27,11 @@ __all__ = ["MAX_ENTRIES", "MAX_PROBLEMS", "clear", "lookup", "problem_key", "rem
 #: Problems whose structures are kept (the most recently used).
 MAX_PROBLEMS = 2
 
-#: Largest number of matrix and vector entries kept over all problems (about 64 MB; the
-#: README's 99-step MSC problem needs 0.8 M); past it a structure is not kept (its
-#: controller still has it).
-MAX_ENTRIES = 2**22
+#: Largest number of matrix and vector entries kept over all problems (about 256 MB; the
+#: README's 99-step MSC problem needs 0.8 M, its 16-scenario grid 11 M — every tail of a
+#: shrinking controller is kept, as that controller keeps them while it lives); past it a
+#: structure is not kept (its controller still has it).
+MAX_ENTRIES = 2**24
 
 _STORES: OrderedDict[bytes, dict] = OrderedDict()
 _SIZES: dict[bytes, int] = {}
