@@ -4,6 +4,9 @@ Every cell is measured in a *fresh process* (nothing imported, nothing cached), 
 per process, alternating between the two checkouts so both see the same machine:
 
 * ``import`` — ``import msmpc`` alone;
+* ``to 1st control`` — from ``import msmpc`` to the first control in hand: the import, the
+  problem's construction (which imports the layers it needs), the controller, its first
+  step — what a lazily imported namespace cannot hide;
 * ``first step`` — the first ``step`` of a fresh controller (set-up included);
 * ``first loop`` — the whole first closed loop of that controller;
 * ``warm loop`` — the same controller's loop again after ``reset()`` (structures built);
@@ -105,12 +108,14 @@ def child(case: str) -> dict:
     t_import = time.perf_counter() - t0
     prob, options, plant, x0, steps = build_case(case)
     ctrl = msmpc.MPC(prob, **options)
+    t_ready = time.perf_counter() - t0
     first = _loop(ctrl, plant, x0, steps)
     ctrl.reset()
     warm = _loop(ctrl, plant, x0, steps)
     second = _loop(msmpc.MPC(build_case(case)[0], **options), plant, x0, steps)
     return {
         "import_s": t_import, "first_step_s": float(first[0]), "first_loop_s": float(first.sum()),
+        "first_control_s": t_ready + float(first[0]),
         "warm_loop_s": float(warm.sum()), "second_ctrl_loop_s": float(second.sum()),
         "warm_step_ms": 1e3 * float(np.median(warm)), "steps": steps,
         "msmpc_file": msmpc.__file__,
@@ -156,6 +161,7 @@ def _measure(cases, roots: dict[str, Path], repeat: int) -> list[dict]:
 
 COLUMNS = [
     ("case", "case", ""), ("commit", "commit", ""), ("import_s", "import s", ".2f"),
+    ("first_control_s", "to 1st control s", ".2f"),
     ("first_step_s", "first step s", ".3f"), ("first_loop_s", "first loop s", ".3f"),
     ("warm_loop_s", "warm loop s", ".3f"), ("second_ctrl_loop_s", "2nd ctrl loop s", ".3f"),
     ("warm_step_ms", "warm step ms", ".2f"), ("first_vs_warm_step", "first / warm step", ".0f"),

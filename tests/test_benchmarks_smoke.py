@@ -82,3 +82,18 @@ def test_units_certificate_benchmark_tiny(tmp_path):
     data = run_benchmark("units_certificate.py", tmp_path, "--trees", "3")
     rows = {r["path"]: r for r in data["rows"]}
     assert rows["solve piqp"]["optimal"] > 0 and all(r["wrong"] == 0 for r in rows.values())
+
+
+def test_small_problems_breakdown_table(tmp_path):
+    rows = run_benchmark("small_problems.py", tmp_path, "--table", "breakdown", "--repeat", "1")
+    rows = rows["tables"]["breakdown"]
+    assert rows and all(r["n_w"] and r["solve_us"] > 0 for r in rows)
+
+
+def test_cold_start_benchmark_one_case(tmp_path):
+    # old = a worktree of HEAD, new = this checkout: both import their own msmpc (checked)
+    data = run_benchmark("cold_start.py", tmp_path, "--base", "HEAD", "--cases",
+                         "oscillating-r1", "--repeat", "1")  # fmt: skip
+    rows = data["rows"]
+    assert [r["commit"] for r in rows] == ["old", "new"]
+    assert all(r["first_loop_s"] >= r["first_step_s"] > 0 and r["steps"] == 50 for r in rows)
