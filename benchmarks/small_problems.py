@@ -10,6 +10,9 @@ fastest per-step median, as this machine's speed drifts by 10-40 % within minute
   *floor*: a bare warm-started ``daqp.Model`` loop whose condensed QP is written here from
   the textbook prediction matrices (``x_k = A^k x0 + sum_j A^(k-1-j) B u_j``), updating only
   ``f`` and the state-row bounds per step.  All three must give the same closed loop (1e-6).
+* ``peers`` — the peers' own small examples, as the nominal set: TinyMPC's constrained
+  cart-pole and hovering quadrotor, qpmpc's double integrator, python-control's aircraft;
+  ``auto`` must give the floor's loop (1e-6), PIQP's loop is reported.
 * ``oscillating`` — do-mpc's linear example with an uncertain coupling stiffness
   (c in {0.8, 1.0, 1.2} times the nominal coupling of ``A``), robust horizon 1, 2, 3 on
   do-mpc's stagewise tree (3, 9, 27 scenarios), 50 steps: msmpc ``auto`` against do-mpc 5
@@ -22,8 +25,8 @@ fastest per-step median, as this machine's speed drifts by 10-40 % within minute
 * ``rule`` — the calibration of :data:`msmpc.solvers.auto.DENSE_WORK_LIMIT`: both paths on
   a sweep of horizons and scenario counts, with ``n_w (n_w + m)`` and the faster path.
 
-    python benchmarks/small_problems.py [--table nominal|oscillating|existing|breakdown|rule|all]
-        [--repeat R] [--json PATH]
+    python benchmarks/small_problems.py
+        [--table nominal|peers|oscillating|existing|breakdown|rule|all] [--repeat R] [--json PATH]
 """
 
 from __future__ import annotations
@@ -44,7 +47,7 @@ import msmpc
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
 import oscillating_masses as om
 
-TABLES = ("nominal", "oscillating", "existing", "breakdown", "rule")
+TABLES = ("nominal", "peers", "oscillating", "existing", "breakdown", "rule")
 
 
 # ---- the nominal set ---------------------------------------------------------------------
@@ -78,6 +81,98 @@ NOMINAL = {
 }
 
 
+# ---- the peers' own small examples (their data; the conventions mapped to msmpc's ½) --------
+def cart_pole() -> tuple[msmpc.MultiStageProblem, np.ndarray, int]:
+    """TinyMPC's constrained cart-pole: 100 Hz, N = 20, |u| <= 0.45, to x_ref = (1, 0, 0, 0)."""
+    A = np.array([[1.0, 0.01, 0.0, 0.0], [0.0, 1.0, 0.039, 0.0], [0.0, 0.0, 1.002, 0.01],
+                  [0.0, 0.0, 0.458, 1.002]])  # fmt: skip
+    B = np.array([[0.0], [0.02], [0.0], [0.067]])
+    Q, R = np.diag([10.0, 1.0, 10.0, 1.0]), np.array([[1.0]])
+    prob = msmpc.MultiStageProblem(
+        systems=[msmpc.DiscreteSystem(A, B)], horizon=20,
+        stage_cost=msmpc.QuadraticCost(Q=Q, R=R), terminal_cost=msmpc.QuadraticCost(Q=Q),
+        u_min=-0.45, u_max=0.45, x_ref=[1.0, 0.0, 0.0, 0.0],
+    )  # fmt: skip
+    return prob, np.array([0.5, 0.0, 0.0, 0.0]), 200
+
+
+def quadrotor() -> tuple[msmpc.MultiStageProblem, np.ndarray, int]:
+    """TinyMPC's hovering quadrotor (12 states, 4 inputs, 20 Hz, N = 20, |u| <= 2)."""
+    A = np.eye(12)
+    A[0, 4], A[0, 6], A[0, 10] = 0.024525, 0.05, 0.0002044
+    A[1, 3], A[1, 7], A[1, 9] = -0.024525, 0.05, -0.0002044
+    A[2, 8] = 0.05
+    A[3, 9], A[4, 10], A[5, 11] = 0.025, 0.025, 0.025
+    A[6, 4], A[6, 10] = 0.981, 0.0122625
+    A[7, 3], A[7, 9] = -0.981, -0.0122625
+    B = np.array([
+        [-0.0007069, 0.0007773, 0.0007091, -0.0007795], [0.0007034, 0.0007747, -0.0007042,
+        -0.0007739], [0.0052554] * 4, [-0.1720966, -0.1895213, 0.1722891, 0.1893288],
+        [-0.1729419, 0.1901740, 0.1734809, -0.1907131], [0.0123423, -0.0045148, -0.0174024,
+        0.0095748], [-0.0565520, 0.0621869, 0.0567283, -0.0623632], [0.0562756, 0.0619735,
+        -0.0563386, -0.0619105], [0.2102143] * 4, [-13.7677303, -15.1617018, 13.7831318,
+        15.1463003], [-13.8353509, 15.2139209, 13.8784751, -15.2570451], [0.9873856,
+        -0.3611820, -1.3921880, 0.7659845],
+    ])  # fmt: skip
+    Q = np.diag([100.0, 100.0, 100.0, 4.0, 4.0, 400.0, 4.0, 4.0, 4.0, 2.0408163, 2.0408163, 4.0])
+    prob = msmpc.MultiStageProblem(
+        systems=[msmpc.DiscreteSystem(A, B)], horizon=20,
+        stage_cost=msmpc.QuadraticCost(Q=Q, R=4.0 * np.eye(4)),
+        terminal_cost=msmpc.QuadraticCost(Q=Q), u_min=-2.0, u_max=2.0,
+    )  # fmt: skip
+    x0 = np.zeros(12)
+    x0[:3] = (0.5, -0.5, 0.3)  # a displaced hover (our choice of start)
+    return prob, x0, 100
+
+
+def double_integrator() -> tuple[msmpc.MultiStageProblem, np.ndarray, int]:
+    """Build qpmpc's double integrator: N = 18 over 3 s, |u| <= 1, 2, 1 by thirds, goal (2.5, 0).
+
+    qpmpc's cost ``|x_N - goal|^2 + 1e-8 sum |u_k|^2`` is ``Q_N = 2 I``, ``R = 2e-8 I``.
+    """
+    T = 3.0 / 18
+    A, B = np.array([[1.0, T], [0.0, 1.0]]), np.array([[T**2 / 2], [T]])
+    bound = np.array([1.0] * 6 + [2.0] * 6 + [1.0] * 6)[:, None]
+    prob = msmpc.MultiStageProblem(
+        systems=[msmpc.DiscreteSystem(A, B)], horizon=18,
+        stage_cost=msmpc.QuadraticCost(R=[[2e-8]]),
+        terminal_cost=msmpc.QuadraticCost(Q=2.0 * np.eye(2)), u_min=-bound, u_max=bound,
+        x_ref=[2.5, 0.0],
+    )  # fmt: skip
+    return prob, np.zeros(2), 40
+
+
+def aircraft() -> tuple[msmpc.MultiStageProblem, np.ndarray, int]:
+    """python-control's (MPT3's) aircraft: 5 states, 2 inputs, h = 0.2, N = 6, to (x_d, u_d).
+
+    Its cost weights the outputs, ``Q = C^T diag(10, 10, 10, 10) C``, ``R = diag(3, 2)``,
+    at every time point including the last (``Q_N = Q``), around the equilibrium of
+    ``u_d = (0.8, -0.3)``; inputs within ±(5, 6).
+    """
+    A = np.array([[0.99, 0.01, 0.18, -0.09, 0], [0, 0.94, 0, 0.29, 0], [0, 0.14, 0.81, -0.9, 0],
+                  [0, -0.2, 0, 0.95, 0], [0, 0.09, 0, 0, 0.9]])  # fmt: skip
+    B = np.array([[0.01, -0.02], [-0.14, 0], [0.05, -0.2], [0.02, 0], [-0.01, 0]])
+    C = np.array([[0, 1, 0, 0, -1], [0, 0, 1, 0, 0], [0, 0, 0, 1, 0], [1, 0, 0, 0, 0]])
+    u_d = np.array([0.8, -0.3])
+    x_d = np.linalg.solve(np.eye(5) - A, B @ u_d)
+    Q = C.T @ np.diag([10.0] * 4) @ C
+    prob = msmpc.MultiStageProblem(
+        systems=[msmpc.DiscreteSystem(A, B)], horizon=6,
+        stage_cost=msmpc.QuadraticCost(Q=Q, R=np.diag([3.0, 2.0])),
+        terminal_cost=msmpc.QuadraticCost(Q=Q), u_min=[-5.0, -6.0], u_max=[5.0, 6.0],
+        x_ref=x_d, u_ref=u_d,
+    )  # fmt: skip
+    return prob, np.zeros(5), 60
+
+
+PEERS = {
+    "cart-pole (TinyMPC)": cart_pole,
+    "quadrotor (TinyMPC)": quadrotor,
+    "double integrator (qpmpc)": double_integrator,
+    "aircraft (python-control)": aircraft,
+}
+
+
 def floor_controller(prob: msmpc.MultiStageProblem):
     """Build a bare condensed DAQP loop from the textbook prediction matrices."""
     import daqp
@@ -92,17 +187,22 @@ def floor_controller(prob: msmpc.MultiStageProblem):
         Phi[k + 1] = A @ Phi[k]
         Gam[k + 1] = A @ Gam[k]
         Gam[k + 1][:, k * nu : (k + 1) * nu] = B
-    Qs = [sc.Q] * N + [tc.Q]
+    zero = np.zeros((nx, nx))
+    Qs = [zero if sc.Q is None else sc.Q] * N + [tc.Q]
     H = np.kron(np.eye(N), sc.R)
     F = np.zeros((N * nu, nx))
+    x_ref, u_ref = getattr(prob, "references", (None, None))  # the problem's own references
+    x_ref = np.zeros((N + 1, nx)) if x_ref is None else x_ref
+    f_ref = -np.kron(np.eye(N), sc.R) @ (np.zeros(N * nu) if u_ref is None else u_ref.ravel())
     for k in range(N + 1):
         H += Gam[k].T @ Qs[k] @ Gam[k]
         F += Gam[k].T @ Qs[k] @ Phi[k]
+        f_ref -= Gam[k].T @ Qs[k] @ x_ref[k]
     x_lo, x_up = (bnd[0] for bnd in prob.state_bounds)  # scenario 0, stages 1..N
     rows = [(k, j) for k in range(1, N + 1) for j in range(nx)
             if np.isfinite(x_lo[k - 1, j]) or np.isfinite(x_up[k - 1, j])]  # fmt: skip
-    C = np.array([Gam[k][j] for k, j in rows])
-    E = np.array([Phi[k][j] for k, j in rows])
+    C = np.array([Gam[k][j] for k, j in rows]).reshape(len(rows), N * nu)
+    E = np.array([Phi[k][j] for k, j in rows]).reshape(len(rows), nx)
     c_up = np.array([x_up[k - 1, j] for k, j in rows])
     c_lo = np.array([x_lo[k - 1, j] for k, j in rows])
     u_lo, u_up = prob.input_bounds
@@ -116,7 +216,7 @@ def floor_controller(prob: msmpc.MultiStageProblem):
         up, lo = b_up0.copy(), b_lo0.copy()
         up[n_simple:] -= shift
         lo[n_simple:] -= shift
-        model.update(f=F @ x, bupper=up, blower=lo)
+        model.update(f=F @ x + f_ref, bupper=up, blower=lo)
         w = model.solve()[0]
         return w[:nu]
 
@@ -150,9 +250,15 @@ def run_controller(make, x0, steps, plant, repeat):
     return float(np.median(times)), runs[0][1], ctrl
 
 
-def nominal_rows(repeat: int) -> list[dict]:
+def nominal_rows(repeat: int, cases: dict | None = None) -> list[dict]:
+    """Time the floor, auto and PIQP loops; auto must give the floor's loop (1e-6).
+
+    PIQP must too on the nominal set; on the peers' cases its loop is reported (a certified
+    step differs by up to its tolerance, which an unstable or ill-conditioned plant carries
+    over the loop).
+    """
     rows = []
-    for name, build in NOMINAL.items():
+    for name, build in (NOMINAL if cases is None else cases).items():
         prob, x0, steps = build()
         plant = (prob.A[0, 0], prob.B[0, 0])
         makers = {
@@ -162,7 +268,10 @@ def nominal_rows(repeat: int) -> list[dict]:
         }
         fresh = {k: m() for k, m in makers.items()}  # the loops compared before any timing
         xs = {k: timed_loop(getattr(c, "step", c), x0, steps, plant)[1] for k, c in fresh.items()}
-        diff = max(np.abs(xs["auto"] - xs["floor"]).max(), np.abs(xs["auto"] - xs["piqp"]).max())
+        diff = float(np.abs(xs["auto"] - xs["floor"]).max())
+        piqp_diff = float(np.abs(xs["auto"] - xs["piqp"]).max())
+        if cases is None:
+            diff = max(diff, piqp_diff)
         if diff > 1e-6:
             raise SystemExit(f"{name}: the loops disagree ({diff:.2e}); not timing")
         t, paths = interleaved_medians(makers, x0, steps, plant, repeat)
@@ -171,6 +280,7 @@ def nominal_rows(repeat: int) -> list[dict]:
             "auto_us": 1e6 * t["auto"], "piqp_us": 1e6 * t["piqp"],
             "auto_over_floor": t["auto"] / t["floor"], "piqp_over_auto": t["piqp"] / t["auto"],
             "piqp_over_floor": t["piqp"] / t["floor"], "max_state_diff": diff,
+            "piqp_state_diff": piqp_diff,
         })  # fmt: skip
         print(f"[nominal] {name}: {rows[-1]['auto_us']:.1f} us auto", file=sys.stderr)
     return rows
@@ -388,6 +498,12 @@ def rule_rows(repeat: int) -> list[dict]:
 
 
 COLUMNS = {
+    "peers": [("case", "case", ""), ("path", "auto path", ""), ("floor_us", "floor µs", ".1f"),
+              ("auto_us", "auto µs", ".1f"), ("piqp_us", "PIQP µs", ".1f"),
+              ("auto_over_floor", "auto / floor", ".2f"),
+              ("piqp_over_auto", "PIQP / auto", ".1f"),
+              ("max_state_diff", "auto vs floor max Δx", ".1e"),
+              ("piqp_state_diff", "PIQP loop vs auto max Δx", ".1e")],
     "nominal": [("case", "case", ""), ("path", "auto path", ""), ("floor_us", "floor µs", ".1f"),
                 ("auto_us", "auto µs", ".1f"), ("piqp_us", "PIQP µs", ".1f"),
                 ("auto_over_floor", "auto / floor", ".2f"),
@@ -412,7 +528,8 @@ COLUMNS = {
              ("auto_us", "auto µs", ".1f")],
 }  # fmt: skip
 
-RUNNERS = {"nominal": nominal_rows, "oscillating": oscillating_rows, "existing": existing_rows,
+RUNNERS = {"nominal": nominal_rows, "peers": lambda repeat: nominal_rows(repeat, PEERS),
+           "oscillating": oscillating_rows, "existing": existing_rows,
            "breakdown": breakdown_rows, "rule": rule_rows}  # fmt: skip
 
 

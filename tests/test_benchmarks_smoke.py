@@ -97,3 +97,10 @@ def test_cold_start_benchmark_one_case(tmp_path):
     rows = data["rows"]
     assert [r["commit"] for r in rows] == ["old", "new"]
     assert all(r["first_loop_s"] >= r["first_step_s"] > 0 and r["steps"] == 50 for r in rows)
+
+
+def test_small_problems_peers_table(tmp_path):
+    rows = run_benchmark("small_problems.py", tmp_path, "--table", "peers", "--repeat", "1")
+    rows = rows["tables"]["peers"]
+    assert len(rows) == 4 and all(r["path"] == "daqp" for r in rows)
+    assert all(r["max_state_diff"] <= 1e-6 for r in rows)  # auto gives the floor's loop

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import sys
 import tracemalloc
 from pathlib import Path
@@ -203,6 +204,7 @@ def test_a_long_closed_loop_on_the_tree_path_keeps_flat_memory():
     for k in range(2000):
         x = plant.A @ x + plant.B @ ctrl.step(x) + 0.01 * np.sin(0.1 * k)
         if k in (500, 1999):
+            gc.collect()  # retained memory, not garbage a later collection frees
             sizes.append(tracemalloc.get_traced_memory()[0])
     tracemalloc.stop()
     assert {r.solver for r in ctrl.records} == {"tree"}
