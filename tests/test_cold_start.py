@@ -198,3 +198,16 @@ def test_bad_problem_references_are_refused_at_construction(bad, error):
         _tracking(**bad)
     with pytest.raises(ShapeError):
         _tracking(x_ref=np.zeros((11, 3)))
+
+
+def test_bad_input_to_the_new_public_helpers_raises():
+    from msmpc.experiments.loop import own_reference
+
+    with pytest.raises(msmpc.ValidationError, match="qp must be a TreeQP"):
+        cond.state_recursion("not a qp")
+    ctrl = msmpc.MPC(_tracking(x_ref=[1.0, 0.0]))
+    np.testing.assert_array_equal(own_reference(ctrl, 3), [1.0, 0.0])
+    assert own_reference(ctrl, 0, which=1) is None  # no u_ref on this problem
+    for k, which in ((-1, 0), (0, 2), (1.5, 0), (True, 0)):
+        with pytest.raises(msmpc.ValidationError, match="own_reference needs"):
+            own_reference(ctrl, k, which)

@@ -453,8 +453,9 @@ def _run_batch(task: tuple[Any, ...]) -> list[dict[str, Any]]:
             continue
         problem = getattr(controller, "problem", None)  # (re-linearised ones change)
         u_ref = _input_references(refs.get("input_reference"), steps)
-        if u_ref is None and own_reference(controller, 0, which=1) is not None:
-            u_ref = np.array([own_reference(controller, k, which=1) for k in range(steps)])
+        if u_ref is None:  # the reference the controller's problem set, if it sets one
+            own = [own_reference(controller, k, which=1) for k in range(steps)]
+            u_ref = np.array(own) if own and own[0] is not None else None
         cost = trajectory_cost(
             problem, res.x, res.u, getattr(controller, "initial_input", None), x_ref=res.x_ref,
             u_ref=u_ref,

@@ -248,6 +248,12 @@ def own_reference(controller: Any, k: int, which: int = 0) -> np.ndarray | None:
     row ``k`` of the problem's schedule, a receding one's always row 0 (the schedule is
     over the prediction); a constant reference is every row.
     """
+    if which not in (0, 1) or isinstance(k, bool) or not isinstance(k, (int, np.integer)) \
+            or k < 0:  # fmt: skip
+        raise ValidationError(
+            f"own_reference needs a step k >= 0 and which 0 (x_ref) or 1 (u_ref), got k={k!r}, "
+            f"which={which!r}"
+        )
     problem = getattr(controller, "problem", None)
     refs = getattr(problem, "references", None)
     if not isinstance(refs, tuple) or refs[which] is None:

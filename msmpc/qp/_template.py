@@ -112,26 +112,21 @@ def linear_term(t: StepTemplate, data: StepData) -> tuple[np.ndarray, float]:
 
     :math:`\tfrac12 (x-r)^\top Q (x-r) = \tfrac12 x^\top Q x - r^\top Q x + \tfrac12 r^\top Q r`,
     and likewise for R, the cross term S and :math:`R_\Delta` against :math:`u_{-1}`.  The
-    problem's own references (:attr:`~msmpc.problem.MultiStageProblem.references`) give
-    the same arrays every step, computed once (kept in the template).
+    problem's own references (:attr:`~msmpc.problem.MultiStageProblem.references`), without
+    a k = 0 rate term or output reference, give the same arrays every step, computed once
+    (kept in the template).
     """
     prob = t.problem
     sc = prob.stage_cost
     has_rate = sc is not None and sc.R_delta is not None and data.u_prev is not None
     has_yref = data.y_ref is not None and bool(data.y_ref.any())
     own = prob.references
-    if has_yref or data.x_ref is not own[0] or data.u_ref is not own[1]:
+    if has_rate or has_yref or data.x_ref is not own[0] or data.u_ref is not own[1]:
         return _reference_term(t, data, has_rate, has_yref)
     hit = t.variants.get("reference")
     if hit is None:
         hit = t.variants["reference"] = _reference_term(t, data, False, False)
-    if not has_rate:
-        return hit
-    assert sc is not None and sc.R_delta is not None  # has_rate says so
-    q = hit[0].copy()
-    q[t.u_idx[:, 0]] -= t.weights[:, None] * (sc.R_delta @ data.u_prev)
-    rate = 0.5 * float(data.u_prev @ sc.R_delta @ data.u_prev) * float(t.weights.sum())
-    return q, hit[1] + rate
+    return hit
 
 
 def _reference_term(t: StepTemplate, data: StepData, has_rate: bool, has_yref: bool):

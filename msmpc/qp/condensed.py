@@ -375,6 +375,8 @@ def state_recursion(qp: TreeQP) -> StateRecursion | None:
     only the previous stage's states of its scenario (as :func:`~msmpc.qp.assemble` writes
     them: :math:`x_{k+1} - A_k x_k - B_k u_k = c_k`).
     """
+    if not isinstance(qp, TreeQP):
+        raise ValidationError(f"qp must be a TreeQP (msmpc.qp.assemble), got {type(qp).__name__}")
     idx = qp.index
     S, N1, nx = idx.x.shape
     n_x_rows = idx.initial_rows.size + idx.dynamics_rows.size
