@@ -104,3 +104,21 @@ def test_small_problems_peers_table(tmp_path):
     rows = rows["tables"]["peers"]
     assert len(rows) == 4 and all(r["path"] == "daqp" for r in rows)
     assert all(r["max_state_diff"] <= 1e-6 for r in rows)  # auto gives the floor's loop
+
+
+def test_reproduction_stability_compares_earlier_runs(tmp_path):
+    """--only with no name runs nothing: the script compares the variants' earlier reports."""
+    report = (
+        "# R\n\nComputed by `uccd reproduce all` in 1.0 s.\n\n| a | b |\n|---|---|\n| x | {} |\n"
+    )
+    for name, value in (("as_is", "0.25"), ("tolerances_x0.1", "0.25"), ("tolerances_x10", "0.27")):
+        (tmp_path / "runs" / name).mkdir(parents=True)
+        (tmp_path / "runs" / name / "REPORT.md").write_text(report.format(value))
+    md = tmp_path / "stability.md"
+    data = run_benchmark("reproduction_stability.py", tmp_path, "--out", str(tmp_path / "runs"),
+                         "--only", "", "--markdown", str(md))  # fmt: skip
+    runs = {r["name"]: r for r in data["runs"]}
+    assert set(runs) == {"as is", "tolerances x0.1", "tolerances x10"}  # no offset run: left out
+    assert runs["tolerances x0.1"]["differences"] == []
+    assert len(runs["tolerances x10"]["differences"]) == 1
+    assert "| tolerances x10 | 0 | 10 | 1 | earlier run |" in md.read_text()

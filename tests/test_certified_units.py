@@ -7,6 +7,7 @@ import pytest
 from rescale import rescaled
 
 import msmpc
+from msmpc.qp.assembly import assemble
 from msmpc.qp.certificate import kkt_residuals, recession_residual
 from msmpc.qp.stepping import step_data, step_qp
 
@@ -221,3 +222,27 @@ def test_a_problem_without_cost_is_a_feasibility_problem(solver):
     z[qp.index.u.ravel()] = 5.0
     res = kkt_residuals(qp, qp.b, z, np.zeros(qp.b.size), np.zeros(qp.h.size), np.zeros(z.size))
     assert res.primal > 1e-3 and res.dual == 0.0 and not res.holds(1e-6)
+
+
+def test_the_backends_own_iteration_limit_is_solved_again():
+    """Issue 26: PIQP stalls at its default iteration limit on the OLSC-WCR epigraph LP.
+
+    An iteration limit the user did not set is not an answer: the certified path solves
+    again (here PIQP on the equilibrated LP converges in under 20 iterations) and the plan
+    agrees with an independent interior point (Clarabel); a limit the caller set is the
+    caller's budget and is reported as it is.
+    """
+    from uccd.formulations import olsc_wcr_problem
+
+    problem, x0 = olsc_wcr_problem(1.32)
+    qp = step_qp(assemble(problem), step_data(problem, x0))
+    raw = solve_module.solve_qp(qp, qp.b, solver="piqp", equilibrate=False)
+    plan = msmpc.solve(problem, x0, solver="piqp")
+    assert plan.status == "optimal"
+    if raw.status == "max_iter":  # PIQP 0.6: the stall this test was written for
+        assert "piqp: max_iter" in plan.solver_status
+    reference = msmpc.solve(problem, x0, solver="clarabel")
+    assert plan.objective == pytest.approx(reference.objective, rel=1e-6)
+    budget = msmpc.solve(problem, x0, solver="piqp", solver_options={"max_iter": 3},
+                         raise_on_failure=False)  # fmt: skip
+    assert budget.status == "max_iter" and "attempts" not in budget.solver_status

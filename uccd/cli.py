@@ -2,7 +2,8 @@
 
 ``uccd reproduce STUDY|all [--json PATH] [--plots DIR] [--out DIR] [--mu-k VALUE]
 [--workers N] [--scheduler ADDRESS] [--sampling S] [--samples N] [--convergence] [--resume]
-[--fast] [--quiet]``
+[--fast] [--quiet]``; ``uccd check-report COMMITTED FRESH`` (CI: the committed report equals
+a fresh one on every number except timings, :mod:`uccd.report_check`).
 
 Without ``--json`` it prints a readable table with the paper's numbers beside ours; progress
 lines go to stderr (none with ``--quiet``).  Every file is written atomically (a temporary
@@ -18,8 +19,9 @@ import argparse
 import json
 import math
 import sys
+from collections.abc import Callable
 from pathlib import Path
-from typing import NoReturn
+from typing import Any, NoReturn
 
 import numpy as np
 
@@ -35,24 +37,40 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"uccd: error: {message}\n")
 
 
-def _positive_float(text: str) -> float:
+def _number(text: str, option: str, kind: type, ok: Callable[[Any], bool], need: str) -> Any:
+    """Parse ``text`` as ``kind`` (int or float) and check it (errors name ``option``)."""
+    noun = "an integer" if kind is int else "a number"
     try:
-        val = float(text)
+        val = kind(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"--mu-k must be a number, got {text!r}") from None
-    if not math.isfinite(val) or val <= 0:
-        raise argparse.ArgumentTypeError(f"--mu-k must be a finite number > 0, got {text}")
+        raise argparse.ArgumentTypeError(f"{option} must be {noun}, got {text!r}") from None
+    if not ok(val):
+        raise argparse.ArgumentTypeError(f"{option} must {need}, got {text}")
     return val
+
+
+def _positive_float(text: str) -> float:
+    return _number(text, "--mu-k", float, lambda v: math.isfinite(v) and v > 0,
+                   "be a finite number > 0")  # fmt: skip
 
 
 def _workers(text: str) -> int:
-    try:
-        val = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--workers must be an integer, got {text!r}") from None
-    if val < 1:
-        raise argparse.ArgumentTypeError(f"--workers must be >= 1, got {val}")
-    return val
+    return _number(text, "--workers", int, lambda v: v >= 1, "be >= 1")
+
+
+def _samples(text: str) -> int:
+    return _number(text, "--samples", int, lambda v: 10 <= v <= 10**7, "lie in [10, 10**7]")
+
+
+def _fraction(text: str) -> float:
+    return _number(text, "--scan-offset", float, lambda v: 0.0 <= v < 1.0, "lie in [0, 1)")
+
+
+def _tolerance_scale(text: str) -> float:
+    def ok(v: float) -> bool:
+        return math.isfinite(v) and 1e-3 <= v <= 1e3
+
+    return _number(text, "--tolerance-scale", float, ok, "lie in [1e-3, 1e3]")
 
 
 def _path(text: str) -> Path:
@@ -69,16 +87,6 @@ def _study_list(text: str) -> list[str]:
             f"--only takes study names from {', '.join(sorted(REGISTRY))}, got {text!r}"
         )
     return names
-
-
-def _samples(text: str) -> int:
-    try:
-        val = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--samples must be an integer, got {text!r}") from None
-    if not 10 <= val <= 10**7:
-        raise argparse.ArgumentTypeError(f"--samples must lie in [10, 10**7], got {val}")
-    return val
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -131,7 +139,48 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rep.add_argument("--fast", action="store_true", help="reduced settings (quick check)")
     rep.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    rep.add_argument(
+        "--scan-offset",
+        type=_fraction,
+        default=0.0,
+        help="shift every outer scan by this fraction of its step, in [0, 1) (stability runs)",
+    )
+    rep.add_argument(
+        "--tolerance-scale",
+        type=_tolerance_scale,
+        default=1.0,
+        help="scale the inner solvers' tolerances by this factor in [1e-3, 1e3] (stability runs)",
+    )
+    chk = sub.add_parser(
+        "check-report",
+        help="compare a committed report with a fresh one on every number except timings",
+    )
+    chk.add_argument("committed", type=_path, help="the committed report (docs/reproduction.md)")
+    chk.add_argument("fresh", type=_path, help="a fresh run's REPORT.md")
     return parser
+
+
+def _check_report(args: argparse.Namespace) -> int:
+    """Print every differing line; exit 0 when the reports agree, 1 when they do not."""
+    from .report_check import report_differences
+
+    texts = []
+    for path in (args.committed, args.fresh):
+        try:
+            texts.append(path.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError) as exc:
+            return _error(f"cannot read {path}: {getattr(exc, 'strerror', None) or exc}", 2)
+    diffs = report_differences(*texts)
+    for d in diffs:
+        print(d)
+    if diffs:
+        return _error(
+            f"{args.committed} differs from {args.fresh} on {len(diffs)} line(s) beyond "
+            "timings; regenerate it with uccd reproduce all --workers 2",
+            1,
+        )
+    print(f"{args.committed} equals {args.fresh} on every number except timings")
+    return 0
 
 
 def _jsonable(obj):
@@ -193,11 +242,16 @@ def main(argv: list[str] | None = None) -> int:
     import msmpc.io
 
     args = build_parser().parse_args(argv)
+    if args.command == "check-report":
+        return _check_report(args)
     problem = _check_arguments(args)
     if problem is not None:
         return _error(problem, 2)
+    from .perturbation import Perturbation, applied
+
     try:
-        return _run_all(args) if args.study == "all" else _run_one(args)
+        with applied(Perturbation(args.scan_offset, args.tolerance_scale)):
+            return _run_all(args) if args.study == "all" else _run_one(args)
     except KeyboardInterrupt:
         print("uccd: interrupted (finished results were kept)", file=sys.stderr)
         return 130
@@ -237,6 +291,10 @@ def _study_data(name: str, result, args: argparse.Namespace, plots) -> dict:
     data = _jsonable(result.data)
     data["settings"]["fast"] = args.fast
     data["settings"]["workers"] = args.workers
+    data["settings"]["perturbation"] = {
+        "scan_offset": args.scan_offset,
+        "tolerance_scale": args.tolerance_scale,
+    }
     if plots is not None:
         data["figures"] = REGISTRY[name].draw(result, plots)
     return data
@@ -255,7 +313,7 @@ def _run_one(args: argparse.Namespace) -> int:
     return 0
 
 
-def _finished(path: Path, fast: bool, name: str) -> dict | None:
+def _finished(path: Path, fast: bool, name: str, perturbation: dict | None = None) -> dict | None:
     """Return a study JSON completed by an earlier run with the same settings, or None.
 
     Anything this command did not write — unreadable, deeply nested, another study's, a
@@ -272,6 +330,9 @@ def _finished(path: Path, fast: bool, name: str) -> dict | None:
         return None
     settings = data.get("settings")
     if not isinstance(settings, dict) or settings.get("fast") != fast:
+        return None
+    unperturbed = {"scan_offset": 0.0, "tolerance_scale": 1.0}
+    if settings.get("perturbation", unperturbed) != (perturbation or unperturbed):
         return None
     if data.get("study", name) != name:
         return None
@@ -293,8 +354,9 @@ def _run_all(args: argparse.Namespace) -> int:
     out = args.out
     datas: dict[str, dict] = {}
     if args.resume:
+        perturbation = {"scan_offset": args.scan_offset, "tolerance_scale": args.tolerance_scale}
         for name in (*ALL_ORDER, "closed-loop"):
-            done = _finished(out / "json" / f"{name}.json", args.fast, name)
+            done = _finished(out / "json" / f"{name}.json", args.fast, name, perturbation)
             if done is not None:
                 datas[name] = done
     runner = iter_all(

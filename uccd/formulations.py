@@ -26,6 +26,7 @@ import msmpc
 
 from .inner import InnerLP, InnerSolution
 from .outer import OuterResult, evaluate_fixed, maximize_scalar
+from .perturbation import current as current_perturbation
 from .sasa import SASAPlant, SASAUncertainty, sasa_system
 
 __all__ = [
@@ -37,6 +38,7 @@ __all__ = [
     "OLSCWCRResult",
     "continuous_ccd_optimum",
     "deterministic_ccd",
+    "inner_solve_options",
     "msc_wcr",
     "msc_wcr_problem",
     "olmc_wcr",
@@ -325,14 +327,16 @@ class MSCEvaluator:
         # the sparse path with PIQP workspaces shared across designs: the paper's terminal-only
         # cost leaves the condensed Hessian singular, so "auto" would choose it too (bar the
         # last few tail problems, which would then be condensed anew for every design)
+        pert = current_perturbation()
         ctrl = msmpc.MPC(
             problem, mode="shrinking", solver="piqp", on_infeasible="soften",
-            workspaces=self.workspaces,
+            workspaces=self.workspaces, solver_options=pert.piqp_options,
         )  # fmt: skip
+        ctrl.feasibility_tol = pert.feasibility_tol
         x0 = np.array([0.0, self.true_xi20])
         first = None
         if keep_plan:
-            first = msmpc.solve(problem, x0)
+            first = msmpc.solve(problem, x0, **inner_solve_options())
         res = msmpc.closed_loop(true, ctrl, x0=x0, steps=N)
         self.n_evaluations += 1
         xf = res.x[-1]
@@ -342,6 +346,19 @@ class MSCEvaluator:
     def __call__(self, mu_k: float) -> float:
         """Closed-loop objective at ``mu_k`` (see :meth:`evaluate`)."""
         return self.evaluate(mu_k).objective
+
+
+def inner_solve_options() -> dict[str, Any]:
+    """Keyword arguments of :func:`msmpc.solve` under the perturbation in force.
+
+    Empty by default; a scaled tolerance gives PIQP's scaled ``eps_abs``, ``eps_rel`` (the
+    path "auto" takes for these LPs and singular QPs anyway) and the scaled certificate
+    tolerance (:mod:`uccd.perturbation`).
+    """
+    pert = current_perturbation()
+    if pert.tolerance_scale == 1.0:
+        return {}
+    return {"solver_options": pert.piqp_options, "feasibility_tol": pert.feasibility_tol}
 
 
 @dataclass(frozen=True, eq=False)
@@ -466,7 +483,7 @@ def olsc_wcr(
 
     def solve_at(m):
         prob, x0 = olsc_wcr_problem(m, unc, nt, velocity_bound=velocity_bound)
-        return msmpc.solve(prob, x0, raise_on_failure=False)
+        return msmpc.solve(prob, x0, raise_on_failure=False, **inner_solve_options())
 
     def f(m):
         plan = solve_at(m)

@@ -23,6 +23,7 @@ import numpy as np
 import msmpc
 from msmpc.solvers.certified import solve_qp
 
+from .perturbation import current as current_perturbation
 from .sasa import SASAPlant, sasa_system
 
 __all__ = ["InnerLP", "InnerSolution", "switching_time"]
@@ -94,7 +95,8 @@ class InnerLP:
         self.method = method
         self.plant = plant or SASAPlant()
         self.solver = solver
-        self.solver_options = dict(solver_options or {})
+        defaults = current_perturbation().piqp_options if solver == "piqp" else {}
+        self.solver_options = {**defaults, **(solver_options or {})}
         if not isinstance(equilibrate, (bool, np.bool_)):
             raise msmpc.ValidationError(f"equilibrate must be True or False, got {equilibrate!r}")
         self.equilibrate = bool(equilibrate)

@@ -5,9 +5,9 @@ from __future__ import annotations
 from typing import Any
 
 from .paper import PAPER
-from .sections import SECTIONS, explain, fmt, markdown
+from .sections import SECTIONS, difference, explain, fmt, markdown
 
-__all__ = ["comparison_rows", "format_study", "write_report"]
+__all__ = ["comparison_rows", "environment_lines", "format_study", "write_report"]
 
 
 def comparison_rows(data: dict[str, Any]) -> list[tuple[str, Any, Any, str, str]]:
@@ -22,7 +22,7 @@ def comparison_rows(data: dict[str, Any]) -> list[tuple[str, Any, Any, str, str]
                 continue
             diff = abs(ours - ref) if isinstance(ours, (int, float)) and ours is not None else None
             rel = f"{100 * diff / abs(ref):.2f} %" if diff is not None and ref else "—"
-            rows.append((key, ours, ref, fmt(diff), rel))
+            rows.append((key, ours, ref, difference(diff), rel))
     return rows
 
 
@@ -72,6 +72,7 @@ def write_report(
     lines += _summary_lines(results)
     lines += _closed_loop_lines(results)
     lines += _timing_lines(results)
+    lines += environment_lines(results)
     lines += ["## Every study", ""]
     for d in results.values():
         lines += [format_study(d, level=3), ""]
@@ -101,6 +102,74 @@ def _header_lines(results: dict, total_time_s: float, resumed: list[str] | None)
             "",
         ]
     return lines
+
+
+#: The packages whose versions the report records (absent ones are reported as such).
+RECORDED_PACKAGES = (
+    "numpy", "scipy", "piqp", "daqp", "highspy", "qpsolvers", "numba", "networkx", "matplotlib",
+)  # fmt: skip
+
+
+def _blas() -> str:
+    import numpy as np
+
+    try:  # numpy >= 1.26 records its build configuration
+        blas = np.__config__.CONFIG["Build Dependencies"]["blas"]  # type: ignore[attr-defined]
+        return f"{blas.get('name', '?')} {blas.get('version', '')}".strip()
+    except (AttributeError, KeyError, TypeError):
+        return "not recorded by this numpy"
+
+
+def _cpu() -> str:
+    import os
+    import platform
+
+    name = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as fh:
+            name = next(
+                (ln.split(":", 1)[1].strip() for ln in fh if ln.startswith("model name")), name
+            )
+    except OSError:
+        pass
+    return f"{name}, {os.cpu_count()} logical cores"
+
+
+def environment_lines(results: dict) -> list[str]:
+    """Return the ``## Environment`` section: Python, the packages, BLAS, the machine, perturbation.
+
+    Skipped by :func:`uccd.report_check.report_differences` (it differs between machines by
+    design; the numbers above it must not).
+    """
+    import platform
+    from importlib import metadata
+
+    versions = []
+    for name in RECORDED_PACKAGES:
+        try:
+            versions.append(f"{name} {metadata.version(name)}")
+        except metadata.PackageNotFoundError:
+            versions.append(f"{name} (not installed)")
+    lines = [
+        "## Environment",
+        "",
+        f"Python {platform.python_version()} ({platform.python_implementation()}) on "
+        f"{platform.platform()}; {_cpu()}.",
+        f"Packages: {', '.join(versions)}; BLAS: {_blas()}.",
+    ]
+    perturbations = {
+        json_key: d["settings"]["perturbation"]
+        for json_key, d in results.items()
+        if d.get("settings", {}).get("perturbation", {}).get("tolerance_scale", 1.0) != 1.0
+        or d.get("settings", {}).get("perturbation", {}).get("scan_offset", 0.0) != 0.0
+    }
+    if perturbations:
+        first = next(iter(perturbations.values()))
+        lines.append(
+            f"**Perturbed run** (`--scan-offset {first['scan_offset']:g} --tolerance-scale "
+            f"{first['tolerance_scale']:g}`): a stability check, not the reproduction."
+        )
+    return [*lines, ""]
 
 
 #: The rows of the summary table (paper Table 3): the study's key and the row's label.
@@ -196,6 +265,67 @@ def _summary_row(results: dict, key: str, label: str) -> list[Any] | None:
     ]
 
 
+def _twin(row: dict, rows: list[dict]) -> dict | None:
+    """Return the same system and samples under the other sampling, if that row ran."""
+    other = "independent" if row["sampling"] == "paper-correlated" else "paper-correlated"
+    key = (row["system"], row["samples"], other)
+    return next((r for r in rows if (r["system"], r["samples"], r["sampling"]) == key), None)
+
+
+#: A closed-loop statistic within this relative distance of the paper's counts as reproduced.
+REPRODUCED_WITHIN = 0.10
+
+
+def closed_loop_note(row: dict, paper: dict, rows: list[dict]) -> str:
+    """Why a closed-loop row differs from the paper's, from the numbers of both samplings.
+
+    The paper's code draws k, J and ξ2,0 from one random stream; a row is attributed to the
+    sampling when the same system under that sampling (its twin) reproduces the paper's σ
+    within :data:`REPRODUCED_WITHIN` and this row does not.
+    """
+    rel = row["std"] / paper["std"] - 1.0
+    shape = f"σ {abs(rel):.0%} {'wider' if rel > 0 else 'narrower'} than the paper's"
+    twin = _twin(row, rows)
+    twin_rel = None if twin is None else twin["std"] / paper["std"] - 1.0
+    design = f"design μk {row['mu_k']:.4f}"
+    if abs(rel) <= REPRODUCED_WITHIN:
+        return f"{design}; μ and σ reproduced (σ within {REPRODUCED_WITHIN:.0%})"
+    if row["sampling"] == "independent" and twin_rel is not None \
+            and abs(twin_rel) <= REPRODUCED_WITHIN:  # fmt: skip
+        own = "" if twin["mu_k"] == row["mu_k"] else " (and the independent MCS design)"
+        return (
+            f"{design}; {shape}: the sampling — independent draws{own} instead of the "
+            f"paper's one stream; with the paper's sampling (design μk {twin['mu_k']:.4f}) "
+            f"σ = {twin['std']:.3g}, within {abs(twin_rel):.1%}"
+        )
+    if twin_rel is not None and abs(twin_rel) > REPRODUCED_WITHIN:
+        return f"{design}; {shape} under both samplings (σ {row['std']:.3g} and " + (
+            f"{twin['std']:.3g}), so not the sampling; {_envelope_note(row, rows, paper['std'])}"
+            if row["system"] == "SE-SYS-100"
+            else f"{twin['std']:.3g}) — open"
+        )
+    return f"{design}; {shape}"
+
+
+def _envelope_note(row: dict, rows: list[dict], paper_std: float) -> str:
+    """SE-SYS-100's σ against references at slightly lower envelope percentiles (measured)."""
+    below = [r for r in rows if r["sampling"] == "paper-correlated"
+             and r["system"].startswith("SE-SYS-99")]  # fmt: skip
+    if not below:
+        return "the 100th-percentile reference is the envelope of the extreme samples — open"
+    sigmas = [r["std"] for r in below] + [row["std"]]
+    inside = min(sigmas) <= paper_std <= max(sigmas)
+    listed = ", ".join(f"{r['system'].removeprefix('SE-SYS-')}th {r['std']:.3g}" for r in below)
+    return (
+        "the reference is the pointwise maximum of the sample controls, set by the extreme "
+        f"samples; with the reference at lower envelope percentiles (paper's sampling) σ is "
+        f"{listed}: it changes {max(sigmas) / min(sigmas):.1f}× within the envelope's last "
+        f"percent, and the paper's {paper_std:g} lies {'inside' if inside else 'outside'} "
+        "that range — the paper does not state how it took the maximum, so this row is not "
+        "reproducible from its text"
+    )
+
+
 def _closed_loop_lines(results: dict) -> list[str]:
     """Return the closed-loop table (paper Table 4), if that study ran."""
     lines: list[str] = []
@@ -209,11 +339,7 @@ def _closed_loop_lines(results: dict) -> list[str]:
                 continue
             dm, rm = _diff(r["mean"], p["mean"])
             ds, rs = _diff(r["std"], p["std"])
-            note = (
-                "paper's one-stream sampling"
-                if r["sampling"] == "paper-correlated"
-                else "independent sampling (default): a different, wider distribution"
-            )
+            note = closed_loop_note(r, p, d["rows"])
             crow.append(
                 [
                     r["system"],

@@ -7,11 +7,12 @@ written by msmpc's :func:`~msmpc.experiments.tables.markdown_table`.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 from msmpc.experiments.tables import markdown_table
 
-__all__ = ["SECTIONS", "explain", "fmt", "markdown"]
+__all__ = ["SECTIONS", "determined", "difference", "explain", "fmt", "markdown"]
 
 
 def fmt(v: Any) -> str:
@@ -21,6 +22,38 @@ def fmt(v: Any) -> str:
     if isinstance(v, float):
         return f"{v:.6g}"
     return str(v)
+
+
+def difference(v: float | None) -> str:
+    """Return a difference of two nearly equal numbers to 3 significant digits.
+
+    Six digits of a difference would print the rounding of the numbers it is taken from.
+    """
+    return "—" if v is None else f"{v:.3g}"
+
+
+#: What a value prints as when its measured spread leaves no digit of it.
+NOT_DETERMINED = "n.d."
+
+
+def determined(value: float | None, spread: float) -> str:
+    """Return ``value`` to the digits a measured ``spread`` leaves determined.
+
+    ``spread > 0`` (near-equal optima that differ by this much) keeps
+    ``floor(-log10(spread))`` decimals — the digits that every one of them shares up to a
+    rounding of the last — when that is fewer digits than :func:`fmt`'s 6 significant
+    ones (which ``spread == 0`` gives); :data:`NOT_DETERMINED` when not one digit after
+    the decimal point survives (a spread of 1 or more, or a value that rounds to zero).
+    """
+    if value is None or not spread > 0:
+        return fmt(value)
+    decimals = math.floor(-math.log10(spread))
+    if decimals < 1:
+        return NOT_DETERMINED
+    short = f"{value:.{decimals}f}"
+    if float(short) == 0.0:
+        return NOT_DETERMINED  # not one digit survives the spread
+    return short if len(short.lstrip("-0.")) < len(fmt(value).lstrip("-0.")) else fmt(value)
 
 
 def markdown(headers: list[str], rows: list[list[Any]]) -> str:
@@ -39,7 +72,9 @@ def _campaign_lines(c: dict[str, Any]) -> list[str]:
           1e3 * r["step_time_median"]] for r in rows],
     )  # fmt: skip
     return [
-        f"\nClosed-loop campaign at the MSC-WCR design μk = {c['design_mu_k']:.4f}: "
+        f"\nClosed-loop campaign at the MSC-WCR design to 3 decimals, μk = "
+        f"{c['design_mu_k']:.3f} (the design sits on the cliff of its stiffest vertex, where "
+        "sampled plants' loops change with designs 1e-8 apart): "
         f"{c['plants']} true plants, (k, J) {c['sampling']} (seed {c['seed']}), by "
         "`msmpc.experiments.compare_robust_horizons`; cost = the problem's expected "
         "-ξ1(tf) + 100 ξ2(tf)² on the realised trajectory (lower is better).\n",
@@ -62,7 +97,13 @@ def _ccd(data: dict[str, Any]) -> list[str]:
         markdown(
             ["nt", "objective", "mu_k", "objective error", "mu_k error"],
             [
-                [r["nt"], r["objective"], r["mu_k"], r["objective_error"], r["mu_k_error"]]
+                [
+                    r["nt"],
+                    r["objective"],
+                    r["mu_k"],
+                    difference(r["objective_error"]),
+                    difference(r["mu_k_error"]),
+                ]
                 for r in data["mesh_convergence"]
             ],
         )
@@ -102,7 +143,8 @@ def _msc_wcr(data: dict[str, Any]) -> list[str]:
     lines: list[str] = []
     lines.append(
         f"true-plant final state: xi1 = {data['x_final'][0]:.6f}, "
-        f"xi2 = {data['x_final'][1]:.3e}; "
+        f"xi2 = {data['x_final'][1]:.1e} (the design's search stops within 1e-6, which moves "
+        "this residual velocity in its third digit); "
         f"fallback steps: {data['fallback_steps']}; "
         f"closed-loop evaluations: {data['evaluations']}"
     )
@@ -148,34 +190,128 @@ def _robust_horizon(data: dict[str, Any]) -> list[str]:
                     r["branching"],
                     r["scenarios"],
                     r["objective"],
-                    r["mu_k"],
-                    r["worst_terminal_velocity"],
+                    determined(r["mu_k"], 2 * (r.get("mu_k_flat_width") or 0.0)),
+                    difference(r["worst_terminal_velocity"]),
                     r["qp_variables"],
                     r["time_s"] + (r["closed_loop_time_s"] or 0.0),
-                    fmt(r["closed_loop_objective"])
-                    + (" †" if r.get("closed_loop_multimodal") else ""),
-                    r["closed_loop_mu_k"],
-                    r["closed_loop_fallback_steps"],
+                    *_closed_loop_cells(r),
                 ]
                 for r in data["rows"]
             ],
         )
     )
     lines.append(f"\nopen-loop objective monotone OLMC → OLSC: {data['open_loop_monotone']}")
-    multi = [r for r in data["rows"] if r.get("closed_loop_multimodal")]
-    if multi:
+    lines.append(
+        "\nopen-loop mu_k: to the digits twice its flat width leaves (two runs may stop "
+        "anywhere within ± the width of the designs whose objective the certified solves, "
+        "accurate to 1e-6 relative, cannot tell from the optimum's — `uccd.studies."
+        "flat_width` — and never closer than the search's xatol); closed-loop mu_k likewise "
+        "to twice its search's xatol; max|ξ2(tf)| of the open-loop design to 3 digits"
+    )
+    lines += _undetermined_lines([r for r in data["rows"] if _undetermined(r)])
+    lines += _fallback_lines([r for r in data["rows"] if not _undetermined(r)])
+    edge = [r for r in data["rows"]
+            if r.get("closed_loop_mu_k_at_search_bound") and not _undetermined(r)]  # fmt: skip
+    if edge:
         lines.append(
-            "\n† platform-dependent: the closed-loop objective has several local maxima "
-            "within 2 % of the best among the outer loop's evaluations, so the one it "
-            "converges to can change with BLAS/platform rounding; spread of those maxima: "
-            + ", ".join(
-                f"r = {r['robust_horizon']} ({r['branching']}): {r['closed_loop_spread']:.2e}"
-                for r in multi
-            )
+            "\nat the search interval's upper end μk = 8 (the closed loop still improves with "
+            "stiffness there, so the row is the best design up to 8, not an interior "
+            "optimum): " + ", ".join(f"r = {r['robust_horizon']} ({r['branching']})" for r in edge)
         )
     if data.get("campaign"):
         lines += _campaign_lines(data["campaign"])
     return lines
+
+
+def _closed_loop_cells(r: dict[str, Any]) -> list[Any]:
+    """Closed-loop objective, design and softened steps of a row (each † when undetermined)."""
+    stop = 2 * (r.get("closed_loop_xatol") or 0.0)  # two searches stop up to 2 xatol apart
+    if not _undetermined(r):
+        return [fmt(r["closed_loop_objective"]), determined(r["closed_loop_mu_k"], stop),
+                _softened(r)]  # fmt: skip
+    return [
+        f"{determined(r['closed_loop_objective'], _value_spread(r))} †",
+        f"{determined(r['closed_loop_mu_k'], max(_mu_k_spread(r), stop))} †",
+        f"{NOT_DETERMINED} †",  # which evaluation softens which step: in the † note
+    ]
+
+
+def _undetermined_lines(rows: list[dict[str, Any]]) -> list[str]:
+    """Return the † note: why those rows are not determined, with every spread measured."""
+    if not rows:
+        return []
+
+    def detail(r: dict[str, Any]) -> str:
+        soft = r.get("closed_loop_softened_steps") or []
+        return (
+            f"r = {r['robust_horizon']} ({r['branching']}): maxima spread "
+            f"{r.get('closed_loop_spread') or 0.0:.1e} (μk {_mu_k_spread(r):.1e}), "
+            f"tolerance spread {r.get('closed_loop_tolerance_spread') or 0.0:.1e}"
+            + (f", softened steps {', '.join(map(str, soft))}" if soft else "")
+            + (
+                ", best design at the search bound μk = 8"
+                if r.get("closed_loop_mu_k_at_search_bound")
+                else ""
+            )
+        )
+
+    return [
+        "\n† not determined to 6 digits, so printed to the digits the measured spreads "
+        "leave (n.d.: none) and left out of CI's report check, which compares every number "
+        "the report calls determined: the closed-loop objective has several local maxima "
+        "within 2 % of its scale among the outer loop's evaluations (a closed loop whose "
+        "active sets change from design to design is rugged at the 1e-4 scale of μk, so the "
+        "best one found moves with where the scan and Brent evaluate: spread of their "
+        "values and designs), and the objective at the found design changes when the inner "
+        "tolerances are scaled by 0.1 and 10 (tolerance spread; the softened steps are those "
+        "of any of these evaluations): " + "; ".join(detail(r) for r in rows)
+    ]
+
+
+def _softened(row: dict[str, Any]) -> Any:
+    """Softened steps of a row: the range over its base and tolerance-scaled evaluations."""
+    counts = row.get("closed_loop_softened_range")
+    if counts is None:
+        return row.get("closed_loop_fallback_steps")
+    return counts[0] if counts[0] == counts[1] else f"{counts[0]}–{counts[1]}"
+
+
+def _value_spread(row: dict[str, Any]) -> float:
+    """Return the larger of a row's near-equal maxima spread and its tolerance spread."""
+    peaks, tol = row.get("closed_loop_spread"), row.get("closed_loop_tolerance_spread")
+    return max(peaks or 0.0, tol or 0.0)
+
+
+def _undetermined(row: dict[str, Any]) -> bool:
+    """Whether a closed-loop row's objective is printed to fewer than 6 digits."""
+    value = row.get("closed_loop_objective")
+    return value is not None and determined(value, _value_spread(row)) != fmt(value)
+
+
+def _mu_k_spread(row: dict[str, Any]) -> float:
+    """Spread of the designs of a closed loop's near-equal local maxima (0 for one)."""
+    peaks = row.get("closed_loop_local_maxima") or []
+    return max(x for x, _ in peaks) - min(x for x, _ in peaks) if len(peaks) > 1 else 0.0
+
+
+def _fallback_lines(rows: list[dict[str, Any]]) -> list[str]:
+    """Return which step of which closed loop was softened (``on_infeasible="soften"``)."""
+    cliffs = [r for r in rows if r.get("closed_loop_softened_steps")]
+    if not cliffs:
+        counted = [r for r in rows if r.get("closed_loop_fallback_steps") is not None]
+        return [f"\nsoftened steps at the reported designs: none ({len(counted)} closed loops)"]
+    where = "; ".join(
+        f"r = {r['robust_horizon']} ({r['branching']}): step "
+        + ", ".join(str(k) for k in r["closed_loop_softened_steps"])
+        for r in cliffs
+    )
+    return [
+        "\nsoftened steps at the reported designs, over the evaluations with the inner "
+        "tolerances ×0.1, ×1 and ×10 (a step whose tree QP is infeasible for the plant's "
+        "state is solved again with soft constraints: the loop sits on the cliff where the "
+        "terminal bound of a vertex stops being reachable; whether a given evaluation "
+        f"crosses it is the solver's rounding): {where}"
+    ]
 
 
 def _closed_loop(data: dict[str, Any]) -> list[str]:
@@ -254,6 +390,14 @@ SECTIONS = {
 }
 
 
+#: Why the OLMC-SE switching times differ (the paper does not define its SE t_switch).
+_SE_SWITCH = (
+    "t_switch is the probability-weighted mean of each sample's interpolated first +→− "
+    "crossing; the paper does not say how it post-processes its SE t_switch (it notes "
+    "optimiser by-products in its SE controls), so the 5–8 % difference stays open"
+)
+
+
 def explain(name: str, d: dict[str, Any]) -> str:
     """Return the explanation of the summary row ``name`` from its study's data ``d``."""
     if name == "ccd":
@@ -272,10 +416,13 @@ def explain(name: str, d: dict[str, Any]) -> str:
             "default independent sampling gives μk "
             f"{d['mu_k']:.3f}; the paper's row is reproduced with "
             "its one-stream sampling (`paper-correlated`): "
-            f"{pc['objective']:.5f} at {pc['mu_k']:.4f}"
+            f"{pc['objective']:.5f} at {pc['mu_k']:.4f}; {_SE_SWITCH}"
         )
     if name == "olmc-se-mcs (paper-correlated)":
-        return "same sampling as the paper's code; differences are Monte Carlo/outer-loop tolerance"
+        return (
+            "same sampling as the paper's code; differences are Monte Carlo/outer-loop "
+            f"tolerance; {_SE_SWITCH}"
+        )
     if name == "olmc-se-gpc":
         ref = d["grid_refinement"][-1]
         same_grid = d["grid"] == [10, 10, 10]
@@ -284,8 +431,7 @@ def explain(name: str, d: dict[str, Any]) -> str:
         )
         return (
             f"{head}; E is flat in μk, so μk* moves with the grid (q={ref['q']}: "
-            f"{ref['objective']:.5f} at {ref['mu_k']:.3f}); "
-            "the paper's t_switch definition is unknown"
+            f"{ref['objective']:.5f} at {ref['mu_k']:.3f}); {_SE_SWITCH}"
         )
     if name == "msc-wcr":
         return (
@@ -297,7 +443,10 @@ def explain(name: str, d: dict[str, Any]) -> str:
     if name == "olmc-wcr":
         mm = d["max_min"]
         return (
-            f"per-vertex worst case as in the paper (paper rounds); one design for all vertices "
-            f"(max-min) gives {mm['objective']:.5f} at μk {mm['mu_k']:.4f}"
+            f"per-vertex worst case as in the paper (paper rounds); the paper's table prints "
+            f"6.4 in its μk column: the worst vertex's realised stiffness k = μk + Δk (ours "
+            f"{d['k']:.4f} at μk {d['mu_k']:.4f}, Δk = {d['k'] - d['mu_k']:+.1f}), so μk is "
+            f"compared with 6.4 − 0.6 = 5.8; one design for all vertices (max-min) gives "
+            f"{mm['objective']:.5f} at μk {mm['mu_k']:.4f}"
         )
     return ""

@@ -24,6 +24,7 @@ from .formulations import (
     MSCEvaluator,
     continuous_ccd_optimum,
     deterministic_ccd,
+    inner_solve_options,
     msc_wcr,
     msc_wcr_problem,
     olmc_wcr,
@@ -155,6 +156,12 @@ def study_olmc_wcr(
     return StudyResult(data, {"olmc_wcr": res, "uncertainty": unc})
 
 
+#: Outer tolerance of the reported designs (MSC-WCR, OLMC-SE): a tenth of the last of the
+#: 6 significant digits the report prints of a design near 3 (1e-5), so those digits are the
+#: design's, not where Brent happened to stop.
+DESIGN_XATOL = 1e-6
+
+
 def study_msc_wcr(
     *, mu_k: float | None = None, fast: bool = False, progress: bool = False, **_: Any
 ) -> StudyResult:
@@ -162,7 +169,7 @@ def study_msc_wcr(
     nt = 30 if fast else 100
     t0 = time.perf_counter()
     ev = MSCEvaluator(nt=nt)
-    res = msc_wcr(nt=nt, mu_k=mu_k, evaluator=ev, progress=progress)
+    res = msc_wcr(nt=nt, mu_k=mu_k, evaluator=ev, xatol=DESIGN_XATOL, progress=progress)
     elapsed = time.perf_counter() - t0
     at_paper = ev.evaluate(float(PAPER["msc-wcr"]["mu_k"]))
     unc = SASAUncertainty()
@@ -186,7 +193,7 @@ def study_msc_wcr(
         "settings": _settings(
             nt,
             "zoh",
-            tolerances={"outer_xatol": 1e-4},
+            tolerances={"outer_xatol": DESIGN_XATOL},
             robust_horizon=1,
             mode="shrinking",
             terminal_penalty=100.0,
@@ -241,25 +248,132 @@ def _run_cases(fn, cases, workers, scheduler, progress, label) -> list[dict[str,
 
 def _open_loop_tree(mu_k: float, nt: int, robust_horizon: Any, branching: str) -> msmpc.Plan:
     prob = msc_wcr_problem(mu_k, nt=nt, robust_horizon=robust_horizon, branching=branching)
-    return msmpc.solve(prob, [0.0, 0.0])
+    return msmpc.solve(prob, [0.0, 0.0], **inner_solve_options())
 
 
 def _scan_peaks(x: np.ndarray, f: np.ndarray, best: float, within: float = 0.02) -> list:
-    """Local maxima of the evaluated objective (sorted by x) within ``within`` of ``best``.
+    """Local maxima of the evaluated objective (sorted by x) near ``best``.
 
-    ``x, f`` are every evaluation of the outer loop (scan and refinement).  More than one
-    maximum means the optimum the loop converges to depends on its path, so the reported
-    value can move between platforms (BLAS rounding); their spread bounds that.
+    Near: within ``within`` times the objective's scale (its largest magnitude over the
+    evaluations, so that a best value near zero does not shrink the band to nothing).
+    ``x, f`` are every evaluation of the outer loop (scan and refinements).  More than one
+    such maximum means the optimum found depends on where the loop evaluates; their spread
+    bounds how far.
     """
     f = np.where(np.isfinite(f), f, -np.inf)
+    scale = float(np.max(np.abs(f[np.isfinite(f)]), initial=abs(best)))
     peaks = []
     for i in range(len(f)):
         left = f[i - 1] if i > 0 else -np.inf
         right = f[i + 1] if i + 1 < len(f) else -np.inf
         if np.isfinite(f[i]) and f[i] >= left and f[i] >= right:
-            if f[i] >= best - within * abs(best):
+            if f[i] >= best - within * scale:
                 peaks.append((float(x[i]), float(f[i])))
     return peaks
+
+
+def _closed_loop_columns(r: Any, branching: str, nt: int) -> dict[str, Any]:
+    """Return the MSC closed-loop design of one robust horizon and how well it is determined."""
+    t1 = time.perf_counter()
+    bounds = (0.6 + 1e-9, 8.0)
+    res = msc_wcr(nt=nt, robust_horizon=r, branching=branching, n_scan=24,
+                  xatol=CLOSED_LOOP_XATOL, mu_k_bounds=bounds)  # fmt: skip
+    hist = np.array(sorted(res.outer.history))
+    peaks = _scan_peaks(hist[:, 0], hist[:, 1], res.objective)
+    return {
+        "closed_loop_objective": res.objective,
+        "closed_loop_mu_k": res.mu_k,
+        "closed_loop_xatol": CLOSED_LOOP_XATOL,
+        "closed_loop_local_maxima": peaks,
+        "closed_loop_multimodal": len(peaks) > 1,
+        "closed_loop_spread": (
+            max(f for _, f in peaks) - min(f for _, f in peaks) if len(peaks) > 1 else 0.0
+        ),
+        **tolerance_spread(res.mu_k, nt, r, branching, res.objective),
+        "closed_loop_mu_k_at_search_bound": bool(abs(res.mu_k - bounds[1]) < 1e-2),
+        "closed_loop_fallback_steps": res.n_fallbacks,
+        "closed_loop_fallbacks": fallback_steps(res.evaluation.result),
+        "closed_loop_time_s": time.perf_counter() - t1,
+    }
+
+
+#: Outer tolerance of the robust-horizon closed-loop searches (each evaluation is a closed loop).
+CLOSED_LOOP_XATOL = 2e-4
+
+#: Factors on the default inner tolerances at which a closed-loop design is evaluated again.
+TOLERANCE_FACTORS = (0.1, 1.0, 10.0)
+
+
+def tolerance_spread(mu_k: float, nt: int, r: Any, branching: str, value: float) -> dict:
+    """Evaluate the closed loop at ``mu_k`` with the tolerances scaled by :data:`TOLERANCE_FACTORS`.
+
+    The same design evaluated with the solvers' tolerances scaled by each factor (relative
+    to the defaults, whatever perturbation is in force — the same three evaluations in every
+    run; tighter than 0.1 the certificate's 1e-7 is out of the solvers' reach).  Returns
+    ``closed_loop_tolerance_spread`` (largest change of the objective from ``value``: how
+    many of its digits are the solver's, not the design's), ``closed_loop_softened_range``
+    (fewest and most softened steps) and ``closed_loop_softened_steps`` (every step softened
+    in any of them).  An evaluation the solvers cannot certify is left out (not an answer).
+    """
+    from .perturbation import Perturbation, applied, current
+
+    offset = current().scan_offset
+    change, counts, steps = 0.0, [], set()
+    for factor in TOLERANCE_FACTORS:
+        with applied(Perturbation(offset, factor)):
+            ev = MSCEvaluator(SASAUncertainty(), nt, robust_horizon=r, branching=branching)
+            try:
+                e = ev.evaluate(mu_k)
+            except msmpc.SolverError:
+                continue
+        change = max(change, abs(e.objective - value))
+        soft = [f["step"] for f in fallback_steps(e.result)]
+        counts.append(len(soft))
+        steps.update(soft)
+    return {
+        "closed_loop_tolerance_spread": change,
+        "closed_loop_softened_range": [min(counts), max(counts)] if counts else None,
+        "closed_loop_softened_steps": sorted(steps),
+    }
+
+
+def fallback_steps(result: msmpc.ClosedLoopResult) -> list[dict[str, Any]]:
+    """Return the steps of a closed loop that applied a fallback control, with their status."""
+    return [{"step": int(k), "status": result.status[k]} for k in np.flatnonzero(result.fallback)]
+
+
+#: Step of the second difference that measures the curvature of an objective at its maximum.
+FLAT_STEP = 1e-3
+#: Outer tolerance of the robust-horizon open-loop searches.
+OPEN_LOOP_XATOL = 1e-5
+
+
+def flat_width(f: Any, x: float, fx: float, bounds: tuple[float, float], xatol: float) -> float:
+    r"""Half-width of the designs whose objective the certified solves cannot tell from ``fx``.
+
+    The objective's certified accuracy is :math:`\delta` = the certificate's relative
+    tolerance times :math:`|f(x)|`.  Inside the interval, with the curvature
+    :math:`c = -f''(x)` from :math:`f` at :math:`x \pm h` (``h`` = :data:`FLAT_STEP`), every
+    design within :math:`w = \sqrt{2\delta / c}` of ``x`` has an objective within
+    :math:`\delta` of ``fx``: the maximiser is determined to :math:`w` and no better (a
+    kink or a cliff gives a large :math:`c` and a tiny width, a flat top a wide one).  Within
+    ``h / 2`` of a bound the maximum is the bound's, determined by the slope :math:`s`
+    towards the inside: :math:`w = \delta / s`.  Never below ``xatol`` (where the search
+    stopped).
+    """
+    from msmpc.qp.certificate import FEASIBILITY_TOL
+
+    lo, hi = bounds
+    h = FLAT_STEP
+    delta = FEASIBILITY_TOL * max(abs(fx), 1e-12)
+    if x - lo < h / 2 or hi - x < h / 2:
+        inside = x + h if x - lo < h / 2 else x - h
+        slope = abs(fx - f(inside)) / h
+        width = delta / slope if slope > 0 else math.inf
+    else:
+        curvature = (2 * fx - f(x - h) - f(x + h)) / h**2
+        width = math.sqrt(2 * delta / curvature) if curvature > 0 else h
+    return max(width, xatol)
 
 
 def _robust_horizon_row(args: tuple[Any, str, int, bool]) -> dict[str, Any]:
@@ -269,7 +383,7 @@ def _robust_horizon_row(args: tuple[Any, str, int, bool]) -> dict[str, Any]:
     def f(m: float) -> float:
         return -_open_loop_tree(m, nt, r, branching).objective
 
-    out = maximize_scalar(f, 0.6 + 1e-9, 8.0, n_scan=25, xatol=1e-5)
+    out = maximize_scalar(f, 0.6 + 1e-9, 8.0, n_scan=25, xatol=OPEN_LOOP_XATOL)
     plan = _open_loop_tree(out.x, nt, r, branching)
     size = tree_size(msc_wcr_problem(out.x, nt=nt, robust_horizon=r, branching=branching))
     row: dict[str, Any] = {
@@ -278,48 +392,24 @@ def _robust_horizon_row(args: tuple[Any, str, int, bool]) -> dict[str, Any]:
         "scenarios": size["n_scenarios"],
         "objective": out.f,
         "mu_k": out.x,
+        "mu_k_flat_width": flat_width(f, out.x, out.f, (0.6 + 1e-9, 8.0), OPEN_LOOP_XATOL),
         "worst_terminal_velocity": float(np.max(np.abs(plan.x[:, -1, 1]))),
         "qp_variables": size["qp_variables"],
         "qp_constraints": size["qp_constraints"],
         "time_s": time.perf_counter() - t0,
     }
-    if closed:
-        t1 = time.perf_counter()
-        bounds = (0.6 + 1e-9, 8.0)
-        res = msc_wcr(
-            nt=nt, robust_horizon=r, branching=branching, n_scan=24, xatol=2e-4, mu_k_bounds=bounds
-        )
-        hist = np.array(sorted(res.outer.history))
-        peaks = _scan_peaks(hist[:, 0], hist[:, 1], res.objective)
-        row.update(
-            {
-                "closed_loop_objective": res.objective,
-                "closed_loop_mu_k": res.mu_k,
-                "closed_loop_local_maxima": peaks,
-                "closed_loop_multimodal": len(peaks) > 1,
-                "closed_loop_spread": (
-                    max(f for _, f in peaks) - min(f for _, f in peaks) if len(peaks) > 1 else 0.0
-                ),
-                "closed_loop_mu_k_at_search_bound": bool(abs(res.mu_k - bounds[1]) < 1e-2),
-                "closed_loop_fallback_steps": res.n_fallbacks,
-                "closed_loop_time_s": time.perf_counter() - t1,
-            }
-        )
-    else:
-        row.update(
-            {
-                "closed_loop_objective": None,
-                "closed_loop_mu_k": None,
-                "closed_loop_mu_k_at_search_bound": None,
-                "closed_loop_fallback_steps": None,
-                "closed_loop_time_s": None,
-            }
-        )
+    row.update(_closed_loop_columns(r, branching, nt) if closed else dict.fromkeys(
+        ("closed_loop_objective", "closed_loop_mu_k", "closed_loop_mu_k_at_search_bound",
+         "closed_loop_fallback_steps", "closed_loop_time_s")))  # fmt: skip
     return row
 
 
 #: Seed of the robust-horizon campaign's sampled true plants.
 CAMPAIGN_SEED = 0
+#: Decimals of the MSC-WCR design at which the robust-horizon campaign runs: the r = 1 closed
+#: loop's search (xatol 2e-4) ends within 2e-4 below the cliff at 3.353998, 5e-4 from the
+#: nearest rounding boundary of 3 decimals.
+CAMPAIGN_DECIMALS = 3
 
 
 def robust_horizon_campaign(
@@ -404,7 +494,10 @@ def study_robust_horizon(
     from msmpc.executors import executor_for
 
     with executor_for(workers, scheduler) as ex:
-        campaign = robust_horizon_campaign(msc["closed_loop_mu_k"], nt, fast=fast, executor=ex)
+        # at the design to 3 decimals (CAMPAIGN_DECIMALS): the MSC design sits on the cliff
+        # of its stiffest vertex, where sampled plants' loops change with designs 1e-8 apart
+        design = round(msc["closed_loop_mu_k"], CAMPAIGN_DECIMALS)
+        campaign = robust_horizon_campaign(design, nt, fast=fast, executor=ex)
     data = {
         "study": "robust-horizon",
         "objective": best["closed_loop_objective"],
@@ -540,7 +633,7 @@ def study_olmc_se_mcs(
 
     def run(m, how, show=False):
         return olmc_se("mcs", n_samples=m, sampling=how, seed=seed, mu_k=mu_k, executor=ex,
-                       xatol=2e-4, progress=progress and show)  # fmt: skip
+                       xatol=DESIGN_XATOL, progress=progress and show)  # fmt: skip
 
     corr, conv = None, []
     with executor_for(workers, scheduler) as ex:
@@ -576,7 +669,7 @@ def study_olmc_se_mcs(
         "settings": _settings(
             100,
             "trapezoidal",
-            tolerances={"outer_xatol": 2e-4},
+            tolerances={"outer_xatol": DESIGN_XATOL},
             seed=seed,
             sampling=sampling,
             samples=n,
@@ -614,7 +707,8 @@ def study_olmc_se_gpc(
     q = 6 if fast else 10
     t0 = time.perf_counter()
     with executor_for(workers, scheduler) as ex:
-        main = olmc_se("gpc", q=q, degree=min(8, q - 1), mu_k=mu_k, executor=ex, progress=progress)
+        main = olmc_se("gpc", q=q, degree=min(8, q - 1), mu_k=mu_k, executor=ex,
+                       xatol=DESIGN_XATOL, progress=progress)  # fmt: skip
         elapsed = time.perf_counter() - t0
         refine = []
         grids = ([4, 6] if fast else [4, 6, 8, 10, 12, 14]) if convergence else [q]
@@ -623,7 +717,9 @@ def study_olmc_se_gpc(
             r = (
                 main
                 if qq == q
-                else olmc_se("gpc", q=qq, degree=min(8, qq - 1), mu_k=mu_k, executor=ex)
+                else olmc_se(
+                    "gpc", q=qq, degree=min(8, qq - 1), mu_k=mu_k, executor=ex, xatol=DESIGN_XATOL
+                )
             )
             refine.append(_se_row(r) | {"q": qq})
     ev = main.evaluation
@@ -646,7 +742,7 @@ def study_olmc_se_gpc(
         "settings": _settings(
             100,
             "trapezoidal",
-            tolerances={"outer_xatol": 1e-4},
+            tolerances={"outer_xatol": DESIGN_XATOL},
             inner_backend=main.settings["backend"],
             workers=workers,
             scheduler=scheduler,
@@ -679,9 +775,9 @@ def closed_loop_designs(
     }
     with executor_for(workers, scheduler) as ex:
         for sampling in ("independent", "paper-correlated"):
-            designs[f"mcs_{sampling}"] = olmc_se(
-                "mcs", n_samples=n, sampling=sampling, executor=ex, xatol=2e-4, progress=progress
-            )
+            designs[f"mcs_{sampling}"] = olmc_se("mcs", n_samples=n, sampling=sampling,
+                                                 executor=ex, xatol=DESIGN_XATOL,
+                                                 progress=progress)  # fmt: skip
     return designs
 
 
@@ -698,7 +794,12 @@ def _se_reference(se_result: Any, p: float) -> Any:
 
 
 def _closed_loop_tasks(designs: dict[str, Any], n: int, dt: float, seed: int) -> list:
-    """Return the 14 systems of paper Table 4: DET-SYS, SE-SYS-p and WCR-SYS per sampling."""
+    """Return the 14 systems of paper Table 4 (DET-SYS, SE-SYS-p, WCR-SYS per sampling) and 3 more.
+
+    The 3 more: SE-SYS-p for p in :data:`ENVELOPE_PERCENTILES` under the paper's sampling,
+    which measure how far SE-SYS-100 (the pointwise maximum of the sample trajectories)
+    depends on the last percent of the sample envelope.
+    """
     from .closed_loop import Reference
 
     unc = SASAUncertainty()
@@ -724,7 +825,17 @@ def _closed_loop_tasks(designs: dict[str, Any], n: int, dt: float, seed: int) ->
             for p in (10, 50, 90, 100)
         ]
         tasks.append(("WCR-SYS", "crisp", sampling, wcr_ref, wcr.worst["mu_k"], n, seed, unc, dt))
+    se = designs["mcs_paper-correlated"]
+    tasks += [  # how much SE-SYS-100 depends on the envelope's last percent (not in the paper)
+        (f"SE-SYS-{p:g}", "stochastic", "paper-correlated", _se_reference(se, p), se.mu_k, n,
+         seed, unc, dt)
+        for p in ENVELOPE_PERCENTILES
+    ]  # fmt: skip
     return tasks
+
+
+#: Percentiles below 100 whose references measure SE-SYS-100's dependence on the envelope.
+ENVELOPE_PERCENTILES = (99.0, 99.9, 99.99)
 
 
 def study_closed_loop(

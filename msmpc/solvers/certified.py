@@ -194,9 +194,11 @@ def solve_certified(
     The fallbacks, in order, each only when the previous answer is neither certified
     optimal (:func:`~msmpc.qp.certify`) nor a checked verdict (infeasible,
     unbounded) — an answer called optimal that the certificate rejects
-    (``"inaccurate"``) or a verdict that did not check out (``"failed"``); an iteration or
-    time limit (status ``"max_iter"``, or any :data:`BUDGET_OPTIONS` in
-    ``solver_options``) is the caller's budget and is reported as it is: the same
+    (``"inaccurate"``), a verdict that did not check out (``"failed"``) or the backend's
+    own default iteration limit (status ``"max_iter"``: PIQP stalls on some epigraph
+    QPs that every other path solves); a limit the caller set (any
+    :data:`BUDGET_OPTIONS` in ``solver_options``) is the caller's budget and its answer
+    is reported as it is.  The fallbacks: the same
     backend with the other scaling choice (equilibrated or as it
     is); PIQP on the equilibrated QP at tight tolerances (:data:`TIGHT_PIQP`); the condensed
     DAQP path (exact active set) when the QP condenses to a positive definite one.  The
@@ -207,7 +209,7 @@ def solve_certified(
     first = certify(qp, b, solve_qp(qp, b, solver=solver, solver_options=solver_options,
                                     workspace=workspace, equilibrate=equilibrate), tol)  # fmt: skip
     budget = BUDGET_OPTIONS & set(solver_options or {})
-    if is_settled(first) or first.status == "max_iter" or budget:  # a limit is the caller's
+    if is_settled(first) or budget:  # a limit the caller set is the caller's
         return first
     attempts = [f"{solver}: {first.status}"]
     for name, run in _fallbacks(qp, b, solver, solver_options, equilibrate, first):

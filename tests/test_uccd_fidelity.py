@@ -1,0 +1,294 @@
+"""Issue 26: outer searches that find the global optimum, perturbation runs, the report check."""
+
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import msmpc
+from uccd.cli import main
+from uccd.outer import maximize_scalar, scan_grid, scan_maxima
+from uccd.perturbation import (
+    ENV_SCAN_OFFSET,
+    ENV_TOLERANCE_SCALE,
+    Perturbation,
+    applied,
+    current,
+)
+from uccd.report import environment_lines
+from uccd.report_check import MASK, masked_lines, report_differences
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def two_near_equal_peaks(x: float) -> float:
+    """A narrower global maximum (1.0 at 3.1) beside a broader lower one (0.999 at 1.0).
+
+    A scan step of 0.5 sees both (each is a local maximum of every such scan).
+    """
+    return max(0.999 - 0.3 * (x - 1.0) ** 2, 1.0 - 4.0 * (x - 3.1) ** 2)
+
+
+def test_refining_several_scan_maxima_finds_the_narrow_global_one():
+    # the coarse scan sees the broad peak higher than the narrow one's nearest grid point
+    grid = scan_grid(0.0, 4.0, 9)
+    vals = np.array([two_near_equal_peaks(x) for x in grid])
+    assert grid[np.argmax(vals)] == pytest.approx(1.0)
+    one = maximize_scalar(two_near_equal_peaks, 0.0, 4.0, n_scan=9, n_refine=1, xatol=1e-9)
+    assert one.x == pytest.approx(1.0, abs=1e-6)  # refining only the best cell is trapped
+    best = maximize_scalar(two_near_equal_peaks, 0.0, 4.0, n_scan=9, n_refine=3, xatol=1e-9)
+    assert best.x == pytest.approx(3.1, abs=1e-6) and best.f == pytest.approx(1.0, abs=1e-12)
+
+
+@pytest.mark.parametrize("offset", [0.0, 0.25, 0.5, 0.75])
+def test_the_optimum_does_not_move_with_the_scan_offset(offset):
+    res = maximize_scalar(two_near_equal_peaks, 0.0, 4.0, n_scan=9, xatol=1e-9,
+                          scan_offset=offset)  # fmt: skip
+    assert res.x == pytest.approx(3.1, abs=1e-6)
+    assert np.all(res.scan_x <= 4.0) and res.scan_x[0] == pytest.approx(offset * 0.5)
+
+
+def test_scan_grid_and_maxima_by_definition():
+    assert np.allclose(scan_grid(0.0, 1.0, 5), [0, 0.25, 0.5, 0.75, 1.0])
+    assert np.allclose(scan_grid(0.0, 1.0, 5, 0.5), [0.125, 0.375, 0.625, 0.875])
+    vals = np.array([0.0, 2.0, 1.0, 3.0, -math.inf, 2.5, 2.5, 1.0])
+    assert scan_maxima(vals, 5) == [3, 6, 1]  # a plateau counts once (its last point)
+    assert scan_maxima(np.array([-math.inf, 1.0, -math.inf]), 3) == [1]
+    with pytest.raises(msmpc.ValidationError, match="n_refine"):
+        scan_maxima(vals, 0)
+    with pytest.raises(msmpc.ValidationError, match="offset"):
+        scan_grid(0.0, 1.0, 5, 1.0)
+
+
+def test_the_perturbation_is_validated_and_reaches_worker_environments(monkeypatch):
+    monkeypatch.delenv(ENV_SCAN_OFFSET, raising=False)
+    monkeypatch.delenv(ENV_TOLERANCE_SCALE, raising=False)
+    assert current().is_default and current().piqp_options == {}
+    with applied(Perturbation(0.5, 10.0)) as p:
+        assert os.environ[ENV_SCAN_OFFSET] == "0.5" and current() == p
+        assert p.piqp_options == {"eps_abs": pytest.approx(1e-7), "eps_rel": pytest.approx(1e-8)}
+        assert p.feasibility_tol == pytest.approx(1e-5)
+    assert ENV_SCAN_OFFSET not in os.environ and current().is_default
+    for bad in (dict(scan_offset=1.0), dict(scan_offset=-0.1), dict(tolerance_scale=0.0),
+                dict(tolerance_scale=math.inf)):  # fmt: skip
+        with pytest.raises(msmpc.ValidationError):
+            Perturbation(**bad)
+    monkeypatch.setenv(ENV_TOLERANCE_SCALE, "ten")
+    with pytest.raises(msmpc.ValidationError, match=ENV_TOLERANCE_SCALE):
+        current()
+
+
+def test_a_scaled_tolerance_reaches_the_inner_solves():
+    from uccd.formulations import inner_solve_options
+    from uccd.inner import InnerLP
+
+    assert inner_solve_options() == {} and InnerLP(nt=10).solver_options == {}
+    with applied(Perturbation(0.0, 0.1)):
+        opts = inner_solve_options()
+        assert opts["solver_options"]["eps_abs"] == pytest.approx(1e-9)
+        assert opts["feasibility_tol"] == pytest.approx(1e-7)
+        assert InnerLP(nt=10).solver_options["eps_rel"] == pytest.approx(1e-10)
+
+
+REPORT = """# Report
+
+Computed by `uccd reproduce all` in 353.0 s on this machine.
+
+| formulation | õ ours | \\|Δõ\\| | time here [s] | explanation |
+|---|---|---|---|---|
+| CCD | 0.300693 | 0.000307 | 0.126433 | agrees |
+
+### ccd  (0.13 s here)
+
+| quantity | ours |
+|---|---|
+| objective | 0.300693 |
+| time_s | 0.126433 |
+
+## Timings
+
+| study | main run here [s] |
+|---|---|
+| ccd | 0.126 |
+
+## Environment
+
+Python 3.11.7; numpy 2.4.6.
+
+## Every study
+
+objective 0.160632 at mu_k = 1.3113, 13× faster
+"""
+
+
+def test_the_report_check_masks_timings_and_the_environment_only():
+    other = (
+        REPORT.replace("353.0 s", "12.5 s").replace("0.126433 | agrees", "9.9 | agrees")
+        .replace("0.13 s here", "2.50 s here").replace("| ccd | 0.126 |", "| ccd | 7 |")
+        .replace("numpy 2.4.6", "numpy 1.24.0").replace("13× faster", "2× faster")
+        .replace("| time_s | 0.126433 |", "| time_s | 5 |")
+    )  # fmt: skip
+    assert report_differences(REPORT, other) == []
+    masked = dict(masked_lines(REPORT))
+    assert masked[7] == f"| CCD | 0.300693 | 0.000307 | {MASK} | agrees |"  # escaped \\| kept
+    wrong = REPORT.replace("1.3113", "1.4606")
+    (diff,) = report_differences(REPORT, wrong)
+    assert "1.3113" in diff.committed and "1.4606" in diff.fresh
+    shorter = REPORT.replace("objective 0.160632 at mu_k = 1.3113, 13× faster\n", "")
+    (missing,) = report_differences(REPORT, shorter)
+    assert missing.fresh_line == 0
+
+
+def test_check_report_command(tmp_path, capsys):
+    a, b = tmp_path / "a.md", tmp_path / "b.md"
+    a.write_text(REPORT)
+    b.write_text(REPORT.replace("353.0 s", "1.0 s"))
+    assert main(["check-report", str(a), str(b)]) == 0
+    b.write_text(REPORT.replace("0.300693 | 0.000307", "0.300893 | 0.000107"))
+    assert main(["check-report", str(a), str(b)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "differs" in err[0] and "1 line" in err[0]
+    assert main(["check-report", str(tmp_path / "missing.md"), str(b)]) == 2
+
+
+def test_the_report_records_versions_machine_and_perturbation():
+    text = "\n".join(environment_lines({}))
+    for name in ("Python", "numpy", "scipy", "piqp", "daqp", "highspy", "qpsolvers", "BLAS"):
+        assert name in text
+    assert "Perturbed" not in text
+    data = {"x": {"settings": {"perturbation": {"scan_offset": 0.5, "tolerance_scale": 1.0}}}}
+    assert "--scan-offset 0.5" in "\n".join(environment_lines(data))
+
+
+def test_the_committed_report_is_a_whole_report_of_the_command():
+    """docs/reproduction.md is REPORT.md verbatim (CI compares it with a fresh run)."""
+    text = (ROOT / "docs" / "reproduction.md").read_text(encoding="utf-8")
+    assert text.startswith("# Reproduction report — Azad & Herber, SASA UCCD\n")
+    for heading in ("## Summary table", "## Closed-loop table", "## Timings",
+                    "## Environment", "## Every study"):  # fmt: skip
+        assert f"\n{heading}" in text
+    assert "--fast" not in text.split("## Summary")[0]  # the full settings, not the smoke test
+
+
+def _numbers(text: str) -> list[str]:
+    import re
+
+    return re.findall(r"(?<![\w.])-?\d+\.\d+(?![\w.])", text)
+
+
+def test_the_readme_quotes_only_numbers_of_the_committed_report():
+    """Every 'ours' number in the README's reproduction table is printed in the report.
+
+    docs/reproduction.md is compared with a fresh run in CI, so the README cannot go stale.
+    """
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    report = (ROOT / "docs" / "reproduction.md").read_text(encoding="utf-8")
+    section = readme.split("## Reproducing the paper")[1].split("\n## ")[0]
+    rows = [ln for ln in section.splitlines() if ln.startswith("| `")]
+    assert len(rows) >= 8
+    printed = set(_numbers(report))
+    for row in rows:
+        ours = row.strip("|").split("|")[1]
+        for token in _numbers(ours):
+            assert token in printed, (token, row)  # the report's digits, not a re-rounding
+
+
+def test_a_row_prints_only_the_digits_its_measured_spread_determines():
+    from uccd.sections import determined
+
+    assert determined(0.2426236, 3.4e-3) == "0.24"
+    assert determined(0.2515315, 3.5e-4) == "0.252"
+    assert determined(3.4192, 0.0375) == "3.4"
+    assert determined(0.25289969, 0.0) == "0.2529"  # one maximum: 6 significant digits
+    assert determined(None, 1e-3) == "—"
+    assert determined(0.000844, 5e-3) == "n.d." and determined(6.77, 1.3) == "n.d."
+
+
+def test_closed_loop_notes_attribute_differences_by_the_other_sampling():
+    from uccd.report import closed_loop_note
+
+    def row(sampling, std, mu_k=2.5, system="SE-SYS-10"):
+        return {"system": system, "samples": "stochastic", "sampling": sampling,
+                "std": std, "mu_k": mu_k}  # fmt: skip
+
+    paper = {"std": 0.008}
+    narrow, twin = row("independent", 0.0046, 2.46), row("paper-correlated", 0.0080, 2.70)
+    note = closed_loop_note(narrow, paper, [narrow, twin])
+    assert "43% narrower" in note and "the sampling" in note and "within 0.0%" in note
+    assert "reproduced" in closed_loop_note(twin, paper, [narrow, twin])
+    wide = [row("independent", 0.0358, system="SE-SYS-100"),
+            row("paper-correlated", 0.0356, system="SE-SYS-100")]  # fmt: skip
+    note = closed_loop_note(wide[0], {"std": 0.0236}, wide)
+    assert "under both samplings" in note and "not the sampling" in note and "open" in note
+
+
+def test_the_lowest_requirements_pin_every_runtime_dependency_at_its_lower_bound():
+    import runpy
+    from importlib import metadata
+
+    lowest = runpy.run_path(str(ROOT / ".ci" / "lowest_requirements.py"))["lowest"]
+    pins = dict(p.split("==") for p in lowest())
+    core = [r.split(">=")[0].strip() for r in metadata.requires("msmpc") if ";" not in r]
+    assert set(core) <= set(pins) and {"highspy", "numba", "cloudpickle"} <= set(pins)
+    assert pins["numpy"] == "1.24" and pins["highspy"] == "1.7.1"
+    assert not {"pytest", "sphinx", "do-mpc"} & set(pins)  # tools, not runtime
+
+
+def test_report_lines_agree_to_their_printed_digits_and_insertions_stay_local():
+    from uccd.report_check import lines_agree
+
+    assert lines_agree("| k | 9.92359 |", "| k | 9.9236 |")  # within rounding of a boundary
+    assert lines_agree("0.00018563 at 5.79981", "0.00018562 at 5.79981")
+    assert not lines_agree("0.000844164 at 6.76683", "0.000734034 at 6.3913")
+    assert not lines_agree("r = 5: 0.24", "r = 6: 0.24") and not lines_agree("a 1", "b 1")
+    extra = REPORT.replace("| CCD | 0.300693", "| OLMC | 0.2 | 0.1 | 1 | x |\n| CCD | 0.300693")
+    (inserted,) = report_differences(REPORT, extra)
+    assert inserted.committed_line == 0 and "OLMC" in inserted.fresh
+
+
+def test_near_equal_maxima_are_found_within_the_objectives_scale():
+    from uccd.studies import _scan_peaks
+
+    x = np.arange(7.0)
+    f = np.array([-0.3, 0.0008, -0.1, 0.0007, -0.2, -0.01, -0.3])
+    peaks = _scan_peaks(x, f, 0.0008)  # 2 % of the scale 0.3: both near-zero maxima count
+    assert [p[0] for p in peaks] == [1.0, 3.0]
+    assert _scan_peaks(x, f, 0.0008, within=1e-5) == [(1.0, 0.0008)]
+
+
+def test_the_tolerance_spread_re_evaluates_the_design_and_restores_the_environment():
+    from uccd.formulations import MSCEvaluator
+    from uccd.sasa import SASAUncertainty
+    from uccd.studies import tolerance_spread
+
+    value = MSCEvaluator(SASAUncertainty(), 30, robust_horizon=1).evaluate(3.2).objective
+    out = tolerance_spread(3.2, 30, 1, "delayed", value)
+    # off the cliff, r = 1: the solver's digits are far below 6, and no step is softened
+    assert 0.0 <= out["closed_loop_tolerance_spread"] < 1e-6
+    assert out["closed_loop_softened_range"] == [0, 0] and out["closed_loop_softened_steps"] == []
+    assert current().is_default and ENV_TOLERANCE_SCALE not in os.environ
+
+
+def test_cells_the_report_declares_undetermined_are_compared_to_the_digits_they_claim():
+    table = "| r | obj |\n|---|---|\n| 5 | {} |\n\n† spreads: r = 5: {}\n"
+    a = table.format("0.24 †", "3.4e-03")
+    assert report_differences(a, table.format("0.25 †", "5.1e-03")) == []  # note skipped
+    assert report_differences(a, table.format("0.2426", "0")) == []  # finer, within 0.01
+    assert report_differences(table.format("n.d. †", "1"), table.format("0.9", "0")) == []
+    (moved,) = report_differences(a, table.format("0.27 †", "3.4e-03"))
+    assert "0.24" in moved.committed and "0.27" in moved.fresh
+
+
+def test_the_flat_width_of_a_maximum_follows_from_curvature_slope_and_accuracy():
+    from uccd.studies import flat_width
+
+    def parabola(x):
+        return 1.0 - (x - 1.0) ** 2  # curvature 2, value 1: δ = 1e-6, w = sqrt(2δ/2)
+
+    assert flat_width(parabola, 1.0, 1.0, (0.0, 2.0), 1e-9) == pytest.approx(1e-3, rel=1e-6)
+    ramp = lambda x: 0.5 * x  # noqa: E731 - the maximum is the bound's: w = δ / slope
+    assert flat_width(ramp, 2.0, 1.0, (0.0, 2.0), 1e-9) == pytest.approx(2e-6, rel=1e-6)
+    kink = lambda x: 1.0 - 10.0 * abs(x - 1.0)  # noqa: E731
+    assert flat_width(kink, 1.0, 1.0, (0.0, 2.0), 1e-5) == pytest.approx(1e-5)  # xatol floor
