@@ -339,7 +339,7 @@ def _closed_loop_lines(results: dict) -> list[str]:
                 continue
             dm, rm = _diff(r["mean"], p["mean"])
             ds, rs = _diff(r["std"], p["std"])
-            note = closed_loop_note(r, p, d["rows"])
+            note = closed_loop_note(r, p, d["rows"] + d.get("envelope_rows", []))
             crow.append(
                 [
                     r["system"],

@@ -319,7 +319,7 @@ def _closed_loop(data: dict[str, Any]) -> list[str]:
     lines: list[str] = []
     paper = {(r["system"], r["samples"]): r for r in data["paper"]["rows"]}
     table_rows = []
-    for r in data["rows"]:
+    for r in data["rows"] + data.get("envelope_rows", []):
         p = paper.get((r["system"], r["samples"]), {})
         table_rows.append(
             [

@@ -838,6 +838,11 @@ def _closed_loop_tasks(designs: dict[str, Any], n: int, dt: float, seed: int) ->
 ENVELOPE_PERCENTILES = (99.0, 99.9, 99.99)
 
 
+def _is_envelope(row: dict[str, Any]) -> bool:
+    """Whether a closed-loop row is one of the :data:`ENVELOPE_PERCENTILES` references."""
+    return row["system"] in {f"SE-SYS-{p:g}" for p in ENVELOPE_PERCENTILES}
+
+
 def study_closed_loop(
     *,
     mu_k: float | None = None,
@@ -885,7 +890,9 @@ def study_closed_loop(
         "mu_k": main["mu_k"],
         "time_s": t_sim,
         "design_time_s": t_design,
-        "rows": rows,
+        # the paper's 14 systems; the envelope references (not in the paper) apart
+        "rows": [r for r in rows if not _is_envelope(r)],
+        "envelope_rows": [r for r in rows if _is_envelope(r)],
         "samples": n,
         "seed": seed,
         "settings": _settings(
