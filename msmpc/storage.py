@@ -9,8 +9,10 @@ truncated one.  :func:`load` refuses, with a :class:`~msmpc.errors.ValidationErr
 the path, a file that is not an msmpc result, is corrupted, or was written by a newer
 format.
 
-Registered types: :class:`~msmpc.Plan`, :class:`~msmpc.ClosedLoopResult`, and
-the campaign results of :mod:`msmpc.experiments`.
+Registered types: :class:`~msmpc.Plan` (with its :class:`~msmpc.qp.KKTPoint`),
+:class:`~msmpc.ClosedLoopResult`, and the campaign results of :mod:`msmpc.experiments`.
+Inside a result, sparse matrices are stored as their CSC arrays (structure fully checked on
+reading) and an array held by two fields is stored once.
 """
 
 from __future__ import annotations
@@ -47,6 +49,7 @@ def register(cls: type) -> type:
 #: The modules whose import registers msmpc's own result types (imported by name, on the
 #: first save or load: storage is a root utility and imports no layer).
 RESULT_MODULES = (
+    "msmpc.qp.kkt_point",
     "msmpc.control.plan",
     "msmpc.experiments.loop",
     "msmpc.experiments.campaigns",
@@ -75,12 +78,31 @@ def _registered() -> dict[str, type]:
 
 
 def _encode(value: Any, name: str, arrays: dict[str, np.ndarray]) -> Any:
-    """JSON description of one field; arrays (also inside lists) go to ``arrays``."""
+    """JSON description of one field; arrays (also inside lists) go to ``arrays``.
+
+    An array met twice (the same object under two fields) is stored once.  Sparse
+    matrices are stored as their CSC arrays, registered dataclasses as their fields.
+    """
     if isinstance(value, np.ndarray):
         if value.dtype.kind == "O":
             raise ValidationError(f"field {name!r} holds Python objects; cannot be saved")
+        for stored, arr in arrays.items():
+            if arr is value:
+                return {"array": stored}
         arrays[name] = value
         return {"array": name}
+    if _is_sparse(value):
+        csc = value.tocsc()
+        parts = {k: _encode(getattr(csc, k), f"{name}.{k}", arrays)
+                 for k in ("data", "indices", "indptr")}  # fmt: skip
+        return {"csc": {"shape": [int(n) for n in csc.shape], **parts}}
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        key = f"{type(value).__module__}.{type(value).__qualname__}"
+        if key not in _TYPES:
+            raise ValidationError(f"field {name!r} is a {type(value).__name__}, not savable")
+        fields = {f.name: _encode(getattr(value, f.name), f"{name}.{f.name}", arrays)
+                  for f in dataclasses.fields(value)}  # fmt: skip
+        return {"object": {"type": key, "fields": fields}}
     if value is None or isinstance(value, (bool, str)):
         return {"value": value}
     if isinstance(value, (int, np.integer)):
@@ -117,7 +139,49 @@ def _decode(spec: Any, arrays: Any, path: Path) -> Any:
         return tuple(items) if kind == "tuple" else items
     if kind == "dict":
         return {k: _decode(v, arrays, path) for k, v in val.items()}
+    if kind == "csc":
+        return _decode_csc(val, arrays, path)
+    if kind == "object":
+        return _decode_object(val, arrays, path)
     raise ValidationError(f"{path}: corrupted msmpc file (unknown field kind {kind!r})")
+
+
+def _is_sparse(value: Any) -> bool:
+    """Whether ``value`` is a scipy.sparse matrix or array (scipy imported only if so)."""
+    if not type(value).__module__.startswith("scipy.sparse"):
+        return False
+    import scipy.sparse as sp
+
+    return bool(sp.issparse(value))
+
+
+def _decode_csc(val: Any, arrays: Any, path: Path) -> Any:
+    """Rebuild a CSC matrix, its structure fully checked (an index out of range is refused)."""
+    import scipy.sparse as sp
+
+    if not isinstance(val, dict) or set(val) != {"shape", "data", "indices", "indptr"}:
+        raise ValidationError(f"{path}: corrupted msmpc file (bad sparse matrix {val!r:.80})")
+    parts = [_decode(val[k], arrays, path) for k in ("data", "indices", "indptr")]
+    shape = val["shape"]
+    if not (isinstance(shape, list) and len(shape) == 2
+            and all(isinstance(n, int) and 0 <= n < 2**31 for n in shape)):  # fmt: skip
+        raise ValidationError(f"{path}: corrupted msmpc file (sparse shape {shape!r:.80})")
+    if not all(isinstance(p, np.ndarray) and p.ndim == 1 for p in parts):
+        raise ValidationError(f"{path}: corrupted msmpc file (sparse parts are not vectors)")
+    matrix = sp.csc_matrix(tuple(parts), shape=tuple(shape))
+    matrix.check_format(full_check=True)  # ValueError: turned into ValidationError by load
+    return matrix
+
+
+def _decode_object(val: Any, arrays: Any, path: Path) -> Any:
+    """Rebuild a registered dataclass stored inside a result."""
+    if not isinstance(val, dict) or not isinstance(val.get("fields"), dict):
+        raise ValidationError(f"{path}: corrupted msmpc file (bad object {val!r:.80})")
+    key = val.get("type")
+    cls = _TYPES.get(LEGACY_TYPES.get(key, key)) if isinstance(key, str) else None
+    if cls is None:
+        raise ValidationError(f"{path}: unknown result type {key!r}")
+    return _build(cls, {k: _decode(v, arrays, path) for k, v in val["fields"].items()}, path)
 
 
 def save(obj: Any, path: Any) -> Path:
@@ -191,8 +255,8 @@ def load(path: Any) -> Any:
     only after its declared size is checked (:data:`MAX_MEMBER_BYTES`); anything malformed
     — not a zip, no or a corrupted field table, fields of another type — is a
     :class:`~msmpc.errors.ValidationError` naming the path.  A loaded
-    :class:`~msmpc.Plan` keeps the residuals it was saved with; re-certify it with
-    :func:`msmpc.qp.kkt_residuals` on its QP when the file is not yours.
+    :class:`~msmpc.Plan`'s certificate is recomputed from the QP and the point the file
+    holds (:meth:`msmpc.Plan.from_saved`), never taken from the file.
     """
     path = Path(path)
     if path.is_dir():
@@ -232,7 +296,11 @@ def _check_format(meta: dict, path: Path) -> None:
 
 
 def _build(cls: type, values: dict, path: Path) -> Any:
-    """Build the result from its decoded fields (a missing field with a default takes it)."""
+    """Build the result from its decoded fields (a missing field with a default takes it).
+
+    A type with a classmethod ``from_saved(fields, where)`` builds itself (a
+    :class:`~msmpc.Plan` recomputes its certificate there instead of trusting the file's).
+    """
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     required = {
         name for name, f in fields.items()
@@ -243,7 +311,10 @@ def _build(cls: type, values: dict, path: Path) -> Any:
             f"{path}: the fields {sorted(set(values) ^ set(fields))} do not match "
             f"{cls.__name__}; the file is corrupted or from another msmpc"
         )
+    rebuild = getattr(cls, "from_saved", None)  # a type that re-derives what it states
     try:
-        return cls(**values)
+        return cls(**values) if rebuild is None else rebuild(values, str(path))
+    except ValidationError:
+        raise
     except (TypeError, ValueError, AttributeError, IndexError) as exc:
         raise ValidationError(f"{path}: corrupted {cls.__name__} fields ({exc})") from exc

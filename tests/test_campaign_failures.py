@@ -71,3 +71,30 @@ def test_a_comparison_row_counts_the_loops_a_dead_worker_took():
         comparison = ex.compare_robust_horizons(PROBLEM, [1], plants, X0, 6, executor=pool)
     (row,) = comparison.rows
     assert row["lost_loops"] >= 1 and row["failed"] >= row["lost_loops"]
+
+
+def test_a_killed_dask_worker_costs_only_its_loops():
+    """A real LocalCluster: the worker running loop 2 dies (os._exit), Dask's KilledWorker."""
+    distributed = pytest.importorskip("distributed")
+    import dask
+
+    from msmpc.executors import executor_for
+
+    plants = [Plant(), Plant(), Plant("die"), Plant()]
+    reference = ex.run_closed_loops(MAKE, [Plant()] * 4, X0, 6, batch_size=1)
+    # no retries: a loop that kills its worker is declared lost at its first death
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+        with (
+            distributed.LocalCluster(
+                n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+            ) as cluster,
+            executor_for(scheduler=cluster.scheduler_address) as pool,
+        ):
+            res = ex.run_closed_loops(MAKE, plants, X0, 6, executor=pool, batch_size=1)
+            again = res.rerun_failed(MAKE, [Plant()] * 4, X0, executor=pool, batch_size=1)
+    assert set(res.failures) == {2} and "KilledWorker" in res.failures[2]
+    assert res.lost_to_dead_workers == 1
+    for i in (0, 1, 3):  # every other loop finished, exactly as in-process
+        np.testing.assert_array_equal(res.u[i], reference.u[i])
+    assert again.status == ("ok",) * 4 and not again.failures  # the cluster lives on
+    np.testing.assert_array_equal(again.u, reference.u)

@@ -10,10 +10,12 @@ import pytest
 psutil = pytest.importorskip("psutil")
 
 
-def test_a_killed_worker_ends_the_run_with_one_line(tmp_path):
+@pytest.mark.parametrize("study", ["closed-loop", "uncertainty-scale"])
+def test_a_killed_worker_ends_the_run_with_one_line(tmp_path, study):
+    """Both parallel paths: simulation campaigns (closed-loop), shared campaigns (scale)."""
     run = subprocess.Popen(
-        [sys.executable, "-m", "uccd", "reproduce", "closed-loop", "--fast", "--workers", "2",
-         "--quiet", "--json", str(tmp_path / "cl.json")],
+        [sys.executable, "-m", "uccd", "reproduce", study, "--fast", "--workers", "2",
+         "--quiet", "--json", str(tmp_path / "out.json")],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     killed = False
@@ -34,3 +36,4 @@ def test_a_killed_worker_ends_the_run_with_one_line(tmp_path):
     assert run.returncode == 1, err
     lines = [line for line in err.strip().splitlines() if line]
     assert len(lines) == 1 and "worker process died" in lines[0], err
+    assert not (tmp_path / "out.json").exists()  # nothing half-written

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import scipy.sparse
 
 import msmpc
 from msmpc.errors import ShapeError, ValidationError
@@ -37,7 +38,11 @@ def _plants_with_e():
 def _assert_same(a, b):
     for f in dataclasses.fields(a):
         va, vb = getattr(a, f.name), getattr(b, f.name)
-        if isinstance(va, np.ndarray):
+        if dataclasses.is_dataclass(va):  # a plan's KKTPoint
+            _assert_same(va, vb)
+        elif scipy.sparse.issparse(va):
+            assert (va != vb).nnz == 0 and va.shape == vb.shape, f.name
+        elif isinstance(va, np.ndarray):
             assert va.dtype == vb.dtype and va.shape == vb.shape, f.name
             np.testing.assert_array_equal(va, vb, err_msg=f.name)
         elif f.name != "settings":

@@ -31,7 +31,7 @@ UNITS = [  # (states, inputs, cost)
     (1e8, 1e-8, 1e-8),
 ]
 SOLVE_PATHS = ["piqp", "daqp", "tree", "clarabel"]
-MPC_PATHS = ["auto", "piqp", "daqp"]
+MPC_PATHS = ["auto", "piqp", "daqp", "tree"]
 
 
 def trees():

@@ -27,7 +27,9 @@ def _problem():
 
 def test_a_plan_written_before_the_move_loads_with_the_values_solved_today():
     plan = msmpc.load(DATA / "plan.npz")
-    assert type(plan) is msmpc.Plan and plan.is_optimal()
+    # written before plans kept their QP: the saved "optimal" cannot be re-certified
+    assert type(plan) is msmpc.Plan and plan.status == "unverified" and not plan.is_optimal()
+    assert "saved as 'optimal'" in plan.solver_status
     _, prob = _problem()
     today = msmpc.solve(prob, [1.0, 0.0], solver="piqp")
     np.testing.assert_allclose(plan.u, today.u, atol=1e-7)

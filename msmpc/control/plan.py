@@ -11,18 +11,27 @@ hand-computed offsets.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
 from .._validation import short_repr
+from ..errors import ValidationError
 from ..problem.multistage import MultiStageProblem
 from ..qp.assembly import TreeQP
 from ..qp.certificate import FEASIBILITY_TOL, kkt_residuals
+from ..qp.kkt_point import KKTPoint
 from ..storage import register
 
-__all__ = ["Plan", "kkt_residuals"]
+__all__ = ["UNVERIFIED", "Plan", "kkt_residuals"]
+
+#: The status of a loaded plan whose claim the file gives no means to check (a file without
+#: its QP, written before plans kept one; an infeasibility or unboundedness verdict).
+UNVERIFIED = "unverified"
+
+#: Statuses that claim something a certificate must back.
+_CLAIMS = ("optimal", "infeasible", "unbounded")
 
 
 @register
@@ -39,7 +48,9 @@ class Plan:
     scenario_costs : ndarray, shape (S,)
         :math:`J_s` of each scenario (stage + terminal cost, without penalties).
     status : str
-        ``"optimal"``, ``"infeasible"``, ``"max_iter"`` or ``"failed"``.
+        ``"optimal"`` (certified), ``"inaccurate"``, ``"infeasible"``, ``"unbounded"``,
+        ``"max_iter"`` or ``"failed"``; a loaded plan may also be ``"unverified"``
+        (:meth:`from_saved`).
     solver, solver_status : str
         Solver name and its own status string.
     solve_time, setup_time : float
@@ -64,6 +75,10 @@ class Plan:
         DAQP's active set to a vertex of it), so compare such plans by objective, not by
         controls.  ``None``: not checked (too large to condense, or not from
         :func:`msmpc.solve`).
+    kkt : KKTPoint or None
+        The QP as stated and the primal-dual point the residuals were computed from (no
+        copies: the QP's own matrices), so the certificate can be recomputed anywhere —
+        :func:`msmpc.load` does.  ``None`` in files written before plans kept it.
     """
 
     x: np.ndarray
@@ -86,6 +101,7 @@ class Plan:
     gradient_scale: float = 1.0  # unused since the residuals are relative (old files load)
     certificate_tol: float = FEASIBILITY_TOL
     unique: bool | None = None
+    kkt: KKTPoint | None = None
 
     def __repr__(self) -> str:
         return short_repr(
@@ -231,7 +247,51 @@ class Plan:
             slack_owner=idx.slack_owner,
             weights=problem.tree.weights,
             z=z,
+            kkt=KKTPoint.of(qp, b, z, y, lam, mu),
         )
+
+    @classmethod
+    def from_saved(cls, fields: dict[str, Any], where: str = "plan") -> Plan:
+        """Rebuild a plan read from a file, its certificate recomputed, never the file's.
+
+        The residuals are recomputed from the stored QP and point (:class:`KKTPoint`), and
+        ``x``, ``u``, ``slack``, ``z`` and ``objective`` are re-derived from that point, so
+        no edit of the file can make a plan claim more than its data show: a file that says
+        ``"optimal"`` for a point whose residuals do not hold loads as ``"inaccurate"``.  A
+        claim the file gives no means to check — an ``"optimal"`` without a stored QP (files
+        written before plans kept one), an ``"infeasible"`` or ``"unbounded"`` verdict (its
+        certificate is not stored) — loads as ``"unverified"``; the saved status is kept in
+        ``solver_status``.  The certificate is of the QP in the file: to hold a plan to
+        *your* problem, solve it again.  ``scenario_costs`` and ``weights`` are the file's.
+        """
+        plan = cls(**fields)
+        tol = plan.certificate_tol
+        if not (isinstance(tol, float) and 0.0 < tol < 1.0):
+            raise ValidationError(f"{where}: certificate_tol must lie in (0, 1), got {tol!r}")
+        point = plan.kkt
+        if point is None:
+            return plan._unverified("the file holds no QP to recompute its certificate from")
+        point.check(f"{where}: kkt")
+        res = point.residuals()
+        z = point.z
+        status, solver_status = plan.status, plan.solver_status
+        if status == "optimal" and not res.holds(tol):
+            status, solver_status = "inaccurate", f"{solver_status}; {res.describe(tol)}"
+        recomputed = replace(
+            plan, x=z[point.x_index], u=z[point.u_index], slack=z[point.slack_index], z=z,
+            objective=point.objective(), primal_residual=res.primal, dual_residual=res.dual,
+            complementarity=res.complementarity, status=status, solver_status=solver_status,
+        )  # fmt: skip
+        if status in ("infeasible", "unbounded"):
+            return recomputed._unverified("the file holds no certificate of the verdict")
+        return recomputed
+
+    def _unverified(self, why: str) -> Plan:
+        """Return the plan with a claim it cannot back demoted to ``"unverified"``."""
+        if self.status not in _CLAIMS:
+            return self
+        note = f"saved as {self.status!r}, not re-certified: {why}"
+        return replace(self, status=UNVERIFIED, solver_status=f"{self.solver_status}; {note}")
 
 
 def scenario_costs(

@@ -19,6 +19,7 @@ from .diagnostics import raise_for_status as raise_for_status
 from .equilibration import Equilibration as Equilibration
 from .equilibration import equilibrate as equilibrate
 from .equilibration import is_well_scaled as is_well_scaled
+from .kkt_point import KKTPoint as KKTPoint
 from .reduced import ReducedQP as ReducedQP
 from .reduced import ReducedSolution as ReducedSolution
 from .reduced import observed_states as observed_states
@@ -33,6 +34,7 @@ __all__ = [
     "FEASIBILITY_TOL",
     "CondensedQP",
     "Equilibration",
+    "KKTPoint",
     "KKTResiduals",
     "QPIndex",
     "ReducedQP",
