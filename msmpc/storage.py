@@ -29,7 +29,7 @@ import numpy as np
 from ._version import __version__
 from .errors import ValidationError
 
-__all__ = ["FORMAT_VERSION", "MAX_MEMBER_BYTES", "load", "register", "save"]
+__all__ = ["FORMAT_VERSION", "MAX_MEMBER_BYTES", "check_fields", "load", "register", "save"]
 
 #: Version of the file layout; files of a newer version are refused.
 FORMAT_VERSION = 1
@@ -287,6 +287,79 @@ def load(path: Any) -> Any:
     return _build(cls, values, path)
 
 
+def check_fields(cls: type, values: dict[str, Any], where: str) -> None:
+    """Refuse decoded fields that do not fit ``cls``: their types and their arrays' shapes.
+
+    Types are checked against the field annotations (arrays must hold numbers, booleans or
+    strings); shapes against the class's ``SAVED_SHAPES``, a mapping of field name to a
+    tuple of dimension names — a name binds to the size it first meets, ``"name+1"`` is
+    one more, an int is fixed — so the arrays of one result agree with each other.
+    """
+    import typing
+
+    hints = typing.get_type_hints(cls)
+    for name, value in values.items():
+        if name in hints and not _fits(value, hints[name]):
+            raise ValidationError(
+                f"{where}: field {name!r} of {cls.__name__} holds a value of type "
+                f"{type(value).__name__!r}, not {_hint_name(hints[name])}; the file is corrupted"
+            )
+    sizes: dict[str, int] = {}
+    for name, dims in getattr(cls, "SAVED_SHAPES", {}).items():
+        value = values.get(name)
+        if isinstance(value, np.ndarray) and not _shape_fits(value.shape, dims, sizes):
+            raise ValidationError(
+                f"{where}: field {name!r} of {cls.__name__} has shape {value.shape}, which "
+                f"does not fit {tuple(dims)} with {sizes}; the file is corrupted"
+            )
+
+
+def _hint_name(hint: Any) -> str:
+    return hint.__name__ if isinstance(hint, type) else str(hint).replace("numpy.", "np.")
+
+
+def _fits(value: Any, hint: Any) -> bool:
+    """Whether ``value`` fits the annotation ``hint`` (containers: their own type only)."""
+    import types
+    import typing
+
+    origin = typing.get_origin(hint)
+    if hint is Any:
+        return True
+    if origin in (typing.Union, types.UnionType):
+        return any(_fits(value, arg) for arg in typing.get_args(hint))
+    if hint is type(None):
+        return value is None
+    if hint is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    if hint is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if hint is np.ndarray:
+        return isinstance(value, np.ndarray) and value.dtype.kind in "biufcU"
+    if origin is tuple and typing.get_args(hint)[1:] == (Ellipsis,):
+        item = typing.get_args(hint)[0]
+        return isinstance(value, tuple) and all(_fits(v, item) for v in value)
+    if origin is not None:
+        return isinstance(value, origin)
+    return isinstance(value, hint) if isinstance(hint, type) else True
+
+
+def _shape_fits(shape: tuple[int, ...], dims: Any, sizes: dict[str, int]) -> bool:
+    """Whether ``shape`` fits the named dimensions ``dims`` (binding new names in ``sizes``)."""
+    if len(shape) != len(dims):
+        return False
+    for size, dim in zip(shape, dims, strict=True):
+        if isinstance(dim, int):
+            if size != dim:
+                return False
+            continue
+        name, _, extra = dim.partition("+")
+        offset = int(extra or 0)
+        if sizes.setdefault(name, size - offset) != size - offset:
+            return False
+    return True
+
+
 def _check_format(meta: dict, path: Path) -> None:
     if not isinstance(meta.get("format"), int) or meta["format"] > FORMAT_VERSION:
         raise ValidationError(
@@ -311,6 +384,7 @@ def _build(cls: type, values: dict, path: Path) -> Any:
             f"{path}: the fields {sorted(set(values) ^ set(fields))} do not match "
             f"{cls.__name__}; the file is corrupted or from another msmpc"
         )
+    check_fields(cls, values, str(path))
     rebuild = getattr(cls, "from_saved", None)  # a type that re-derives what it states
     try:
         return cls(**values) if rebuild is None else rebuild(values, str(path))

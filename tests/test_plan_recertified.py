@@ -171,3 +171,28 @@ def test_controller_plans_in_odd_units_load_certified(tmp_path, solver):
     assert plan.is_optimal() and loaded.is_optimal()
     assert np.array_equal(loaded.u, plan.u)
     assert loaded.primal_residual == plan.primal_residual
+
+
+@pytest.mark.parametrize(
+    "edit, match",
+    [
+        (lambda f: f.__setitem__("status", {"int": 5}), "'status' of Plan holds .* 'int', not str"),
+        (lambda f: f.__setitem__("objective", {"value": "1"}), "'objective' .* not float"),
+        (lambda f: f.__setitem__("unique", {"value": "yes"}), "'unique' .* not bool | None"),
+        (lambda f: f.__setitem__("weights", f["z"]), r"'weights' of Plan has shape \(20,\)"),
+        (lambda f: f.__setitem__("slack_owner", {"value": "x"}), "'slack_owner' .* ndarray"),
+    ],
+)
+def test_fields_of_the_wrong_type_or_shape_are_refused(tmp_path, edit, match):
+    path = msmpc.solve(problem(), [0.5, 0.0]).save(tmp_path / "plan.npz")
+    with pytest.raises(msmpc.ValidationError, match=match):
+        msmpc.load(rewrite(path, tmp_path / "edited.npz", edit))
+
+
+def test_a_closed_loop_whose_arrays_disagree_is_refused(tmp_path):
+    res = msmpc.closed_loop(SYS, msmpc.MPC(problem()), [0.5, 0.0], steps=5)
+    path = res.save(tmp_path / "loop.npz")
+    assert msmpc.load(path).steps == 5
+    shorter = rewrite(path, tmp_path / "edited.npz", arrays={"solve_time": lambda t: t[:-1]})
+    with pytest.raises(msmpc.ValidationError, match=r"'solve_time' .* shape \(4,\)"):
+        msmpc.load(shorter)

@@ -12,7 +12,7 @@ hand-computed offsets.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -80,6 +80,12 @@ class Plan:
         copies: the QP's own matrices), so the certificate can be recomputed anywhere —
         :func:`msmpc.load` does.  ``None`` in files written before plans kept it.
     """
+
+    #: How the arrays' dimensions agree (checked on loading, :func:`msmpc.storage.check_fields`).
+    SAVED_SHAPES: ClassVar[dict[str, tuple]] = {
+        "x": ("S", "N+1", "nx"), "u": ("S", "n_controls", "nu"), "scenario_costs": ("S",),
+        "weights": ("S",), "slack": ("n_slack",), "slack_owner": ("n_slack", 4), "z": ("n",),
+    }  # fmt: skip
 
     x: np.ndarray
     u: np.ndarray

@@ -44,7 +44,7 @@ import functools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -97,6 +97,13 @@ class CampaignResult:
     settings : dict
         Campaign settings (steps, number of loops, batch size, executor kind).
     """
+
+    #: How the arrays' dimensions agree (checked on loading, :func:`msmpc.storage.check_fields`).
+    SAVED_SHAPES: ClassVar[dict[str, tuple]] = {
+        "x": ("n", "steps+1", "nx"), "u": ("n", "steps", "nu"), "cost": ("n",),
+        "violation": ("n",), "violation_steps": ("n",), "fallback_steps": ("n",),
+        "settling_step": ("n",), "step_time": ("n", "steps"),
+    }  # fmt: skip
 
     x: np.ndarray
     u: np.ndarray

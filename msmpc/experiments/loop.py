@@ -12,7 +12,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -58,6 +58,14 @@ class ClosedLoopResult:
     y : ndarray, shape (steps, ny), or None
         With an estimator: the measurements :math:`y_k`.
     """
+
+    #: How the arrays' dimensions agree (checked on loading, :func:`msmpc.storage.check_fields`).
+    SAVED_SHAPES: ClassVar[dict[str, tuple]] = {
+        "x": ("steps+1", "nx"), "u": ("steps", "nu"), "solve_time": ("steps",),
+        "setup_time": ("steps",), "step_time": ("steps",), "fallback": ("steps",),
+        "iterations": ("steps",), "x_ref": ("steps", "nx"), "disturbance": ("steps", "nw"),
+        "x_estimate": ("steps", "nx"), "y": ("steps", "ny"),
+    }  # fmt: skip
 
     x: np.ndarray
     u: np.ndarray

@@ -31,7 +31,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -102,6 +102,11 @@ class SimulationCampaignResult:
     settings : dict
         Campaign settings (plants, batch size, executor kind, and the caller's own).
     """
+
+    #: How the arrays' dimensions agree (checked on loading, :func:`msmpc.storage.check_fields`).
+    SAVED_SHAPES: ClassVar[dict[str, tuple]] = {
+        "t": ("m",), "x": ("n", "m", "nx"), "parameters": ("n", "d"), "x0": ("n", "nx"),
+    }  # fmt: skip
 
     t: np.ndarray
     x: np.ndarray
