@@ -1,6 +1,8 @@
 """Tree QPs: assembly, per-step data, transforms, certificates and diagnostics.
 
-The transforms are the condensed, reduced and equilibrated forms of a tree QP.
+The transforms — equilibrated, reduced, condensed and node forms of a tree QP — are one
+family (:mod:`msmpc.qp.transforms`): each says where it applies, maps the QP forward and
+maps answers back, primal and multipliers, and they compose (:func:`solve_through`).
 
 Imports only :mod:`msmpc.problem`, :mod:`msmpc.model` and the root utilities; no solver.
 """
@@ -28,6 +30,9 @@ from .stepping import BOUND_KEYS as BOUND_KEYS
 from .stepping import StepData as StepData
 from .stepping import step_data as step_data
 from .stepping import step_qp as step_qp
+from .transforms import QPTransform as QPTransform
+from .transforms import StandardQP as StandardQP
+from .transforms import solve_through as solve_through
 
 __all__ = [
     "BOUND_KEYS",
@@ -37,8 +42,10 @@ __all__ = [
     "KKTPoint",
     "KKTResiduals",
     "QPIndex",
+    "QPTransform",
     "ReducedQP",
     "ReducedSolution",
+    "StandardQP",
     "StepData",
     "TreeQP",
     "assemble",
@@ -51,6 +58,7 @@ __all__ = [
     "observed_states",
     "raise_for_status",
     "reduce_qp",
+    "solve_through",
     "step_data",
     "step_qp",
 ]

@@ -37,7 +37,7 @@ import threading
 import weakref
 from dataclasses import dataclass, field, replace
 from functools import cached_property
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import scipy.sparse as sp
@@ -54,6 +54,7 @@ __all__ = [
     "condense_qp",
     "condensed_size",
     "constraint_keys",
+    "equality_multipliers",
     "shift_map",
     "state_recursion",
 ]
@@ -90,7 +91,14 @@ class CondensedQP:
         Number of ``G`` rows at the top of ``C``.
     positive_definite : bool
         Whether ``H`` is positive definite (Cholesky diagonal ratio above :data:`RANK_TOL`).
+
+    Notes
+    -----
+    A member of the transform family (:mod:`msmpc.qp.transforms`).
     """
+
+    #: The name of this transform in :data:`msmpc.qp.transforms.TRANSFORMS`.
+    name: ClassVar[str] = "condense"
 
     H: np.ndarray
     C: np.ndarray
@@ -178,6 +186,36 @@ class CondensedQP:
         self._cache["b"] = (b[:n_x].copy(), out, shared)
         return out
 
+    # ---- the transform family ------------------------------------------------------------
+    def applies_to(self, qp: TreeQP, b: Any = None) -> bool:
+        """Whether ``qp`` has this condensation's matrices (the same objects, or equal)."""
+        own = self.qp
+        return all(
+            a is c or (a.shape == c.shape and (a != c).nnz == 0)
+            for a, c in ((qp.P, own.P), (qp.A, own.A), (qp.G, own.G))
+        )
+
+    def forward(self, qp: TreeQP, b: np.ndarray) -> tuple[Any, np.ndarray]:
+        """Return the condensed QP (a dense :class:`~msmpc.qp.transforms.StandardQP`)."""
+        from ._standard import StandardQP
+
+        f, lower, upper = self.step_vectors(qp, b)
+        nw = self.n_variables
+        empty = np.zeros(0)
+        condensed = StandardQP(
+            P=self.H, q=f, A=np.zeros((0, nw)), b=empty, G=self.C, h_l=lower[nw:],
+            h_u=upper[nw:], lb=lower[:nw], ub=upper[:nw],
+        )  # fmt: skip
+        return condensed, empty
+
+    def inverse(self, qp: TreeQP, b: np.ndarray, point: Any) -> Any:
+        """Map a point ``(w, -, lam, mu)`` of the condensed QP to ``qp``: primal and multipliers."""
+        from ._standard import with_point
+
+        z = self.primal(point.z, b)
+        y, lam, mu = self.multipliers(qp, z, point.mu, point.lam)
+        return with_point(point, z, y, lam, mu)
+
     # ---- recovery ------------------------------------------------------------------------
     def primal(self, w: np.ndarray, b: np.ndarray) -> np.ndarray:
         """QP variables :math:`z = T w + Z b` of a condensed solution ``w``."""
@@ -244,6 +282,24 @@ def dependent_factor(qp: TreeQP, free: np.ndarray) -> tuple[Any, np.ndarray]:
     return spla.splu(qp.A[:, dep].tocsc()), dep
 
 
+def equality_multipliers(
+    qp: TreeQP, z: np.ndarray, lam: np.ndarray, mu: np.ndarray, factor: tuple[Any, np.ndarray]
+) -> np.ndarray:
+    r"""Equality multipliers from the stationarity of the dependent variables.
+
+    :math:`A_D^\top y = -(Pz + q + G^\top\lambda + \mu)_D` with ``factor`` the
+    :func:`dependent_factor` ``(LU of A_D, D)`` of ``qp`` (states and copies).
+    """
+    lu, dep = factor
+    grad = qp.P @ z + qp.q + mu
+    if lam.size:
+        grad += qp.G.T @ lam
+    y = np.zeros(qp.n_equalities)
+    if dep.size:
+        y[:] = lu.solve(-grad[dep], trans="T")
+    return y
+
+
 def map_multipliers(
     qp: TreeQP, group, state_rows, n_g: int, factor, z: np.ndarray, lam_w, lam_c
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -292,13 +348,23 @@ def _group_bound_multipliers(qp: TreeQP, group: np.ndarray, lam_w: np.ndarray) -
 
 
 def _tie_groups(qp: TreeQP, n_x_rows: int) -> np.ndarray:
-    """Component label of each input variable under the tie rows (rows past ``n_x_rows``)."""
+    r"""Component label of each input variable under the tie rows (rows past ``n_x_rows``).
+
+    A tie row is :math:`c\,(u_a - u_b) = 0` for any :math:`c \ne 0` (an equilibrated QP
+    scales it), so its two variables are copies.
+    """
     n = qp.n_variables
     ties = qp.A[n_x_rows:].tocsr()
     if ties.shape[0]:
         ties.sort_indices()
-        if np.any(np.diff(ties.indptr) != 2) or not np.allclose(np.abs(ties.data), 1.0):
-            raise ValidationError("internal: tie rows must be u_a - u_b = 0")  # pragma: no cover
+        pairs = ties.data.reshape(-1, 2) if np.all(np.diff(ties.indptr) == 2) else None
+        if pairs is None or not (
+            np.all(pairs[:, 0] != 0)
+            and np.allclose(pairs[:, 0], -pairs[:, 1], rtol=1e-12, atol=0.0)
+        ):
+            raise ValidationError(
+                "internal: tie rows must be c (u_a - u_b) = 0"
+            )  # pragma: no cover
         cols = ties.indices.reshape(-1, 2)
         adj = sp.coo_matrix((np.ones(cols.shape[0]), (cols[:, 0], cols[:, 1])), shape=(n, n))
     else:
@@ -508,7 +574,7 @@ def condense_qp(qp: TreeQP) -> CondensedQP:
     qp : TreeQP
         An assembled tree QP (:func:`msmpc.qp.assemble`, :func:`msmpc.qp.step_qp`); only its
         matrices and the structure of its index are used — the vectors are data of each
-        solve (:meth:`CondensedQP.linear_term`, :meth:`CondensedQP.bounds`).
+        solve (:meth:`CondensedQP.step_vectors`).
 
     Returns
     -------

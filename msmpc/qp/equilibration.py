@@ -33,9 +33,10 @@ get the equilibrated QP.
 
 from __future__ import annotations
 
+import weakref
 import zlib
-from dataclasses import dataclass
-from typing import Any
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
 
 import numpy as np
 import scipy.sparse as sp
@@ -98,7 +99,18 @@ class Equilibration:
         Cost factor :math:`c`.
     P, A, G : scipy.sparse.csc_matrix
         The scaled matrices :math:`cDPD`, :math:`EAD`, :math:`FGD`.
+    source : tuple of weak references
+        To the matrices ``P, A, G`` these factors scaled (empty: not known), so
+        :meth:`applies_to` can tell their QP from another of the same shapes.
+
+    Notes
+    -----
+    A member of the transform family (:mod:`msmpc.qp.transforms`): :meth:`forward` is
+    :meth:`scale` at :meth:`magnitude`, :meth:`inverse` is :meth:`unscale`.
     """
+
+    #: The name of this transform in :data:`msmpc.qp.transforms.TRANSFORMS`.
+    name: ClassVar[str] = "equilibrate"
 
     d: np.ndarray
     e: np.ndarray
@@ -107,6 +119,21 @@ class Equilibration:
     P: sp.csc_matrix
     A: sp.csc_matrix
     G: sp.csc_matrix
+    source: tuple = field(default=(), repr=False)
+
+    def applies_to(self, qp: Any, b: Any = None) -> bool:
+        """Whether ``qp`` has the matrices these factors scaled (``rescaled`` for others)."""
+        if self.source:
+            return all(r() is m for r, m in zip(self.source, (qp.P, qp.A, qp.G), strict=True))
+        return (qp.P.shape, qp.A.shape, qp.G.shape) == (self.P.shape, self.A.shape, self.G.shape)
+
+    def forward(self, qp: Any, b: np.ndarray) -> tuple[Any, np.ndarray]:
+        """Return the scaled tree QP and right-hand side (:meth:`scale` at :meth:`magnitude`)."""
+        return self.scale(qp, b, self.magnitude(qp, b))
+
+    def inverse(self, qp: Any, b: np.ndarray, point: Any) -> Any:
+        """Map a point of the scaled QP back to ``qp``'s units (:meth:`unscale`)."""
+        return self.unscale(point, self.magnitude(qp, b))
 
     def magnitude(self, qp: Any, b: np.ndarray) -> float:
         r""":math:`\sigma`: the size of the solution as the data state it (a power of two).
@@ -186,7 +213,7 @@ class Equilibration:
         return Equilibration(
             d=self.d, e=self.e, f=self.f, cost=self.cost, P=P,
             A=self.A if same("A") else _scaled(qp.A, e_exp, d_exp),
-            G=self.G if same("G") else _scaled(qp.G, f_exp, d_exp),
+            G=self.G if same("G") else _scaled(qp.G, f_exp, d_exp), source=_refs(qp),
         )  # fmt: skip
 
     def unscale(self, sol: Any, sigma: float) -> Any:
@@ -467,8 +494,16 @@ def equilibrate(
     P = sp.csc_matrix((cost * P.data, P.indices, P.indptr), shape=P.shape)
     return Equilibration(
         d=d, e=np.exp2(e_exp), f=np.exp2(f_exp), cost=cost, P=P,
-        A=_scaled(qp.A, e_exp, d_exp), G=_scaled(qp.G, f_exp, d_exp),
+        A=_scaled(qp.A, e_exp, d_exp), G=_scaled(qp.G, f_exp, d_exp), source=_refs(qp),
     )  # fmt: skip
+
+
+def _refs(qp: Any) -> tuple:
+    """Weak references to ``qp``'s matrices (empty for matrices that take none)."""
+    try:
+        return tuple(weakref.ref(m) for m in (qp.P, qp.A, qp.G))
+    except TypeError:
+        return ()
 
 
 @dataclass(frozen=True, eq=False)

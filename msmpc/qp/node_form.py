@@ -38,7 +38,7 @@ with the reason when a QP has couplings no tree can hold (move blocking, a trape
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import scipy.sparse as sp
@@ -46,7 +46,7 @@ from scipy.sparse.csgraph import connected_components
 
 from .assembly import TreeQP
 
-__all__ = ["NodeForm", "NodeVectors", "node_form", "node_form_reason"]
+__all__ = ["NodeForm", "NodeQP", "NodeVectors", "node_form", "node_form_reason"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -61,6 +61,14 @@ class NodeVectors:
     e: np.ndarray
     d: np.ndarray
     beta: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class NodeQP:
+    """A node form with one solve's vectors: what :meth:`NodeForm.forward` hands a solver."""
+
+    form: NodeForm
+    vectors: NodeVectors
 
 
 @dataclass(frozen=True, eq=False)
@@ -87,7 +95,16 @@ class NodeForm:
         Row of ``G`` of each node row.
     bvar : ndarray of int, shape (n_bounds,)
         QP variable of each bound.
+
+    Notes
+    -----
+    A member of the transform family (:mod:`msmpc.qp.transforms`).  A point of the node
+    form is ``(v, -, lam_r, lam_b)``: the flat node vector, the multipliers of the node
+    rows and those of the single-entry bound rows :math:`\sigma_j v_{i_j} \le \beta_j`.
     """
+
+    #: The name of this transform in :data:`msmpc.qp.transforms.TRANSFORMS`.
+    name: ClassVar[str] = "node_form"
 
     parent: np.ndarray
     stage: np.ndarray
@@ -160,6 +177,29 @@ class NodeForm:
     def bound_multipliers(self, lam_b: np.ndarray, n: int) -> np.ndarray:
         """Bound multipliers ``mu`` of the QP (positive on upper bounds) from ``lam_b``."""
         return np.bincount(self.bvar, weights=self.bsgn * lam_b, minlength=n)
+
+    def forward(self, qp: TreeQP, b: np.ndarray) -> tuple[NodeQP, np.ndarray]:
+        """Return this form with ``qp``'s vectors and ``b`` scattered into it (:meth:`vectors`)."""
+        return NodeQP(self, self.vectors(qp, b)), b
+
+    def inverse(self, qp: TreeQP, b: np.ndarray, point: Any) -> Any:
+        """Map a node-form point ``(v, -, lam_r, lam_b)`` to ``qp``: primal and multipliers.
+
+        ``z`` copies the node vector, ``lam`` and ``mu`` scatter the rows' and bounds'
+        multipliers, and ``y`` solves the stationarity of the eliminated variables
+        (:func:`~msmpc.qp.condensed.equality_multipliers`).
+        """
+        from ._standard import with_point
+        from .condensed import dependent_factor, equality_multipliers, free_variables
+
+        z = self.primal(point.z)
+        lam = np.zeros(qp.n_inequalities)
+        lam[self.row_of] = point.lam
+        mu = self.bound_multipliers(point.mu, qp.n_variables)
+        factor = self._maps.get("dependent")
+        if factor is None:  # the form's matrices are fixed (matrix_ids): one factor
+            factor = self._maps["dependent"] = dependent_factor(qp, free_variables(qp)[0])
+        return with_point(point, z, equality_multipliers(qp, z, lam, mu, factor), lam, mu)
 
 
 def node_form_reason(qp: TreeQP, b: np.ndarray | None = None) -> str | None:

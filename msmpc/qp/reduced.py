@@ -34,7 +34,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 from functools import cached_property
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import scipy.sparse as sp
@@ -90,7 +90,14 @@ class ReducedQP:
         QP indices of the eliminated states.
     state_rows : ndarray of int
         The bounded states (a subset of ``observed``).
+
+    Notes
+    -----
+    A member of the transform family (:mod:`msmpc.qp.transforms`).
     """
+
+    #: The name of this transform in :data:`msmpc.qp.transforms.TRANSFORMS`.
+    name: ClassVar[str] = "reduce"
 
     P: sp.csc_matrix
     A: sp.csc_matrix
@@ -130,8 +137,11 @@ class ReducedQP:
         """Nonzeros of the reduced QP's matrices (``P`` upper triangle, ``A``, ``G``)."""
         return int(self.P.nnz + self.A.nnz + self.G.nnz)
 
-    def applies_to(self, qp: TreeQP) -> bool:
-        """Whether ``qp``'s vectors keep the eliminated states unobserved (``q`` zero there)."""
+    def applies_to(self, qp: TreeQP, b: Any = None) -> bool:
+        """Whether ``qp``'s vectors keep the eliminated states unobserved (``q`` zero there).
+
+        ``qp`` must have the matrices this reduction was built from (or equal ones).
+        """
         hit = self._cache.get("applies")
         if hit is None or not (hit[0] is qp.q or np.array_equal(hit[0], qp.q)):
             hit = self._cache["applies"] = (qp.q, not np.any(qp.q[self.eliminated]))
@@ -158,6 +168,34 @@ class ReducedQP:
             "x_l": np.concatenate([w_lo, qp.lb[self.observed]]),
             "x_u": np.concatenate([w_up, qp.ub[self.observed]]),
         }
+
+    def forward(self, qp: TreeQP, b: np.ndarray) -> tuple[Any, np.ndarray]:
+        """Return the reduced QP as a :class:`~msmpc.qp.transforms.StandardQP` and its ``b``."""
+        from ._standard import StandardQP
+
+        vec = self.vectors(qp, b)
+        m = self.n_g
+        reduced = StandardQP(
+            P=self.full_hessian(), q=vec["c"], A=self.A, b=np.asarray(vec["b"]), G=self.G,
+            h_l=vec["h_l"] if m else np.zeros(0), h_u=vec["h_u"] if m else np.zeros(0),
+            lb=vec["x_l"], ub=vec["x_u"],
+        )  # fmt: skip
+        return reduced, reduced.b
+
+    def inverse(self, qp: TreeQP, b: np.ndarray, point: Any) -> Any:
+        """Map a point ``(v, y, lam, mu)`` of the reduced QP to ``qp``: primal and multipliers."""
+        from ._standard import with_point
+
+        z = self.primal(point.z, b)
+        y, lam, mu = self.multipliers(qp, z, point.lam, point.mu)
+        return with_point(point, z, y, lam, mu)
+
+    def full_hessian(self) -> sp.csc_matrix:
+        """Return the reduced Hessian in full (``P`` holds its upper triangle, PIQP's form)."""
+        P = self._cache.get("P_full")
+        if P is None:
+            P = self._cache["P_full"] = (self.P + sp.triu(self.P, k=1).T).tocsc()
+        return P
 
     def _gathered(self, q: np.ndarray) -> np.ndarray:
         r"""Return :math:`M^\top q`: each reduced variable's sum of its QP variables' entries."""
@@ -252,9 +290,7 @@ class ReducedSolution(LazyMultipliers):
         from .certificate import reduced_frame
 
         red = self.reduced
-        P = red._cache.get("P_full")
-        if P is None:  # PIQP takes the upper triangle; the certificate the whole Hessian
-            P = red._cache["P_full"] = (red.P + sp.triu(red.P, k=1).T).tocsc()
+        P = red.full_hessian()  # PIQP takes the upper triangle; the certificate the whole one
         view = SimpleNamespace(
             P=P, q=self.c, A=red.A, G=red.G, lb=self.lower, ub=self.upper,
             h=self.h if self.h is not None else np.zeros(0),

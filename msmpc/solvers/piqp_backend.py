@@ -15,7 +15,14 @@ from ..qp.diagnostics import raise_empty_bounds
 from ..qp.equilibration import Equilibration
 from .solution import QPSolution
 
-__all__ = ["PIQP_STATUS", "PIQPWorkspace", "equilibration_for", "new_piqp_solver", "scaled_qp"]
+__all__ = [
+    "PIQP_STATUS",
+    "PIQPWorkspace",
+    "equilibration_for",
+    "new_piqp_solver",
+    "scaled_qp",
+    "solve_standard",
+]
 
 
 PIQP_STATUS = {
@@ -295,6 +302,39 @@ class PIQPWorkspace:
             setup_time=t1 - t0,
             iterations=int(res.info.iter),
         )
+
+
+def solve_standard(qp: Any, b: np.ndarray, **settings: Any) -> QPSolution:
+    """Solve a :class:`~msmpc.qp.transforms.StandardQP` (or a tree QP) once with PIQP.
+
+    The solver of the last form of :func:`msmpc.qp.transforms.solve_through` chains:
+    dense matrices (a condensed QP) are handed over sparse, the Hessian's upper triangle
+    taken; a :class:`~msmpc.qp.TreeQP`'s rows are one-sided (``h_l = -inf``).  ``settings``
+    are PIQP settings (unknown names raise).  No certificate: map the answer back and
+    certify it on the tree QP.
+    """
+    t0 = time.perf_counter()
+    PIQPWorkspace(**settings)  # validates the settings' names
+    h_u = qp.h_u if hasattr(qp, "h_u") else qp.h
+    h_l = qp.h_l if hasattr(qp, "h_l") else np.full(h_u.size, -np.inf)
+    m = h_u.size
+    solver = new_piqp_solver({"verbose": False, **settings})
+    solver.setup(
+        P=sp.triu(sp.csc_matrix(qp.P)).tocsc(), c=qp.q, A=sp.csc_matrix(qp.A), b=b,
+        G=sp.csc_matrix(qp.G) if m else None, h_l=h_l if m else None, h_u=h_u if m else None,
+        x_l=qp.lb, x_u=qp.ub,
+    )  # fmt: skip
+    t1 = time.perf_counter()
+    status = solver.solve()
+    t2 = time.perf_counter()
+    res = solver.result
+    raw = status.name
+    return QPSolution(
+        z=np.array(res.x), y=np.array(res.y),
+        lam=(np.asarray(res.z_u) - np.asarray(res.z_l)) if m else np.zeros(0),
+        mu=np.asarray(res.z_bu) - np.asarray(res.z_bl), status=PIQP_STATUS.get(raw, "failed"),
+        solver_status=raw, solve_time=t2 - t1, setup_time=t1 - t0, iterations=int(res.info.iter),
+    )  # fmt: skip
 
 
 def equilibration_for(

@@ -28,17 +28,17 @@ couple of iterations at best and loses robustness (measured: ``benchmarks/tree_s
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
 from ..errors import UnknownOptionError, ValidationError
 from ..qp.assembly import TreeQP
-from ..qp.condensed import dependent_factor, free_variables
-from ..qp.node_form import NodeForm, node_form, node_form_reason
+from ..qp.node_form import NodeForm, NodeQP, node_form, node_form_reason
 from .solution import FAILED, MAX_ITER, OPTIMAL, QPSolution
 
-__all__ = ["TREE_DEFAULTS", "TreeWorkspace"]
+__all__ = ["TREE_DEFAULTS", "TreeWorkspace", "solve_node_qp"]
 
 #: Default settings of :class:`TreeWorkspace` (module docstring).
 TREE_DEFAULTS: dict[str, Any] = {"eps_abs": 1e-10, "eps_rel": 1e-9, "eps_gap": 1e-14,
@@ -77,8 +77,6 @@ class TreeWorkspace:
     def __init__(self, **settings: Any) -> None:
         self.settings = _checked_settings(settings)
         self._form: NodeForm | None = None
-        self._factor: Any = None
-        self._factor_ids: tuple[int, int] | None = None
         self._reason: tuple[tuple[int, int, int], str] | None = None
         self.n_setups = 0
         self.n_updates = 0
@@ -113,37 +111,32 @@ class TreeWorkspace:
         if form is None:
             reason = self._reason[1] if self._reason else "no node form"
             return _failed(qp, f"tree: {reason}", time.perf_counter() - t0)
-        vec = form.vectors(qp, b)
+        node_qp, _ = form.forward(qp, b)
         t1 = time.perf_counter()
-        st = self.settings
-        scale = max(float(np.abs(form.H).max(initial=0.0)), 1.0)
-        status, iters, v, _pi, lam_r, lam_b = _run(form, vec, st, st["delta"] * scale)
+        point = solve_node_qp(node_qp, self.settings)
         t2 = time.perf_counter()
-        z = form.primal(v)
-        lam = np.zeros(qp.n_inequalities)
-        lam[form.row_of] = lam_r
-        mu = form.bound_multipliers(lam_b, qp.n_variables)
-        y = self._equality_multipliers(qp, z, lam, mu)
-        word = {0: OPTIMAL, 1: MAX_ITER}.get(status, FAILED)
-        raw = {0: "converged", 1: "max_iter"}.get(status, "numerical trouble")
-        return QPSolution(z=z, y=y, lam=lam, mu=mu, status=word, solver_status=f"tree: {raw}",
-                          solve_time=t2 - t1, setup_time=t1 - t0 + time.perf_counter() - t2,
-                          iterations=int(iters))  # fmt: skip
+        back = form.inverse(qp, b, point)
+        return replace(back, setup_time=t1 - t0 + time.perf_counter() - t2)
 
-    def _equality_multipliers(self, qp: TreeQP, z, lam, mu) -> np.ndarray:
-        r""":math:`A_D^\top y = -(Pz + q + G^\top\lambda + \mu)_D` (states and copies)."""
-        ids = (id(qp.A), qp.n_variables)
-        if self._factor_ids != ids:
-            self._factor = dependent_factor(qp, free_variables(qp)[0])
-            self._factor_ids = ids
-        lu, dep = self._factor
-        grad = qp.P @ z + qp.q + mu
-        if lam.size:
-            grad += qp.G.T @ lam
-        y = np.zeros(qp.n_equalities)
-        if dep.size:
-            y[:] = lu.solve(-grad[dep], trans="T")
-        return y
+
+def solve_node_qp(node_qp: NodeQP, settings: dict[str, Any] | None = None) -> QPSolution:
+    """Solve a node-form QP (:meth:`~msmpc.qp.node_form.NodeForm.forward`) by the tree IPM.
+
+    The answer is a point of the node form, ``(v, pi, lam_r, lam_b)`` as ``z, y, lam, mu``
+    (:meth:`~msmpc.qp.node_form.NodeForm.inverse` maps it to the tree QP), with the
+    status word (``"optimal"``, ``"max_iter"``, ``"failed"``), iterations and solve time.
+    ``settings`` as :class:`TreeWorkspace`'s (the defaults when None).
+    """
+    st = _checked_settings(settings or {})
+    form, vec = node_qp.form, node_qp.vectors
+    t0 = time.perf_counter()
+    scale = max(float(np.abs(form.H).max(initial=0.0)), 1.0)
+    status, iters, v, pi, lam_r, lam_b = _run(form, vec, st, st["delta"] * scale)
+    word = {0: OPTIMAL, 1: MAX_ITER}.get(status, FAILED)
+    raw = {0: "converged", 1: "max_iter"}.get(status, "numerical trouble")
+    return QPSolution(z=v, y=pi, lam=lam_r, mu=lam_b, status=word, solver_status=f"tree: {raw}",
+                      solve_time=time.perf_counter() - t0, setup_time=0.0,
+                      iterations=int(iters))  # fmt: skip
 
 
 def _run(form: NodeForm, vec: Any, st: dict[str, Any], delta: float) -> tuple:
