@@ -162,7 +162,9 @@ def main() -> None:
     print(f"median step {1e3 * np.median(result.step_time):.2f} ms "
           f"(linearisation {1e3 * np.median(ctrl.linearize_time):.2f} ms)")  # fmt: skip
     args.out.mkdir(parents=True, exist_ok=True)
-    path = result.plot(args.out / "cstr_closed_loop.png")
+    path = args.out / "cstr_closed_loop.png"
+    result.plot(path, time_unit="h", state_labels=["$C_a$", "$C_b$", "$T_R$", "$T_K$"],
+                input_labels=["$F$", r"$\dot Q$"])  # fmt: skip
     print(f"wrote {path}")
 
 

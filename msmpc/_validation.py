@@ -17,11 +17,13 @@ __all__ = [
     "check_choice",
     "check_finite",
     "check_options",
+    "keywords_checked",
     "one_of",
     "per_row",
     "positive_int",
     "schedule",
     "short_repr",
+    "unknown_keyword_message",
 ]
 
 
@@ -193,3 +195,51 @@ def schedule(name: str, value: Any, rows: int, width: int) -> np.ndarray | None:
         raise ShapeError(f"{name} must have shape ({width},) or ({rows}, {width}), got {arr.shape}")
     out.setflags(write=False)
     return out
+
+
+def keywords_checked(obj: Any) -> Any:
+    """Make a misspelt keyword an error that names the closest ones (decorator).
+
+    On a function, or on a class (its ``__init__``): a call with a keyword the signature
+    does not have raises :class:`~msmpc.errors.UnknownOptionError` (a ``TypeError``)
+    saying which keyword is unknown, the closest known ones (``difflib``) and every
+    keyword the callable takes — instead of Python's bare ``TypeError``.  Calls that bind
+    pay one ``try``; signatures with ``**kwargs`` are left alone.
+    """
+    import functools
+    import inspect
+
+    if isinstance(obj, type):
+        obj.__init__ = keywords_checked(obj.__init__)  # type: ignore[misc]
+        return obj
+    params = inspect.signature(obj).parameters.values()
+    if any(p.kind is p.VAR_KEYWORD for p in params):
+        return obj
+    names = [p.name for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)
+             and p.name != "self"]  # fmt: skip
+    known = frozenset(names)
+    label = obj.__qualname__.removesuffix(".__init__")
+
+    @functools.wraps(obj)
+    def checked(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return obj(*args, **kwargs)
+        except TypeError:
+            unknown = [k for k in kwargs if k not in known]
+            if not unknown:
+                raise
+            raise UnknownOptionError(unknown_keyword_message(label, unknown[0], names)) from None
+
+    return checked
+
+
+def unknown_keyword_message(where: str, name: str, known: Iterable[str]) -> str:
+    """Say that ``where`` has no keyword ``name``, the closest known ones and all of them."""
+    import difflib
+
+    known = list(known)
+    lower = {k.lower(): k for k in reversed(known)}
+    close = [lower[c] for c in difflib.get_close_matches(name.lower(), list(lower), n=3,
+                                                         cutoff=0.6)]  # fmt: skip
+    guess = f"; did you mean {' or '.join(repr(c) for c in close)}?" if close else ""
+    return f"{where}() got an unknown keyword {name!r}{guess} (its keywords: {', '.join(known)})"

@@ -41,13 +41,17 @@ def plot_plan(
     dt: float | None = None,
     state_labels: list[str] | None = None,
     input_labels: list[str] | None = None,
+    time_unit: str = "s",
     path: Any = None,
 ):
-    """Scenario fan: every scenario's predicted states and controls, one panel per signal."""
+    """Scenario fan: every scenario's predicted states and controls, one panel per signal.
+
+    ``dt`` (the sampling time, in ``time_unit``) puts time on the x axis, else stages.
+    """
     S, n1, nx = plan.x.shape
     nu = plan.u.shape[2]
     t = np.arange(n1) * (dt or 1.0)
-    xlabel = "time [s]" if dt else "stage k"
+    xlabel = f"time [{time_unit}]" if dt else "stage k"
     fig, axes = _figure(nx + nu, 1, figsize=(7, 1.9 * (nx + nu)), sharex=True)
     colors = [f"C{s % 10}" for s in range(S)]
     for i in range(nx):
@@ -83,48 +87,90 @@ def plot_closed_loop(
     *,
     state_labels: list[str] | None = None,
     input_labels: list[str] | None = None,
+    time_unit: str = "s",
+    tracked: Any = None,
     path: Any = None,
 ):
-    """Closed-loop states, controls and per-step solve time."""
+    """Closed-loop states, controls and per-step controller time.
+
+    Parameters
+    ----------
+    result : ClosedLoopResult
+        The run to draw.
+    state_labels, input_labels : list of str, optional
+        Axis labels (default :math:`x_i`, :math:`u_j`).
+    time_unit : str
+        Unit of the result's ``dt`` on the time axis (``"h"`` for a model in hours).
+    tracked : sequence of int, optional
+        States whose reference is drawn; default: those whose reference is not zero
+        throughout (an untracked state gets no zero line).
+    path : path-like, optional
+        Where to save the figure (atomically).
+
+    Notes
+    -----
+    The first step's time holds the controller's set-up (assembly, factorisations); it is
+    marked and annotated, and the time axis is scaled to the later steps.
+    """
     steps, nu = result.u.shape
     nx = result.x.shape[1]
-    dt = result.dt or 1.0
-    t = np.arange(steps + 1) * dt
-    xlabel = "time [s]" if result.dt else "step k"
+    t = np.arange(steps + 1) * (result.dt or 1.0)
+    xlabel = f"time [{time_unit}]" if result.dt else "step k"
     fig, axes = _figure(nx + nu + 1, 1, figsize=(7, 1.8 * (nx + nu + 1)), sharex=True)
+    _closed_loop_states(axes, result, t, state_labels, tracked)
+    for j in range(nu):
+        axes[nx + j, 0].step(t[:-1], result.u[:, j], where="post", color="C1")
+        axes[nx + j, 0].set_ylabel(input_labels[j] if input_labels else f"$u_{{{j + 1}}}$")
+        axes[nx + j, 0].grid(alpha=0.3)
+    _step_times(axes[-1, 0], result, t)
+    axes[-1, 0].set_xlabel(xlabel)
+    _save(fig, path)
+    return fig
+
+
+def _closed_loop_states(axes, result: Any, t: np.ndarray, labels: Any, tracked: Any) -> None:
+    """Draw the state panels, the tracked states' references and the disturbance."""
+    nx = result.x.shape[1]
     x_ref = getattr(result, "x_ref", None)
+    if x_ref is not None and tracked is None:
+        tracked = [i for i in range(nx) if np.any(x_ref[:, i] != 0.0)]
+    drawn = set(tracked or []) if x_ref is not None else set()
     for i in range(nx):
         axes[i, 0].plot(t, result.x[:, i], color="C0", label="state")
-        if x_ref is not None:
+        if i in drawn:
             axes[i, 0].step(
                 t[:-1], x_ref[:, i], where="post", color="k", ls="--", lw=0.8, label="reference"
             )
-        axes[i, 0].set_ylabel(state_labels[i] if state_labels else f"$x_{{{i + 1}}}$")
+            axes[i, 0].legend(fontsize="small", loc="best")
+        axes[i, 0].set_ylabel(labels[i] if labels else f"$x_{{{i + 1}}}$")
         axes[i, 0].grid(alpha=0.3)
-    if x_ref is not None:
-        axes[0, 0].legend(fontsize="small", loc="best")
     w = getattr(result, "disturbance", None)
     if w is not None:
         twin = axes[nx, 0].twinx()
         twin.step(t[:-1], w[:, 0], where="post", color="C4", lw=0.8, alpha=0.7)
         twin.set_ylabel("disturbance", color="C4")
-    for j in range(nu):
-        axes[nx + j, 0].step(t[:-1], result.u[:, j], where="post", color="C1")
-        axes[nx + j, 0].set_ylabel(input_labels[j] if input_labels else f"$u_{{{j + 1}}}$")
-        axes[nx + j, 0].grid(alpha=0.3)
-    ax = axes[-1, 0]
-    ax.plot(t[:-1], 1e3 * result.step_time, ".", color="C2", label="controller step")
+
+
+def _step_times(ax, result: Any, t: np.ndarray) -> None:
+    """Draw the time per step: the first (set-up) step marked, the scale the later steps'."""
+    ms = 1e3 * result.step_time
+    ax.plot(t[1:-1], ms[1:], ".", color="C2", label="controller step")
     if np.all(np.isfinite(result.solve_time)):
-        ax.plot(t[:-1], 1e3 * result.solve_time, ".", color="C3", label="QP solve")
+        ax.plot(t[1:-1], 1e3 * result.solve_time[1:], ".", color="C3", label="QP solve")
     fb = np.flatnonzero(result.fallback)
     if fb.size:
-        ax.plot(t[fb], 1e3 * result.step_time[fb], "x", color="k", label="soft fallback")
+        ax.plot(t[fb], ms[fb], "x", color="k", label="soft fallback")
+    later = ms[1:][np.isfinite(ms[1:])]
+    if ms.size and np.isfinite(ms[0]):
+        top = 1.3 * float(np.percentile(later, 99)) if later.size else 1.3 * ms[0]
+        ax.set_ylim(0.0, max(top, 1e-3))
+        ax.plot(t[0], min(ms[0], 0.95 * ax.get_ylim()[1]), "^", color="C2")
+        note = f"first step (set-up) {ms[0]:.3g} ms"
+        ax.annotate(note, (t[0], 0.95 * ax.get_ylim()[1]), fontsize="small", va="top",
+                    xytext=(6, 0), textcoords="offset points")  # fmt: skip
     ax.set_ylabel("time [ms]")
-    ax.set_xlabel(xlabel)
-    ax.legend(fontsize="small")
+    ax.legend(fontsize="small", loc="lower right")
     ax.grid(alpha=0.3)
-    _save(fig, path)
-    return fig
 
 
 def plot_campaign(result: Any, *, percentiles=(5, 50, 95), path: Any = None):
@@ -201,32 +247,48 @@ def plot_simulations(result: Any, *, percentiles=(10, 50, 90), max_lines: int = 
     return fig
 
 
+#: The panels of :func:`plot_comparison`: the row keys drawn and the panel's title.
+COMPARISON_PANELS = (
+    (("cost_mean", "cost_max"), "closed-loop cost"),
+    (("violation_max",), "largest constraint violation"),
+    (("step_time_median", "step_time_p95"), "step time [ms]"),
+)
+
+#: Legend words of the comparison rows' keys.
+COMPARISON_LABELS = {
+    "cost_mean": "mean over plants",
+    "cost_max": "worst plant",
+    "violation_max": "largest",
+    "step_time_median": "median",
+    "step_time_p95": "95th percentile",
+}
+
+
 def plot_comparison(result: Any, *, path: Any = None):
     """Closed-loop cost, violation and step time per robust horizon of a comparison."""
     rows = [r for r in result.rows if r.get("status") == "ok"]
     labels = [str(r["robust_horizon"]) for r in rows]
     fig, axes = _figure(1, 3, figsize=(11, 3.2))
-    panels = (
-        (("cost_mean", "cost_max"), "closed-loop cost"),
-        (("violation_max",), "max violation"),
-        (("step_time_median", "step_time_p95"), "step time [ms]"),
-    )
     pos = np.arange(len(rows))
-    for ax, (keys, title) in zip(axes[0], panels, strict=True):
+    for ax, (keys, title) in zip(axes[0], COMPARISON_PANELS, strict=True):
         for j, key in enumerate(keys):
             vals = np.array([r[key] for r in rows], dtype=float)
             if "time" in key:
                 vals = 1e3 * vals
-            ax.bar(pos + 0.4 * j, vals, width=0.4, label=key, color=f"C{j}")
+            ax.bar(pos + 0.4 * j, vals, width=0.4, label=COMPARISON_LABELS[key], color=f"C{j}")
         ax.set_xticks(pos + 0.2 * (len(keys) - 1), labels)
-        if keys == ("violation_max",):  # never negative; an all-zero panel shows 0 at the base
+        if keys == ("violation_max",):
             top = float(np.nanmax([r["violation_max"] for r in rows], initial=0.0))
             ax.set_ylim(0.0, max(1.1 * top, 1e-6))
+            if not top > 0.0:  # say it, instead of an empty panel
+                ax.text(0.5, 0.5, "no constraint violated", transform=ax.transAxes,
+                        ha="center", va="center")  # fmt: skip
         ax.set_xlabel("robust horizon")
         ax.set_title(title)
         ax.grid(alpha=0.3)
-        if len(keys) > 1:
-            ax.legend(fontsize="small")
+        if len(keys) > 1:  # below the bars, never over them
+            ax.legend(fontsize="small", ncol=len(keys), loc="upper center",
+                      bbox_to_anchor=(0.5, -0.22))  # fmt: skip
     _save(fig, path)
     return fig
 

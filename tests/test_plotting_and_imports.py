@@ -76,3 +76,48 @@ def test_figures_are_written(tmp_path, sasa_problem):
 
     plt.close("all")
     assert np.isfinite(plan.objective)
+
+
+def test_closed_loop_figures_say_what_the_data_are(tmp_path):
+    """Time in the model's unit, references only where tracked, set-up apart (issue 27)."""
+    import matplotlib.pyplot as plt
+
+    sys_ = msmpc.LinearSystem([[0, 1], [-3.0, 0]], [[0], [1.0]]).discretize(0.005)
+    prob = msmpc.MultiStageProblem(
+        [sys_], horizon=10, u_min=-5, u_max=5,
+        stage_cost=msmpc.QuadraticCost(Q=np.diag([1.0, 0.0]), R=[[0.01]]),
+    )  # fmt: skip
+    res = msmpc.closed_loop(sys_, msmpc.MPC(prob), [0.0, 0.0], 12, x_ref=[0.5, 0.0])
+    fig = res.plot(tmp_path / "loop.png", time_unit="h")
+    axes = fig.axes
+    assert axes[-1].get_xlabel() == "time [h]"
+    assert [line.get_label() for line in axes[0].lines] == ["state", "reference"]
+    assert [line.get_label() for line in axes[1].lines] == ["state"]  # untracked: no zero line
+    texts = [t.get_text() for t in axes[-1].texts]
+    assert len(texts) == 1 and texts[0].startswith("first step (set-up)")
+    later = 1e3 * res.step_time[1:]
+    assert axes[-1].get_ylim()[1] == pytest.approx(1.3 * np.percentile(later, 99))
+    plt.close("all")
+
+
+def test_a_comparison_figure_labels_its_bars_in_words(tmp_path):
+    import matplotlib.pyplot as plt
+
+    from msmpc.experiments import compare_robust_horizons
+
+    sys_ = msmpc.DiscreteSystem([[1.0, 0.1], [0.0, 1.0]], [[0.005], [0.1]])
+    plants = [msmpc.DiscreteSystem(sys_.A, g * sys_.B) for g in (0.9, 1.1)]
+    prob = msmpc.MultiStageProblem(
+        plants, horizon=6, robust_horizon=1, u_min=-1, u_max=1,
+        stage_cost=msmpc.QuadraticCost(Q=np.eye(2), R=[[0.1]]),
+    )  # fmt: skip
+    result = compare_robust_horizons(prob, [1, 2], plants, [0.5, 0.0], 5)
+    fig = result.plot(tmp_path / "cmp.png")
+    cost, violation, times = fig.axes[:3]
+    assert [t.get_text() for t in cost.get_legend().get_texts()] == [
+        "mean over plants", "worst plant"
+    ]  # fmt: skip
+    assert [t.get_text() for t in violation.texts] == ["no constraint violated"]
+    assert cost.get_legend().get_bbox_to_anchor().y0 < cost.get_window_extent().y0  # below
+    assert (tmp_path / "cmp.png").stat().st_size > 5000
+    plt.close("all")

@@ -111,9 +111,12 @@ def fig_olmc_wcr(result: Any, out: Path) -> list[str]:
         s=60,
         label="worst vertex",
     )
-    ax0.set_xlabel(r"$\Delta k$")
-    ax0.set_ylabel(r"$\Delta J$")
-    ax0.set_zlabel(r"$\xi_{2,0}$")
+    ax0.set_xlabel(r"$\Delta k$", labelpad=-2, fontsize=8)
+    ax0.set_ylabel(r"$\Delta J$", labelpad=-2, fontsize=8)
+    ax0.set_zlabel(r"$\xi_{2,0}$", labelpad=-2, fontsize=8)
+    for axis in (ax0.xaxis, ax0.yaxis, ax0.zaxis):  # two ticks per axis: the vertices' values
+        axis.set_major_locator(plt.MaxNLocator(2))
+    ax0.tick_params(labelsize=7, pad=0)
     ax0.set_title("uncertainty polytope", fontsize=10)
     ax0.legend(loc="upper left", fontsize=8)
     for j, key in enumerate(["x1", "x2", "u"]):
@@ -316,8 +319,9 @@ def fig_olsc_wcr(result: Any, out: Path) -> list[str]:
         ax.set_xlabel("time [s]")
         ax.set_ylabel(LABELS[key])
         ax.grid(alpha=0.3)
-    axes[1].axhline(0.3, color="C3", ls="--", lw=1)
-    axes[1].axhline(-0.3, color="C3", ls="--", lw=1, label=r"relaxed $|\xi_2(t_f)| \leq 0.3$")
+    # a terminal bound holds at t_f only: drawn there, not as a path constraint
+    axes[1].errorbar([t[-1]], [0.0], yerr=[[0.3], [0.3]], color="C3", capsize=6, lw=1.5,
+                     fmt="none", label=r"relaxed $|\xi_2(t_f)| \leq 0.3$ (at $t_f$)")  # fmt: skip
     axes[1].legend(fontsize=8)
     d = result.data
     fig.suptitle(

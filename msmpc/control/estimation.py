@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 import scipy.linalg
 
-from .._validation import as_array, check_choice, check_finite, positive_int
+from .._validation import as_array, check_choice, check_finite, keywords_checked, positive_int
 from ..errors import ShapeError, ValidationError
 from ..model.nonlinear import LINEARIZATION_METHODS, NonlinearSystem
 from ..model.systems import DiscreteSystem
@@ -154,6 +154,7 @@ def _vector(name: str, value: Any, n: int) -> np.ndarray:
     return arr
 
 
+@keywords_checked
 class KalmanFilter(LinearOutputFilter):
     r"""Kalman filter of a :class:`~msmpc.model.DiscreteSystem` (module docstring).
 
@@ -224,6 +225,7 @@ class KalmanFilter(LinearOutputFilter):
         return x.copy()
 
 
+@keywords_checked
 class ExtendedKalmanFilter(LinearOutputFilter):
     r"""Extended Kalman filter of a :class:`~msmpc.model.NonlinearSystem`.
 
@@ -284,6 +286,7 @@ class ExtendedKalmanFilter(LinearOutputFilter):
         return self.x_prior.copy()
 
 
+@keywords_checked
 class LinearMeasurement:
     r"""Measurement :math:`y_k = C x_k + D u + v_k`, with seeded Gaussian noise if asked.
 

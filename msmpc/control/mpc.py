@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from .._validation import all_finite, as_array, check_choice, check_finite
+from .._validation import all_finite, as_array, check_choice, check_finite, keywords_checked
 from ..errors import InfeasibleError, MSMPCError, ShapeError, SolverError, ValidationError
 from ..problem.multistage import MultiStageProblem
 from ..qp.assembly import TreeQP
@@ -70,6 +70,7 @@ MODES = ("receding", "shrinking")
 ON_INFEASIBLE = ("raise", "soften")
 
 
+@keywords_checked
 class MPC:
     """Multi-stage robust MPC controller.
 

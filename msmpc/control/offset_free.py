@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from .._validation import as_array, check_choice, check_finite, one_of
+from .._validation import as_array, check_choice, check_finite, keywords_checked, one_of
 from ..errors import InfeasibleError, ShapeError, ValidationError
 from ..model.systems import DiscreteSystem
 from ..problem.multistage import MultiStageProblem
@@ -214,6 +214,7 @@ def _bounded_qp(H, g, Aeq, beq, lo, up, nx) -> np.ndarray:
     return np.asarray(solver.result.x, dtype=float).reshape(n)
 
 
+@keywords_checked
 class OffsetFreeMPC:
     r"""Offset-free multi-stage MPC: augmented Kalman filter, target calculation, MPC.
 

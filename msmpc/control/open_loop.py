@@ -7,11 +7,12 @@ from typing import Any
 
 import numpy as np
 
+from .._validation import keywords_checked
 from ..errors import UnknownOptionError, ValidationError
 from ..problem.multistage import MultiStageProblem
 from ..qp.assembly import TreeQP, assemble
 from ..qp.certificate import FEASIBILITY_TOL, certify
-from ..qp.diagnostics import raise_for_status
+from ..qp.diagnostics import OPEN_LOOP_REMEDY, raise_for_status
 from ..qp.stepping import step_data, step_qp
 from ..solvers.auto import auto_backend, native_candidates
 from ..solvers.certified import (
@@ -27,6 +28,7 @@ from .plan import Plan
 __all__ = ["minimiser_is_unique", "solve"]
 
 
+@keywords_checked
 def solve(
     problem: MultiStageProblem,
     x0: Any,
@@ -103,7 +105,7 @@ def solve(
     if polish and sol.status == "optimal" and solver != "daqp":
         sol = polished_if_better(qp, qp.b, sol, feasibility_tol)
     if raise_on_failure:
-        raise_for_status(sol, solver, qp)
+        raise_for_status(sol, solver, qp, remedy=OPEN_LOOP_REMEDY)
     plan = Plan.from_solution(problem, qp, qp.b, sol, solver, data=data, tol=feasibility_tol)
     return replace(plan, unique=minimiser_is_unique(qp))
 

@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from .._validation import as_array, check_choice, check_finite
+from .._validation import as_array, check_choice, check_finite, keywords_checked
 from ..errors import ShapeError, ValidationError
 from ..model.nonlinear import LINEARIZATION_METHODS, NonlinearSystem, parameter_values
 from ..problem.multistage import MultiStageProblem
@@ -39,6 +39,7 @@ __all__ = ["LINEARIZATIONS", "SuccessiveLinearizationMPC"]
 LINEARIZATIONS = ("fixed", "current", "trajectory")
 
 
+@keywords_checked
 class SuccessiveLinearizationMPC:
     """Robust MPC of a :class:`~msmpc.model.NonlinearSystem` (module docstring).
 

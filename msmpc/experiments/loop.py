@@ -16,10 +16,19 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from .._validation import all_finite, as_array, check_finite, one_of, positive_int, short_repr
+from .._validation import (
+    all_finite,
+    as_array,
+    check_finite,
+    keywords_checked,
+    one_of,
+    positive_int,
+    short_repr,
+)
 from ..control.controller import Controller, Resettable
 from ..errors import ShapeError, ValidationError
-from ..model.systems import DiscreteSystem
+from ..model.nonlinear import NonlinearSystem
+from ..model.systems import DiscreteSystem, LinearSystem
 from ..storage import register
 from .signals import check_signal, reference_window
 
@@ -121,6 +130,7 @@ def _disturbance_at(disturbance: Any, k: int) -> np.ndarray | None:
     return w
 
 
+@keywords_checked
 def closed_loop(
     plant: DiscreteSystem | Callable[..., Any],
     controller: Any,
@@ -385,6 +395,17 @@ def _plant_function(plant: Any, x0: np.ndarray, with_w: bool):
             return out + plant.E @ w
 
         return advance, plant.dt
+    if isinstance(plant, LinearSystem):
+        raise ValidationError(
+            "plant is a continuous-time LinearSystem: discretise it first, "
+            "plant.discretize(dt) with the controller's sampling time (exact under a "
+            "zero-order hold)"
+        )
+    if isinstance(plant, NonlinearSystem) and plant.is_continuous:
+        raise ValidationError(
+            "plant is a continuous-time NonlinearSystem: simulate it between steps with "
+            "msmpc.ContinuousPlant(plant, dt)"
+        )
     if callable(plant):
         return plant, getattr(plant, "dt", None)
     raise ValidationError(

@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from .._validation import as_array, check_choice, check_finite, positive_int
+from .._validation import as_array, check_choice, check_finite, keywords_checked, positive_int
 from ..errors import ModelError, ShapeError, ValidationError
 from .systems import DiscreteSystem, LinearSystem, check_dt
 
@@ -63,6 +63,7 @@ _COMPLEX_STEP = 1e-20
 _CENTRAL_STEP = np.finfo(float).eps ** (1 / 3)
 
 
+@keywords_checked
 @dataclass(frozen=True, eq=False)
 class NonlinearSystem:
     r"""Nonlinear model :math:`\dot x = f(x, u, p)` or :math:`x^+ = f(x, u, p)`.
@@ -544,6 +545,7 @@ def parameter_values(parameters: Any, n_params: int) -> list[np.ndarray | None]:
     return [np.array(v) for v in values]
 
 
+@keywords_checked
 @dataclass(frozen=True, eq=False)
 class ContinuousPlant:
     r"""A true plant :math:`\dot x = f(x, u, p)` simulated over each sampling time.

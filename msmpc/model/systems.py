@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import scipy.linalg
 
-from .._validation import as_array, check_choice, check_finite
+from .._validation import as_array, check_choice, check_finite, keywords_checked
 from ..errors import ShapeError, ValidationError
 
 __all__ = ["DISCRETIZATION_METHODS", "DiscreteSystem", "LinearSystem"]
@@ -69,6 +69,7 @@ def _matrices(A: Any, B: Any, names: tuple[str, str] = ("A", "B")) -> tuple[np.n
     return a, b
 
 
+@keywords_checked
 @dataclass(frozen=True, eq=False)
 class DiscreteSystem:
     r"""Discrete-time system :math:`x_{k+1} = A x_k + B u_k + B_{next} u_{k+1} + c + E w_k`.
@@ -182,6 +183,7 @@ def check_dt(dt: Any) -> float:
     return float(dt)
 
 
+@keywords_checked
 @dataclass(frozen=True, eq=False)
 class LinearSystem:
     r"""Continuous-time affine system :math:`\dot x = A x + B u + c + E w`.

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from .._validation import as_array, check_finite, positive_int
+from .._validation import as_array, check_finite, keywords_checked, positive_int
 from ..errors import ShapeError, ValidationError
 
 __all__ = ["Box", "Polytope"]
@@ -66,6 +66,7 @@ def _points(name: str, points: Any, dim: int) -> tuple[np.ndarray, bool]:
     return pts, single
 
 
+@keywords_checked
 @dataclass(frozen=True, eq=False)
 class Box:
     r"""Axis-aligned box :math:`\{q : \ell \le q \le u\}`.
@@ -178,6 +179,7 @@ class Box:
 THIN_FILL = 0.05
 
 
+@keywords_checked
 @dataclass(frozen=True, eq=False)
 class Polytope:
     r"""Bounded polytope in half-space form :math:`\{q : H q \le h\}`.

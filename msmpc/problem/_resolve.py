@@ -177,9 +177,19 @@ def time_varying(name, value, fill, n_stages, nx, S, N):
     return np.array(out, dtype=float)
 
 
+#: Names of the axes of resolved bounds, by their number of dimensions.
+_BOUND_AXES = {1: ("component",), 2: ("stage", "component"), 3: ("scenario", "stage", "component")}
+
+
 def _check_interval(lo_name, lo, up_name, up) -> None:
     if np.any(lo > up):
-        raise ValidationError(f"{lo_name} > {up_name} somewhere: the bounds are empty")
+        at = tuple(int(i) for i in np.argwhere(lo > up)[0])
+        axes = _BOUND_AXES.get(len(at), ())
+        where = ", ".join(f"{a} {i}" for a, i in zip(axes, at, strict=True)) or f"index {at}"
+        raise ValidationError(
+            f"{lo_name} > {up_name} at {where} ({lo[at]:g} > {up[at]:g}): the bounds are "
+            f"empty; swap them or fix that entry ({int(np.sum(lo > up))} entries like it)"
+        )
     if np.any(lo == np.inf) or np.any(up == -np.inf):
         raise ValidationError(f"{lo_name} must not be +inf and {up_name} must not be -inf")
 

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from .._validation import as_array, broadcast_bound, check_finite
+from .._validation import as_array, broadcast_bound, check_finite, keywords_checked
 from ..errors import ShapeError, ValidationError
 
 __all__ = ["LinearConstraint", "QuadraticCost"]
@@ -45,6 +45,7 @@ def _check_psd(name: str, m: np.ndarray) -> None:
         )
 
 
+@keywords_checked
 @dataclass(frozen=True, eq=False)
 class QuadraticCost:
     r"""Quadratic stage or terminal cost with references and an input-change term.
@@ -63,7 +64,9 @@ class QuadraticCost:
     ``q``).  References default to zero, which gives the plain quadratic cost.
 
     Every field is optional (``None`` = zero).  ``Q``, ``R``, ``R_delta`` must be symmetric
-    positive semidefinite and the joint matrix :math:`[Q, S; S^\top, R]` too.
+    positive semidefinite and the joint matrix :math:`[Q, S; S^\top, R]` too; a scalar
+    ``Q``, ``R`` or ``R_delta`` is the 1 x 1 block of a single state or input
+    (``R=0.1`` for one input).
 
     Output cost: with ``Q_y`` or ``q_y`` and the output map ``C`` (and, for a stage cost,
     ``D``), the term :math:`\tfrac12 (y - y_{ref})^\top Q_y (y - y_{ref}) + q_y^\top y` with
@@ -91,6 +94,8 @@ class QuadraticCost:
             val = getattr(self, name)
             if val is None:
                 continue
+            if np.ndim(val) == 0 and isinstance(val, (int, float, np.number)):
+                val = [[val]]  # a scalar weight of a single state or input: a 1 x 1 block
             m = check_finite(name, as_array(name, val, ndim=2))
             if m.shape[0] != m.shape[1]:
                 raise ShapeError(f"{name} must be square, got shape {m.shape}")
@@ -185,7 +190,13 @@ class QuadraticCost:
         for field_name, shape in dims.items():
             val = getattr(self, field_name)
             if val is not None and val.shape != shape:
-                raise ShapeError(f"{name}.{field_name} must have shape {shape}, got {val.shape}")
+                hint = ""
+                if val.shape == (1, 1) and len(shape) == 2 and shape[0] == shape[1]:
+                    hint = (f" (a scalar weight is a 1 x 1 block; for {shape[0]} components "
+                            f"pass e.g. {val[0, 0]:g} * np.eye({shape[0]}))")  # fmt: skip
+                raise ShapeError(
+                    f"{name}.{field_name} must have shape {shape}, got {val.shape}{hint}"
+                )
         if nu is None and any(
             getattr(self, f) is not None for f in ("R", "r", "S", "R_delta", "D")
         ):
@@ -212,6 +223,7 @@ class QuadraticCost:
             )
 
 
+@keywords_checked
 @dataclass(frozen=True, eq=False)
 class LinearConstraint:
     r"""Polytopic stage constraint :math:`\ell \le F x_k + G u_k \le \upsilon`.

@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from .._validation import schedule
+from .._validation import keywords_checked, schedule
 from ..errors import ValidationError
 from ..model.systems import DiscreteSystem
 from ..model.uncertainty import Polytope
@@ -50,6 +50,7 @@ __all__ = ["MAX_PROBLEM_BYTES", "MultiStageProblem"]
 MAX_PROBLEM_BYTES = 8 * 2**30
 
 
+@keywords_checked
 @dataclass(frozen=True, eq=False)
 class MultiStageProblem:
     r"""A scenario-tree optimal control problem (see the module docstring for the math).

@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
-from .._validation import as_array, check_choice, positive_int
+from .._validation import as_array, check_choice, keywords_checked, positive_int
 from ..errors import ValidationError
 
 if TYPE_CHECKING:  # networkx is imported when a graph is first asked for
@@ -64,6 +64,7 @@ def normalize_robust_horizon(robust_horizon: Any, horizon: int) -> int:
     return int(robust_horizon)
 
 
+@keywords_checked
 @dataclass(frozen=True, eq=False)
 class ScenarioTree:
     r"""A scenario tree over ``horizon`` stages.

@@ -58,18 +58,31 @@ def infeasibility_hint(qp: TreeQP, sol: Any) -> str:
     return f"; the certificate points at {', '.join(parts)}" if parts else ""
 
 
-def raise_for_status(sol: Any, solver: str, qp: TreeQP | None = None) -> None:
-    """Raise the error of a non-optimal ``sol`` (nothing when it is optimal)."""
+#: What to try when a controller's QP is infeasible (``MPC`` has ``on_infeasible``).
+CONTROLLER_REMEDY = "try on_infeasible='soften' or soft constraints"
+
+#: What to try when an open-loop QP is infeasible (``msmpc.solve`` has no ``on_infeasible``).
+OPEN_LOOP_REMEDY = (
+    "try soft constraints (problem.with_options(soft_state=True, soft_terminal=True)) or "
+    "looser bounds"
+)
+
+
+def raise_for_status(
+    sol: Any, solver: str, qp: TreeQP | None = None, remedy: str = CONTROLLER_REMEDY
+) -> None:
+    """Raise the error of a non-optimal ``sol`` (nothing when it is optimal).
+
+    ``remedy`` is what an infeasibility message suggests (:data:`CONTROLLER_REMEDY`, or
+    :data:`OPEN_LOOP_REMEDY` for :func:`msmpc.solve`).
+    """
     if sol.status == "optimal":
         return
     cls = {"infeasible": InfeasibleError, "unbounded": UnboundedError}.get(sol.status, SolverError)
     hint = ""
     if sol.status == "infeasible":
         where = infeasibility_hint(qp, sol) if qp is not None else ""
-        hint = (
-            f"; the constraints cannot all hold{where} — try on_infeasible='soften' or "
-            "soft constraints"
-        )
+        hint = f"; the constraints cannot all hold{where} — {remedy}"
     raise cls(
         f"{solver} did not solve the tree QP: status {sol.status} ({sol.solver_status}){hint}",
         status=sol.solver_status,
