@@ -131,7 +131,7 @@ def plot_closed_loop(
 def _closed_loop_states(axes, result: Any, t: np.ndarray, labels: Any, tracked: Any) -> None:
     """Draw the state panels, the tracked states' references and the disturbance."""
     nx = result.x.shape[1]
-    x_ref = getattr(result, "x_ref", None)
+    x_ref: Any = getattr(result, "x_ref", None)
     if x_ref is not None and tracked is None:
         tracked = [i for i in range(nx) if np.any(x_ref[:, i] != 0.0)]
     drawn = set(tracked or []) if x_ref is not None else set()

@@ -19,13 +19,18 @@ def problem(**kw):
 @pytest.mark.parametrize(
     "call, match",
     [
-        (lambda: problem(u_mn=-1), r"MultiStageProblem\(\) got an unknown keyword 'u_mn'; "
-                                   r"did you mean 'u_min'"),
+        (
+            lambda: problem(u_mn=-1),
+            r"MultiStageProblem\(\) got an unknown keyword 'u_mn'; "
+            r"did you mean 'u_min'",
+        ),
         (lambda: msmpc.MPC(problem(), solvr="piqp"), r"did you mean 'solver'\?"),
         (lambda: msmpc.solve(problem(), [0.5, 0.0], solvr="piqp"), r"solve\(\) .* 'solver'"),
         (lambda: msmpc.QuadraticCost(Q=np.eye(2), RR=1.0), r"did you mean 'R'\?"),
-        (lambda: msmpc.closed_loop(DSYS, msmpc.MPC(problem()), [0.5, 0.0], step=3),
-         r"did you mean 'steps'\?"),
+        (
+            lambda: msmpc.closed_loop(DSYS, msmpc.MPC(problem()), [0.5, 0.0], step=3),
+            r"did you mean 'steps'\?",
+        ),
         (lambda: msmpc.LinearSystem(A=[[0.0]], b=[[1.0]]), r"did you mean 'B'\?"),
         (lambda: msmpc.ScenarioTree(n_scenario=2), r"ScenarioTree\(\) got an unknown keyword"),
     ],
@@ -48,8 +53,11 @@ def test_a_misspelt_keyword_keeps_working_signatures_and_pickling():
 
 def test_empty_bounds_say_where():
     u_min = np.array([[-1.0], [-1.0], [2.0], [-1.0], [-1.0]])
-    with pytest.raises(msmpc.ValidationError, match=r"u_min > u_max at stage 2, component 0 "
-                                                    r"\(2 > 1\).*1 entries like it"):
+    with pytest.raises(
+        msmpc.ValidationError,
+        match=r"u_min > u_max at stage 2, component 0 "
+        r"\(2 > 1\).*1 entries like it",
+    ):
         problem(u_min=u_min)
 
 

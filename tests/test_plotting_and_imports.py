@@ -113,7 +113,7 @@ def test_a_comparison_figure_labels_its_bars_in_words(tmp_path):
     )  # fmt: skip
     result = compare_robust_horizons(prob, [1, 2], plants, [0.5, 0.0], 5)
     fig = result.plot(tmp_path / "cmp.png")
-    cost, violation, times = fig.axes[:3]
+    cost, violation = fig.axes[:2]
     assert [t.get_text() for t in cost.get_legend().get_texts()] == [
         "mean over plants", "worst plant"
     ]  # fmt: skip
