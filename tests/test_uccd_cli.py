@@ -187,3 +187,27 @@ def test_no_solver_banner_on_stdout(tmp_path):
     )
     assert run.returncode == 0, run.stderr
     assert run.stdout == "" and "HiGHS" not in run.stderr
+
+
+def test_resume_names_a_skipped_closed_loop_study_too(capsys):
+    """Each study done earlier gets its line, the closed-loop study as well (issue 27)."""
+    from uccd.registry import iter_all
+
+    ran = list(iter_all(progress=True, skip={"ccd", "closed-loop"}, only={"ccd", "closed-loop"}))
+    err = capsys.readouterr().err
+    assert ran == [] and "ccd: done earlier, skipped" in err
+    assert "closed-loop: done earlier, skipped" in err
+
+
+def test_a_given_design_is_not_compared_as_an_optimum_or_a_speed_up():
+    """--mu-k evaluates one design: no μk difference, no speed-up against a whole search."""
+    from uccd.report import comparison_rows
+
+    data = {"objective": 0.3, "mu_k": 3.3, "time_s": 0.01, "settings": {"mu_k_fixed": 3.3},
+            "paper": {"objective": 0.301, "mu_k": 3.326, "time_s": 1.59}}  # fmt: skip
+    rows = {r[0]: r for r in comparison_rows(data)}
+    assert rows["mu_k"][3:] == ("—", "given (--mu-k)")
+    assert rows["time_s"][3:] == ("—", "one evaluation, not a search")
+    assert rows["objective"][4] == "0.33 %"  # the objective still compares
+    searched = {r[0]: r for r in comparison_rows({**data, "settings": {}})}
+    assert searched["time_s"][4] == "159× faster"

@@ -102,7 +102,10 @@ def iter_all(
         results[name] = REGISTRY[name].run(**options, **extra)
         log(progress, f"[all] {name} done in {time.perf_counter() - t0:.1f} s")
         yield name, results[name]
-    if "closed-loop" in skip or "closed-loop" not in chosen:
+    if "closed-loop" not in chosen:
+        return
+    if "closed-loop" in skip:
+        log(progress, f"[all {n}/{n}] closed-loop: done earlier, skipped")
         return
     t0 = time.perf_counter()
     log(progress, f"[all {n}/{n}] closed-loop ...")

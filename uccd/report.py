@@ -11,12 +11,23 @@ __all__ = ["comparison_rows", "environment_lines", "format_study", "write_report
 
 
 def comparison_rows(data: dict[str, Any]) -> list[tuple[str, Any, Any, str, str]]:
-    """Rows (quantity, ours, paper, ``|Δ|``, relative Δ) for every number the paper reports."""
+    """Rows (quantity, ours, paper, ``|Δ|``, relative Δ) for every number the paper reports.
+
+    At a design given by ``--mu-k`` (``settings.mu_k_fixed``) nothing was optimised: the
+    paper's optimum design and its whole optimisation time are no counterpart of one
+    evaluation, so those rows say so instead of a difference or a speed-up.
+    """
     paper = data.get("paper", {})
+    fixed = (data.get("settings") or {}).get("mu_k_fixed") is not None
     rows = []
     for key in ("objective", "mu_k", "k", "t_switch", "time_s"):
         if key in paper and key in data:
             ours, ref = data[key], paper[key]
+            if fixed and key in ("mu_k", "k", "time_s"):
+                what = {"mu_k": "given (--mu-k)", "k": "follows from the given mu_k",
+                        "time_s": "one evaluation, not a search"}[key]  # fmt: skip
+                rows.append((key, ours, ref, "—", what))
+                continue
             if key == "time_s":  # a speed-up, not an error
                 rows.append((key, ours, ref, "—", f"{ref / ours:.0f}× faster" if ours else "—"))
                 continue
