@@ -116,4 +116,3 @@ def test_ordered_map_keeps_finished_results_on_ctrl_c_when_asked():
 
     with ThreadPoolExecutor(2) as pool:
         assert ordered_map(lambda i: i * i, range(5), pool) == [0, 1, 4, 9, 16]
-
