@@ -30,6 +30,35 @@ def _write(code):
     return f.name
 
 
+#: A doc block whose first line is this continues the page's blocks above it (it is run
+#: after them); every other block runs on its own.
+CONTINUES = "# continues the block above"
+DOC_PAGES = sorted(p for p in (ROOT / "docs").glob("*.md") if p.name != "api.md")
+DOC_BLOCKS = [
+    (page, i)
+    for page in DOC_PAGES
+    for i in range(len(re.findall(r"```python\n", page.read_text())))
+]
+
+
+@pytest.mark.parametrize(
+    "page, number", DOC_BLOCKS, ids=[f"{p.name}-{i + 1}" for p, i in DOC_BLOCKS]
+)
+def test_doc_block_runs_on_its_own_or_says_it_continues(page, number, tmp_path, monkeypatch):
+    """Every code block of docs/*.md runs as written (issue 27), in a fresh directory."""
+    blocks = re.findall(r"```python\n(.*?)```", page.read_text(), flags=re.S)
+    first = number
+    while blocks[first].startswith(CONTINUES):
+        assert first > 0, f"{page.name} block {number + 1} continues nothing"
+        first -= 1
+    monkeypatch.chdir(tmp_path)  # blocks write their figures and files here
+    env = dict(os.environ, MPLBACKEND="Agg")
+    code = "\n".join(blocks[first : number + 1])
+    run = subprocess.run([sys.executable, str(_write(code))], capture_output=True, text=True,
+                         env=env, cwd=tmp_path, timeout=600)  # fmt: skip
+    assert run.returncode == 0, run.stderr[-2000:]
+
+
 EXAMPLES = sorted((ROOT / "examples").glob("*.py"))
 
 
