@@ -1,10 +1,13 @@
-"""Compare robust horizons in closed loop: a double integrator with an uncertain gain.
+"""Compare robust horizons in closed loop
+======================================
 
-x+ = [[1, h], [0, 1]] x + g [h^2/2, h] u + w,  g in {0.7, 1, 1.3},  |u| <= 1,  |velocity| <= 1,
-an additive disturbance w drawn per loop (seeded).  The same campaign — 40 true plants with
-gains sampled in [0.7, 1.3], regulation from x0 = (2, 0) — runs once per robust horizon
-(do-mpc's stagewise tree: 3, 9, 27 scenarios); the table gives the closed-loop cost,
-constraint violation, fallback steps and time per step, the figure their comparison.
+A double integrator with an uncertain gain,
+x+ = [[1, h], [0, 1]] x + g [h^2/2, h] u + w,  g in {0.7, 1, 1.3},  ``|u| <= 1``,
+``|velocity| <= 1``, an additive disturbance w drawn per loop (seeded).  The same
+campaign — 40 true plants with gains sampled in [0.7, 1.3], regulation from
+x0 = (2, 0) — runs once per robust horizon (do-mpc's stagewise tree: 3, 9, 27
+scenarios); the table gives the closed-loop cost, constraint violation, fallback steps
+and time per step, the figure their comparison.
 
     python examples/compare_robust_horizons.py [--fast] [--workers N] [--out DIR]
 """
@@ -32,7 +35,7 @@ def disturbance(i: int, rng: np.random.Generator) -> np.ndarray:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").strip().split("\n")[0])
     parser.add_argument("--fast", action="store_true", help="8 plants, robust horizons 1, 2")
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--out", type=Path, default=Path("results/examples"))

@@ -1,4 +1,5 @@
-"""do-mpc's CSTR, as robust multi-stage MPC by successive linearisation.
+"""do-mpc's CSTR, as robust multi-stage MPC by successive linearisation
+====================================================================
 
 The model, bounds, weights and uncertain parameters are those of do-mpc's ``examples/CSTR``
 (Klatt & Engell's reactor, 4 states C_a, C_b, T_R, T_K, inputs F and Q_dot, sampling time
@@ -143,7 +144,7 @@ def closed_loop_cost(x: np.ndarray, u: np.ndarray) -> float:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").strip().split("\n")[0])
     parser.add_argument("--steps", type=int, default=50)
     parser.add_argument("--alpha", type=float, default=1.0)
     parser.add_argument("--beta", type=float, default=1.0)

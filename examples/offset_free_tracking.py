@@ -1,4 +1,5 @@
-"""Offset-free robust tracking with plant-model mismatch and an unmeasured disturbance.
+"""Offset-free robust tracking with plant-model mismatch and an unmeasured disturbance
+===================================================================================
 
 A damped oscillator whose input gain is uncertain, b in {0.8, 1.2} (two scenarios, robust
 horizon 1), must hold its position at a setpoint that steps from 0.5 to -0.3.  The true plant
@@ -46,7 +47,7 @@ def setpoint(k: int) -> float:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").strip().split("\n")[0])
     parser.add_argument("--steps", type=int, default=200)
     parser.add_argument("--out", type=Path, default=Path("results/examples"))
     parser.add_argument("--fast", action="store_true", help="60 steps (a smoke run)")
@@ -97,8 +98,7 @@ def _plot(plain, free, steps: int, path: Path) -> None:
                  f"t = {FORCE_START * DT:g} s", fontsize=9)  # fmt: skip
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    atomic_savefig(fig, path, dpi=150)
-    plt.close(fig)
+    atomic_savefig(fig, path, dpi=150)  # left open: the documentation's gallery shows it
     print(f"wrote {path}")
 
 

@@ -1,8 +1,9 @@
-"""do-mpc's oscillating masses, as a robust multi-stage MPC with an uncertain input gain.
+"""do-mpc's oscillating masses, as a robust multi-stage MPC with an uncertain input gain
+=====================================================================================
 
 The model, horizon, bounds and weights are those of do-mpc's
-``examples/oscillating_masses_discrete`` (4 states, 1 input, N = 7, |u| <= 0.5,
-|x| <= (4, 10, 4, 10), lterm = mterm = sum(x**2), rterm 1e-4 on the input change).  The input
+``examples/oscillating_masses_discrete`` (4 states, 1 input, N = 7, ``|u| <= 0.5``,
+``|x| <= (4, 10, 4, 10)``, lterm = mterm = sum(x**2), rterm 1e-4 on the input change).  The input
 gain is uncertain, p in {0.8, 1.0, 1.2}: x+ = A x + p B u, with robust horizon 1 (u_0 shared).
 
 Conventions mapped to msmpc (see docs/msmpc_guide.md, "Conventions"):
@@ -79,7 +80,7 @@ def run(steps: int = 50, seed: int = 99) -> msmpc.ClosedLoopResult:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").strip().split("\n")[0])
     parser.add_argument("--steps", type=int, default=50)
     parser.add_argument("--out", type=Path, default=Path("results/examples"))
     parser.add_argument("--fast", action="store_true", help="10 steps (for CI)")

@@ -1,4 +1,5 @@
-"""Reproduce the paper's MSC-WCR co-design with the uccd building blocks.
+"""Reproduce the paper's MSC-WCR co-design with the uccd building blocks
+=====================================================================
 
 The outer loop optimises the SASA stiffness mu_k over whole shrinking-horizon closed-loop
 simulations of a 4-plant scenario-tree MPC (robust horizon 1).
@@ -16,7 +17,7 @@ from uccd.paper import PAPER
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").strip().split("\n")[0])
     parser.add_argument("--fast", action="store_true", help="nt = 20 instead of 100")
     parser.add_argument("--out", type=Path, default=Path("results/examples"))
     args = parser.parse_args()

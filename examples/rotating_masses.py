@@ -1,9 +1,10 @@
-"""do-mpc's getting-started model (three rotating discs, two motors) as a robust tree MPC.
+"""do-mpc's getting-started model (three rotating discs, two motors) as a robust tree MPC
+======================================================================================
 
 The model, weights and bounds are those of do-mpc's "Getting started: MPC" notebook: 8 states
 (disc angles φ1..φ3, their rates, the two motor angles), 2 inputs (the motors' set-points),
 t_step = 0.1, N = 20, lterm = mterm = φ1² + φ2² + φ3², rterm 1e-2 on each input change,
-|φ_i| ≤ 2π, |u| ≤ 2π, x0 = π (1, 1, −1.5, 1, −1, 1, 0, 0).  The inertias of discs 1 and 2
+``|φ_i|`` ≤ 2π, ``|u|`` ≤ 2π, x0 = π (1, 1, −1.5, 1, −1, 1, 0, 0).  The inertias of discs 1 and 2
 are uncertain, each in 2.25e-4 × {1, 0.9, 1.1}: 9 realisations, discretised exactly (ZOH)
 at each.  do-mpc's tree branches at every stage below n_robust (``branching="stagewise"``):
 robust horizon 1 gives 9 scenarios, 2 gives 81.
@@ -86,7 +87,7 @@ def run(robust_horizon: int = 1, steps: int = 20, solver: str = "auto"):
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").strip().split("\n")[0])
     parser.add_argument("--robust-horizon", type=int, default=1)
     parser.add_argument("--steps", type=int, default=20)
     parser.add_argument("--solver", default="auto")

@@ -1,10 +1,11 @@
-"""Setpoint tracking with an input-rate limit, an uncertain gain and a step disturbance.
+"""Setpoint tracking with an input-rate limit, an uncertain gain and a step disturbance
+====================================================================================
 
 A mass (position, velocity) whose actuator gain lies in [0.7, 1.3] is driven by robust MPC
 (robust horizon 1, the two gain vertices times the two vertices of the disturbance set
 w in [-0.3, 0.3]: 4 scenarios).  At step 30 the position setpoint changes from 0 to 1 (the
 controller sees it coming through its reference preview); from step 70 a constant force
-w = 0.25 pushes the mass.  The input is limited to |u| <= 1.5 and |u_k - u_{k-1}| <= 0.15.
+w = 0.25 pushes the mass.  The input is limited to ``|u| <= 1.5`` and ``|u_k - u_{k-1}| <= 0.15``.
 Each step writes only data into the cached QP: state, previous input, reference window.
 Under the constant disturbance a small offset remains (about 6 %): the model knows w only
 as a set; offset-free tracking needs a disturbance estimate (an integrating disturbance model).
@@ -47,7 +48,7 @@ def build_problem() -> msmpc.MultiStageProblem:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").strip().split("\n")[0])
     parser.add_argument("--fast", action="store_true", help="shorter simulation")
     parser.add_argument("--out", type=Path, default=Path("results/examples"))
     args = parser.parse_args()

@@ -1,9 +1,11 @@
-"""msmpc on a new system: a mass-spring-damper whose mass and stiffness are uncertain.
+"""msmpc on a new system
+=====================
 
-    m x'' + c x' + k x = u,   m in [0.8, 1.5],   k in [1.5, 2.5],   |u| <= 2,   |x'| <= 1.5
+A mass-spring-damper whose mass and stiffness are uncertain.
+    m x'' + c x' + k x = u,   m in [0.8, 1.5],   k in [1.5, 2.5],   ``|u| <= 2``,   ``|x'| <= 1.5``
 
 Robust multi-stage MPC with one branching stage (robust horizon 1) drives the position to the
-setpoint 0.75, which every plant of the box can hold within |u| <= 2 (it needs u = 0.75 k <=
+setpoint 0.75, which every plant of the box can hold within ``|u| <= 2`` (it needs u = 0.75 k <=
 1.875; a setpoint of 1 could not be held by plants with k > 2).  The true plant is a sample
 inside the box; tracking uses the references x_ref, u_ref of the cost.
 
@@ -25,7 +27,7 @@ def msd(m: float, k: float, c: float = 0.4) -> msmpc.LinearSystem:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").strip().split("\n")[0])
     parser.add_argument("--fast", action="store_true", help="shorter simulation")
     parser.add_argument("--out", type=Path, default=Path("results/examples"))
     args = parser.parse_args()
