@@ -61,9 +61,15 @@ class Plan:
         Relative KKT residuals of the returned point
         (:func:`msmpc.qp.kkt_residuals`).
     slack : ndarray, shape (n_slack,)
-        Soft-constraint slacks; ``slack_owner`` rows are (scenario, stage, component, side).
+        Soft-constraint slacks.
+    slack_owner : ndarray of int, shape (n_slack, 4)
+        For each slack: scenario, stage, component (state or constraint row) and side.
     weights : ndarray, shape (S,)
         Scenario probabilities.
+    z : ndarray, shape (n,)
+        The tree QP's primal point (``x``, ``u`` and the slacks are views of it).
+    gradient_scale : float
+        Unused since the residuals are relative (kept so older files load).
     certificate_tol : float
         The tolerance the residuals were certified with (:meth:`is_optimal`'s default).
     unique : bool or None

@@ -12,10 +12,26 @@ __all__ = ["StepLog", "StepRecord"]
 class StepRecord:
     """What happened in one controller step.
 
-    ``fallback``: the step was solved again with soft constraints (``on_infeasible=
-    "soften"``).  ``attempts``: the solves of the certificate's fallback chain when the
-    first answer was not certified (:func:`~msmpc.solvers.solve_certified`), each
-    ``"backend[, scaling]: status"``; empty when the first answer was certified.
+    Attributes
+    ----------
+    stage : int
+        The controller's step count when the step was taken (0 first).
+    status, solver_status : str
+        The certified status word and the backend's own status string.
+    solve_time, setup_time : float
+        Seconds in the backend's solve and in its setup / update.
+    iterations : int
+        Backend iterations (-1 when the backend does not report them).
+    fallback : bool
+        The step was solved again with soft constraints (``on_infeasible="soften"``).
+    max_slack : float
+        Largest soft-constraint slack of the applied plan (0 without soft constraints).
+    solver : str
+        The path that solved the step (``"piqp"``, ``"daqp"``, ``"tree"``, ...).
+    attempts : tuple of str
+        The solves of the certificate's fallback chain when the first answer was not
+        certified (:func:`~msmpc.solvers.solve_certified`), each ``"backend[, scaling]:
+        status"``; empty when the first answer was certified.
     """
 
     stage: int

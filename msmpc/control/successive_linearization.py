@@ -61,6 +61,8 @@ class SuccessiveLinearizationMPC:
     initial_input : array_like (nu,)
         The input applied before the first step: the first linearisation point's input
         and the ``u_prev`` of input-rate terms.
+    substeps : int
+        Runge-Kutta substeps per sampling time of ``method="rk4"`` (default 1).
     **mpc_options
         Passed to :class:`~msmpc.control.MPC` (``solver`` defaults to ``"piqp"``: a condensed
         path would condense new matrices at every step).

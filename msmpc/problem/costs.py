@@ -72,6 +72,25 @@ class QuadraticCost:
     ``D``), the term :math:`\tfrac12 (y - y_{ref})^\top Q_y (y - y_{ref}) + q_y^\top y` with
     :math:`y = C x + D u` is added (``y_ref`` is online data like ``x_ref``); output
     constraints are :class:`LinearConstraint` rows with ``F = C``, ``G = D``.
+
+    Parameters
+    ----------
+    Q : array_like (nx, nx) or float, optional
+        State weight (the terminal cost's only matrix).
+    R : array_like (nu, nu) or float, optional
+        Input weight (stage costs only).
+    q, r : array_like (nx,) and (nu,), optional
+        Linear terms on the states and inputs (not on their deviations).
+    S : array_like (nx, nu), optional
+        Cross weight of state and input deviations.
+    R_delta : array_like (nu, nu) or float, optional
+        Weight of the input change :math:`u_k - u_{k-1}` (stage costs only).
+    C, D : array_like (ny, nx) and (ny, nu), optional
+        The output map :math:`y = C x + D u` of the output terms (``D``: stage costs).
+    Q_y : array_like (ny, ny), optional
+        Output weight.
+    q_y : array_like (ny,), optional
+        Linear term on the outputs.
     """
 
     Q: np.ndarray | None = None
