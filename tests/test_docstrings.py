@@ -1,8 +1,9 @@
 """Every parameter of the user API is documented (python-control's docstring test as the model).
 
-For each name of ``msmpc.__all__`` that is a function or a class (its constructor): every
-parameter of the signature must appear in the numpydoc ``Parameters`` section (or, for a
-dataclass's fields, ``Attributes``) — a new keyword without its line fails here.
+For each name of ``msmpc.__all__`` that is a function or a class (its constructor, and every
+public method the class defines): every parameter of the signature must appear in the
+numpydoc ``Parameters`` section (or, for a dataclass's fields, ``Attributes``) — a new
+keyword without its line fails here.
 """
 
 from __future__ import annotations
@@ -39,6 +40,9 @@ def _user_api() -> list[tuple[str, object]]:
             continue
         if inspect.isclass(obj) or inspect.isfunction(obj):
             out.append((name, obj))
+        if inspect.isclass(obj):
+            out += [(f"{name}.{m}", f) for m, f in vars(obj).items()
+                    if inspect.isfunction(f) and not m.startswith("_")]  # fmt: skip
     return out
 
 

@@ -213,7 +213,13 @@ class KalmanFilter(LinearOutputFilter):
         return 0.5 * (P + P.T)
 
     def predict(self, u: Any) -> np.ndarray:
-        """Time update with the applied input ``u``; returns the new prior x̂⁻."""
+        """Time update with the applied input ``u``; returns the new prior x̂⁻.
+
+        Parameters
+        ----------
+        u : array_like (nu,)
+            The input applied over the step.
+        """
         sysm = self.system
         u = _vector("u", u, self.nu)
         x = sysm.A @ self.x_estimate + sysm.B @ u
@@ -275,7 +281,13 @@ class ExtendedKalmanFilter(LinearOutputFilter):
         self._setup_output(Q_w, R_v, C, D, x0, P0)
 
     def predict(self, u: Any) -> np.ndarray:
-        """Time update with the applied input ``u``; returns the new prior x̂⁻."""
+        """Time update with the applied input ``u``; returns the new prior x̂⁻.
+
+        Parameters
+        ----------
+        u : array_like (nu,)
+            The input applied over the step.
+        """
         u = _vector("u", u, self.nu)
         lin = self.model.linearize(
             self.x_estimate, u, self.p, dt=self.dt if self.model.is_continuous else None,

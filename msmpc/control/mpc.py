@@ -200,6 +200,11 @@ class MPC:
         kept), so the PIQP workspaces are updated in place, not set up again; the
         condensed path condenses the new matrices.  Used by successive linearisation
         (:class:`~msmpc.SuccessiveLinearizationMPC`).
+
+        Parameters
+        ----------
+        systems : sequence of DiscreteSystem
+            The new systems, as many as the problem's and of its sizes.
         """
         new, old = self.problem.with_systems(systems), self.problem
         sizes = [(p.n_scenarios, p.nx, p.nu, p.n_controls) for p in (new, old)]

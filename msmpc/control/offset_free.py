@@ -297,7 +297,13 @@ class OffsetFreeMPC:
         return arr
 
     def reference_at(self, k: int) -> np.ndarray:
-        """Return the output setpoint of step ``k``."""
+        """Return the output setpoint of step ``k``.
+
+        Parameters
+        ----------
+        k : int
+            The step (0 first).
+        """
         if callable(self._schedule):
             return self._reference(self._schedule(k))
         return self._schedule[min(k, self._schedule.shape[0] - 1)]
@@ -333,6 +339,17 @@ class OffsetFreeMPC:
         r"""Control from the augmented estimate :math:`(\hat x, \hat d)`, shape (nx + nd,).
 
         ``y_ref`` (``reference``, its former name) replaces this step's output setpoint.
+
+        Parameters
+        ----------
+        x_augmented : array_like (nx + nd,)
+            The estimate of the state and the disturbance.
+        y_ref : array_like (ny,), optional
+            This step's output setpoint (default: the schedule's).
+        reference : array_like (ny,), optional
+            The former name of ``y_ref``.
+        **online
+            Further step data passed to :meth:`MPC.step` (bounds, ``u_prev``).
         """
         reference = one_of("y_ref", y_ref, "reference", reference)
         z = check_finite("x_augmented", as_array("x_augmented", x_augmented)).reshape(-1)

@@ -147,11 +147,23 @@ class Plan:
         return float(np.max(self.slack, initial=0.0))
 
     def soft_constraints_active(self, tol: float = 1e-7) -> bool:
-        """Whether any softened constraint is violated by more than ``tol``."""
+        """Whether any softened constraint is violated by more than ``tol``.
+
+        Parameters
+        ----------
+        tol : float
+            Slack above which a softened constraint counts as violated.
+        """
         return self.max_slack > tol
 
     def is_feasible(self, tol: float | None = None) -> bool:
-        """Relative primal residual at most ``tol`` (default: the certificate's) and solved."""
+        """Relative primal residual at most ``tol`` (default: the certificate's) and solved.
+
+        Parameters
+        ----------
+        tol : float, optional
+            Relative primal tolerance (default: the certificate's, ``certificate_tol``).
+        """
         tol = self.certificate_tol if tol is None else tol
         return self.status == "optimal" and self.primal_residual <= tol
 
@@ -160,19 +172,38 @@ class Plan:
 
         ``tol`` defaults to the tolerance the plan was certified with
         (``certificate_tol``), so ``plan.is_optimal()`` is ``plan.status == "optimal"``.
+
+        Parameters
+        ----------
+        tol : float, optional
+            Relative KKT tolerance (default: the certificate's, ``certificate_tol``).
         """
         tol = self.certificate_tol if tol is None else tol
         worst = max(self.primal_residual, self.dual_residual, self.complementarity)
         return self.status == "optimal" and bool(worst <= tol)
 
     def save(self, path: Any):
-        """Write to ``path`` (``.npz``, see :mod:`msmpc.storage`); :func:`msmpc.load` reads it."""
+        """Write to ``path`` (``.npz``, see :mod:`msmpc.storage`); :func:`msmpc.load` reads it.
+
+        Parameters
+        ----------
+        path : str or path-like
+            Where to write (``.npz`` appended if missing).
+        """
         from ..storage import save
 
         return save(self, path)
 
     def plot(self, path: Any = None, **kwargs: Any):
-        """Scenario fan of states and controls (see :func:`msmpc.plotting.plot_plan`)."""
+        """Scenario fan of states and controls (see :func:`msmpc.plotting.plot_plan`).
+
+        Parameters
+        ----------
+        path : str or path-like, optional
+            Where to save the figure (atomically).
+        **kwargs
+            Passed to :func:`msmpc.plotting.plot_plan` (``dt``, labels, ``time_unit``).
+        """
         from ..plotting import plot_plan
 
         return plot_plan(self, path=path, **kwargs)

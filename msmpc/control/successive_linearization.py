@@ -172,7 +172,15 @@ class SuccessiveLinearizationMPC:
         ]
 
     def step(self, x: Any, **online: Any) -> np.ndarray:
-        """Linearise (per ``linearization``), solve the tree QP, return the input (nu,)."""
+        """Linearise (per ``linearization``), solve the tree QP, return the input (nu,).
+
+        Parameters
+        ----------
+        x : array_like (nx,)
+            The measured (or estimated) state.
+        **online
+            Step data passed to :meth:`MPC.step` (``x_ref``, ``u_ref``, bounds).
+        """
         x = check_finite("x", as_array("x", x)).reshape(-1)
         if x.shape != (self.model.nx,):
             raise ShapeError(f"x must have shape ({self.model.nx},), got {x.shape}")

@@ -108,13 +108,27 @@ class ClosedLoopResult:
         return int(np.sum(self.fallback))
 
     def save(self, path: Any):
-        """Write to ``path`` (``.npz``, see :mod:`msmpc.storage`); :func:`msmpc.load` reads it."""
+        """Write to ``path`` (``.npz``, see :mod:`msmpc.storage`); :func:`msmpc.load` reads it.
+
+        Parameters
+        ----------
+        path : str or path-like
+            Where to write (``.npz`` appended if missing).
+        """
         from ..storage import save
 
         return save(self, path)
 
     def plot(self, path: Any = None, **kwargs: Any):
-        """States and controls over time (see :func:`msmpc.plotting.plot_closed_loop`)."""
+        """States and controls over time (see :func:`msmpc.plotting.plot_closed_loop`).
+
+        Parameters
+        ----------
+        path : str or path-like, optional
+            Where to save the figure (atomically).
+        **kwargs
+            Passed to :func:`msmpc.plotting.plot_closed_loop` (labels, ``time_unit``, ``tracked``).
+        """
         from ..plotting import plot_closed_loop
 
         return plot_closed_loop(self, path=path, **kwargs)

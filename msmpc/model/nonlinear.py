@@ -128,7 +128,13 @@ class NonlinearSystem:
         return x, u, self.parameters_of(p)
 
     def parameters_of(self, p: Any) -> np.ndarray | None:
-        """Return ``p`` validated as this model's parameter vector (None without any)."""
+        """Return ``p`` validated as this model's parameter vector (None without any).
+
+        Parameters
+        ----------
+        p : array_like (n_params,) or None
+            The parameter values to check.
+        """
         if self.n_params == 0:
             if p is not None and np.size(p):
                 raise ValidationError("p was given but the model has n_params = 0")
@@ -160,12 +166,32 @@ class NonlinearSystem:
         return out
 
     def evaluate(self, x: Any, u: Any, p: Any = None) -> np.ndarray:
-        """Return ``f(x, u, p)``, checked: shape (nx,), finite."""
+        """Return ``f(x, u, p)``, checked: shape (nx,), finite.
+
+        Parameters
+        ----------
+        x : array_like (nx,)
+            State.
+        u : array_like (nu,)
+            Input.
+        p : array_like (n_params,), optional
+            Parameters (required when the model has any).
+        """
         return self._call(*self._point(x, u, p))
 
     # -- Jacobians ----------------------------------------------------------------------
     def jacobians(self, x: Any, u: Any, p: Any = None) -> tuple[np.ndarray, np.ndarray]:
-        r"""Return :math:`(\partial f/\partial x,\; \partial f/\partial u)` at (x, u, p)."""
+        r"""Return :math:`(\partial f/\partial x,\; \partial f/\partial u)` at (x, u, p).
+
+        Parameters
+        ----------
+        x : array_like (nx,)
+            State.
+        u : array_like (nu,)
+            Input.
+        p : array_like (n_params,), optional
+            Parameters (required when the model has any).
+        """
         x, u, p = self._point(x, u, p)
         self._call(x, u, p)  # shape and finiteness of f first, with its own message
         return self._jacobians_of(self._bound(p), x, u, p)
@@ -278,7 +304,13 @@ class NonlinearSystem:
 
     # -- discretisation -------------------------------------------------------------------
     def step_length(self, dt: Any) -> float:
-        """Return the discretisation step: ``dt`` (checked) if continuous, else the own one."""
+        """Return the discretisation step: ``dt`` (checked) if continuous, else the own one.
+
+        Parameters
+        ----------
+        dt : float or None
+            The sampling time asked for (required for a continuous model).
+        """
         if self.is_continuous:
             if dt is None:
                 raise ValidationError(
@@ -294,7 +326,21 @@ class NonlinearSystem:
         return float(self.dt)
 
     def rk4_step(self, x: Any, u: Any, p: Any = None, *, dt: Any, substeps: int = 1) -> Any:
-        """One classical Runge-Kutta step of a continuous ``f`` over ``dt`` (u held)."""
+        """One classical Runge-Kutta step of a continuous ``f`` over ``dt`` (u held).
+
+        Parameters
+        ----------
+        x : array_like (nx,)
+            State at the start of the step.
+        u : array_like (nu,)
+            Input held over the step.
+        p : array_like (n_params,), optional
+            Parameters.
+        dt : float
+            Step length, > 0.
+        substeps : int
+            Runge-Kutta substeps within ``dt``.
+        """
         if not self.is_continuous:
             raise ValidationError("rk4_step integrates a continuous model (dt=None)")
         x, u, p = self._point(x, u, p)
@@ -369,6 +415,19 @@ class NonlinearSystem:
         zero-order holds are one batched matrix exponential.  Same results as
         :meth:`linearize` per point (``method`` ``"zoh"`` or ``"euler"``; ``"rk4"`` goes
         point by point).
+
+        Parameters
+        ----------
+        x : array_like (n, nx)
+            Linearisation states.
+        u : array_like (n, nu)
+            Linearisation inputs.
+        parameters : array_like (n, n_params), optional
+            Parameters of each point.
+        dt : float, optional
+            Sampling time of a continuous model.
+        method : {"zoh", "rk4", "euler"}
+            Discretisation of each linearisation.
         """
         check_choice("method", method, LINEARIZATION_METHODS)
         h = self.step_length(dt)
@@ -437,7 +496,19 @@ class NonlinearSystem:
     def linearize_scenarios(
         self, x: Any, u: Any, parameters: Any = None, **kwargs: Any
     ) -> list[DiscreteSystem]:
-        """One :meth:`linearize` per parameter realisation (see :func:`parameter_values`)."""
+        """One :meth:`linearize` per parameter realisation (see :func:`parameter_values`).
+
+        Parameters
+        ----------
+        x : array_like (nx,)
+            Linearisation state.
+        u : array_like (nu,)
+            Linearisation input.
+        parameters : Box, Polytope or array_like (n, n_params), optional
+            The realisations (:func:`~msmpc.model.parameter_values`).
+        **kwargs
+            Passed to :meth:`linearize` (``dt``, ``method``).
+        """
         values = parameter_values(parameters, self.n_params)
         return [self.linearize(x, u, None if p is None else p, **kwargs) for p in values]
 

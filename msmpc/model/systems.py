@@ -153,7 +153,19 @@ class DiscreteSystem:
         return self.B_next is not None
 
     def step(self, x: Any, u: Any, u_next: Any = None, w: Any = None) -> np.ndarray:
-        """Advance one step from ``x`` with ``u`` (``u_next`` if needed, disturbance ``w``)."""
+        """Advance one step from ``x`` with ``u`` (``u_next`` if needed, disturbance ``w``).
+
+        Parameters
+        ----------
+        x : array_like (nx,)
+            State.
+        u : array_like (nu,)
+            Input over the step.
+        u_next : array_like (nu,), optional
+            The next input, for a first-order-hold term :math:`B^+ u_{k+1}`.
+        w : array_like (nw,), optional
+            Additive disturbance through ``E``.
+        """
         x = np.asarray(x, dtype=float)
         u = np.asarray(u, dtype=float).reshape(self.nu)
         out = self.A @ x + self.B @ u

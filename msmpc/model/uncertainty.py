@@ -157,13 +157,29 @@ class Box:
         return np.array(list(itertools.product(*axes)), dtype=float)
 
     def contains(self, points: Any, tol: float = 0.0) -> np.ndarray | bool:
-        """Whether each point lies in the box (within ``tol``)."""
+        """Whether each point lies in the box (within ``tol``).
+
+        Parameters
+        ----------
+        points : array_like (dim,) or (n, dim)
+            One point or many.
+        tol : float
+            Allowed excess over the bounds.
+        """
         pts, single = _points("points", points, self.dim)
         inside = np.all((pts >= self.lower - tol) & (pts <= self.upper + tol), axis=1)
         return bool(inside[0]) if single else inside
 
     def sample(self, n: int, seed: int | np.random.Generator | None = None) -> np.ndarray:
-        """``n`` independent uniform samples, reproducible for a given ``seed``."""
+        """``n`` independent uniform samples, reproducible for a given ``seed``.
+
+        Parameters
+        ----------
+        n : int
+            Number of samples.
+        seed : int, Generator or None
+            Seed of the draw (the same seed gives the same samples).
+        """
         n = _sample_count(n, self.dim)
         rng = np.random.default_rng(seed)
         return self.lower + (self.upper - self.lower) * rng.random((n, self.dim))
@@ -317,7 +333,15 @@ class Polytope:
         return pts[idx][order]
 
     def contains(self, points: Any, tol: float = 1e-12) -> np.ndarray | bool:
-        r"""Whether each point satisfies :math:`H q \le h + tol`."""
+        r"""Whether each point satisfies :math:`H q \le h + tol`.
+
+        Parameters
+        ----------
+        points : array_like (dim,) or (n, dim)
+            One point or many.
+        tol : float
+            Allowed excess over the faces.
+        """
         pts, single = _points("points", points, self.dim)
         inside = np.all(pts @ self.H.T <= self.h + tol, axis=1)
         return bool(inside[0]) if single else inside
@@ -340,6 +364,13 @@ class Polytope:
         12-D simplex, where rejection would practically never accept — a Delaunay
         triangulation of the vertices, a simplex drawn with probability proportional to
         its volume and a flat Dirichlet point inside it (exactly uniform).
+
+        Parameters
+        ----------
+        n : int
+            Number of samples.
+        seed : int, Generator or None
+            Seed of the draw (the same seed gives the same samples).
         """
         n = _sample_count(n, self.dim)
         rng = np.random.default_rng(seed)

@@ -173,6 +173,13 @@ class QuadraticCost:
 
         :math:`Q + C^\top Q_y C`, :math:`R + D^\top Q_y D`, :math:`S + C^\top Q_y D`,
         :math:`q + C^\top q_y`, :math:`r + D^\top q_y` (``None`` where a term is absent).
+
+        Parameters
+        ----------
+        nx : int
+            Number of states.
+        nu : int or None
+            Number of inputs (None for a terminal cost).
         """
         Q, R, S, q, r = self.Q, self.R, self.S, self.q, self.r
         if not self.n_outputs:
@@ -202,7 +209,17 @@ class QuadraticCost:
         )
 
     def check_dims(self, name: str, nx: int, nu: int | None) -> None:
-        """Raise :class:`ShapeError` unless the fields fit ``nx`` states and ``nu`` inputs."""
+        """Raise :class:`ShapeError` unless the fields fit ``nx`` states and ``nu`` inputs.
+
+        Parameters
+        ----------
+        name : str
+            The cost's name in messages (``"stage_cost"``).
+        nx : int
+            Number of states.
+        nu : int or None
+            Number of inputs (None for a terminal cost).
+        """
         dims = {"Q": (nx, nx), "q": (nx,)}
         if nu is not None:
             dims |= {"R": (nu, nu), "r": (nu,), "S": (nx, nu), "R_delta": (nu, nu)}
@@ -324,7 +341,17 @@ class LinearConstraint:
         return self.G is not None
 
     def resolve(self, nx: int, nu: int, n_scenarios: int, horizon: int):
-        """Return ``(F, G, stages, scenarios)`` as full arrays, validated for the problem."""
+        """Return ``(F, G, stages, scenarios)`` as full arrays, validated for the problem.
+
+        Parameters
+        ----------
+        nx, nu : int
+            Numbers of states and inputs.
+        n_scenarios : int
+            Number of scenarios S.
+        horizon : int
+            Horizon N.
+        """
         m = self.n_rows
         F = np.zeros((m, nx)) if self.F is None else self.F
         G = np.zeros((m, nu)) if self.G is None else self.G

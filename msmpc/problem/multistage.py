@@ -219,6 +219,11 @@ class MultiStageProblem:
 
         ``w_vertices`` (n_w, nw) replaces the disturbance set's vertices (same count and
         order), as used by online disturbance-bound updates.
+
+        Parameters
+        ----------
+        w_vertices : array_like (n_w, nw), optional
+            Disturbance vertices replacing the set's (same count and order).
         """
         return self.resolved.dynamics.affine_terms(w_vertices)
 
@@ -305,7 +310,13 @@ class MultiStageProblem:
         )
 
     def with_options(self, **changes: Any) -> MultiStageProblem:
-        """Return a copy with some constructor arguments changed (validated again)."""
+        """Return a copy with some constructor arguments changed (validated again).
+
+        Parameters
+        ----------
+        **changes
+            Constructor arguments and their new values (unknown names raise).
+        """
         return replace(self, **changes)
 
     def with_systems(self, systems: Any) -> MultiStageProblem:
@@ -316,6 +327,11 @@ class MultiStageProblem:
         per-scenario arrays ``A, B, B_next, c`` can change, and the rest of the validated
         problem is shared (the per-step path of successive linearisation).  Anything else
         goes through :meth:`with_options`.
+
+        Parameters
+        ----------
+        systems : sequence of DiscreteSystem
+            The new systems, of the problem's count and sizes.
         """
         seqs = stage_sequences(systems, self.horizon)
         if len(seqs) != len(self.systems):
@@ -333,7 +349,13 @@ class MultiStageProblem:
         return new
 
     def scenario(self, s: int) -> MultiStageProblem:
-        """Return the single-scenario problem of scenario ``s`` (weight 1)."""
+        """Return the single-scenario problem of scenario ``s`` (weight 1).
+
+        Parameters
+        ----------
+        s : int
+            The scenario, in [0, S).
+        """
         if (
             isinstance(s, bool)
             or not isinstance(s, (int, np.integer))
@@ -373,7 +395,13 @@ class MultiStageProblem:
         )
 
     def scenario_systems(self, s: int) -> list[DiscreteSystem]:
-        """Per-stage systems of scenario ``s`` (its disturbance vertex folded into c)."""
+        """Per-stage systems of scenario ``s`` (its disturbance vertex folded into c).
+
+        Parameters
+        ----------
+        s : int
+            The scenario, in [0, S).
+        """
         uses_next = self.n_controls > self.horizon
         return [
             DiscreteSystem(
@@ -393,6 +421,11 @@ class MultiStageProblem:
         the stages, everything else is passed on unchanged, so a stagewise tree re-branches
         from the current stage.  Explicit scenario weights are kept only while the tree keeps
         its size (a smaller stagewise tree gets uniform weights).
+
+        Parameters
+        ----------
+        start : int
+            The first stage of the tail, in [0, N).
         """
         N = self.horizon
         if (

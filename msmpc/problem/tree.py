@@ -217,13 +217,27 @@ class ScenarioTree:
         return rep
 
     def groups(self, stage: int) -> tuple[tuple[int, ...], ...]:
-        """Scenario groups that share the control at ``stage`` (0..N)."""
+        """Scenario groups that share the control at ``stage`` (0..N).
+
+        Parameters
+        ----------
+        stage : int
+            The stage, in [0, N].
+        """
         if not 0 <= stage <= self.horizon:
             raise ValidationError(f"stage must lie in [0, {self.horizon}], got {stage}")
         return self._groups[stage]  # type: ignore[attr-defined]
 
     def shares(self, stage: int, s: int, t: int) -> bool:
-        """Whether scenarios ``s`` and ``t`` must share the control at ``stage``."""
+        """Whether scenarios ``s`` and ``t`` must share the control at ``stage``.
+
+        Parameters
+        ----------
+        stage : int
+            The stage, in [0, N].
+        s, t : int
+            Two scenarios.
+        """
         return any(s in grp and t in grp for grp in self.groups(stage))
 
     def nonanticipativity_pairs(self, coupling: str = "chain") -> np.ndarray:
