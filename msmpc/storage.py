@@ -251,17 +251,17 @@ class _Members:
 def load(path: Any) -> Any:
     """Read a result written by :func:`save`; the same type, arrays bitwise equal.
 
-    Parameters
-    ----------
-    path : str or path-like
-        A ``.npz`` file written by :func:`save` (or a result's ``.save``).
-
     Untrusted files are safe to open: an array is read only when a field refers to it and
     only after its declared size is checked (:data:`MAX_MEMBER_BYTES`); anything malformed
     — not a zip, no or a corrupted field table, fields of another type — is a
     :class:`~msmpc.errors.ValidationError` naming the path.  A loaded
     :class:`~msmpc.Plan`'s certificate is recomputed from the QP and the point the file
     holds (:meth:`msmpc.Plan.from_saved`), never taken from the file.
+
+    Parameters
+    ----------
+    path : str or path-like
+        A ``.npz`` file written by :func:`save` (or a result's ``.save``).
     """
     path = Path(path)
     if path.is_dir():

@@ -30,6 +30,7 @@ for _module in ("sphinx", "furo", "sphinx_gallery", "myst_nb"):
 PAGES = {
     "index.html": "msmpc + uccd documentation",
     "reference.html": "API reference",
+    "reference/qp.html": "msmpc.qp.transforms",
     "gallery/cstr.html": "successive linearisation",
     "getting_started.html": "Getting started",
 }
