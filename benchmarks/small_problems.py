@@ -305,7 +305,7 @@ def oscillating_problem(robust_horizon: int) -> msmpc.MultiStageProblem:
         horizon=om.HORIZON, robust_horizon=robust_horizon, branching="stagewise",
         stage_cost=msmpc.QuadraticCost(Q=2 * np.eye(4), R_delta=[[2 * om.RTERM]]),
         terminal_cost=msmpc.QuadraticCost(Q=2 * np.eye(4)),
-        u_min=-0.5, u_max=0.5, x_min=om.state_bounds()[0], x_max=om.state_bounds()[1],
+        u_min=-0.5, u_max=0.5, x_min=-om.X_MAX, x_max=om.X_MAX, terminal_state_bounds=False,
     )  # fmt: skip
 
 

@@ -14,8 +14,7 @@ Conventions mapped to msmpc (see docs/msmpc_guide.md, "Conventions"):
   at the start): ``R_delta = 2 r`` and ``u_prev = 0`` at the first step;
 * its state bounds hold on the stages k = 0..N-1 of the horizon and leave the final state
   x_N free (``use_terminal_bounds=False``, its default); x_0 is fixed, so they bind
-  x_1..x_{N-1}: msmpc's per-stage ``x_min``/``x_max`` rows for x_1..x_N with the last row
-  infinite (:func:`state_bounds`);
+  x_1..x_{N-1}: msmpc's ``terminal_state_bounds=False``;
 * its start is ``np.random.seed(99); np.random.uniform(-3, 3)`` of shape (4, 1), drawn the
   same way here (:func:`initial_state`).
 
@@ -46,15 +45,8 @@ X_MAX = np.array([4.0, 10.0, 4.0, 10.0])
 RTERM = 1e-4
 
 
-def state_bounds(horizon: int = HORIZON) -> tuple[np.ndarray, np.ndarray]:
-    """Per-stage ``(x_min, x_max)`` for x_1..x_N: do-mpc's bounds, the final state free."""
-    x_max = np.vstack([np.tile(X_MAX, (horizon - 1, 1)), np.full((1, X_MAX.size), np.inf)])
-    return -x_max, x_max
-
-
 def build_problem(gains=GAINS, robust_horizon=1) -> msmpc.MultiStageProblem:
     """Build the robust oscillating-masses problem, one scenario per gain."""
-    x_min, x_max = state_bounds()
     return msmpc.MultiStageProblem(
         systems=[msmpc.DiscreteSystem(A, g * B) for g in gains],
         horizon=HORIZON,
@@ -63,8 +55,9 @@ def build_problem(gains=GAINS, robust_horizon=1) -> msmpc.MultiStageProblem:
         terminal_cost=msmpc.QuadraticCost(Q=2 * np.eye(4)),
         u_min=-0.5,
         u_max=0.5,
-        x_min=x_min,
-        x_max=x_max,
+        x_min=-X_MAX,
+        x_max=X_MAX,
+        terminal_state_bounds=False,  # do-mpc's default: x_N free
     )
 
 

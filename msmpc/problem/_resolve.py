@@ -363,7 +363,11 @@ def _check_costs(p: Any, nx: int, nu: int) -> None:
 
 
 def _check_soft(p: Any) -> None:
-    for name, val in (("soft_state", p.soft_state), ("soft_terminal", p.soft_terminal)):
+    for name, val in (
+        ("soft_state", p.soft_state),
+        ("soft_terminal", p.soft_terminal),
+        ("terminal_state_bounds", p.terminal_state_bounds),
+    ):
         if not isinstance(val, (bool, np.bool_)):
             raise ValidationError(f"{name} must be True or False, got {val!r}")
     pen = p.soft_penalty
@@ -378,6 +382,9 @@ def _bounds(p: Any, tree: ScenarioTree, S: int, N: int, nx: int, nu: int, nc: in
     u_up = time_varying("u_max", p.u_max, np.inf, nc, nu, 1, N)[0]
     x_lo = time_varying("x_min", p.x_min, -np.inf, N, nx, S, N)
     x_up = time_varying("x_max", p.x_max, np.inf, N, nx, S, N)
+    if not p.terminal_state_bounds:  # do-mpc's default: x_min/x_max bound x_1..x_{N-1} only
+        x_lo, x_up = np.array(x_lo), np.array(x_up)
+        x_lo[:, -1], x_up[:, -1] = -np.inf, np.inf
     shapes = [(nx,), (S, nx)]
     if p.branching == "stagewise" and n_real != S:
         shapes.append((n_real, nx))

@@ -79,6 +79,11 @@ class MultiStageProblem:
     x_min, x_max : float or array_like (nx,), (S, nx), (N, nx), (1, N, nx) or (S, N, nx)
         State bounds on :math:`x_1, \dots, x_N` (per stage when (N, nx) or (1, N, nx); the
         latter is unambiguous when S = N).
+    terminal_state_bounds : bool
+        Whether ``x_min``/``x_max`` also bound :math:`x_N` (default ``True``).  ``False``
+        leaves :math:`x_N` to ``terminal_x_min``/``terminal_x_max`` and the terminal set
+        alone — do-mpc's default (``use_terminal_bounds=False``), which bounds
+        :math:`x_1, \dots, x_{N-1}`.
     terminal_x_min, terminal_x_max : float or array_like (nx,) or (S, nx)
         Per-scenario bounds on :math:`x_N` (for ``"stagewise"`` also
         ``(n_realizations, nx)``, indexed by each scenario's last realisation).
@@ -126,6 +131,7 @@ class MultiStageProblem:
     u_max: Any = None
     x_min: Any = None
     x_max: Any = None
+    terminal_state_bounds: bool = True
     terminal_x_min: Any = None
     terminal_x_max: Any = None
     soft_state: bool = False
