@@ -65,7 +65,8 @@ class LastStep:
 
     ``b`` is None when the answer carries its own right-hand side (the condensed path's);
     ``data`` is the step's :class:`~msmpc.qp.StepData` when the step wrote it into the QP,
-    ``online`` the keyword data it was given.
+    ``online`` the keyword data it was given, ``fallback`` whether it was softened
+    (``on_infeasible="soften"``).
     """
 
     problem: MultiStageProblem
@@ -76,6 +77,7 @@ class LastStep:
     path: str
     x: Any
     online: dict
+    fallback: bool = False
 
 
 def qp_entries(qp: TreeQP) -> int:

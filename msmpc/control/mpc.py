@@ -37,7 +37,14 @@ from typing import Any
 import numpy as np
 
 from .._validation import all_finite, as_array, check_choice, check_finite, keywords_checked
-from ..errors import InfeasibleError, MSMPCError, ShapeError, SolverError, ValidationError
+from ..errors import (
+    InfeasibleError,
+    MSMPCError,
+    ShapeError,
+    SolverError,
+    UnknownOptionError,
+    ValidationError,
+)
 from ..problem.multistage import MultiStageProblem
 from ..qp.assembly import TreeQP
 from ..qp.certificate import FEASIBILITY_TOL, certify
@@ -61,13 +68,17 @@ from ._kernels import (
 from .plan import Plan
 from .records import StepLog, StepRecord
 
-__all__ = ["MAX_RECORDS", "MODES", "MPC", "StepRecord", "step_keywords"]
+__all__ = ["MAX_RECORDS", "MODES", "MPC", "STEP_DATA", "StepRecord", "step_keywords"]
 
 #: Default number of step records a receding controller keeps (``MPC(max_records=...)``).
 MAX_RECORDS = 10_000
 
 MODES = ("receding", "shrinking")
 ON_INFEASIBLE = ("raise", "soften")
+#: The step data :meth:`MPC.step` takes besides the state.
+STEP_DATA = frozenset(
+    ("u_prev", "x_ref", "u_ref", "bounds", "disturbance_bounds", "y_ref", "dynamics_offset")
+)
 
 
 @keywords_checked
@@ -117,18 +128,10 @@ class MPC:
         initial_input: Any = None,
         max_records: int = MAX_RECORDS,
     ) -> None:
-        if not isinstance(problem, MultiStageProblem):
-            raise ValidationError(
-                f"problem must be a MultiStageProblem, got {type(problem).__name__}"
-            )
+        _check_problem(problem)
         check_choice("mode", mode, MODES)
         check_choice("on_infeasible", on_infeasible, ON_INFEASIBLE)
         check_solver(solver)
-        if problem.n_scenarios > 1 and problem.tree.shared_stages < 1:
-            raise ValidationError(
-                "MPC applies one control to the plant: with several scenarios the robust "
-                f"horizon must be >= 1 stage, got robust_horizon={problem.robust_horizon!r}"
-            )
         self.problem, self.mode, self.solver = problem, mode, solver
         self.solver_options = dict(solver_options or {})
         self.on_infeasible = on_infeasible
@@ -149,9 +152,7 @@ class MPC:
         self._stage = 0
         self._last: LastStep | tuple | None = None
         self._log = StepLog(self.max_records, bounded=mode == "receding")
-        sc = problem.stage_cost
-        # problems whose QP data depend on u_prev go through step_qp at every step
-        self._needs_data = problem.has_rate_bounds or (sc is not None and sc.R_delta is not None)
+        self._needs_data = _needs_step_data(problem)
 
     def _daqp_workspace(self) -> DAQPWorkspace:
         if self._daqp is None:
@@ -206,13 +207,7 @@ class MPC:
         systems : sequence of DiscreteSystem
             The new systems, as many as the problem's and of its sizes.
         """
-        new, old = self.problem.with_systems(systems), self.problem
-        sizes = [(p.n_scenarios, p.nx, p.nu, p.n_controls) for p in (new, old)]
-        if sizes[0] != sizes[1]:
-            raise ValidationError(
-                "update_systems needs systems of the same structure: (S, nx, nu, controls) "
-                f"{sizes[0]} != {sizes[1]}"
-            )
+        new = _same_structure(self.problem.with_systems(systems), self.problem)
         self.problem = new
         self._cache.update_systems(new)
         self._n_kernels = 0
@@ -355,10 +350,26 @@ class MPC:
         data = dict(u_prev=u_prev, x_ref=x_ref, u_ref=u_ref, bounds=bounds,
                     disturbance_bounds=disturbance_bounds, y_ref=y_ref,
                     dynamics_offset=dynamics_offset)  # fmt: skip
-        return self._general_step(_measured_state(x, self.problem.nx), data)
+        return self.take_step(self._certified_step(_measured_state(x, self.problem.nx), data))
 
-    def _general_step(self, x: np.ndarray, data: dict[str, Any]) -> np.ndarray:
-        """Validate, solve (softened if asked), record and return the clipped first input."""
+    def solve_step(self, x: Any, **data: Any) -> LastStep:
+        """Solve the next step's QP without taking the step (nothing recorded or applied).
+
+        The answer is certified or an error is raised, as in :meth:`step`; give it to
+        :meth:`take_step` to take the step.  Used by the iterations of
+        :class:`~msmpc.SuccessiveLinearizationMPC`.
+
+        Parameters
+        ----------
+        x : array_like, shape (nx,)
+            Measured (or estimated) state.
+        **data
+            The step data of :meth:`step` (``u_prev``, ``x_ref``, ``u_ref``, ``bounds``, ...).
+        """
+        _check_step_data(data)
+        return self._certified_step(_measured_state(x, self.problem.nx), data)
+
+    def _certified_step(self, x: np.ndarray, data: dict[str, Any]) -> LastStep:
         N = self.problem.horizon
         if self.mode == "shrinking" and self._stage >= N:
             raise ValidationError(
@@ -368,7 +379,7 @@ class MPC:
         online = step_keywords(self.problem, self.mode, remaining, self._needs_data,
                                self.applied_input, **data)  # fmt: skip
         try:
-            last, fallback = self._solve_or_soften(remaining, x, online)
+            last = self._solve_or_soften(remaining, x, online)
             raise_for_status(last.solution, last.path, last.qp)
         except SolverError as exc:
             raise type(exc)(
@@ -376,25 +387,25 @@ class MPC:
             ) from exc
         except MSMPCError as exc:
             raise type(exc)(f"MPC step {self._stage}: {exc}") from exc
-        self._last = last
-        sol, qp = last.solution, last.qp
-        slack = qp.index.slack
-        max_slack = float(np.max(sol.variable(slack))) if slack.size else 0.0
-        self._log.add((self._stage, sol.status, sol.solver_status, sol.solve_time,
-                       sol.setup_time, sol.iterations, fallback, max_slack, last.path,
-                       getattr(sol, "attempts", ())))  # fmt: skip
-        self._stage += 1
-        bounds = last.problem.input_bounds if last.data is None else (last.data.u_min,
-                                                                      last.data.u_max)  # fmt: skip
-        if isinstance(sol, CondensedSolution):
-            u = sol.w[sol.condensed.first_input]
-        else:
-            u = sol.variable(qp.index.u[0, 0])
-        u = np.minimum(np.maximum(u, bounds[0][0]), bounds[1][0])  # certified: clip rounding
-        self.applied_input = u
-        return u
+        return last
 
-    def _solve_or_soften(self, remaining: int, x: np.ndarray, online: dict) -> tuple:
+    def take_step(self, last: LastStep) -> np.ndarray:
+        """Take the step answered by :meth:`solve_step`: record it, return the input (nu,).
+
+        Parameters
+        ----------
+        last : LastStep
+            A certified answer of :meth:`solve_step` for this controller's next step.
+        """
+        if not isinstance(last, LastStep) or last.solution.status != "optimal":
+            raise ValidationError("take_step needs a certified answer of solve_step")
+        self._last = last
+        self._log.add(_log_entry(self._stage, last))
+        self._stage += 1
+        self.applied_input = _first_input(last)
+        return self.applied_input
+
+    def _solve_or_soften(self, remaining: int, x: np.ndarray, online: dict) -> LastStep:
         """Solve the step; with ``on_infeasible="soften"`` a failed one again, softened."""
         try:
             last = self._solve(remaining, False, x, online)
@@ -404,8 +415,8 @@ class MPC:
                 raise
             failed = True
         if failed and self.on_infeasible == "soften":
-            return self._solve(remaining, True, x, online), True
-        return last, False
+            return replace(self._solve(remaining, True, x, online), fallback=True)
+        return last
 
     def _kernel_step(self, x: Any) -> np.ndarray | None:
         """Take the step on its horizon's :class:`AffineKernel` (None: the general path).
@@ -443,20 +454,11 @@ class MPC:
 
     def _kernel_record(self, kernel, remaining, p, result, online) -> np.ndarray:
         """Record a kernel step and return its clipped input (shared by both kernels)."""
-        w, _, flag, iterations, setup_time, solve_time, inside = result
         self._last = (kernel, remaining, p, result, online)
-        slack = kernel.slack_w
-        self._log.add((self._stage, "optimal", FLAG_TEXT[flag], solve_time, setup_time,
-                       iterations, False, 0.0 if slack is None else float(np.max(w[slack])),
-                       "daqp"))  # fmt: skip
+        self._log.add(_kernel_entry(self._stage, kernel, result))
         self._stage += 1
-        u = w[kernel.first_input]
-        if not inside:  # certified within tol: clip the rounding
-            u_min, u_max = kernel.input_bounds()
-            np.maximum(u, u_min, out=u)
-            np.minimum(u, u_max, out=u)
-        self.applied_input = u
-        return u
+        self.applied_input = _kernel_input(kernel, result)
+        return self.applied_input
 
     def last_step(self) -> LastStep | None:
         """Return the last step's :class:`~msmpc.control._horizon.LastStep` (or None).
@@ -600,6 +602,79 @@ def _checked_max_records(max_records: Any) -> int:
             or max_records < 1:  # fmt: skip
         raise ValidationError(f"max_records must be an integer >= 1, got {max_records!r}")
     return int(max_records)
+
+
+def _log_entry(stage: int, last: LastStep) -> tuple:
+    """Return the :class:`StepRecord` fields of a general-path step."""
+    sol, slack = last.solution, last.qp.index.slack
+    max_slack = float(np.max(sol.variable(slack))) if slack.size else 0.0
+    return (stage, sol.status, sol.solver_status, sol.solve_time, sol.setup_time,
+            sol.iterations, last.fallback, max_slack, last.path,
+            getattr(sol, "attempts", ()))  # fmt: skip
+
+
+def _kernel_entry(stage: int, kernel: Any, result: tuple) -> tuple:
+    """Return the :class:`StepRecord` fields of a kernel step."""
+    w, _, flag, iterations, setup_time, solve_time, _ = result
+    slack = kernel.slack_w
+    return (stage, "optimal", FLAG_TEXT[flag], solve_time, setup_time, iterations, False,
+            0.0 if slack is None else float(np.max(w[slack])), "daqp")  # fmt: skip
+
+
+def _kernel_input(kernel: Any, result: tuple) -> np.ndarray:
+    """Return a kernel step's first input (certified within tol: its rounding clipped)."""
+    w, inside = result[0], result[-1]
+    u = w[kernel.first_input]
+    if not inside:
+        u_min, u_max = kernel.input_bounds()
+        np.maximum(u, u_min, out=u)
+        np.minimum(u, u_max, out=u)
+    return u
+
+
+def _first_input(last: LastStep) -> np.ndarray:
+    """Return the certified first input, clipped to the stage-0 bounds (rounding only)."""
+    sol = last.solution
+    data = last.data
+    lo, up = last.problem.input_bounds if data is None else (data.u_min, data.u_max)
+    if isinstance(sol, CondensedSolution):
+        u = sol.w[sol.condensed.first_input]
+    else:
+        u = sol.variable(last.qp.index.u[0, 0])
+    return np.minimum(np.maximum(u, lo[0]), up[0])
+
+
+def _same_structure(new: MultiStageProblem, old: MultiStageProblem) -> MultiStageProblem:
+    """Return ``new`` if it has ``old``'s (S, nx, nu, controls), else raise."""
+    sizes = [(p.n_scenarios, p.nx, p.nu, p.n_controls) for p in (new, old)]
+    if sizes[0] != sizes[1]:
+        raise ValidationError(
+            "update_systems needs systems of the same structure: (S, nx, nu, controls) "
+            f"{sizes[0]} != {sizes[1]}"
+        )
+    return new
+
+
+def _check_step_data(data: dict[str, Any]) -> None:
+    unknown = set(data) - STEP_DATA
+    if unknown:
+        raise UnknownOptionError(f"unknown step data {sorted(unknown)}; known: {sorted(STEP_DATA)}")
+
+
+def _needs_step_data(problem: MultiStageProblem) -> bool:
+    """Whether the QP data depend on ``u_prev`` (then every step goes through step_qp)."""
+    sc = problem.stage_cost
+    return problem.has_rate_bounds or (sc is not None and sc.R_delta is not None)
+
+
+def _check_problem(problem: Any) -> None:
+    if not isinstance(problem, MultiStageProblem):
+        raise ValidationError(f"problem must be a MultiStageProblem, got {type(problem).__name__}")
+    if problem.n_scenarios > 1 and problem.tree.shared_stages < 1:
+        raise ValidationError(
+            "MPC applies one control to the plant: with several scenarios the robust "
+            f"horizon must be >= 1 stage, got robust_horizon={problem.robust_horizon!r}"
+        )
 
 
 def _checked_initial_input(initial_input: Any, nu: int) -> np.ndarray | None:

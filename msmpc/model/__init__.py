@@ -3,9 +3,11 @@
 The lowest layer: imports nothing of msmpc but the root utilities.
 """
 
+from .collocation import COLLOCATION_SCHEMES as COLLOCATION_SCHEMES
 from .nonlinear import DIFFERENTIATION_METHODS as DIFFERENTIATION_METHODS
 from .nonlinear import IVP_METHODS as IVP_METHODS
 from .nonlinear import LINEARIZATION_METHODS as LINEARIZATION_METHODS
+from .nonlinear import STEP_MAPS as STEP_MAPS
 from .nonlinear import ContinuousPlant as ContinuousPlant
 from .nonlinear import NonlinearSystem as NonlinearSystem
 from .nonlinear import parameter_values as parameter_values
@@ -16,10 +18,12 @@ from .uncertainty import Box as Box
 from .uncertainty import Polytope as Polytope
 
 __all__ = [
+    "COLLOCATION_SCHEMES",
     "DIFFERENTIATION_METHODS",
     "DISCRETIZATION_METHODS",
     "IVP_METHODS",
     "LINEARIZATION_METHODS",
+    "STEP_MAPS",
     "Box",
     "ContinuousPlant",
     "DiscreteSystem",

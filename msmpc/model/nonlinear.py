@@ -13,7 +13,13 @@ discretised for a continuous ``f`` by the exact zero-order hold of this affine m
 (``method="zoh"``, what ``LinearSystem(A, B, c=c).discretize(dt, "zoh")`` gives), or by
 differentiating ``f`` integrated with classical Runge-Kutta (``method="rk4"``: the
 Jacobians of the RK4 step map, and :math:`c` so that the affine model reproduces the RK4 step
-at the point exactly).
+at the point exactly), or by differentiating ``f``'s orthogonal-collocation step
+(``method="collocation"``, do-mpc's discretisation: :mod:`msmpc.model.collocation`, with
+Jacobians from the implicit-function theorem).  ``"rk4"``, ``"collocation"`` and ``"euler"``
+linearise a step map :math:`F(x, u, p)` exactly (its value and Jacobians at the point), so
+successive linearisation iterated to a fixed point solves the NLP with those dynamics;
+``"zoh"`` is the exact flow of each linearisation instead.  :meth:`NonlinearSystem.discretize`
+returns the step map itself as a discrete model.
 
 Jacobians
 ---------
@@ -32,7 +38,6 @@ Jacobians
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Callable
 from dataclasses import KW_ONLY, dataclass, field
 from typing import Any
@@ -41,12 +46,21 @@ import numpy as np
 
 from .._validation import as_array, check_choice, check_finite, keywords_checked, positive_int
 from ..errors import ModelError, ShapeError, ValidationError
-from .systems import DiscreteSystem, LinearSystem, check_dt
+from ._differentiation import (
+    batch_jacobians,
+    central_jacobian,
+    complex_jacobian,
+    complex_step_works,
+    user_jacobian,
+)
+from .collocation import collocation_map
+from .systems import DiscreteSystem, LinearSystem, check_dt, collocation_options
 
 __all__ = [
     "DIFFERENTIATION_METHODS",
     "IVP_METHODS",
     "LINEARIZATION_METHODS",
+    "STEP_MAPS",
     "ContinuousPlant",
     "NonlinearSystem",
     "parameter_values",
@@ -57,10 +71,9 @@ DIFFERENTIATION_METHODS = ("auto", "complex-step", "central")
 #: ``solve_ivp`` methods a :class:`ContinuousPlant` may use.
 IVP_METHODS = ("RK45", "RK23", "DOP853", "Radau", "BDF", "LSODA")
 #: Discretisations of a continuous ``f``'s linearisation.
-LINEARIZATION_METHODS = ("zoh", "rk4", "euler")
-
-_COMPLEX_STEP = 1e-20
-_CENTRAL_STEP = np.finfo(float).eps ** (1 / 3)
+LINEARIZATION_METHODS = ("zoh", "rk4", "euler", "collocation")
+#: Discretisations of a continuous ``f`` itself (:meth:`NonlinearSystem.discretize`).
+STEP_MAPS = ("rk4", "collocation")
 
 
 @keywords_checked
@@ -203,104 +216,22 @@ class NonlinearSystem:
         from it (the RK4 step).
         """
         if self.jacobian is not None and of_f:
-            return self._user_jacobian(x, u, p)
+            return user_jacobian(self.jacobian, x, u, p, self.nx, self.nu)
         z = np.concatenate([x, u])
-        J = self._complex_jacobian(fun, z) if self._use_complex(fun, z) else None
-        if J is None:
-            J = self._central_jacobian(fun, z)
+        if self._use_complex(fun, z):
+            J = complex_jacobian(fun, z, self.nx)
+        else:
+            J = central_jacobian(fun, z, self.nx)
         if not np.all(np.isfinite(J)):
             raise ModelError(f"the Jacobian of f is not finite at x={x}, u={u}")
         return J[:, : self.nx], J[:, self.nx :]
-
-    def _user_jacobian(self, x, u, p) -> tuple[np.ndarray, np.ndarray]:
-        try:
-            assert self.jacobian is not None  # the caller's condition
-            out = self.jacobian(x, u, p)
-            A, B = out
-        except (TypeError, ValueError) as exc:
-            raise ModelError(f"jacobian(x, u, p) must return a pair (A, B): {exc}") from exc
-        try:
-            A = np.asarray(A, dtype=float).reshape(self.nx, -1)
-            B = np.asarray(B, dtype=float).reshape(self.nx, -1)
-        except (TypeError, ValueError) as exc:
-            raise ModelError(
-                f"jacobian must return A of shape ({self.nx}, {self.nx}) and B of shape "
-                f"({self.nx}, {self.nu}): {exc}"
-            ) from exc
-        if A.shape != (self.nx, self.nx) or B.shape != (self.nx, self.nu):
-            raise ModelError(
-                f"jacobian returned A {A.shape} and B {B.shape}, expected "
-                f"({self.nx}, {self.nx}) and ({self.nx}, {self.nu})"
-            )
-        if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
-            raise ModelError(f"jacobian(x, u, p) is not finite at x={x}, u={u}")
-        return A, B
 
     def _use_complex(self, fun, z) -> bool:
         if self.differentiation != "auto":
             return self.differentiation == "complex-step"
         if not self._complex_ok:  # decided once, on the first Jacobian
-            self._complex_ok.append(self._complex_step_works(fun, z))
+            self._complex_ok.append(complex_step_works(fun, z, self.nx))
         return self._complex_ok[0]
-
-    def _complex_step_works(self, fun, z) -> bool:
-        """Whether ``f`` passes complex inputs through analytically (tried once, at ``z``).
-
-        The complex-step Jacobian must be complex-valued and agree with central differences
-        (to 1e-5 relative, far above their error): ``abs``, ``max`` or a real cast inside
-        ``f`` would otherwise give a wrong derivative silently.
-        """
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("error", np.exceptions.ComplexWarning)
-                J_complex = self._complex_jacobian(fun, z)
-        except Exception:
-            return False
-        J_central = self._central_jacobian(fun, z)
-        scale = 1.0 + np.abs(J_central)
-        return bool(np.all(np.abs(J_complex - J_central) <= 1e-5 * scale.max()))
-
-    def _complex_jacobian(self, fun, z) -> np.ndarray | None:
-        n = z.size
-        J = np.empty((self.nx, n))
-        for i in range(n):
-            h = _COMPLEX_STEP * max(1.0, abs(z[i]))
-            zc = z.astype(complex)
-            zc[i] += 1j * h
-            with warnings.catch_warnings():
-                warnings.simplefilter("error", np.exceptions.ComplexWarning)
-                try:
-                    out = np.asarray(fun(zc[: self.nx], zc[self.nx :])).reshape(-1)
-                except np.exceptions.ComplexWarning as exc:
-                    raise ModelError(
-                        "f drops the imaginary part of a complex input (complex-step "
-                        "differentiation); use differentiation='central'"
-                    ) from exc
-            if not np.iscomplexobj(out):
-                raise ModelError(
-                    "f returned real values for a complex input: complex-step "
-                    "differentiation needs f written with analytic numpy operations; use "
-                    "differentiation='central'"
-                )
-            if out.size != self.nx:
-                raise ModelError(f"f returned shape {out.shape}, expected ({self.nx},)")
-            J[:, i] = out.imag / h
-        return J
-
-    def _central_jacobian(self, fun, z) -> np.ndarray:
-        n = z.size
-        J = np.empty((self.nx, n))
-        for i in range(n):
-            h = _CENTRAL_STEP * max(1.0, abs(z[i]))
-            zp, zm = z.copy(), z.copy()
-            zp[i] += h
-            zm[i] -= h
-            fp = np.asarray(fun(zp[: self.nx], zp[self.nx :]), dtype=float).reshape(-1)
-            fm = np.asarray(fun(zm[: self.nx], zm[self.nx :]), dtype=float).reshape(-1)
-            if fp.shape != (self.nx,) or fm.shape != (self.nx,):
-                raise ModelError(f"f returned shape {fp.shape}, expected ({self.nx},)")
-            J[:, i] = (fp - fm) / (zp[i] - zm[i])
-        return J
 
     # -- discretisation -------------------------------------------------------------------
     def step_length(self, dt: Any) -> float:
@@ -355,6 +286,8 @@ class NonlinearSystem:
         dt: Any = None,
         method: str = "zoh",
         substeps: int = 1,
+        degree: int | None = None,
+        scheme: str | None = None,
     ) -> DiscreteSystem:
         r"""Affine discrete model exact at :math:`(\bar x, \bar u)` (see the module docstring).
 
@@ -367,10 +300,14 @@ class NonlinearSystem:
         dt : float, optional
             Sampling time for a continuous model (required there); a discrete model
             uses its own (a different value is an error).
-        method : {"zoh", "rk4", "euler"}
+        method : {"zoh", "rk4", "euler", "collocation"}
             Discretisation of a continuous model; ignored for a discrete one.
         substeps : int
-            RK4 sub-steps per sampling time (``method="rk4"``).
+            RK4 sub-steps or collocation finite elements per sampling time.
+        degree : int, optional
+            Collocation points per element (``method="collocation"``; default 2).
+        scheme : {"radau", "legendre"}, optional
+            Collocation points (``method="collocation"``; default ``"radau"``).
 
         Returns
         -------
@@ -379,9 +316,16 @@ class NonlinearSystem:
             from the point.
         """
         check_choice("method", method, LINEARIZATION_METHODS)
+        tableau, elements = collocation_options(method, degree, scheme, substeps)
         h = self.step_length(dt)
         x, u, p = self._point(x, u, p)
         f0 = self._call(x, u, p)
+        if tableau is not None and self.is_continuous:
+            x1, Jx, Ju = collocation_map(
+                _batch_model(self, [p]), x[None], u[None], h / elements, tableau, elements
+            )
+            A, B = Jx[0], Ju[0]
+            return DiscreteSystem(A, B, c=x1[0] - A @ x - B @ u, dt=h, method="collocation")
         if not self.is_continuous:
             A, B = self._jacobians_of(self._bound(p), x, u, p)
             c = f0 - A @ x - B @ u
@@ -404,17 +348,26 @@ class NonlinearSystem:
         return lambda xx, uu: f(xx, uu, p)
 
     def linearize_many(
-        self, x: Any, u: Any, parameters: Any = None, *, dt: Any = None, method: str = "zoh"
+        self,
+        x: Any,
+        u: Any,
+        parameters: Any = None,
+        *,
+        dt: Any = None,
+        method: str = "zoh",
+        substeps: int = 1,
+        degree: int | None = None,
+        scheme: str | None = None,
     ) -> list[DiscreteSystem]:
         """:meth:`linearize` at many points at once: x (n, nx), u (n, nu), p (n, n_params).
 
         When ``f`` accepts column-stacked arguments — ``f(X, U, P)`` with X (nx, m) returning
         (nx, m), as any ``f`` written with elementwise numpy operations on ``x[i]`` does —
         every function value and Jacobian column of all points comes from one call (tried
-        once and checked against a single-point call; otherwise point by point), and the
-        zero-order holds are one batched matrix exponential.  Same results as
-        :meth:`linearize` per point (``method`` ``"zoh"`` or ``"euler"``; ``"rk4"`` goes
-        point by point).
+        once and checked against a single-point call; otherwise point by point), the
+        zero-order holds are one batched matrix exponential, and the collocation steps of
+        all points are one batched Newton solve.  Same results as :meth:`linearize` per
+        point (``"rk4"`` goes point by point).
 
         Parameters
         ----------
@@ -426,10 +379,13 @@ class NonlinearSystem:
             Parameters of each point.
         dt : float, optional
             Sampling time of a continuous model.
-        method : {"zoh", "rk4", "euler"}
+        method : {"zoh", "rk4", "euler", "collocation"}
             Discretisation of each linearisation.
+        substeps, degree, scheme
+            As in :meth:`linearize`.
         """
         check_choice("method", method, LINEARIZATION_METHODS)
+        tableau, elements = collocation_options(method, degree, scheme, substeps)
         h = self.step_length(dt)
         X = _points("x", x, self.nx)
         U = _points("u", u, self.nu)
@@ -437,8 +393,15 @@ class NonlinearSystem:
         P = [self.parameters_of(p) for p in _broadcast_parameters(parameters, self.n_params, n)]
         if U.shape[0] != n:
             raise ShapeError(f"x has {n} points but u has {U.shape[0]}")
-        if method == "rk4" or self.jacobian is not None or not self._vectorized(X, U, P):
-            return [self.linearize(X[i], U[i], P[i], dt=dt, method=method) for i in range(n)]
+        if tableau is not None and self.is_continuous:
+            x1, Jx, Ju = collocation_map(_batch_model(self, P), X, U, h / elements, tableau,
+                                         elements)  # fmt: skip
+            c = x1 - np.einsum("nij,nj->ni", Jx, X) - np.einsum("nij,nj->ni", Ju, U)
+            return [DiscreteSystem.from_trusted(Jx[i], Ju[i], c[i], h, "collocation")
+                    for i in range(n)]  # fmt: skip
+        if method == "rk4" or self.jacobian is not None or not _takes_columns(self, X, U, P):
+            return [self.linearize(X[i], U[i], P[i], dt=dt, method=method, substeps=substeps)
+                    for i in range(n)]  # fmt: skip
         A, B, f0 = self._batch_jacobians(X, U, P)
         c = f0 - np.einsum("nij,nj->ni", A, X) - np.einsum("nij,nj->ni", B, U)
         if not self.is_continuous:
@@ -446,52 +409,46 @@ class NonlinearSystem:
         Ad, Bd, cd = _batch_discretize(A, B, c, h, method)
         return [DiscreteSystem.from_trusted(Ad[i], Bd[i], cd[i], h, method) for i in range(n)]
 
-    def _vectorized(self, X, U, P) -> bool:
-        """Whether ``f`` takes column-stacked points (decided once, checked on one point)."""
-        if not self._batch_ok:
-            ok = False
-            try:
-                Pm = None if P[0] is None else np.stack(P[:1], axis=1)
-                out = np.asarray(self.f(X[:1].T, U[:1].T, Pm))
-                ok = out.shape == (self.nx, 1) and np.allclose(
-                    out[:, 0], self._call(X[0], U[0], P[0]), rtol=1e-14, atol=0.0
-                )
-            except Exception:
-                ok = False
-            self._batch_ok.append(ok)
-        return self._batch_ok[0]
+    def discretize(
+        self,
+        dt: Any,
+        method: str = "collocation",
+        *,
+        substeps: int = 1,
+        degree: int | None = None,
+        scheme: str | None = None,
+    ) -> NonlinearSystem:
+        r"""Return the discrete model :math:`x^+ = F(x, u, p)` of this one over ``dt``.
+
+        Its ``f`` is the step map (the collocation step of :mod:`msmpc.model.collocation`,
+        or ``substeps`` classical Runge-Kutta steps), its ``jacobian`` the map's exact
+        Jacobians (implicit-function theorem for collocation, complex step or central
+        differences through RK4), so :meth:`linearize` of the result equals
+        ``linearize(..., method=method)`` of this model.
+
+        Parameters
+        ----------
+        dt : float
+            Sampling time, > 0.
+        method : {"collocation", "rk4"}
+            The step map.
+        substeps : int
+            Finite elements (collocation, do-mpc's ``collocation_ni``) or RK4 steps per
+            sampling time.
+        degree, scheme
+            Collocation degree (default 2) and points (default ``"radau"``).
+        """
+        if not self.is_continuous:
+            raise ValidationError("discretize needs a continuous model (dt=None)")
+        check_choice("method", method, STEP_MAPS)
+        h = check_dt(dt)
+        collocation_options(method, degree, scheme, substeps)  # validated now, not per call
+        options = dict(dt=h, method=method, substeps=substeps, degree=degree, scheme=scheme)
+        return _step_map(self, options)
 
     def _batch_jacobians(self, X, U, P):
-        n, nz = X.shape[0], self.nx + self.nu
-        Z = np.hstack([X, U])
-        complex_ok = self._use_complex(self._bound(P[0]), Z[0])
-        if complex_ok:
-            h = _COMPLEX_STEP * np.maximum(1.0, np.abs(Z))  # (n, nz)
-            pert = np.repeat(Z[:, None, :], nz + 1, axis=1).astype(complex)  # (n, nz+1, nz)
-            idx = np.arange(nz)
-            pert[:, idx + 1, idx] += 1j * h
-        else:
-            h = _CENTRAL_STEP * np.maximum(1.0, np.abs(Z))
-            pert = np.repeat(Z[:, None, :], 2 * nz + 1, axis=1)
-            idx = np.arange(nz)
-            pert[:, idx + 1, idx] += h
-            pert[:, nz + idx + 1, idx] -= h
-        m = pert.shape[1]
-        cols = pert.reshape(n * m, nz).T
-        Pm = None if P[0] is None else np.repeat(np.stack(P, axis=1), m, axis=1)
-        out = np.asarray(self.f(cols[: self.nx], cols[self.nx :], Pm))
-        if out.shape != (self.nx, n * m):
-            raise ModelError(f"f returned shape {out.shape} for {n * m} stacked points")
-        out = out.reshape(self.nx, n, m).transpose(1, 0, 2)  # (n, nx, m)
-        f0 = out[:, :, 0].real.astype(float)
-        if complex_ok:
-            J = out[:, :, 1:].imag / h[:, None, :]
-        else:
-            dz = (pert[:, 1 : nz + 1] - pert[:, nz + 1 :])[:, idx, idx]  # (n, nz)
-            J = (out[:, :, 1 : nz + 1].real - out[:, :, nz + 1 :].real) / dz[:, None, :]
-        if not (np.all(np.isfinite(J)) and np.all(np.isfinite(f0))):
-            raise ModelError("f or its Jacobian is not finite at one of the points")
-        return J[:, :, : self.nx], J[:, :, self.nx :], f0
+        complex_ok = self._use_complex(self._bound(P[0]), np.concatenate([X[0], U[0]]))
+        return batch_jacobians(self.f, X, U, P, complex_ok, self.nx)
 
     def linearize_scenarios(
         self, x: Any, u: Any, parameters: Any = None, **kwargs: Any
@@ -511,6 +468,56 @@ class NonlinearSystem:
         """
         values = parameter_values(parameters, self.n_params)
         return [self.linearize(x, u, None if p is None else p, **kwargs) for p in values]
+
+
+def _step_map(model: NonlinearSystem, options: dict) -> NonlinearSystem:
+    """Return the discrete model with f and Jacobian of ``model.linearize(..., **options)``."""
+
+    def step(x, u, p):
+        return model.linearize(x, u, p, **options).step(x, u)
+
+    def jacobian(x, u, p):
+        lin = model.linearize(x, u, p, **options)
+        return lin.A, lin.B
+
+    return NonlinearSystem(step, model.nx, model.nu, model.n_params, dt=options["dt"],
+                           jacobian=jacobian)  # fmt: skip
+
+
+def _batch_model(model: NonlinearSystem, P: list) -> Any:
+    """``fun(X, U, owner) -> (f, f_x, f_u)`` on rows, the parameters ``P[owner]``.
+
+    One column-stacked call of ``f`` for every row and Jacobian column when ``f`` takes
+    them (see :meth:`linearize_many`), else row by row (also with a user Jacobian).
+    """
+
+    def fun(X: np.ndarray, U: np.ndarray, owner: np.ndarray):
+        rows = [P[i] for i in owner]
+        if model.jacobian is None and _takes_columns(model, X[:1], U[:1], rows[:1]):
+            A, B, f0 = model._batch_jacobians(X, U, rows)
+            return f0, A, B
+        f0 = np.array([model._call(X[i], U[i], rows[i]) for i in range(len(rows))])
+        pairs = [model._jacobians_of(model._bound(rows[i]), X[i], U[i], rows[i])
+                 for i in range(len(rows))]  # fmt: skip
+        return f0, np.array([a for a, _ in pairs]), np.array([b for _, b in pairs])
+
+    return fun
+
+
+def _takes_columns(model: NonlinearSystem, X, U, P) -> bool:
+    """Whether ``f`` takes column-stacked points (decided once, checked on one point)."""
+    if not model._batch_ok:
+        ok = False
+        try:
+            Pm = None if P[0] is None else np.stack(P[:1], axis=1)
+            out = np.asarray(model.f(X[:1].T, U[:1].T, Pm))
+            ok = out.shape == (model.nx, 1) and np.allclose(
+                out[:, 0], model._call(X[0], U[0], P[0]), rtol=1e-14, atol=0.0
+            )
+        except Exception:
+            ok = False
+        model._batch_ok.append(ok)
+    return model._batch_ok[0]
 
 
 def _points(name: str, value: Any, width: int) -> np.ndarray:

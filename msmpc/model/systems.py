@@ -20,13 +20,14 @@ from typing import Any
 import numpy as np
 import scipy.linalg
 
-from .._validation import as_array, check_choice, check_finite, keywords_checked
+from .._validation import as_array, check_choice, check_finite, keywords_checked, positive_int
 from ..errors import ShapeError, ValidationError
+from .collocation import CollocationTableau, collocation_tableau, linear_collocation
 
 __all__ = ["DISCRETIZATION_METHODS", "DiscreteSystem", "LinearSystem"]
 
 #: Discretisation methods understood by :meth:`LinearSystem.discretize`.
-DISCRETIZATION_METHODS = ("zoh", "trapezoidal", "foh", "euler")
+DISCRETIZATION_METHODS = ("zoh", "trapezoidal", "foh", "euler", "collocation")
 
 
 def _frozen(arr: np.ndarray) -> np.ndarray:
@@ -184,6 +185,56 @@ class DiscreteSystem:
         return out
 
 
+def _zoh(A: np.ndarray, extra: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """Return ``(A_d, G_d)`` of the exact hold of every column of ``extra``."""
+    nx, n_in = A.shape[0], extra.shape[1]
+    aug = np.zeros((nx + n_in, nx + n_in))
+    aug[:nx, :nx] = A * h
+    aug[:nx, nx:] = extra * h
+    with np.errstate(all="ignore"):
+        phi = scipy.linalg.expm(aug)
+    if not np.all(np.isfinite(phi)):
+        raise ValidationError(
+            f"zoh discretisation overflows for dt={h}: exp(A dt) is not finite; use a smaller dt"
+        )
+    return phi[:nx, :nx], phi[:nx, nx:]
+
+
+def _trapezoidal(
+    A: np.ndarray, extra: np.ndarray, h: float, nu: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Return ``(A_d, G_d)`` of the trapezoidal defect (inputs h/2, c and E h, held)."""
+    nx = A.shape[0]
+    m = np.eye(nx) - 0.5 * h * A
+    if np.linalg.cond(m) > 1e12:
+        raise ValidationError(
+            f"trapezoidal discretisation is singular for dt={h}: I - dt/2 A is not invertible"
+        )
+    a_d = np.linalg.solve(m, np.eye(nx) + 0.5 * h * A)
+    scale = np.concatenate([np.full(nu, 0.5 * h), np.full(extra.shape[1] - nu, h)])
+    return a_d, np.linalg.solve(m, extra * scale)
+
+
+def collocation_options(
+    method: str, degree: Any, scheme: Any, substeps: Any
+) -> tuple[CollocationTableau | None, int]:
+    """``(tableau, elements)`` of ``method="collocation"``; ``(None, 1)`` for another method.
+
+    ``degree`` and ``scheme`` belong to collocation only: given with another method they are
+    an error rather than ignored.
+    """
+    if method != "collocation":
+        if degree is not None or scheme is not None:
+            raise ValidationError(
+                f"degree and scheme apply to method='collocation' only, not {method!r}"
+            )
+        return None, 1
+    tableau = collocation_tableau(
+        2 if degree is None else degree, "radau" if scheme is None else scheme
+    )
+    return tableau, positive_int("substeps", 1 if substeps is None else substeps)
+
+
 def check_dt(dt: Any) -> float:
     if (
         isinstance(dt, bool)
@@ -235,14 +286,22 @@ class LinearSystem:
         """Number of inputs."""
         return self.B.shape[1]
 
-    def discretize(self, dt: float, method: str = "zoh") -> DiscreteSystem:
+    def discretize(
+        self,
+        dt: float,
+        method: str = "zoh",
+        *,
+        degree: int | None = None,
+        scheme: str | None = None,
+        substeps: int | None = None,
+    ) -> DiscreteSystem:
         r"""Discretise with step ``dt``.
 
         Parameters
         ----------
         dt : float
             Step size, > 0.
-        method : {"zoh", "trapezoidal", "foh", "euler"}
+        method : {"zoh", "trapezoidal", "foh", "euler", "collocation"}
             * ``"zoh"`` — exact for piecewise-constant input:
               :math:`\exp\!\left(\begin{smallmatrix}A & B\\ 0 & 0\end{smallmatrix} dt\right)
               = \left(\begin{smallmatrix}A_d & B_d\\ 0 & I\end{smallmatrix}\right)`,
@@ -255,6 +314,18 @@ class LinearSystem:
               :math:`c_d = M^{-1} h c`, :math:`E_d = M^{-1} h E` (c, w constant over the step).
             * ``"euler"`` — :math:`A_d = I + hA`, :math:`B_d = hB`, :math:`c_d = hc`,
               :math:`E_d = hE`.
+            * ``"collocation"`` — orthogonal collocation on ``substeps`` finite elements
+              with the collocation states eliminated
+              (:func:`~msmpc.model.collocation.linear_collocation`): the map do-mpc's
+              ``state_discretization="collocation"`` imposes; ZOH is the exact flow of a
+              linear model, collocation its approximation of order 2d − 1 (Radau).
+        degree : int, optional
+            Collocation points per element (``"collocation"`` only; default 2, do-mpc's
+            ``collocation_deg``).
+        scheme : {"radau", "legendre"}, optional
+            Collocation points (default ``"radau"``, do-mpc's ``collocation_type``).
+        substeps : int, optional
+            Finite elements per step (default 1, do-mpc's ``collocation_ni``).
 
         Returns
         -------
@@ -262,38 +333,22 @@ class LinearSystem:
         """
         h = check_dt(dt)
         check_choice("method", method, DISCRETIZATION_METHODS)
+        if method != "collocation" and substeps is not None:
+            raise ValidationError(f"substeps applies to method='collocation' only, not {method!r}")
+        tableau, n_elements = collocation_options(method, degree, scheme, substeps)
         nx = self.nx
         # inputs held constant over the step: [u; 1; w] (only the parts that exist)
         parts = [self.B] + ([self.c[:, None]] if self.c is not None else [])
         extra = np.column_stack(parts + ([self.E] if self.E is not None else []))
         if method == "zoh":
-            n_in = extra.shape[1]
-            aug = np.zeros((nx + n_in, nx + n_in))
-            aug[:nx, :nx] = self.A * h
-            aug[:nx, nx:] = extra * h
-            with np.errstate(all="ignore"):
-                phi = scipy.linalg.expm(aug)
-            if not np.all(np.isfinite(phi)):
-                raise ValidationError(
-                    f"zoh discretisation overflows for dt={h}: exp(A dt) is not finite; "
-                    "use a smaller dt"
-                )
-            a_d, b_all = phi[:nx, :nx], phi[:nx, nx:]
-            b_next = None
+            a_d, b_all, b_next = *_zoh(self.A, extra, h), None
         elif method == "euler":
             a_d, b_all, b_next = np.eye(nx) + h * self.A, h * extra, None
+        elif tableau is not None:
+            a_d, b_all = linear_collocation(self.A, extra, h / n_elements, tableau, n_elements)
+            b_next = None
         else:
-            m = np.eye(nx) - 0.5 * h * self.A
-            if np.linalg.cond(m) > 1e12:
-                raise ValidationError(
-                    f"trapezoidal discretisation is singular for dt={h}: I - dt/2 A is not "
-                    "invertible"
-                )
-            a_d = np.linalg.solve(m, np.eye(nx) + 0.5 * h * self.A)
-            scale = np.concatenate(
-                [np.full(self.nu, 0.5 * h), np.full(extra.shape[1] - self.nu, h)]
-            )
-            b_all = np.linalg.solve(m, extra * scale)
+            a_d, b_all = _trapezoidal(self.A, extra, h, self.nu)
             b_next = b_all[:, : self.nu]
             method = "trapezoidal"
         nu = self.nu

@@ -241,30 +241,7 @@ class MultiStageProblem:
         disturbance offsets and the *values* of bounds whose finiteness is the same — so
         :func:`~msmpc.qp.assemble` with ``like=`` rewrites only those values.
         """
-
-        def arr(a):
-            return None if a is None else (np.shape(a), np.asarray(a).tobytes())
-
-        def cost(c):
-            fields = ("Q", "R", "q", "r", "S", "R_delta", "C", "D", "Q_y", "q_y")
-            return None if c is None else tuple(arr(getattr(c, f)) for f in fields)
-
-        def con(c):
-            return (arr(c.F), arr(c.G), arr(c.lower), arr(c.upper), arr(c.stages),
-                    arr(c.scenarios), bool(c.soft), c.name)  # fmt: skip
-
-        finite = [np.isfinite(a).tobytes() for a in (*self.input_bounds, *self.state_bounds,
-                                                     *self.terminal_bounds)]  # fmt: skip
-        return (
-            self.n_scenarios, self.horizon, self.nx, self.nu, self.nw, self.n_controls,
-            self.branching, self.tree.shared_stages, self.robust_horizon == "full",
-            self.objective, bool(self.soft_state), bool(self.soft_terminal),
-            float(self.soft_penalty), self.tree.weights.tobytes(),
-            cost(self.stage_cost), cost(self.terminal_cost), *finite,
-            arr(self.resolved.du_min), arr(self.resolved.du_max), self.held_controls.tobytes(),
-            tuple(con(c) for c in self.linear_constraints),
-            tuple((arr(p.H), arr(p.h)) for p in self.terminal_sets),
-        )  # fmt: skip
+        return _structure_key(self)
 
     # Resolved data ------------------------------------------------------------------------
     @property
@@ -442,36 +419,7 @@ class MultiStageProblem:
             raise ValidationError(f"start must be an integer in [0, {N}), got {start!r}")
         if start == 0:
             return self
-        rh = self.robust_horizon
-        if isinstance(rh, (int, np.integer)) and not isinstance(rh, bool):
-            rh = min(int(rh), N - start)
-        systems = [
-            item if isinstance(item, DiscreteSystem) else list(item)[start:]
-            for item in self.systems
-        ]
-        changes: dict[str, Any] = dict(systems=systems, horizon=N - start, robust_horizon=rh)
-        for name in ("u_min", "u_max"):
-            val = getattr(self, name)
-            if val is not None and np.ndim(val) == 2:
-                changes[name] = np.asarray(val)[start:]
-        for name in ("x_min", "x_max"):
-            val = getattr(self, name)
-            if val is not None and np.ndim(val) >= 2:
-                changes[name] = self.state_bounds[0 if name == "x_min" else 1][:, start:]
-        for name, ref in zip(("x_ref", "u_ref"), self.references, strict=True):
-            if ref is not None:
-                changes[name] = ref[start:]
-        if self.control_horizon is not None:
-            changes["control_horizon"] = max(1, self.control_horizon - start)
-        if self.move_blocking is not None:
-            changes["move_blocking"] = None
-            changes["control_horizon"] = None
-        changes["constraints"] = tuple(
-            shift_constraint(c, start, N) for c in self.linear_constraints
-        )
-        changes["constraints"] = tuple(c for c in changes["constraints"] if c is not None)
-        if self.weights is not None and self.branching == "stagewise" and rh != self.robust_horizon:
-            changes["weights"] = None
+        changes = _tail_changes(self, start)
         if self.branching == "delayed":
             return self._sliced(start, changes)
         return replace(self, **changes)
@@ -495,3 +443,64 @@ def _schedules(p: MultiStageProblem) -> tuple[np.ndarray | None, np.ndarray | No
     """Return the problem's references as per-stage schedules (validated, read-only)."""
     N = p.horizon
     return schedule("x_ref", p.x_ref, N + 1, p.nx), schedule("u_ref", p.u_ref, N, p.nu)
+
+
+def _tail_changes(p: MultiStageProblem, start: int) -> dict[str, Any]:
+    """Return the fields that differ in the tail problem over stages ``start..N-1``."""
+    N = p.horizon
+    rh = p.robust_horizon
+    if isinstance(rh, (int, np.integer)) and not isinstance(rh, bool):
+        rh = min(int(rh), N - start)
+    systems = [
+        item if isinstance(item, DiscreteSystem) else list(item)[start:] for item in p.systems
+    ]
+    changes: dict[str, Any] = dict(systems=systems, horizon=N - start, robust_horizon=rh)
+    for name in ("u_min", "u_max"):
+        val = getattr(p, name)
+        if val is not None and np.ndim(val) == 2:
+            changes[name] = np.asarray(val)[start:]
+    for name in ("x_min", "x_max"):
+        val = getattr(p, name)
+        if val is not None and np.ndim(val) >= 2:
+            changes[name] = p.state_bounds[0 if name == "x_min" else 1][:, start:]
+    for name, ref in zip(("x_ref", "u_ref"), p.references, strict=True):
+        if ref is not None:
+            changes[name] = ref[start:]
+    if p.control_horizon is not None:
+        changes["control_horizon"] = max(1, p.control_horizon - start)
+    if p.move_blocking is not None:
+        changes["move_blocking"] = None
+        changes["control_horizon"] = None
+    changes["constraints"] = tuple(shift_constraint(c, start, N) for c in p.linear_constraints)
+    changes["constraints"] = tuple(c for c in changes["constraints"] if c is not None)
+    if p.weights is not None and p.branching == "stagewise" and rh != p.robust_horizon:
+        changes["weights"] = None
+    return changes
+
+
+def _structure_key(p: MultiStageProblem) -> tuple:
+    """Return :meth:`MultiStageProblem.structure_key` (module-level: the class stays short)."""
+
+    def arr(a):
+        return None if a is None else (np.shape(a), np.asarray(a).tobytes())
+
+    def cost(c):
+        fields = ("Q", "R", "q", "r", "S", "R_delta", "C", "D", "Q_y", "q_y")
+        return None if c is None else tuple(arr(getattr(c, f)) for f in fields)
+
+    def con(c):
+        return (arr(c.F), arr(c.G), arr(c.lower), arr(c.upper), arr(c.stages),
+                arr(c.scenarios), bool(c.soft), c.name)  # fmt: skip
+
+    finite = [np.isfinite(a).tobytes() for a in (*p.input_bounds, *p.state_bounds,
+                                                 *p.terminal_bounds)]  # fmt: skip
+    return (
+        p.n_scenarios, p.horizon, p.nx, p.nu, p.nw, p.n_controls,
+        p.branching, p.tree.shared_stages, p.robust_horizon == "full",
+        p.objective, bool(p.soft_state), bool(p.soft_terminal),
+        float(p.soft_penalty), p.tree.weights.tobytes(),
+        cost(p.stage_cost), cost(p.terminal_cost), *finite,
+        arr(p.resolved.du_min), arr(p.resolved.du_max), p.held_controls.tobytes(),
+        tuple(con(c) for c in p.linear_constraints),
+        tuple((arr(t.H), arr(t.h)) for t in p.terminal_sets),
+    )  # fmt: skip
