@@ -52,8 +52,12 @@ BREAKDOWN_COLUMNS = [
 ]  # fmt: skip
 
 
-def build_dompc():
-    """do-mpc's CSTR MPC exactly as its example's template_model / template_mpc."""
+def build_dompc(ipopt_tol: float | None = None):
+    """do-mpc's CSTR MPC exactly as its example's template_model / template_mpc.
+
+    ``ipopt_tol`` tightens IPOPT's tolerance (default: do-mpc's, IPOPT's 1e-8), to compare
+    solutions of the same NLP rather than of IPOPT's stopping point.
+    """
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         import casadi as ca
@@ -82,6 +86,8 @@ def build_dompc():
     mpc.settings.collocation_ni = 1
     mpc.settings.store_full_solution = False
     mpc.settings.supress_ipopt_output()
+    if ipopt_tol is not None:
+        mpc.settings.nlpsol_opts["ipopt.tol"] = ipopt_tol
     mpc.scaling["_x", "T_R"] = 100
     mpc.scaling["_x", "T_K"] = 100
     mpc.scaling["_u", "Q_dot"] = 2000
@@ -127,8 +133,8 @@ def _casadi_rhs(ca, x, u, p):
 class DompcController:
     """do-mpc's MPC behind the ``step(x)`` protocol of ``msmpc.closed_loop``."""
 
-    def __init__(self) -> None:
-        self.mpc = build_dompc()
+    def __init__(self, ipopt_tol: float | None = None) -> None:
+        self.mpc = build_dompc(ipopt_tol)
         self.reset()
 
     def reset(self) -> None:

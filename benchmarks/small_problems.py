@@ -69,7 +69,7 @@ def four_state(N: int = 30) -> tuple[msmpc.MultiStageProblem, np.ndarray, int]:
         systems=[msmpc.DiscreteSystem(om.A, om.B)], horizon=N,
         stage_cost=msmpc.QuadraticCost(Q=2 * np.eye(4), R=[[0.02]]),
         terminal_cost=msmpc.QuadraticCost(Q=2 * np.eye(4)),
-        u_min=-0.5, u_max=0.5, x_min=om.state_bounds(N)[0], x_max=om.state_bounds(N)[1],
+        u_min=-0.5, u_max=0.5, x_min=-om.X_MAX, x_max=om.X_MAX, terminal_state_bounds=False,
     )  # fmt: skip
     return prob, om.initial_state(), 60
 

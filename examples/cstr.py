@@ -14,7 +14,10 @@ The model, bounds, weights and uncertain parameters are those of do-mpc's ``exam
   ``initial_input = 0``;
 * both weigh each scenario's stage and rate terms by 1/9 and its slack penalty by 1;
 * its soft T_R <= 140 with penalty 1e2 on the slack: a soft ``LinearConstraint`` with
-  ``soft_penalty = 1e2`` (exact L1 penalty, like do-mpc's linear slack cost).
+  ``soft_penalty = 1e2`` (exact L1 penalty, like do-mpc's linear slack cost); do-mpc checks
+  its nonlinear constraints at x_0..x_{N-1} (x_0 is fixed), so ``stages=range(1, N)``;
+* its state bounds leave x_N free (``use_terminal_bounds=False``, its default):
+  ``terminal_state_bounds=False``.
 
 The true plant is the nonlinear model integrated by ``solve_ivp`` (``msmpc.ContinuousPlant``).
 
@@ -101,9 +104,14 @@ def build_problem(systems) -> msmpc.MultiStageProblem:
         u_max=U_MAX,
         x_min=X_MIN,
         x_max=X_MAX,
+        terminal_state_bounds=False,
         constraints=[
             msmpc.LinearConstraint(
-                F=[[0.0, 0.0, 1.0, 0.0]], G=[[0.0, 0.0]], upper=T_R_MAX, soft=True, name="T_R"
+                F=[[0.0, 0.0, 1.0, 0.0]],
+                upper=T_R_MAX,
+                stages=range(1, HORIZON),
+                soft=True,
+                name="T_R",
             )
         ],
         soft_penalty=T_R_PENALTY,

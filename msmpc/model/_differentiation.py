@@ -140,7 +140,7 @@ def batch_jacobians(
         pert[:, nz + idx + 1, idx] -= h
     m = pert.shape[1]
     cols = pert.reshape(n * m, nz).T
-    Pm = None if P[0] is None else np.repeat(np.stack(P, axis=1), m, axis=1)
+    Pm = None if P[0] is None else np.repeat(np.asarray(P, dtype=float).T, m, axis=1)
     out = np.asarray(f(cols[:nx], cols[nx:], Pm))
     if out.shape != (nx, n * m):
         raise ModelError(f"f returned shape {out.shape} for {n * m} stacked points")

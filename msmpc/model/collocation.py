@@ -37,6 +37,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 
@@ -56,7 +57,8 @@ __all__ = [
 COLLOCATION_SCHEMES = ("radau", "legendre")
 #: Highest degree accepted (the Vandermonde solve of the tableau stays accurate below it).
 MAX_COLLOCATION_DEGREE = 9
-_NEWTON_ITERATIONS = 50
+_NEWTON_ITERATIONS = 60
+_REFRESH = 6  # simplified-Newton iterations between Jacobian evaluations
 
 
 @dataclass(frozen=True)
@@ -165,12 +167,10 @@ def linear_collocation(
     return a_d, g_d
 
 
-#: ``fun(X, U, owner) -> (f, f_x, f_u)`` on r rows: X (r, nx), U (r, nu), ``owner`` (r,) the
-#: point each row belongs to (for its parameters) → f (r, nx), ∂f/∂x (r, nx, nx),
-#: ∂f/∂u (r, nx, nu).
-BatchModel = Callable[
-    [np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]
-]
+#: ``fun(X, U, owner, jacobians) -> (f, f_x, f_u)`` on r rows: X (r, nx), U (r, nu),
+#: ``owner`` (r,) the point each row belongs to (for its parameters) → f (r, nx),
+#: ∂f/∂x (r, nx, nx), ∂f/∂u (r, nx, nu); the Jacobians are ``None`` unless ``jacobians``.
+BatchModel = Callable[[np.ndarray, np.ndarray, np.ndarray, bool], tuple[Any, Any, Any]]
 
 
 def collocation_map(
@@ -183,7 +183,7 @@ def collocation_map(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     r"""Return the collocation step of m points at once: ``(x_next, ∂x⁺/∂x, ∂x⁺/∂u)``.
 
-    Per element, Newton's method on :math:`R(K) = K - f(x_0 + h (a \otimes I) K, u)` (all
+    Per element, (simplified) Newton on :math:`R(K) = K - f(x_0 + h (a \otimes I) K, u)` (all
     points together, each with its own :math:`(nd \times nd)` Newton matrix
     :math:`I - h\,[a_{ij} f_x(X_i)]`), from :math:`K_i = f(x_0, u)`, to a step below
     :math:`10^{-13}` of the state's scale.  Then, by the implicit-function theorem,
@@ -193,8 +193,8 @@ def collocation_map(
     Parameters
     ----------
     fun : callable
-        ``fun(X, U, owner) -> (f, f_x, f_u)`` evaluated at many rows at once (shapes in
-        :data:`BatchModel`).
+        ``fun(X, U, owner, jacobians) -> (f, f_x, f_u)`` evaluated at many rows at once
+        (:data:`BatchModel`).
     X : ndarray (m, nx)
         States at the start of the step.
     U : ndarray (m, nu)
@@ -229,24 +229,32 @@ def collocation_map(
 
 
 def _solve_stages(fun, x0, U_stages, h, a, m, nx, d):
-    """Newton's method on the stage equations; returns K (m, d, nx) and f_x, f_u there."""
+    """Solve the stage equations; return K (m, d, nx) and f_x, f_u at the solution.
+
+    Simplified Newton: the Newton matrices of the first stage guess are reused (function
+    values only) and refreshed every few iterations if the solve has not converged; the
+    Jacobians at the converged stages are evaluated once, for the implicit-function theorem.
+    """
     owner = np.repeat(np.arange(m), d)
-    f0, _, _ = fun(x0, U_stages[::d], owner[::d])
+    f0 = fun(x0, U_stages[::d], owner[::d], False)[0]
     K = np.repeat(f0[:, None, :], d, axis=1)
     scale = 1.0 + np.abs(x0).max(axis=1)  # (m,)
-    for _ in range(_NEWTON_ITERATIONS):
-        stages = x0[:, None, :] + h * np.einsum("ij,mjx->mix", a, K)
-        F, fx, fu = fun(stages.reshape(m * d, nx), U_stages, owner)
-        F, fx, fu = F.reshape(m, d, nx), fx.reshape(m, d, nx, nx), fu.reshape(m, d, nx, -1)
-        residual = (K - F).reshape(m, d * nx, 1)
-        delta = np.linalg.solve(_newton_matrix(fx, a, h, m, nx, d), residual).reshape(m, d, nx)
+    newton = None
+    for iteration in range(_NEWTON_ITERATIONS):
+        stages = (x0[:, None, :] + h * np.einsum("ij,mjx->mix", a, K)).reshape(m * d, nx)
+        refresh = iteration % _REFRESH == 0
+        F, fx, _ = fun(stages, U_stages, owner, refresh)
+        if refresh:
+            newton = _newton_matrix(fx.reshape(m, d, nx, nx), a, h, m, nx, d)
+        residual = (K - F.reshape(m, d, nx)).reshape(m, d * nx, 1)
+        delta = np.linalg.solve(newton, residual).reshape(m, d, nx)
         K = K - delta
-        if np.all(h * np.abs(delta).max(axis=(1, 2)) <= 1e-13 * scale):
-            stages = x0[:, None, :] + h * np.einsum("ij,mjx->mix", a, K)
-            F, fx, fu = fun(stages.reshape(m * d, nx), U_stages, owner)
-            return K, fx.reshape(m, d, nx, nx), fu.reshape(m, d, nx, -1)
         if not np.all(np.isfinite(K)):
             break
+        if np.all(h * np.abs(delta).max(axis=(1, 2)) <= 1e-13 * scale):
+            stages = x0[:, None, :] + h * np.einsum("ij,mjx->mix", a, K)
+            _, fx, fu = fun(stages.reshape(m * d, nx), U_stages, owner, True)
+            return K, fx.reshape(m, d, nx, nx), fu.reshape(m, d, nx, -1)
     raise ModelError(
         f"the collocation equations did not converge in {_NEWTON_ITERATIONS} Newton "
         f"iterations (element length h={h}): use more substeps or a smaller dt"

@@ -397,6 +397,8 @@ class NonlinearSystem:
             x1, Jx, Ju = collocation_map(_batch_model(self, P), X, U, h / elements, tableau,
                                          elements)  # fmt: skip
             c = x1 - np.einsum("nij,nj->ni", Jx, X) - np.einsum("nij,nj->ni", Ju, U)
+            for arr in (Jx, Ju, c):  # the systems keep read-only views, not copies
+                arr.setflags(write=False)
             return [DiscreteSystem.from_trusted(Jx[i], Ju[i], c[i], h, "collocation")
                     for i in range(n)]  # fmt: skip
         if method == "rk4" or self.jacobian is not None or not _takes_columns(self, X, U, P):
@@ -485,18 +487,29 @@ def _step_map(model: NonlinearSystem, options: dict) -> NonlinearSystem:
 
 
 def _batch_model(model: NonlinearSystem, P: list) -> Any:
-    """``fun(X, U, owner) -> (f, f_x, f_u)`` on rows, the parameters ``P[owner]``.
+    """``fun(X, U, owner, jacobians) -> (f, f_x, f_u)`` on rows, the parameters ``P[owner]``.
 
-    One column-stacked call of ``f`` for every row and Jacobian column when ``f`` takes
-    them (see :meth:`linearize_many`), else row by row (also with a user Jacobian).
+    One column-stacked call of ``f`` for every row (and Jacobian column) when ``f`` takes
+    them (see :meth:`NonlinearSystem.linearize_many`), else row by row (also with a user
+    Jacobian).
     """
+    P_rows = None if P[0] is None else np.array(P, dtype=float)
 
-    def fun(X: np.ndarray, U: np.ndarray, owner: np.ndarray):
-        rows = [P[i] for i in owner]
-        if model.jacobian is None and _takes_columns(model, X[:1], U[:1], rows[:1]):
+    def fun(X: np.ndarray, U: np.ndarray, owner: np.ndarray, jacobians: bool):
+        rows: Any = [None] * len(owner) if P_rows is None else P_rows[owner]
+        columns = _takes_columns(model, X[:1], U[:1], rows[:1])
+        if columns and not jacobians:
+            Pm = None if P_rows is None else rows.T
+            out = np.asarray(model.f(X.T, U.T, Pm), dtype=float)
+            if out.shape != (model.nx, X.shape[0]) or not np.all(np.isfinite(out)):
+                raise ModelError("f is not finite (or not of shape (nx, m)) at a stage point")
+            return out.T, None, None
+        if columns and model.jacobian is None:
             A, B, f0 = model._batch_jacobians(X, U, rows)
             return f0, A, B
         f0 = np.array([model._call(X[i], U[i], rows[i]) for i in range(len(rows))])
+        if not jacobians:
+            return f0, None, None
         pairs = [model._jacobians_of(model._bound(rows[i]), X[i], U[i], rows[i])
                  for i in range(len(rows))]  # fmt: skip
         return f0, np.array([a for a, _ in pairs]), np.array([b for _, b in pairs])

@@ -36,6 +36,13 @@ def _frozen(arr: np.ndarray) -> np.ndarray:
     return arr
 
 
+def _kept(arr: np.ndarray) -> np.ndarray:
+    """``arr`` itself if already a read-only float array (e.g. a view of one), else a copy."""
+    if isinstance(arr, np.ndarray) and arr.dtype == float and not arr.flags.writeable:
+        return arr
+    return _frozen(arr)
+
+
 def _optional_matrix(name: str, value: Any, rows: int, vector: bool) -> np.ndarray | None:
     """Validate an optional affine vector ``c`` (rows,) or matrix ``E`` (rows, nw)."""
     if value is None:
@@ -135,8 +142,8 @@ class DiscreteSystem:
         """
         obj = object.__new__(cls)
         values = {
-            "A": _frozen(A), "B": _frozen(B), "B_next": None,
-            "c": _frozen(c) if c is not None and np.any(c) else None, "E": None,
+            "A": _kept(A), "B": _kept(B), "B_next": None,
+            "c": _kept(c) if c is not None and np.any(c) else None, "E": None,
             "dt": dt, "method": method, "nx": A.shape[0], "nu": B.shape[1],
         }  # fmt: skip
         for name, val in values.items():
