@@ -185,3 +185,31 @@ def test_iterations_need_one_scenario_per_realisation_and_receding_mode():
     with pytest.raises(msmpc.ValidationError, match="receding mode only"):
         SuccessiveLinearizationMPC(model, delayed, parameters=GAINS, initial_input=[0.0],
                                    iterations=2, mode="shrinking")  # fmt: skip
+
+
+def test_a_degenerate_tree_qp_is_certified_after_the_active_set_correction():
+    """do-mpc's CSTR at the corner plant, step 3 of the collocation real-time iteration.
+
+    A soft T_R bound and an input bound are weakly active (slack and multiplier both ~1e-5):
+    every interior-point answer fails the complementarity test and the first polish guesses
+    the input bound inactive and violates it; the corrected active set certifies, and the
+    plan equals the vertex answer of an active-set solver.
+    """
+    ctrl = cstr.build_controller("current", method="collocation")
+    plant, x = cstr.true_plant(1.05, 0.9), cstr.X0
+    for k in range(4):  # the fourth step is the degenerate one
+        x = plant(x, ctrl.step(x, x_ref=cstr.x_reference()), k)
+    last = ctrl.mpc.last_step()
+    assert "polished" in last.solution.solver_status
+    prob, x3, u_prev = last.problem, last.x, last.online["u_prev"]
+    plans = {
+        solver: msmpc.solve(prob, x3, solver=solver, x_ref=cstr.x_reference(), u_prev=u_prev)
+        for solver in ("piqp", "clarabel", "tree")
+    }
+    if "highs" in msmpc.solvers.available_solvers():
+        plans["highs"] = msmpc.solve(prob, x3, solver="highs", x_ref=cstr.x_reference(),
+                                     u_prev=u_prev)  # fmt: skip
+    for solver, plan in plans.items():
+        assert plan.is_optimal(), solver
+        assert abs(plan.objective - plans["piqp"].objective) < 1e-12, solver
+        np.testing.assert_allclose(plan.u[0, 0], plans["piqp"].u[0, 0], rtol=1e-7)

@@ -226,10 +226,14 @@ def solve_certified(
 
 #: Relative regularisation of the polishing system, and its refinement steps.
 POLISH_REGULARISATION, POLISH_REFINEMENTS = 1e-11, 5
+#: Active-set corrections of :func:`polish` (solves in all).
+POLISH_ROUNDS = 4
+#: A polished point violating a constraint by more than this (relative) corrects the set.
+POLISH_VIOLATION = 1e-9
 
 
 def polish(qp: TreeQP, b: np.ndarray, sol: Any) -> QPSolution:
-    r"""Solve for the exact minimiser on the active set of an approximate answer (one linear solve).
+    r"""Solve for the exact minimiser on the active set of an approximate answer.
 
     A constraint is taken active where its slack, relative to its unit group
     (:func:`~msmpc.qp.kkt_residuals`' sizes), is smaller than its multiplier
@@ -245,16 +249,51 @@ def polish(qp: TreeQP, b: np.ndarray, sol: Any) -> QPSolution:
     quasi-definiteness (:data:`POLISH_REGULARISATION`), refined against the exact system;
     inactive constraints get zero multipliers.
     What an interior-point method leaves a tolerance away from the bounds it meets is then
-    on them, and its stationarity exact.  The result is certified like any answer (a wrong
-    guess of the active set fails the certificate).
+    on them, and its stationarity exact.  A degenerate answer (a constraint with both its
+    slack and its multiplier small) can be guessed wrong: then the constraints the solve
+    violates join the active set and those with a multiplier of the wrong sign leave it,
+    for up to :data:`POLISH_ROUNDS` solves (a primal active-set correction).  The result is
+    certified like any answer (a wrong active set fails the certificate).
     """
-    import scipy.sparse.linalg as spla
-
     from ..qp.certificate import active_sets
+
+    rows, up_b, lo_b = active_sets(qp, b, sol)
+    result = _polish_on(qp, b, sol, rows, up_b, lo_b)
+    for _ in range(POLISH_ROUNDS - 1):
+        if result.status != "optimal":
+            break
+        changed = _corrected_active_set(qp, result, rows, up_b, lo_b)
+        if changed is None:
+            break
+        rows, up_b, lo_b = changed
+        result = _polish_on(qp, b, sol, rows, up_b, lo_b, rounds=result.iterations + 1)
+    return result
+
+
+def _corrected_active_set(qp: TreeQP, sol: QPSolution, rows, up_b, lo_b) -> tuple | None:
+    """Add the constraints ``sol`` violates, drop wrong-sign multipliers; None if none."""
+    tol = POLISH_VIOLATION
+    slack = qp.h - qp.G @ sol.z
+    scale = 1.0 + np.abs(qp.h)
+    add_rows = np.flatnonzero(np.isfinite(qp.h) & (slack < -tol * scale))
+    with np.errstate(invalid="ignore"):
+        add_up = np.flatnonzero(sol.z - qp.ub > tol * (1.0 + np.abs(qp.ub)))
+        add_lo = np.flatnonzero(qp.lb - sol.z > tol * (1.0 + np.abs(qp.lb)))
+    keep_rows = rows[sol.lam[rows] >= 0]
+    keep_up, keep_lo = up_b[sol.mu[up_b] >= 0], lo_b[sol.mu[lo_b] <= 0]
+    if not (add_rows.size or add_up.size or add_lo.size) and keep_rows.size == rows.size \
+            and keep_up.size == up_b.size and keep_lo.size == lo_b.size:  # fmt: skip
+        return None
+    return (np.union1d(keep_rows, add_rows), np.union1d(keep_up, add_up),
+            np.setdiff1d(np.union1d(keep_lo, add_lo), add_up))  # fmt: skip
+
+
+def _polish_on(qp, b, sol, rows, up_b, lo_b, rounds: int = 1) -> QPSolution:
+    """One regularised, refined KKT solve on the given active set (see :func:`polish`)."""
+    import scipy.sparse.linalg as spla
 
     t0 = time.perf_counter()
     n = qp.n_variables
-    rows, up_b, lo_b = active_sets(qp, b, sol)
     bnd = np.concatenate([up_b, lo_b])
     eye = sp.csr_matrix((np.ones(bnd.size), (np.arange(bnd.size), bnd)), shape=(bnd.size, n))
     bal = qp_frame(qp).balance
@@ -300,7 +339,7 @@ def polish(qp: TreeQP, b: np.ndarray, sol: Any) -> QPSolution:
     return QPSolution(
         z=v[:n], y=v[n : n + m_eq], lam=lam, mu=mu, status="optimal",
         solver_status=f"polished on {m_a} rows and {bnd.size} bounds",
-        solve_time=time.perf_counter() - t0, setup_time=0.0, iterations=1,
+        solve_time=time.perf_counter() - t0, setup_time=0.0, iterations=rounds,
     )  # fmt: skip
 
 
