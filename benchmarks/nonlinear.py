@@ -1,12 +1,21 @@
-"""Successive-linearisation multi-stage MPC (msmpc) versus do-mpc's nonlinear multi-stage MPC.
+"""Nonlinear multi-stage MPC: msmpc's successive linearisation and SQP versus do-mpc's NLP.
 
 The case is do-mpc's own CSTR example (``examples/CSTR``: model, bounds, weights, 9
 scenarios of (alpha, beta), N = 20, n_robust = 1, collocation Radau degree 2, IPOPT), run in
 closed loop on the same true plant (the nonlinear model integrated by ``solve_ivp``, see
 ``examples/cstr.py``) from do-mpc's initial state, for the nominal plant and for a plant at a
 corner of the parameter range.  Reported side by side, per plant: closed-loop cost (do-mpc's
-objective evaluated on the realised trajectory), T_R violation of its soft bound, per-step
-wall time, and msmpc's per-step breakdown (linearise + update, QP solve).
+objective evaluated on the realised trajectory) and its relative difference from the NLP
+closed loop (do-mpc with IPOPT's tolerance 1e-12: the multi-stage NLP solved to rounding),
+T_R violation of its soft bound, per-step wall time and the speed-up over do-mpc as it is
+shipped (IPOPT's default tolerance), and msmpc's per-step breakdown (linearise + update, QP
+solve) of the one-QP controller.
+
+msmpc's controllers: "SQP" — the collocation step map (do-mpc's discretisation) with
+``iterations="converge"`` (re-linearised at every node until the QP returns its own point);
+"SQP k=3" — three QPs per step; "RTI colloc." — one QP per step on the same map; "SL" — one
+QP per step on the ZOH of each linearisation (the cheapest); "LTI" — one linearisation
+about the initial point kept.
 
 Table 2 — the cost of successive linearisation per step: the linearisation (9 models,
 complex-step Jacobians, ZOH) and the QP update, against the QP solve itself.
@@ -38,8 +47,9 @@ import cstr
 
 PLANTS = {"nominal": (1.0, 1.0), "corner": (1.05, 0.9)}
 COMPARISON_COLUMNS = [
-    ("plant", "plant", ""), ("tool", "tool", ""), ("cost", "closed-loop cost", ".5f"),
-    ("cost_vs_dompc", "cost / do-mpc", ".4f"), ("max_T_R", "max T_R", ".2f"),
+    ("plant", "plant", ""), ("tool", "tool", ""), ("cost", "closed-loop cost", ".6f"),
+    ("cost_vs_nlp", "cost / NLP − 1", ".1e"), ("qps_median", "QPs per step", ".0f"),
+    ("max_T_R", "max T_R", ".2f"),
     ("final_C_b", "final C_b", ".4f"), ("step_ms_median", "step median (ms)", ".2f"),
     ("step_ms_p95", "step p95 (ms)", ".2f"), ("speedup_vs_dompc", "speed-up", ".1f"),
 ]  # fmt: skip
@@ -166,29 +176,37 @@ def run(controller, plant, steps: int, repeat: int = 1):
 def compare(steps: int, repeat: int) -> tuple[list[dict], list[dict]]:
     """Run the three controllers on each plant; tabulate them and msmpc's per-step breakdown."""
     rows, breakdown = [], []
+    sqp = dict(linearization="current", method="collocation")
     controllers = {
+        "msmpc SQP": cstr.build_controller(**sqp, iterations="converge"),
+        "msmpc SQP k=3": cstr.build_controller(**sqp, iterations=3),
+        "msmpc RTI colloc.": cstr.build_controller(**sqp),
         "msmpc SL": cstr.build_controller("current"),
         "msmpc LTI": cstr.build_controller("fixed"),
         "do-mpc": DompcController(),
+        "do-mpc, IPOPT 1e-12": DompcController(ipopt_tol=1e-12),
     }
     for name, (alpha, beta) in PLANTS.items():
         plant = cstr.true_plant(alpha, beta)
         results = {
-            tool: run(ctrl, plant, steps, 1 if tool == "do-mpc" else repeat)
+            tool: run(ctrl, plant, steps, 1 if tool.startswith("do-mpc") else repeat)
             for tool, ctrl in controllers.items()
         }
-        rows += [_row(name, tool, res) for tool, (res, _) in results.items()]
+        rows += [_row(name, tool, res, controllers[tool]) for tool, (res, _) in results.items()]
         (sl, lin), (fixed, _) = results["msmpc SL"], results["msmpc LTI"]
         breakdown.append(_breakdown(name, lin, sl, fixed))
     _add_margins(rows)
     return rows, breakdown
 
 
-def _row(plant: str, tool: str, res) -> dict:
+def _row(plant: str, tool: str, res, controller) -> dict:
+    sqp = getattr(controller, "sqp_records", [])
     return {
         "plant": plant,
         "tool": tool,
         "cost": cstr.closed_loop_cost(res.x, res.u),
+        "qps_median": float(np.median([r.qp_solves for r in sqp])) if sqp else 1.0,
+        "sqp_converged": all(r.converged for r in sqp) if sqp else None,
         "max_T_R": float(res.x[:, 2].max()),
         "T_R_violation": float(max(0.0, res.x[:, 2].max() - cstr.T_R_MAX)),
         "final_C_b": float(res.x[-1, 1]),
@@ -200,9 +218,10 @@ def _row(plant: str, tool: str, res) -> dict:
 
 def _add_margins(rows: list[dict]) -> None:
     peer = {r["plant"]: r for r in rows if r["tool"] == "do-mpc"}
+    nlp = {r["plant"]: r for r in rows if r["tool"] == "do-mpc, IPOPT 1e-12"}
     for r in rows:
         ref = peer[r["plant"]]
-        r["cost_vs_dompc"] = r["cost"] / ref["cost"]
+        r["cost_vs_nlp"] = r["cost"] / nlp[r["plant"]]["cost"] - 1.0
         r["speedup_vs_dompc"] = ref["step_ms_median"] / r["step_ms_median"]
 
 

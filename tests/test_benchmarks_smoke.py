@@ -74,8 +74,11 @@ def test_simulations_benchmark_tiny(tmp_path):
 def test_nonlinear_benchmark_short(tmp_path):
     data = run_benchmark("nonlinear.py", tmp_path, "--steps", "3", "--repeat", "1")
     tools = {r["tool"] for r in data["rows"]}
-    assert tools == {"msmpc SL", "msmpc LTI", "do-mpc"}
+    assert tools == {"msmpc SQP", "msmpc SQP k=3", "msmpc RTI colloc.", "msmpc SL", "msmpc LTI",
+                     "do-mpc", "do-mpc, IPOPT 1e-12"}  # fmt: skip
     assert all(r["cost"] > 0 for r in data["rows"]) and len(data["breakdown"]) == 2
+    sqp = [r for r in data["rows"] if r["tool"] == "msmpc SQP"]
+    assert all(r["sqp_converged"] and abs(r["cost_vs_nlp"]) < 1e-5 for r in sqp)
 
 
 def test_units_certificate_benchmark_tiny(tmp_path):

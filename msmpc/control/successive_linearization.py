@@ -101,7 +101,7 @@ class SuccessiveLinearizationMPC:
         degree: int | None = None,
         scheme: str | None = None,
         iterations: int | str = 1,
-        tol: float = 1e-8,
+        tol: float = 1e-6,
         max_iterations: int = 30,
         **mpc_options: Any,
     ) -> None:

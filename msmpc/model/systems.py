@@ -141,13 +141,11 @@ class DiscreteSystem:
         Internal fast path of batched linearisation: skips the constructor's validation.
         """
         obj = object.__new__(cls)
-        values = {
-            "A": _kept(A), "B": _kept(B), "B_next": None,
-            "c": _kept(c) if c is not None and np.any(c) else None, "E": None,
-            "dt": dt, "method": method, "nx": A.shape[0], "nu": B.shape[1],
-        }  # fmt: skip
-        for name, val in values.items():
-            object.__setattr__(obj, name, val)
+        vars(obj).update(  # a frozen dataclass without slots: its fields live in __dict__
+            A=_kept(A), B=_kept(B), B_next=None,
+            c=_kept(c) if c is not None and c.any() else None, E=None,
+            dt=dt, method=method, nx=A.shape[0], nu=B.shape[1],
+        )  # fmt: skip
         return obj
 
     @property
