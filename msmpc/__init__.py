@@ -52,6 +52,7 @@ if TYPE_CHECKING:  # the names of the lazy table, for type checkers and IDEs
     from .control.estimation import ExtendedKalmanFilter as ExtendedKalmanFilter
     from .control.estimation import KalmanFilter as KalmanFilter
     from .control.estimation import LinearMeasurement as LinearMeasurement
+    from .control.mhe import MovingHorizonEstimator as MovingHorizonEstimator
     from .control.mpc import MPC as MPC
     from .control.mpc import StepRecord as StepRecord
     from .control.offset_free import OffsetFreeMPC as OffsetFreeMPC
@@ -80,6 +81,7 @@ _LAZY = {
     "ExtendedKalmanFilter": "msmpc.control.estimation",
     "KalmanFilter": "msmpc.control.estimation",
     "LinearMeasurement": "msmpc.control.estimation",
+    "MovingHorizonEstimator": "msmpc.control.mhe",
     "MPC": "msmpc.control.mpc",
     "StepRecord": "msmpc.control.mpc",
     "OffsetFreeMPC": "msmpc.control.offset_free",
@@ -122,6 +124,7 @@ __all__ = [
     "LinearSystem",
     "MSMPCError",
     "ModelError",
+    "MovingHorizonEstimator",
     "MultiStageProblem",
     "NonlinearSystem",
     "OffsetFreeMPC",

@@ -1,7 +1,7 @@
 """Controllers: open-loop solves and plans, MPC, linearisation, offset-free, estimation.
 
 The open-loop :func:`solve` and its :class:`Plan`, :class:`MPC`, successive linearisation,
-offset-free tracking and state estimation.
+offset-free tracking and state estimation (Kalman filters, moving horizon estimation).
 
 Imports only :mod:`msmpc.solvers` and the layers below it.
 """
@@ -11,6 +11,7 @@ from .controller import Resettable as Resettable
 from .estimation import ExtendedKalmanFilter as ExtendedKalmanFilter
 from .estimation import KalmanFilter as KalmanFilter
 from .estimation import LinearMeasurement as LinearMeasurement
+from .mhe import MovingHorizonEstimator as MovingHorizonEstimator
 from .mpc import MPC as MPC
 from .mpc import StepRecord as StepRecord
 from .offset_free import DisturbanceModel as DisturbanceModel
@@ -28,6 +29,7 @@ __all__ = [
     "ExtendedKalmanFilter",
     "KalmanFilter",
     "LinearMeasurement",
+    "MovingHorizonEstimator",
     "OffsetFreeMPC",
     "Plan",
     "Resettable",
