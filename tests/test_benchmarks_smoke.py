@@ -125,3 +125,9 @@ def test_reproduction_stability_compares_earlier_runs(tmp_path):
     assert runs["tolerances x0.1"]["differences"] == []
     assert len(runs["tolerances x10"]["differences"]) == 1
     assert "| tolerances x10 | 0 | 10 | 1 | earlier run |" in md.read_text()
+
+
+def test_mhe_benchmark_short(tmp_path):
+    rows = run_benchmark("mhe_vs_dompc.py", tmp_path, "--steps", "12")["rows"]
+    assert [r["tool"] for r in rows] == ["msmpc MHE", "do-mpc, IPOPT 1e-12", "do-mpc"]
+    assert rows[0]["max_state_diff"] < 1e-7 and rows[0]["step_ms_median"] > 0

@@ -210,3 +210,21 @@ def test_the_protocol_order_is_checked():
         mhe.correct([0.2])
     with pytest.raises(msmpc.ShapeError, match="y must have shape"):
         msmpc.MovingHorizonEstimator(SYSTEM, 5, C, R_V).correct([0.1, 0.2])
+
+
+def test_do_mpcs_mhe_example_gives_the_same_estimates():
+    """do-mpc's rotating masses MHE (Θ1 estimated, measured inputs, its weights and bounds)."""
+    pytest.importorskip("do_mpc")
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import mhe_vs_dompc as peer
+
+    steps = 16
+    x_ms, theta_ms, _, mhe = peer.run_msmpc(steps)
+    x_dm, theta_dm, _ = peer.run_dompc(steps, ipopt_tol=1e-12)
+    np.testing.assert_allclose(x_ms, x_dm, atol=1e-7)
+    np.testing.assert_allclose(theta_ms, theta_dm, rtol=1e-6)
+    assert all(r.converged for r in mhe.records[peer.HORIZON :])
+    assert abs(theta_ms[-1] - peer.THETA_TRUE) < 0.1 * peer.THETA_TRUE  # and it is estimated

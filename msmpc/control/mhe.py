@@ -147,16 +147,46 @@ class _StepModel:
         self.options = dict(dt=dt if model.is_continuous else None, method=method,
                             substeps=substeps)  # fmt: skip
 
-    def at(self, x: np.ndarray, u: np.ndarray, theta: np.ndarray):
-        """Return ``(F(x, u, θ), ∂F/∂x, ∂F/∂θ)``."""
+    def along(self, xs: np.ndarray, us: np.ndarray, theta: np.ndarray):
+        """:meth:`at` at every row of ``xs``, ``us`` at once: arrays with a leading axis."""
+        m, nx = xs.shape
+        if m == 0:
+            nu = us.shape[1]
+            return np.zeros((0, nx)), np.zeros((0, nx, nx)), np.zeros((0, nx, theta.size)), \
+                np.zeros((0, nx, nu))  # fmt: skip
         if self.linear:
             s = self.system
-            return s.step(x, u), s.A, np.zeros((s.nx, 0))
+            values = xs @ s.A.T + us @ s.B.T + (0.0 if s.c is None else s.c)
+            rep = np.broadcast_to
+            return (
+                values,
+                rep(s.A, (m, *s.A.shape)),
+                np.zeros((m, s.nx, 0)),
+                rep(s.B, (m, *s.B.shape)),
+            )
+        W = np.hstack([us, np.broadcast_to(theta, (len(xs), theta.size))])
+        P = (
+            None
+            if self.p_rest is None
+            else np.broadcast_to(self.p_rest, (len(xs), self.p_rest.size))
+        )
+        lins = self.augmented.linearize_many(xs, W, P, **self.options)
+        A = np.array([m.A for m in lins])
+        B = np.array([m.B for m in lins])
+        c = np.array([np.zeros(xs.shape[1]) if m.c is None else m.c for m in lins])
+        values = np.einsum("mij,mj->mi", A, xs) + np.einsum("mij,mj->mi", B, W) + c
+        return values, A, B[:, :, self.nu :], B[:, :, : self.nu]
+
+    def at(self, x: np.ndarray, u: np.ndarray, theta: np.ndarray):
+        """Return ``(F(x, u, θ), ∂F/∂x, ∂F/∂θ, ∂F/∂u)``."""
+        if self.linear:
+            s = self.system
+            return s.step(x, u), s.A, np.zeros((s.nx, 0)), s.B
         lin = self.augmented.linearize(x, np.concatenate([u, theta]), self.p_rest, **self.options)
         value = lin.A @ x + lin.B @ np.concatenate([u, theta])
         if lin.c is not None:
             value = value + lin.c
-        return value, lin.A, lin.B[:, self.nu :]
+        return value, lin.A, lin.B[:, self.nu :], lin.B[:, : self.nu]
 
 
 def _augmented(model: NonlinearSystem, idx: list, rest: list) -> NonlinearSystem:
@@ -215,6 +245,13 @@ class MovingHorizonEstimator:
     arrival : {"filter", "fixed"}
     x_min, x_max, w_min, w_max, p_min, p_max : float or array_like, optional
         Bounds on every window state, every process noise and the estimated parameters.
+    R_u : array_like (nu, nu) or (nu,), optional
+        Covariance of the noise on the *measured* inputs (do-mpc's input measurements): the
+        window's inputs :math:`u_k = \tilde u_k + e_k` are estimated too, with
+        :math:`\tfrac12\lVert e_k\rVert^2_{R_u^{-1}}` in the cost; ``None``: the inputs
+        given to :meth:`predict` are exact.
+    u_min, u_max : float or array_like (nu,), optional
+        Bounds on the estimated inputs (with ``R_u``).
     iterations : int
         Gauss-Newton QPs per estimate of a nonlinear model (a linear model needs one).
     tol : float
@@ -245,6 +282,9 @@ class MovingHorizonEstimator:
         w_max: Any = None,
         p_min: Any = None,
         p_max: Any = None,
+        R_u: Any = None,
+        u_min: Any = None,
+        u_max: Any = None,
         iterations: int = 1,
         tol: float = 1e-8,
     ) -> None:
@@ -254,16 +294,21 @@ class MovingHorizonEstimator:
         check_choice("arrival", arrival, ARRIVAL_COSTS)
         self.arrival = arrival
         self._setup_output(C, D, R_v, Q_w)
+        self.R_u = None if R_u is None else covariance_matrix("R_u", R_u, self.nu, definite=True)
+        self._Lu = None if self.R_u is None else np.linalg.cholesky(self.R_u)
         self._setup_prior(x0, P0, P_p)
         n_t = self.step_model.n_theta
-        nx = self.nx
+        nx, nu = self.nx, self.nu
         self.bounds = {
             "x": (_bound("x_min", x_min, nx, -np.inf), _bound("x_max", x_max, nx, np.inf)),
             "w": (_bound("w_min", w_min, nx, -np.inf), _bound("w_max", w_max, nx, np.inf)),
             "p": (_bound("p_min", p_min, n_t, -np.inf), _bound("p_max", p_max, n_t, np.inf)),
+            "u": (_bound("u_min", u_min, nu, -np.inf), _bound("u_max", u_max, nu, np.inf)),
         }
         if self._Lw is None and np.isfinite(np.concatenate(self.bounds["w"])).any():
             raise ValidationError("w_min/w_max bound the process noise: give Q_w as well")
+        if self._Lu is None and np.isfinite(np.concatenate(self.bounds["u"])).any():
+            raise ValidationError("u_min/u_max bound the estimated inputs: give R_u as well")
         self.iterations = 1 if self.step_model.linear else positive_int("iterations", iterations)
         if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not 0 < tol < 1:
             raise ValidationError(f"tol must be a number in (0, 1), got {tol!r}")
@@ -315,6 +360,7 @@ class MovingHorizonEstimator:
         self.theta_estimate = self._z0[self.nx :].copy()
         self.x_estimate = self._z0[: self.nx].copy()
         self.x_prior = self.x_estimate.copy()
+        self.input_estimates = np.zeros((0, self.nu))
         self.records: list[MHERecord] = []
 
     # the estimator protocol ------------------------------------------------------------
@@ -395,7 +441,7 @@ class MovingHorizonEstimator:
         z = z + L @ innovation
         M = np.eye(z.size) - L @ Ca
         P = M @ P @ M.T + L @ self.R_v @ L.T
-        value, A, Bt = self.step_model.at(z[:nx], self._u[s], z[nx:])
+        value, A, Bt, _ = self.step_model.at(z[:nx], self._u[s], z[nx:])
         Aa = np.block([[A, Bt], [np.zeros((z.size - nx, nx)), np.eye(z.size - nx)]])
         Qa = np.zeros_like(P)
         if self.Q_w is not None:
@@ -412,19 +458,20 @@ class MovingHorizonEstimator:
         """Gauss-Newton on the window: linearise along the guess, solve the QP, roll out."""
         s = self._start
         traj, theta = self._guess(T)
+        inputs = np.array(self._u[s:T]).reshape(T - s, self.nu)
         converged, solves, active = self.step_model.linear, 0, 0
         for _ in range(self.iterations):
-            H, f, G, h = self._condensed(traj, theta, s, T)
+            H, f, G, h = self._condensed(traj, inputs, theta, s, T)
             nu_vec, active = _certified_qp(H, f, G, h)
             solves += 1
-            x_s, new_theta, noises = self._unwhitened(nu_vec, T - s)
-            new_traj = self._rollout(x_s, new_theta, noises, s, T)
+            new_traj, new_theta, new_inputs = self._linearised_plan(nu_vec, s, T)
             change = max(_relative_change(new_traj, traj), _relative_change(new_theta, theta))
-            traj, theta = new_traj, new_theta
+            traj, theta, inputs = new_traj, new_theta, new_inputs
             if change <= self.tol:
                 converged = True
                 break
         self._window, self.theta_estimate, self.x_estimate = traj, theta, traj[-1].copy()
+        self.input_estimates = inputs
         self.records.append(MHERecord(T, T - s, solves, converged, active))
 
     def _guess(self, T: int) -> tuple[np.ndarray, np.ndarray]:
@@ -433,46 +480,75 @@ class MovingHorizonEstimator:
         if self._window is not None and len(self._window) == T - s:
             return np.vstack([self._window, self.x_prior]), self.theta_estimate.copy()
         z = self._arrival_mean
-        return self._rollout(z[:nx], z[nx:], None, s, T), z[nx:].copy()
+        inputs = np.array(self._u[s:T]).reshape(T - s, self.nu)
+        return self._rollout(z[:nx], z[nx:], None, inputs), z[nx:].copy()
 
-    def _rollout(self, x_s, theta, noises, s: int, T: int) -> np.ndarray:
+    def _rollout(self, x_s, theta, noises, inputs) -> np.ndarray:
         traj = [np.asarray(x_s, dtype=float)]
-        for j in range(T - s):
-            nxt = self.step_model.at(traj[-1], self._u[s + j], theta)[0]
+        for j in range(len(inputs)):
+            nxt = self.step_model.at(traj[-1], inputs[j], theta)[0]
             traj.append(nxt if noises is None else nxt + noises[j])
         return np.array(traj)
 
-    def _unwhitened(self, nu_vec: np.ndarray, M: int):
-        """``(x_s, θ, w)`` of the whitened solution (module docstring)."""
-        nx, na = self.nx, self._arrival_mean.size
-        z = self._arrival_mean + np.linalg.cholesky(self._arrival_cov) @ nu_vec[:na]
-        noises = None
-        if self._Lw is not None:
-            omegas = nu_vec[na:].reshape(M, self._Lw.shape[1])
-            noises = omegas @ self._Lw.T
-        return z[:nx], z[nx:], noises
+    def _layout(self, M: int) -> tuple[int, int, int]:
+        """``(na, r, n_v)``: arrival block, process-noise rank, variables (ξ, ω, ε)."""
+        na, r = self._arrival_mean.size, 0 if self._Lw is None else self._Lw.shape[1]
+        n_e = 0 if self._Lu is None else self.nu
+        return na, r, na + M * (r + n_e)
 
-    def _condensed(self, traj, theta, s: int, T: int):
+    def _unwhitened(self, nu_vec: np.ndarray, s: int, T: int):
+        """``(x_s, θ, w, u)`` of the whitened solution (module docstring)."""
+        nx, M = self.nx, T - s
+        na, r, _ = self._layout(M)
+        z = self._arrival_mean + np.linalg.cholesky(self._arrival_cov) @ nu_vec[:na]
+        noises = None if self._Lw is None else nu_vec[na : na + M * r].reshape(M, r) @ self._Lw.T
+        inputs = np.array(self._u[s:T]).reshape(M, self.nu)
+        if self._Lu is not None:
+            inputs = inputs + nu_vec[na + M * r :].reshape(M, self.nu) @ self._Lu.T
+        return z[:nx], z[nx:], noises, inputs
+
+    def _condensed(self, traj, inputs, theta, s: int, T: int):
         """Return the window's QP in the whitened variables: ``(H, f, G, h)``."""
         nx, M = self.nx, T - s
-        na, r = self._arrival_mean.size, 0 if self._Lw is None else self._Lw.shape[1]
-        n_v = na + M * r
+        na, r, n_v = self._layout(M)
         LP = np.linalg.cholesky(self._arrival_cov)
         S, o = np.zeros((M + 1, nx, n_v)), np.zeros((M + 1, nx))
         S[0, :, :na], o[0] = LP[:nx], self._arrival_mean[:nx]
         Th = np.zeros((na - nx, n_v))
         Th[:, :na] = LP[nx:]
         theta_bar = self._arrival_mean[nx:]
+        values, As, Bts, Bus = self.step_model.along(traj[:-1], inputs, theta)
         for j in range(M):
-            value, A, Bt = self.step_model.at(traj[j], self._u[s + j], theta)
-            S[j + 1] = A @ S[j] + Bt @ Th
+            value, A, Bt, Bu = values[j], As[j], Bts[j], Bus[j]
+            S[j + 1] = A @ S[j] + Bt @ Th + Bu @ self._input_block(j, M, n_v)
             if r:
                 S[j + 1, :, na + j * r : na + (j + 1) * r] += self._Lw
-            o[j + 1] = value + A @ (o[j] - traj[j]) + Bt @ (theta_bar - theta)
+            shift = Bu @ (self._u[s + j] - inputs[j])
+            o[j + 1] = value + A @ (o[j] - traj[j]) + Bt @ (theta_bar - theta) + shift
         J, d = self._residuals(S, o, s, T)
         H = np.eye(n_v) + J.T @ J
-        G, h = self._constraints(S, o, Th, theta_bar, M, na, r)
+        G, h = self._constraints(S, o, Th, theta_bar, s, T)
+        self._affine = (S, o, Th, theta_bar)  # the states and θ as affine maps of ν
         return H, -J.T @ d, G, h
+
+    def _linearised_plan(self, nu_vec: np.ndarray, s: int, T: int):
+        """Return the window's states, θ and inputs at ν by the linearised dynamics.
+
+        Gauss-Newton's next linearisation points (multiple-shooting style): at a fixed
+        point each state is the step map of the previous one, so no rollout is needed.
+        """
+        S, o, Th, theta_bar = self._affine
+        inputs = self._unwhitened(nu_vec, s, T)[3]
+        return S @ nu_vec + o, Th @ nu_vec + theta_bar, inputs
+
+    def _input_block(self, j: int, M: int, n_v: int) -> np.ndarray:
+        """``∂u_j/∂ν`` (nu, n_v): ``L_u`` at ε_j with measured inputs, else zero."""
+        out = np.zeros((self.nu, n_v))
+        if self._Lu is not None:
+            na, r, _ = self._layout(M)
+            start = na + M * r + j * self.nu
+            out[:, start : start + self.nu] = self._Lu
+        return out
 
     def _residuals(self, S, o, s: int, T: int):
         rows, rhs = [], []
@@ -486,21 +562,23 @@ class MovingHorizonEstimator:
             return np.zeros((0, S.shape[2])), np.zeros(0)
         return np.vstack(rows), np.concatenate(rhs)
 
-    def _constraints(self, S, o, Th, theta_bar, M: int, na: int, r: int):
+    def _constraints(self, S, o, Th, theta_bar, s: int, T: int):
         """Finite bounds as rows ``G ν ≤ h``."""
+        M, n_v = T - s, S.shape[2]
+        na, r, _ = self._layout(M)
         blocks: list[tuple[np.ndarray, np.ndarray]] = []
         x_lo, x_up = self.bounds["x"]
         for j in range(M + 1):
             blocks += _box_rows(S[j], o[j], x_lo, x_up)
-        p_lo, p_up = self.bounds["p"]
-        blocks += _box_rows(Th, theta_bar, p_lo, p_up)
-        w_lo, w_up = self.bounds["w"]
+        blocks += _box_rows(Th, theta_bar, *self.bounds["p"])
         for j in range(M if r else 0):
-            Wj = np.zeros((self.nx, S.shape[2]))
+            Wj = np.zeros((self.nx, n_v))
             Wj[:, na + j * r : na + (j + 1) * r] = self._Lw
-            blocks += _box_rows(Wj, np.zeros(self.nx), w_lo, w_up)
+            blocks += _box_rows(Wj, np.zeros(self.nx), *self.bounds["w"])
+        for j in range(M if self._Lu is not None else 0):
+            blocks += _box_rows(self._input_block(j, M, n_v), self._u[s + j], *self.bounds["u"])
         if not blocks:
-            return np.zeros((0, S.shape[2])), np.zeros(0)
+            return np.zeros((0, n_v)), np.zeros(0)
         return np.vstack([g for g, _ in blocks]), np.concatenate([v for _, v in blocks])
 
 
@@ -529,9 +607,24 @@ def _vec(name: str, value: Any, n: int) -> np.ndarray:
 
 
 def _certified_qp(H, f, G, h) -> tuple[np.ndarray, int]:
-    """Solve ``min ½ν'Hν + f'ν, Gν ≤ h`` and check its KKT conditions; (ν, active rows)."""
+    r"""Solve ``min ½ν'Hν + f'ν, Gν ≤ h`` and check its KKT conditions; (ν, active rows).
+
+    Solved and certified in Jacobi-balanced variables :math:`\nu = d \odot \mu`,
+    :math:`d_i = H_{ii}^{-1/2}`, with unit-norm constraint rows (an equivalent QP: estimated
+    parameters make :math:`H` span many decades).
+    """
+    d = 1.0 / np.sqrt(np.diag(H))
+    Hs, fs = d[:, None] * H * d[None, :], d * f
     if not G.shape[0]:
-        return scipy.linalg.cho_solve(scipy.linalg.cho_factor(H), -f), 0
+        return d * scipy.linalg.cho_solve(scipy.linalg.cho_factor(Hs), -fs), 0
+    Gs = G * d[None, :]
+    norms = np.abs(Gs).max(axis=1)
+    if np.any((norms == 0) & (h < 0)):
+        raise SolverError("the window's bounds are empty", status="infeasible", solver="mhe")
+    keep = norms > 0  # a zero row holds whatever ν is
+    Gs, hs = Gs[keep] / norms[keep, None], h[keep] / norms[keep]
+    if not Gs.shape[0]:
+        return d * scipy.linalg.cho_solve(scipy.linalg.cho_factor(Hs), -fs), 0
     import qpsolvers
 
     tried = []
@@ -539,13 +632,13 @@ def _certified_qp(H, f, G, h) -> tuple[np.ndarray, int]:
         if solver not in qpsolvers.available_solvers:
             continue
         sparse = solver == "clarabel"  # it takes CSC matrices only
-        P_, G_ = (sp.csc_matrix(H), sp.csc_matrix(G)) if sparse else (H, G)
-        sol = qpsolvers.solve_problem(qpsolvers.Problem(P_, f, G_, h), solver=solver)
+        P_, G_ = (sp.csc_matrix(Hs), sp.csc_matrix(Gs)) if sparse else (Hs, Gs)
+        sol = qpsolvers.solve_problem(qpsolvers.Problem(P_, fs, G_, hs), solver=solver)
         if sol.found and sol.x is not None and sol.z is not None:
-            worst = _kkt_worst(H, f, G, h, sol.x, sol.z)
+            worst = _kkt_worst(Hs, fs, Gs, hs, sol.x, sol.z)
             if worst <= KKT_TOL:
-                slack = h - G @ sol.x
-                return sol.x, int(np.sum(slack <= KKT_TOL * (1.0 + np.abs(h))))
+                slack = hs - Gs @ sol.x
+                return d * sol.x, int(np.sum(slack <= KKT_TOL * (1.0 + np.abs(hs))))
             tried.append(f"{solver}: KKT residual {worst:.1e}")
         else:
             tried.append(f"{solver}: not solved")
