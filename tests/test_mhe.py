@@ -228,3 +228,28 @@ def test_do_mpcs_mhe_example_gives_the_same_estimates():
     np.testing.assert_allclose(theta_ms, theta_dm, rtol=1e-6)
     assert all(r.converged for r in mhe.records[peer.HORIZON :])
     assert abs(theta_ms[-1] - peer.THETA_TRUE) < 0.1 * peer.THETA_TRUE  # and it is estimated
+
+
+def test_offset_free_mpc_with_a_moving_horizon_estimate():
+    """Without bounds: the time-varying filter's closed loop; with d_max: the bound holds."""
+    base = [msmpc.LinearSystem([[0.0, 1.0], [-1.0, -0.5]], [[0.0], [k]]).discretize(0.2)
+            for k in (0.8, 1.2)]  # fmt: skip
+    problem = msmpc.MultiStageProblem(
+        base, 15, robust_horizon=1, u_min=-3, u_max=3,
+        stage_cost=msmpc.QuadraticCost(Q=np.diag([10.0, 1.0]), R=[[0.1]]),
+    )  # fmt: skip
+    plant = msmpc.LinearSystem([[0.0, 1.0], [-1.0, -0.5]], [[0.0], [1.05]],
+                               E=[[0.0], [1.0]]).discretize(0.2)  # fmt: skip
+    w = np.full((60, 1), 0.3)
+    loops = {}
+    for name, options in {"kf": dict(steady_state=False), "mhe": dict(mhe_horizon=6),
+                          "capped": dict(mhe_horizon=6, d_max=0.1)}.items():  # fmt: skip
+        ctrl = msmpc.OffsetFreeMPC(problem, [[1.0, 0.0]], [0.5], **options)
+        loops[name] = (ctrl, msmpc.closed_loop(plant, ctrl, [0.0, 0.0], 60,
+                                               estimator=ctrl.estimator, disturbance=w))  # fmt: skip
+    np.testing.assert_allclose(loops["mhe"][1].x, loops["kf"][1].x, atol=1e-8)
+    assert abs(loops["mhe"][1].x[-1, 0] - 0.5) < 1e-3  # offset-free
+    capped = loops["capped"][0].estimator
+    assert capped.x_estimate[2] <= 0.1 + 1e-9 and capped.records[-1].active >= 1
+    with pytest.raises(msmpc.ValidationError, match="give mhe_horizon"):
+        msmpc.OffsetFreeMPC(problem, [[1.0, 0.0]], [0.5], d_max=0.1)

@@ -43,6 +43,7 @@ from ..errors import InfeasibleError, ShapeError, ValidationError
 from ..model.systems import DiscreteSystem
 from ..problem.multistage import MultiStageProblem
 from .estimation import KalmanFilter, LinearMeasurement, covariance_matrix
+from .mhe import MovingHorizonEstimator
 from .mpc import MPC
 
 __all__ = [
@@ -243,6 +244,13 @@ class OffsetFreeMPC:
         Measurement-noise covariance.
     steady_state : bool
         Stationary filter gain (default True).
+    mhe_horizon : int, optional
+        Estimate :math:`(x, d)` by a :class:`~msmpc.control.MovingHorizonEstimator` over this
+        many steps instead (its arrival cost the time-varying filter's, from the prior
+        covariance I), bounded by ``d_min``/``d_max``; without bounds it equals the filter
+        with ``steady_state=False``.
+    d_min, d_max : float or array_like (nd,), optional
+        Bounds on the estimated disturbance (with ``mhe_horizon``).
     **mpc_options
         Passed to :class:`~msmpc.control.MPC` (``solver``, ``initial_input``, ...).
     """
@@ -261,6 +269,9 @@ class OffsetFreeMPC:
         Q_d: Any = 1e-2,
         R_v: Any = 1e-2,
         steady_state: bool = True,
+        mhe_horizon: int | None = None,
+        d_min: Any = None,
+        d_max: Any = None,
         **mpc_options: Any,
     ) -> None:
         if not isinstance(problem, MultiStageProblem):
@@ -278,11 +289,7 @@ class OffsetFreeMPC:
         Q = np.zeros((nx + nd, nx + nd))
         Q[:nx, :nx] = covariance_matrix("Q_w", Q_w, nx, definite=False)
         Q[nx:, nx:] = covariance_matrix("Q_d", Q_d, nd, definite=False)
-        x0 = np.zeros(nx + nd)
-        self.estimator = KalmanFilter(
-            self.model.augmented, Q, R_v, self.model.C_augmented, steady_state=steady_state,
-            x0=x0,
-        )  # fmt: skip
+        self.estimator = _estimator(self.model, Q, R_v, steady_state, mhe_horizon, d_min, d_max)
         self._schedule = reference if callable(reference) else self._schedule_of(reference)
         self.initial_input = self.mpc.initial_input
         self.measurement = LinearMeasurement(self.model.C)
@@ -366,3 +373,22 @@ class OffsetFreeMPC:
         return self.mpc.step(
             z[:nx], x_ref=x_s, u_ref=u_s, dynamics_offset=self._offsets(x_s, u_s), **online
         )
+
+
+def _estimator(model: DisturbanceModel, Q, R_v, steady_state, mhe_horizon, d_min, d_max):
+    """Return the Kalman filter of the augmented model, or its moving horizon estimator."""
+    nx, nd = model.augmented.nx - model.nd, model.nd
+    x0 = np.zeros(nx + nd)
+    if mhe_horizon is None:
+        if d_min is not None or d_max is not None:
+            raise ValidationError("d_min/d_max bound a moving horizon estimate: give mhe_horizon")
+        return KalmanFilter(model.augmented, Q, R_v, model.C_augmented,
+                            steady_state=steady_state, x0=x0)  # fmt: skip
+    lo = np.concatenate(
+        [np.full(nx, -np.inf), np.broadcast_to(-np.inf if d_min is None else d_min, (nd,))]
+    )
+    up = np.concatenate(
+        [np.full(nx, np.inf), np.broadcast_to(np.inf if d_max is None else d_max, (nd,))]
+    )
+    return MovingHorizonEstimator(model.augmented, mhe_horizon, model.C_augmented, R_v, Q_w=Q,
+                                  x0=x0, x_min=lo, x_max=up)  # fmt: skip
