@@ -44,8 +44,8 @@ P_V = np.array([1.0, 1.0, 1.0, 20.0, 20.0])
 P_X = 1e-4
 COLUMNS = [
     ("tool", "tool", ""), ("step_ms_median", "step median (ms)", ".2f"),
-    ("step_ms_p95", "step p95 (ms)", ".2f"), ("max_state_diff", "max |x̂ − x̂_do-mpc|", ".1e"),
-    ("max_theta_rel_diff", "max |Θ̂ − Θ̂_do-mpc| / Θ", ".1e"),
+    ("step_ms_p95", "step p95 (ms)", ".2f"), ("max_state_diff", "max x̂ diff", ".1e"),
+    ("max_theta_rel_diff", "max Θ̂ diff / Θ", ".1e"),
     ("final_theta", "final Θ̂1", ".4e"), ("speedup", "speed-up", ".1f"),
 ]  # fmt: skip
 
@@ -210,6 +210,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     threads = limit_blas_threads()
     rows = compare(args.steps)
+    print("(x̂, Θ̂ differences: from do-mpc with IPOPT at 1e-12; speed-up: over do-mpc)")
     print(table(rows, COLUMNS))
     write_json(args.json, {"machine": machine(), "threads": threads, "steps": args.steps,
                            "rows": rows})  # fmt: skip

@@ -188,13 +188,15 @@ def test_nonlinear_page_code_runs(tmp_path, monkeypatch):
 
     page = (Path(__file__).resolve().parents[1] / "docs" / "nonlinear.md").read_text()
     blocks = re.findall(r"```python\n(.*?)```", page, flags=re.S)
-    assert len(blocks) == 4
+    assert len(blocks) == 7
     monkeypatch.chdir(tmp_path)
     script = tmp_path / "page.py"
     script.write_text("\n".join(blocks))
     env = runpy.run_path(str(script), run_name="__main__")
     assert abs(env["run"].x[-1, 0] - 0.5) < 1e-6  # offset-free
     assert np.abs(env["result"].x[-1]).max() < 0.05  # successive linearisation settles
+    assert all(r.converged for r in env["sqp"].sqp_records)  # every SQP step converged
+    assert np.abs(env["loop"].x_estimate[:, 1]).max() <= 0.5 + 1e-9  # the MHE's bound
 
 
 def test_estimated_closed_loop_round_trips(tmp_path):

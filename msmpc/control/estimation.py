@@ -43,6 +43,7 @@ __all__ = [
     "KalmanFilter",
     "LinearMeasurement",
     "LinearOutputFilter",
+    "checked_vector",
     "measurement_function",
 ]
 
@@ -103,7 +104,7 @@ class LinearOutputFilter:
         self.D = np.zeros((ny, nu)) if D is None else _matrix("D", D, (ny, nu))
         self.Q_w = covariance_matrix("Q_w", Q_w, nx, definite=False)
         self.R_v = covariance_matrix("R_v", R_v, ny, definite=True)
-        self._x0 = np.zeros(nx) if x0 is None else _vector("x0", x0, nx)
+        self._x0 = np.zeros(nx) if x0 is None else checked_vector("x0", x0, nx)
         self._P0 = np.eye(nx) if P0 is None else covariance_matrix("P0", P0, nx, definite=False)
         self.reset()
 
@@ -130,10 +131,10 @@ class LinearOutputFilter:
 
     def correct(self, y: Any, u: Any = None) -> np.ndarray:
         """Measurement update with ``y`` (taken while ``u`` was applied); returns x̂⁺."""
-        y = _vector("y", y, self.ny)
+        y = checked_vector("y", y, self.ny)
         innovation = y - self.C @ self.x_prior
         if u is not None:
-            innovation -= self.D @ _vector("u", u, self.nu)
+            innovation -= self.D @ checked_vector("u", u, self.nu)
         L = self.gain
         self.x_estimate = self.x_prior + L @ innovation
         M = np.eye(self.nx) - L @ self.C
@@ -147,7 +148,8 @@ class LinearOutputFilter:
         return estimate
 
 
-def _vector(name: str, value: Any, n: int) -> np.ndarray:
+def checked_vector(name: str, value: Any, n: int) -> np.ndarray:
+    """Return ``value`` as a finite vector of shape (n,), or raise naming ``name``."""
     arr = check_finite(name, as_array(name, value)).reshape(-1)
     if arr.shape != (n,):
         raise ShapeError(f"{name} must have shape ({n},), got {np.shape(value)}")
@@ -221,7 +223,7 @@ class KalmanFilter(LinearOutputFilter):
             The input applied over the step.
         """
         sysm = self.system
-        u = _vector("u", u, self.nu)
+        u = checked_vector("u", u, self.nu)
         x = sysm.A @ self.x_estimate + sysm.B @ u
         if sysm.c is not None:
             x = x + sysm.c
@@ -288,7 +290,7 @@ class ExtendedKalmanFilter(LinearOutputFilter):
         u : array_like (nu,)
             The input applied over the step.
         """
-        u = _vector("u", u, self.nu)
+        u = checked_vector("u", u, self.nu)
         lin = self.model.linearize(
             self.x_estimate, u, self.p, dt=self.dt if self.model.is_continuous else None,
             method=self.method, substeps=self.substeps,

@@ -58,7 +58,7 @@ from .._validation import as_array, check_choice, check_finite, keywords_checked
 from ..errors import ShapeError, SolverError, ValidationError
 from ..model.nonlinear import LINEARIZATION_METHODS, NonlinearSystem
 from ..model.systems import DiscreteSystem
-from .estimation import covariance_matrix
+from .estimation import checked_vector, covariance_matrix
 
 __all__ = ["ARRIVAL_COSTS", "KKT_TOL", "MHERecord", "MovingHorizonEstimator"]
 
@@ -379,8 +379,8 @@ class MovingHorizonEstimator:
                 "call predict(u) with the applied input between two corrections (the window "
                 f"has {len(self._y)} measurements but {len(self._u)} inputs)"
             )
-        self._y.append(_vec("y", y, self.ny))
-        self._u_meas.append(None if u is None else _vec("u", u, self.nu))
+        self._y.append(checked_vector("y", y, self.ny))
+        self._u_meas.append(None if u is None else checked_vector("u", u, self.nu))
         T = len(self._y) - 1
         while self._start < max(0, T - self.horizon):
             self._advance()
@@ -397,7 +397,7 @@ class MovingHorizonEstimator:
         """
         if len(self._u) != len(self._y) - 1 and self._y:
             raise ValidationError("call correct(y, u) before each predict(u)")
-        u = _vec("u", u, self.nu)
+        u = checked_vector("u", u, self.nu)
         self._u.append(u)
         self.x_prior = self.step_model.at(self.x_estimate, u, self.theta_estimate)[0]
         return self.x_prior.copy()
@@ -597,13 +597,6 @@ def _relative_change(new: np.ndarray, old: np.ndarray) -> float:
     if new.size == 0:
         return 0.0
     return float(np.max(np.abs(new - old) / (1.0 + np.abs(old))))
-
-
-def _vec(name: str, value: Any, n: int) -> np.ndarray:
-    arr = check_finite(name, as_array(name, value)).reshape(-1)
-    if arr.shape != (n,):
-        raise ShapeError(f"{name} must have shape ({n},), got {np.shape(value)}")
-    return arr
 
 
 def _certified_qp(H, f, G, h) -> tuple[np.ndarray, int]:
