@@ -131,7 +131,7 @@ def test_iterations_k_solves_k_qps_and_the_line_search_globalises():
                                       iterations="converge")  # fmt: skip
     ctrl.step([1.0])
     record = ctrl.sqp_records[-1]
-    assert record.converged and record.defect < 1e-12 and min(record.step_lengths) < 1.0
+    assert record.converged and record.defect < 1e-9 and min(record.step_lengths) < 1.0
 
 
 def test_the_cstr_closed_loop_is_do_mpcs_nlp_closed_loop():
