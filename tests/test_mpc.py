@@ -126,3 +126,20 @@ def test_callable_plant():
     )
     res = msmpc.closed_loop(lambda x, u, k: sys.A @ x + sys.B @ u, msmpc.MPC(prob), [1.0, 0.0], 5)
     assert res.x.shape == (6, 2) and res.dt is None
+
+
+def test_solve_step_takes_no_step_and_take_step_takes_it(sasa_problem):
+    problem = sasa_problem(robust_horizon=1, horizon=20)
+    ctrl, reference = msmpc.MPC(problem, solver="piqp"), msmpc.MPC(problem, solver="piqp")
+    x = np.array([0.1, 0.0])
+    last = ctrl.solve_step(x)
+    again = ctrl.solve_step(x)  # nothing moved: the same step is solved again
+    assert ctrl.stage == 0 and not ctrl.records and ctrl.applied_input is None
+    np.testing.assert_allclose(again.solution.z, last.solution.z, atol=1e-12)
+    u = ctrl.take_step(last)
+    np.testing.assert_allclose(u, reference.step(x), atol=1e-10)
+    assert ctrl.stage == 1 and len(ctrl.records) == 1 and ctrl.last_step() is last
+    with pytest.raises(msmpc.UnknownOptionError, match="x_reff"):
+        ctrl.solve_step(x, x_reff=[0.0, 0.0])
+    with pytest.raises(msmpc.ValidationError, match="certified answer"):
+        ctrl.take_step("not a step")
