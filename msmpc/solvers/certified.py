@@ -232,7 +232,7 @@ POLISH_ROUNDS = 4
 POLISH_VIOLATION = 1e-9
 
 
-def polish(qp: TreeQP, b: np.ndarray, sol: Any) -> QPSolution:
+def polish(qp: TreeQP, b: np.ndarray, sol: Any, *, correct: bool = False) -> QPSolution:
     r"""Solve for the exact minimiser on the active set of an approximate answer.
 
     A constraint is taken active where its slack, relative to its unit group
@@ -250,16 +250,28 @@ def polish(qp: TreeQP, b: np.ndarray, sol: Any) -> QPSolution:
     inactive constraints get zero multipliers.
     What an interior-point method leaves a tolerance away from the bounds it meets is then
     on them, and its stationarity exact.  A degenerate answer (a constraint with both its
-    slack and its multiplier small) can be guessed wrong: then the constraints the solve
-    violates join the active set and those with a multiplier of the wrong sign leave it,
-    for up to :data:`POLISH_ROUNDS` solves (a primal active-set correction).  The result is
-    certified like any answer (a wrong active set fails the certificate).
+    slack and its multiplier small) can be guessed wrong: with ``correct``, the constraints
+    the solve violates join the active set and those with a multiplier of the wrong sign
+    leave it, for up to :data:`POLISH_ROUNDS` solves (a primal active-set correction; the
+    last fallback of :func:`solve_certified`).  The result is certified like any answer (a
+    wrong active set fails the certificate).
+
+    Parameters
+    ----------
+    qp : TreeQP
+        The QP.
+    b : ndarray
+        Its equality right-hand side.
+    sol : solution
+        The approximate answer whose active set is taken.
+    correct : bool
+        Whether to correct the active set (default: one solve on the answer's own).
     """
     from ..qp.certificate import active_sets
 
     rows, up_b, lo_b = active_sets(qp, b, sol)
     result = _polish_on(qp, b, sol, rows, up_b, lo_b)
-    for _ in range(POLISH_ROUNDS - 1):
+    for _ in range(POLISH_ROUNDS - 1 if correct else 0):
         if result.status != "optimal":
             break
         changed = _corrected_active_set(qp, result, rows, up_b, lo_b)
@@ -402,6 +414,11 @@ def _fallbacks(qp, b, solver, options, equilibrate, first):
         yield "polish of the tight answer", lambda: polish(qp, b, tight["sol"])
     if solver != "daqp":
         yield "daqp", lambda: _as_qp_solution(_solve_condensed(qp, b, {}, None, verdict=False))
+    for label, answer in (("", first), (" of the tight answer", tight.get("sol"))):
+        if answer is not None and answer.status in ("optimal", "inaccurate") \
+                and np.isfinite(answer.z).all():  # fmt: skip
+            yield f"polish{label}, active set corrected", \
+                lambda a=answer: polish(qp, b, a, correct=True)  # fmt: skip
 
 
 def _as_qp_solution(sol: Any) -> QPSolution:
