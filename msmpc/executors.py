@@ -7,6 +7,7 @@ back in input order, so a parallel or distributed run gives the same numbers as 
 from __future__ import annotations
 
 import contextlib
+import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import Executor, ProcessPoolExecutor
 from typing import Any
@@ -15,6 +16,7 @@ from .errors import ValidationError
 
 __all__ = [
     "SCHEDULER_TIMEOUT",
+    "Timed",
     "connect",
     "executor_for",
     "make_executor",
@@ -116,7 +118,8 @@ def ordered_map(
     """``[fn(x) for x in items]``, on ``executor`` if given (order preserved).
 
     ``progress`` (a :class:`~msmpc.progress.Progress`) is updated as results arrive, also
-    from a process pool or a Dask cluster.  On Ctrl-C pending work is cancelled; with
+    from a process pool or a Dask cluster, with each item's index and the seconds it ran
+    (measured where it ran: :class:`Timed`).  On Ctrl-C pending work is cancelled; with
     ``keep_finished`` the finished results are returned (``None`` for the others) instead
     of re-raising — what a campaign does to keep its finished loops.  ``on_result(i,
     result)``, if given, is called as each result arrives (in completion order) and its
@@ -139,9 +142,10 @@ def ordered_map(
     try:
         if executor is None:
             for i, x in enumerate(items):
-                out[i] = keep(i, fn(x))
+                result, seconds = Timed(fn)(x)
+                out[i] = keep(i, result)
                 if progress is not None:
-                    progress.update()
+                    progress.update(item=i, seconds=seconds)
             return out
         _gather(fn, items, executor, progress, out, keep, on_error)
         return out
@@ -149,6 +153,23 @@ def ordered_map(
         if not keep_finished:
             raise
         return out
+
+
+class Timed:
+    """``fn`` that also returns the seconds it ran: ``Timed(fn)(x) == (fn(x), seconds)``.
+
+    Measured where it runs (inside a worker process), so a progress ETA sees the work's
+    own time, not a pool's start-up or the wait in its queue.
+    """
+
+    def __init__(self, fn: Callable[[Any], Any]) -> None:
+        self.fn = fn
+
+    def __call__(self, x: Any) -> tuple[Any, float]:
+        """Return ``(fn(x), seconds)``."""
+        t0 = time.perf_counter()
+        result = self.fn(x)
+        return result, time.perf_counter() - t0
 
 
 def _keep(i: int, result: Any) -> Any:
@@ -165,7 +186,7 @@ def _gather(fn, items, executor: Executor, progress: Any, out: list, keep, on_er
     futures = {}
     for i, x in enumerate(items):
         try:
-            futures[executor.submit(fn, x)] = i
+            futures[executor.submit(Timed(fn), x)] = i
         except Exception as exc:  # a pool already broken by a dead worker
             if on_error is None:
                 raise
@@ -173,8 +194,9 @@ def _gather(fn, items, executor: Executor, progress: Any, out: list, keep, on_er
     try:
         for fut in as_completed(futures):
             i = futures[fut]
+            seconds = None
             try:
-                result = fut.result()
+                result, seconds = fut.result()
             except Exception as exc:  # the worker's own failure, or its death
                 if on_error is None:
                     raise
@@ -182,7 +204,7 @@ def _gather(fn, items, executor: Executor, progress: Any, out: list, keep, on_er
             else:
                 out[i] = keep(i, result)
             if progress is not None:
-                progress.update()
+                progress.update(item=i, seconds=seconds)
     except BaseException:
         for fut in futures:
             fut.cancel()

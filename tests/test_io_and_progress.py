@@ -116,3 +116,66 @@ def test_ordered_map_keeps_finished_results_on_ctrl_c_when_asked():
 
     with ThreadPoolExecutor(2) as pool:
         assert ordered_map(lambda i: i * i, range(5), pool) == [0, 1, 4, 9, 16]
+
+
+def test_remaining_seconds_list_schedules_the_pending_items():
+    from msmpc.progress import remaining_seconds
+
+    assert remaining_seconds(1.0, [1, 1, 1, 1], 2, 0) == 2.0  # two per worker
+    assert remaining_seconds(1.0, [4, 1, 1], 2, 0) == 4.0  # the longest item bounds it
+    assert remaining_seconds(2.0, [1, 1], 2, 2) == 1.0  # both running, counted half done
+    assert remaining_seconds(1.0, [3, 1, 1, 1], 1, 1) == 4.5  # serial: the sum
+
+
+def test_progress_eta_uses_weights_and_the_items_own_seconds():
+    out = io.StringIO()
+    weights = [1, 1] + [6] * 4
+    bar = Progress(6, "[w]", every=0.0, stream=out, weights=weights, workers=2)
+    bar.update(item=0, seconds=8.0)
+    assert bar.eta(8.0) is None  # fewer than workers + 1 items: no ETA yet
+    bar.update(item=1, seconds=8.0)
+    bar.update(item=2, seconds=48.0)  # 8 s per unit of weight
+    # pending weights 6, 6, 6: the other worker's running (half done), then two whole
+    assert bar.eta(60.0) == 72.0  # loads 24 + 48 and 48
+    line = out.getvalue().splitlines()[-1]
+    assert line.startswith("[w] 3/6") and "ETA 72 s" in line
+
+
+def test_progress_without_seconds_uses_the_wall_clock_and_checks_its_input():
+    bar = Progress(4, "[c]", enabled=False, workers=1)
+    bar.update(2)
+    assert bar.eta(10.0) == 10.0  # 5 s per item, 2 to go, serially
+    with pytest.raises(msmpc.ValidationError, match="weights"):
+        Progress(3, "[c]", weights=[1, 2])
+    with pytest.raises(msmpc.ValidationError, match="weights"):
+        Progress(2, "[c]", weights=[1, float("nan")])
+    with pytest.raises(msmpc.ValidationError, match="workers"):
+        Progress(2, "[c]", workers=0)
+    with pytest.raises(msmpc.ValidationError, match="n must be 1"):
+        bar.update(2, item=3)
+
+
+def test_ordered_map_eta_from_a_pool_is_near_the_real_remaining_time():
+    """Equal items on two processes: every printed ETA within 0.6-1.6x of what followed."""
+    import time
+    from concurrent.futures import ProcessPoolExecutor
+
+    from msmpc.executors import ordered_map
+
+    bar = Progress(10, "[p]", enabled=False, workers=2)
+    seen = []
+    real_update = bar.update
+
+    def spy(*args, **kwargs):
+        real_update(*args, **kwargs)
+        seen.append((time.perf_counter(), bar.eta()))
+
+    bar.update = spy
+    with ProcessPoolExecutor(2) as ex:
+        ordered_map(time.sleep, [0.4] * 10, ex, progress=bar)
+    end = seen[-1][0]
+    checked = [(eta, end - t) for t, eta in seen if eta is not None]
+    assert len(checked) >= 3 and bar._busy == pytest.approx(4.0, rel=0.25)
+    for eta, actual in checked:
+        if actual > 0.3:  # the last items: both a few rounding milliseconds
+            assert 0.6 * actual <= eta <= 1.6 * actual, (eta, actual)

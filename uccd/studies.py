@@ -235,14 +235,20 @@ def study_olsc_wcr(
     return StudyResult(data, {"olsc_wcr": res})
 
 
-def _run_cases(fn, cases, workers, scheduler, progress, label) -> list[dict[str, Any]]:
-    """Run independent study cases serially or on an executor, with progress lines."""
-    from msmpc.executors import executor_for
+def _run_cases(
+    fn, cases, workers, scheduler, progress, label, weights=None
+) -> list[dict[str, Any]]:
+    """Run independent study cases serially or on an executor, with progress lines.
+
+    ``weights``: each case's relative cost, for the ETA (:class:`msmpc.progress.Progress`).
+    """
+    from msmpc.executors import executor_for, worker_count
     from msmpc.progress import Progress
 
-    bar = Progress(len(cases), label, enabled=progress, every=5.0)
-    bar.start(f"{len(cases)} cases")
     with executor_for(workers, scheduler) as ex:
+        bar = Progress(len(cases), label, enabled=progress, every=5.0, weights=weights,
+                       workers=worker_count(ex))  # fmt: skip
+        bar.start(f"{len(cases)} cases")
         return ordered_map(fn, cases, ex, progress=bar)
 
 
@@ -404,6 +410,10 @@ def _robust_horizon_row(args: tuple[Any, str, int, bool]) -> dict[str, Any]:
     return row
 
 
+#: A robust-horizon case with its closed-loop search costs about this many open-loop-only
+#: cases (the ETA's weights): measured 2026-12-22 with 2 workers, 20–86 s against 8.5 s.
+CLOSED_LOOP_CASE_COST = 6.0
+
 #: Seed of the robust-horizon campaign's sampled true plants.
 CAMPAIGN_SEED = 0
 #: Decimals of the MSC-WCR design at which the robust-horizon campaign runs: the r = 1 closed
@@ -484,6 +494,7 @@ def study_robust_horizon(
         scheduler,
         progress,
         "[robust-horizon]",
+        weights=[CLOSED_LOOP_CASE_COST if closed else 1.0 for *_, closed in cases],
     )
     delayed = [row for row in rows if row["branching"] == "delayed"]
     open_objs = [row["objective"] for row in delayed]

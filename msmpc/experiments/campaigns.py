@@ -629,9 +629,11 @@ def _run_campaign(make_controller, loops, steps, executor, batch_size, progress,
     # round differently from a fresh one's set-ups)
     size = positive_int("batch_size", batch_size) if batch_size is not None else -(-n // 8)
     batches = [loops[i : i + size] for i in range(0, n, size)]
+    from ..executors import worker_count
     from ..progress import Progress
 
-    bar = Progress(len(batches), "[campaign]", enabled=progress, every=5.0)
+    bar = Progress(len(batches), "[campaign]", enabled=progress, every=5.0,
+                   workers=worker_count(executor))  # fmt: skip
     bar.start(f"{n} closed loops of {steps} steps in {len(batches)} batches")
     refs, feedback, make_controller, batches = _portable_tasks(
         make_controller, batches, executor, reference, input_reference, make_estimator,

@@ -326,7 +326,8 @@ def run_simulation_campaigns(
     kind = type(executor).__name__ if executor is not None else "in-process"
     collector = _Collector(checked, per_campaign, kind, reduce or _identity)
     n = sum(c[1].shape[0] for c in checked)
-    bar = Progress(len(collector.tasks), "[simulations]", enabled=progress, every=5.0)
+    bar = Progress(len(collector.tasks), "[simulations]", enabled=progress, every=5.0,
+                   workers=worker_count(executor))  # fmt: skip
     bar.start(f"{n} plants in {len(campaigns)} campaigns, {len(collector.tasks)} batches")
     ordered_map(
         _simulate_batch, collector.tasks, executor, bar, keep_finished=True,
