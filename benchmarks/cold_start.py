@@ -12,7 +12,9 @@ per process, alternating between the two checkouts so both see the same machine:
 * ``warm loop`` — the same controller's loop again after ``reset()`` (structures built);
 * ``2nd ctrl`` — the first loop of a second controller of an equal (newly built) problem
   in the same process (what the shared structure saves);
-* ``warm step`` — the median step of the warm loop.
+* ``warm step`` — the median step of the warm loop;
+* ``condense`` — the first ``condense_qp`` of the case's QP, in another fresh process (cases
+  the condensed path takes).
 
 Cases: the README's MSC quick start (4 scenarios, N = 99, shrinking, ``auto``) — also
 vs_dompc's ``shrinking`` case — with ``grid16`` (16 scenarios) and ``receding20``; do-mpc's
@@ -122,11 +124,25 @@ def child(case: str) -> dict:
     }  # fmt: skip
 
 
+def child_condense(case: str) -> dict:
+    """Time the first ``condense_qp`` of the case's QP in this (fresh) process, if it condenses."""
+    import msmpc
+    from msmpc.qp import assemble, condense_qp
+    from msmpc.solvers.auto import MAX_CONDENSED_VARIABLES, condensed_size
+
+    qp = assemble(build_case(case)[0])
+    if condensed_size(qp)[0] > MAX_CONDENSED_VARIABLES:
+        return {"condense_ms": float("nan"), "msmpc_file": msmpc.__file__}
+    t0 = time.perf_counter()
+    condense_qp(qp)
+    return {"condense_ms": 1e3 * (time.perf_counter() - t0), "msmpc_file": msmpc.__file__}
+
+
 # ---- the parent: checkouts, alternation, the table -------------------------------------------
-def _run_child(case: str, root: Path) -> dict:
+def _run_child(case: str, root: Path, mode: str = "--child") -> dict:
     env = dict(os.environ, PYTHONPATH=str(root), COLD_START_ROOT=str(root),
                OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")  # fmt: skip
-    out = subprocess.run([sys.executable, __file__, "--child", case], env=env, cwd=root,
+    out = subprocess.run([sys.executable, __file__, mode, case], env=env, cwd=root,
                          capture_output=True, text=True, check=False)  # fmt: skip
     if out.returncode != 0:
         raise SystemExit(f"{case} at {root}: {out.stderr.strip().splitlines()[-1:]}")
@@ -138,7 +154,8 @@ def _run_child(case: str, root: Path) -> dict:
 
 def _best(rows: list[dict]) -> dict:
     """Per metric, the median over the repeats."""
-    return {k: float(np.median([r[k] for r in rows])) for k in rows[0] if k != "msmpc_file"}
+    return {k: float(np.nanmedian([r[k] for r in rows])) if np.isfinite(rows[0][k]) else
+            float("nan") for k in rows[0] if k != "msmpc_file"}  # fmt: skip
 
 
 def _measure(cases, roots: dict[str, Path], repeat: int) -> list[dict]:
@@ -147,7 +164,9 @@ def _measure(cases, roots: dict[str, Path], repeat: int) -> list[dict]:
         per: dict[str, list[dict]] = {name: [] for name in roots}
         for _ in range(repeat):
             for name, root in roots.items():  # alternate old / new
-                per[name].append(_run_child(case, root))
+                row = _run_child(case, root)
+                row.update(_run_child(case, root, "--child-condense"))
+                per[name].append(row)
         for name in roots:
             row = _best(per[name])
             row.update(case=case, commit=name)
@@ -166,12 +185,14 @@ COLUMNS = [
     ("warm_loop_s", "warm loop s", ".3f"), ("second_ctrl_loop_s", "2nd ctrl loop s", ".3f"),
     ("warm_step_ms", "warm step ms", ".2f"), ("first_vs_warm_step", "first / warm step", ".0f"),
     ("first_vs_warm_loop", "first / warm loop", ".1f"),
+    ("condense_ms", "condense ms", ".1f"),
 ]  # fmt: skip
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--child", help=argparse.SUPPRESS)
+    parser.add_argument("--child-condense", help=argparse.SUPPRESS)
     parser.add_argument("--base", default=DEFAULT_BASE, help="old commit (default %(default)s)")
     parser.add_argument("--cases", default=",".join(CASES))
     parser.add_argument("--repeat", type=int, default=3, help="fresh processes per cell")
@@ -179,6 +200,9 @@ def main() -> None:
     args = parser.parse_args()
     if args.child:
         print(json.dumps(child(args.child)))
+        return
+    if args.child_condense:
+        print(json.dumps(child_condense(args.child_condense)))
         return
     cases = [c for c in args.cases.split(",") if c]
     unknown = sorted(set(cases) - set(CASES))

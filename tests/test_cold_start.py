@@ -63,6 +63,7 @@ def test_the_recursion_is_the_lu_elimination_on_every_feature():
         free, group = cond.free_variables(qp)
         T, Z, blocks = cond._state_map(qp, free, group)
         assert blocks is not None  # assembled dynamics are always a recursion
+        T, Z = T.toarray(), Z.toarray()
         T_ref, Z_ref = _lu_state_map(qp)
         np.testing.assert_allclose(T, T_ref, rtol=0, atol=1e-12 * max(1, np.abs(T_ref).max()))
         np.testing.assert_allclose(Z, Z_ref, rtol=0, atol=1e-12 * max(1, np.abs(Z_ref).max()))
@@ -80,8 +81,8 @@ def test_rows_that_are_not_a_recursion_take_the_lu():
     T, Z, blocks = cond._state_map(odd, free, group)
     T_ref, Z_ref = _lu_state_map(odd)
     assert blocks is None
-    np.testing.assert_allclose(T, T_ref, atol=1e-13)
-    np.testing.assert_allclose(Z, Z_ref, atol=1e-13)
+    np.testing.assert_allclose(T.toarray(), T_ref, atol=1e-13)
+    np.testing.assert_allclose(Z.toarray(), Z_ref, atol=1e-13)
 
 
 def test_condensed_blocks_products_equal_dense_products():
@@ -90,7 +91,8 @@ def test_condensed_blocks_products_equal_dense_products():
     T, Z = _lu_state_map(qp)
     PT = qp.P @ T
     np.testing.assert_allclose(cq.H, 0.5 * (T.T @ PT + PT.T @ T), atol=1e-10)
-    np.testing.assert_allclose(cq.K[: cq.n_variables], PT.T @ Z, atol=1e-10)
+    np.testing.assert_allclose(cq.K[: cq.n_variables].toarray(), PT.T @ Z, atol=1e-10)
+    np.testing.assert_allclose(cq.K_init, cq.K[:, : cq.n_init].toarray(), atol=0)
 
 
 def test_the_elimination_is_shared_by_qps_of_one_equality_matrix():
@@ -99,10 +101,10 @@ def test_the_elimination_is_shared_by_qps_of_one_equality_matrix():
     with_u = step_qp(qp, step_data(prob, np.ones(prob.nx), u_prev=np.zeros(prob.nu)))
     assert with_u.A is qp.A and with_u.P is not qp.P  # the R_delta term at k = 0
     a, b = cond.condense_qp(qp), cond.condense_qp(with_u)
-    assert a.T is b.T and a.Z is b.Z and not a.T.flags.writeable
+    assert a.T is b.T and a.Z is b.Z and not a.T.data.flags.writeable
     assert not np.array_equal(a.H, b.H)
     fresh = cond.condense_qp(assemble(prob))  # another A: its own elimination, equal values
-    assert fresh.T is not a.T and np.array_equal(fresh.T, a.T) and np.array_equal(fresh.H, a.H)
+    assert fresh.T is not a.T and (fresh.T != a.T).nnz == 0 and np.array_equal(fresh.H, a.H)
 
 
 # ---- problem-level references ------------------------------------------------------------

@@ -78,8 +78,10 @@ class CondensedQP:
         :math:`T^\top P T`.
     C : ndarray, shape (m, nw)
         Rows :math:`G T` then the bounded state entries of :math:`T`.
-    T : ndarray, shape (n, nw)
-    Z : ndarray, shape (n, n_x)
+    T : scipy.sparse.csr_matrix, shape (n, nw)
+        Every QP variable as a function of ``w`` (sparse: a scenario's states depend on its
+        own inputs only).
+    Z : scipy.sparse.csr_matrix, shape (n, n_x)
         Map of the state rows of ``b`` (initial and dynamics rows, the first ``n_x``).
     free : ndarray of int, shape (nw,)
         QP variable of each condensed variable.
@@ -102,14 +104,15 @@ class CondensedQP:
 
     H: np.ndarray
     C: np.ndarray
-    T: np.ndarray
-    Z: np.ndarray
+    T: sp.csr_matrix
+    Z: sp.csr_matrix
     free: np.ndarray
     group: np.ndarray
     state_rows: np.ndarray
     n_g: int
     positive_definite: bool
-    K: np.ndarray  # [T^T P Z; 0; G Z; Z_bounded], shape (2 nw + m, n_x)
+    K: sp.csr_matrix  # [T^T P Z; 0; G Z; Z_bounded], shape (2 nw + m, n_x)
+    K_init: np.ndarray  # K's columns of the initial rows, dense, (2 nw + m, n_init)
     K_x0: np.ndarray  # K summed over the scenarios' initial rows, (2 nw + m, nx)
     n_init: int  # S * nx initial rows at the top of b
     nx: int
@@ -182,7 +185,7 @@ class CondensedQP:
         elif shared and last[2]:  # one x0 for every scenario, now and last time
             out = last[1] + self.K_x0 @ (x0 - last[0][:nx])
         else:
-            out = last[1] + self.K[:, :n_init] @ (b[:n_init] - last[0][:n_init])
+            out = last[1] + self.K_init @ (b[:n_init] - last[0][:n_init])
         self._cache["b"] = (b[:n_x].copy(), out, shared)
         return out
 
@@ -464,11 +467,13 @@ def state_recursion(qp: TreeQP) -> StateRecursion | None:
 
 
 def _state_map(qp: TreeQP, free: np.ndarray, group: np.ndarray):
-    r"""``T`` and ``Z``: states from :math:`A_x x = b_x - A_{xu} E w`, and the blocks of ``Z``.
+    r"""``T`` and ``Z`` (sparse): states from :math:`A_x x = b_x - A_{xu} E w`; ``Z``'s blocks.
 
     :math:`A_x^{-1}` by the forward recursion of the dynamics (:func:`state_recursion`;
     per scenario, so ``Z``'s state rows are block-diagonal: ``blocks[s]`` holds scenario
     ``s``'s), or by one sparse LU where the rows are not a recursion (``blocks`` None).
+    Neither map is formed dense: most of their entries are zeros (other scenarios' inputs
+    and rows), and writing them costs more than the products that use them.
     """
     idx = qp.index
     n, nw = qp.n_variables, free.size
@@ -476,21 +481,35 @@ def _state_map(qp: TreeQP, free: np.ndarray, group: np.ndarray):
     n_x_rows = idx.initial_rows.size + idx.dynamics_rows.size
     A_rows = qp.A[:n_x_rows]
     members = np.flatnonzero(group >= 0)
-    E = sp.csc_matrix((np.ones(members.size), (members, group[members])), shape=(n, nw))
-    A_w = (A_rows @ E).toarray()  # the free and copied inputs' columns, summed per group
-    T = E.toarray()
-    Z = np.zeros((n, n_x_rows))
+    E = sp.csr_matrix((np.ones(members.size), (members, group[members])), shape=(n, nw))
+    A_w = (A_rows @ E).tocsr()  # the free and copied inputs' columns, summed per group
     rec = state_recursion(qp)
     if rec is None:
-        sol = spla.splu(A_rows[:, x_vars].tocsc()).solve(np.hstack([-A_w, np.eye(n_x_rows)]))
-        T[x_vars], Z[x_vars] = sol[:, :nw], sol[:, nw:]
-        return T, Z, None
-    T[x_vars] = rec.solve(-A_w)
-    blocks = rec.inverse_blocks()
-    S, L = blocks.shape[0], blocks.shape[1]
-    rows_of = np.argsort(rec.position).reshape(S, L)  # scenario s's rows, in position order
-    Z[x_vars.reshape(S, L, 1), rows_of[:, None, :]] = blocks
-    return T, Z, (blocks, rows_of)
+        lu = spla.splu(A_rows[:, x_vars].tocsc())
+        Z_x, blocks = sp.csr_matrix(lu.solve(np.eye(n_x_rows))), None
+    else:  # A_x^{-1} row s L + i: state i of scenario s (x_vars order)
+        inv = rec.inverse_blocks()
+        S, L = inv.shape[0], inv.shape[1]
+        rows_of = np.argsort(rec.position).reshape(S, L)  # scenario s's rows, position order
+        s_, i_, j_ = np.nonzero(inv)
+        Z_x = sp.csr_matrix(
+            (inv[s_, i_, j_], (s_ * L + i_, rows_of[s_, j_])), shape=(n_x_rows, n_x_rows)
+        )
+        blocks = (inv, rows_of)
+    T = (E - _rows_placed(Z_x @ A_w, x_vars, n)).tocsr()
+    return T, _rows_placed(Z_x, x_vars, n), blocks
+
+
+def _rows_placed(M: sp.csr_matrix, rows: np.ndarray, n: int) -> sp.csr_matrix:
+    """Return the (n, M.shape[1]) matrix whose row ``rows[i]`` is row i of ``M`` (others 0)."""
+    coo = M.tocoo()
+    return sp.csr_matrix((coo.data, (rows[coo.row], coo.col)), shape=(n, M.shape[1]))
+
+
+def _frozen(arr: Any) -> None:
+    """Make an array, or a sparse matrix's arrays, read-only."""
+    for a in (arr.data, arr.indices, arr.indptr) if sp.issparse(arr) else (arr,):
+        a.setflags(write=False)
 
 
 _ELIMINATIONS: dict[int, tuple] = {}
@@ -516,25 +535,12 @@ def _elimination(qp: TreeQP) -> tuple:
     free, group = free_variables(qp)
     T, Z, blocks = _state_map(qp, free, group)
     for arr in (free, group, T, Z, *(blocks or ())):
-        arr.setflags(write=False)
+        _frozen(arr)
     value = (free, group, T, Z, blocks)
     with _ELIMINATIONS_LOCK:
         _ELIMINATIONS[key] = (weakref.ref(qp.A), qp.index, value)
     weakref.finalize(qp.A, _forget, key)
     return value
-
-
-def _times_z(M: np.ndarray, Z: np.ndarray, x_vars: np.ndarray, blocks: Any) -> np.ndarray:
-    """``M @ Z`` (``M`` dense, shape (p, n)), per scenario block when ``Z`` has them."""
-    if blocks is None:
-        return M @ Z
-    inv, rows_of = blocks
-    S, L = rows_of.shape
-    out = np.zeros((M.shape[0], Z.shape[1]))
-    Mx = M[:, x_vars].reshape(M.shape[0], S, L)
-    for s in range(S):
-        out[:, rows_of[s]] = Mx[:, s] @ inv[s]
-    return out
 
 
 def condensed_bytes(qp: TreeQP) -> int:
@@ -590,8 +596,8 @@ def condense_qp(qp: TreeQP) -> CondensedQP:
     if hit is not None and all(r() is m for r, m in zip(hit[0], (qp.P, qp.A, qp.G), strict=True)):
         return replace(hit[1], qp=qp, _cache={})  # the shared arrays, this use's own caches
     cqp = _condense(qp)
-    for arr in (cqp.H, cqp.C, cqp.K, cqp.K_x0, cqp.state_rows):
-        arr.setflags(write=False)
+    for arr in (cqp.H, cqp.C, cqp.K, cqp.K_init, cqp.K_x0, cqp.state_rows):
+        _frozen(arr)
     refs = tuple(weakref.ref(m) for m in (qp.P, qp.A, qp.G))
     with _ELIMINATIONS_LOCK:  # kept without its QP, which would keep P alive
         _CONDENSED[key] = (refs, replace(cqp, qp=None, _cache={}))
@@ -611,17 +617,19 @@ def _condense(qp: TreeQP) -> CondensedQP:
     idx = qp.index
     S, _, nx = idx.x.shape
     _check_memory(qp)
-    free, group, T, Z, blocks = _elimination(qp)
-    PT = qp.P @ T
-    H = T.T @ PT
+    free, group, T, Z, _ = _elimination(qp)
+    PT = (qp.P @ T).tocsc()
+    H = (T.T @ PT).toarray()
     H = 0.5 * (H + H.T)
     x_vars = idx.x.ravel()
     bounded = np.isfinite(qp.lb[x_vars]) | np.isfinite(qp.ub[x_vars])
     state_rows = x_vars[bounded]
-    C = np.vstack([qp.G @ T, T[state_rows]]) if qp.n_inequalities else T[state_rows].copy()
-    c_b = np.vstack([qp.G @ Z, Z[state_rows]]) if qp.n_inequalities else Z[state_rows].copy()
+    C = sp.vstack([qp.G @ T, T[state_rows]]).toarray()
+    c_b = sp.vstack([qp.G @ Z, Z[state_rows]])
     n_init = S * nx
-    K = np.vstack([_times_z(PT.T, Z, x_vars, blocks), np.zeros((free.size, Z.shape[1])), c_b])
+    empty = sp.csr_matrix((free.size, Z.shape[1]))
+    K = sp.vstack([PT.T @ Z, empty, c_b], format="csr")
+    K_init = K[:, :n_init].toarray()
 
     return CondensedQP(
         H=H,
@@ -634,7 +642,8 @@ def _condense(qp: TreeQP) -> CondensedQP:
         n_g=qp.n_inequalities,
         positive_definite=_is_positive_definite(H),
         K=K,
-        K_x0=K[:, :n_init].reshape(K.shape[0], S, nx).sum(axis=1),
+        K_init=K_init,
+        K_x0=K_init.reshape(K.shape[0], S, nx).sum(axis=1),
         n_init=n_init,
         nx=nx,
         qp=qp,
