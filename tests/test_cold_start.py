@@ -71,6 +71,35 @@ def test_the_recursion_is_the_lu_elimination_on_every_feature():
     assert count >= 20
 
 
+def test_dense_and_sparse_maps_condense_alike(monkeypatch):
+    """Small QPs build T and Z dense, large ones sparse: the same condensed QP either way."""
+    count = 0
+    for qp in _trees():
+        free, group = cond.free_variables(qp)
+        T, Z, _ = cond._dense_state_map(qp, free, group)
+        T_ref, Z_ref = _lu_state_map(qp)
+        np.testing.assert_allclose(T, T_ref, rtol=0, atol=1e-12 * max(1, np.abs(T_ref).max()))
+        np.testing.assert_allclose(Z, Z_ref, rtol=0, atol=1e-12 * max(1, np.abs(Z_ref).max()))
+        forms = []
+        for limit in (0, 2**40):  # every QP sparse, then every QP dense
+            monkeypatch.setattr(cond, "DENSE_MAPS_LIMIT", limit)
+            forms.append(cond._condense(replace(qp, A=qp.A.copy())))  # its own elimination
+        sparse, dense = forms
+        assert sp.issparse(sparse.T) and not sp.issparse(dense.T)
+        scale = max(1.0, np.abs(dense.H).max())
+        np.testing.assert_allclose(sparse.H, dense.H, rtol=0, atol=1e-12 * scale)
+        np.testing.assert_allclose(
+            sparse.C, dense.C, rtol=0, atol=1e-12 * max(1, abs(dense.C).max())
+        )
+        K = np.asarray(dense.K)
+        np.testing.assert_allclose(sparse.K.toarray(), K, rtol=0, atol=1e-12 * max(1, abs(K).max()))
+        np.testing.assert_allclose(
+            sparse.K_x0, dense.K_x0, rtol=0, atol=1e-12 * max(1, abs(K).max())
+        )
+        count += 1
+    assert count >= 20
+
+
 def test_rows_that_are_not_a_recursion_take_the_lu():
     qp = assemble(random_problem(0, robust_horizon=1)[0])
     row = int(qp.index.dynamics_rows[0, 1, 0])

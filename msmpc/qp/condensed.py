@@ -63,6 +63,11 @@ __all__ = [
 #: refused (the sparse path, ``solver="piqp"``, is the one for such trees).
 MEMORY_LIMIT = 512 * 2**20
 
+#: Entries of the dense ``T`` and ``Z`` (``n (n_w + n_x)``) up to which they are built dense:
+#: fewer sparse constructors for small QPs (measured: dense 2x faster at 1.3e4 entries,
+#: sparse 1.8x faster at 1.1e6 and 2.5x at 3.5e6).
+DENSE_MAPS_LIMIT = 2**18
+
 #: A Hessian whose Cholesky factor has a diagonal ratio below this (squared: a condition
 #: number above 1e12) counts as rank-deficient.
 RANK_TOL = 1e-6
@@ -78,10 +83,10 @@ class CondensedQP:
         :math:`T^\top P T`.
     C : ndarray, shape (m, nw)
         Rows :math:`G T` then the bounded state entries of :math:`T`.
-    T : scipy.sparse.csr_matrix, shape (n, nw)
-        Every QP variable as a function of ``w`` (sparse: a scenario's states depend on its
-        own inputs only).
-    Z : scipy.sparse.csr_matrix, shape (n, n_x)
+    T : ndarray or scipy.sparse.csr_matrix, shape (n, nw)
+        Every QP variable as a function of ``w``; sparse beyond :data:`DENSE_MAPS_LIMIT`
+        entries (a scenario's states depend on its own inputs only).
+    Z : ndarray or scipy.sparse.csr_matrix, shape (n, n_x)
         Map of the state rows of ``b`` (initial and dynamics rows, the first ``n_x``).
     free : ndarray of int, shape (nw,)
         QP variable of each condensed variable.
@@ -104,14 +109,15 @@ class CondensedQP:
 
     H: np.ndarray
     C: np.ndarray
-    T: sp.csr_matrix
-    Z: sp.csr_matrix
+    T: Any  # ndarray or csr_matrix
+    Z: Any
     free: np.ndarray
     group: np.ndarray
     state_rows: np.ndarray
     n_g: int
     positive_definite: bool
-    K: sp.csr_matrix  # [T^T P Z; 0; G Z; Z_bounded], shape (2 nw + m, n_x)
+    K: Any  # [T^T P Z; 0; G Z; Z_bounded], shape (2 nw + m, n_x), as T
+
     K_init: np.ndarray  # K's columns of the initial rows, dense, (2 nw + m, n_init)
     K_x0: np.ndarray  # K summed over the scenarios' initial rows, (2 nw + m, nx)
     n_init: int  # S * nx initial rows at the top of b
@@ -500,6 +506,30 @@ def _state_map(qp: TreeQP, free: np.ndarray, group: np.ndarray):
     return T, _rows_placed(Z_x, x_vars, n), blocks
 
 
+def _dense_state_map(qp: TreeQP, free: np.ndarray, group: np.ndarray):
+    """:func:`_state_map` with dense ``T`` and ``Z`` (small QPs: no sparse constructors)."""
+    idx = qp.index
+    n, nw = qp.n_variables, free.size
+    x_vars = idx.x.ravel()
+    n_x_rows = idx.initial_rows.size + idx.dynamics_rows.size
+    A_rows = qp.A[:n_x_rows]
+    members = np.flatnonzero(group >= 0)
+    E = sp.csc_matrix((np.ones(members.size), (members, group[members])), shape=(n, nw))
+    A_w = (A_rows @ E).toarray()
+    T, Z = E.toarray(), np.zeros((n, n_x_rows))
+    rec = state_recursion(qp)
+    if rec is None:
+        sol = spla.splu(A_rows[:, x_vars].tocsc()).solve(np.hstack([-A_w, np.eye(n_x_rows)]))
+        T[x_vars], Z[x_vars] = sol[:, :nw], sol[:, nw:]
+        return T, Z, None
+    T[x_vars] = rec.solve(-A_w)
+    inv = rec.inverse_blocks()
+    S, L = inv.shape[0], inv.shape[1]
+    rows_of = np.argsort(rec.position).reshape(S, L)
+    Z[x_vars.reshape(S, L, 1), rows_of[:, None, :]] = inv
+    return T, Z, (inv, rows_of)
+
+
 def _rows_placed(M: sp.csr_matrix, rows: np.ndarray, n: int) -> sp.csr_matrix:
     """Return the (n, M.shape[1]) matrix whose row ``rows[i]`` is row i of ``M`` (others 0)."""
     coo = M.tocoo()
@@ -533,7 +563,9 @@ def _elimination(qp: TreeQP) -> tuple:
     if hit is not None and hit[0]() is qp.A and hit[1] is qp.index:
         return hit[2]
     free, group = free_variables(qp)
-    T, Z, blocks = _state_map(qp, free, group)
+    n_x = qp.index.initial_rows.size + qp.index.dynamics_rows.size
+    small = qp.n_variables * (free.size + n_x) <= DENSE_MAPS_LIMIT
+    T, Z, blocks = (_dense_state_map if small else _state_map)(qp, free, group)
     for arr in (free, group, T, Z, *(blocks or ())):
         _frozen(arr)
     value = (free, group, T, Z, blocks)
@@ -541,6 +573,10 @@ def _elimination(qp: TreeQP) -> tuple:
         _ELIMINATIONS[key] = (weakref.ref(qp.A), qp.index, value)
     weakref.finalize(qp.A, _forget, key)
     return value
+
+
+def _dense(M: Any) -> np.ndarray:
+    return M.toarray() if sp.issparse(M) else np.asarray(M)
 
 
 def condensed_bytes(qp: TreeQP) -> int:
@@ -618,18 +654,19 @@ def _condense(qp: TreeQP) -> CondensedQP:
     S, _, nx = idx.x.shape
     _check_memory(qp)
     free, group, T, Z, _ = _elimination(qp)
-    PT = (qp.P @ T).tocsc()
-    H = (T.T @ PT).toarray()
+    stack = sp.vstack if sp.issparse(T) else np.vstack  # (module: DENSE_MAPS_LIMIT)
+    PT = qp.P @ T
+    H = _dense(T.T @ PT)
     H = 0.5 * (H + H.T)
     x_vars = idx.x.ravel()
     bounded = np.isfinite(qp.lb[x_vars]) | np.isfinite(qp.ub[x_vars])
     state_rows = x_vars[bounded]
-    C = sp.vstack([qp.G @ T, T[state_rows]]).toarray()
-    c_b = sp.vstack([qp.G @ Z, Z[state_rows]])
+    C = _dense(stack([qp.G @ T, T[state_rows]]))
     n_init = S * nx
-    empty = sp.csr_matrix((free.size, Z.shape[1]))
-    K = sp.vstack([PT.T @ Z, empty, c_b], format="csr")
-    K_init = K[:, :n_init].toarray()
+    zeros = sp.csr_matrix if sp.issparse(T) else np.zeros
+    K = stack([PT.T @ Z, zeros((free.size, Z.shape[1])), qp.G @ Z, Z[state_rows]])
+    K = K.tocsr() if sp.issparse(K) else K
+    K_init = _dense(K[:, :n_init])
 
     return CondensedQP(
         H=H,
