@@ -293,6 +293,51 @@ def test_uccd_robust_horizon_campaign_is_msmpcs_comparison():
     assert [r["status"] for r in got["rows"]] == ["ok", "ok"] and got["plants"] == 8
 
 
+def test_uccd_campaign_spread_is_the_campaign_again_on_piqp_at_each_tolerance():
+    """Each row's spread is measured by independent reruns; the report prints it with a †."""
+    from uccd.sections import _campaign_lines
+    from uccd.studies import campaign_solver_options, robust_horizon_campaign
+
+    nt, mu_k = 12, 3.35
+    got = robust_horizon_campaign(mu_k, nt, fast=True)
+    options = campaign_solver_options()
+    assert [o["solver"] for o in options] == ["piqp"] * 3
+    eps = [o["solver_options"]["eps_abs"] for o in options]
+    assert eps == pytest.approx([1e-9, 1e-8, 1e-7])  # PIQP's default 1e-8, x0.1 and x10
+    for row in got["rows"]:
+        assert row["cost_mean_spread"] >= 0 and row["cost_max_spread"] >= 0
+        lo, hi = row["fallback_range"]
+        assert lo <= row["infeasible_steps"] <= hi
+    lines = "\n".join(_campaign_lines(got))
+    assert "PIQP alone at tolerances ×0.1, ×1, ×10" in lines
+    wide = dict(got, rows=[dict(r, cost_mean_spread=3e-3) for r in got["rows"]])
+    cells = "\n".join(_campaign_lines(wide))
+    mean = got["rows"][0]["cost_mean"]
+    assert f"| {mean:.2f} † |" in cells  # a 3e-3 spread leaves 2 decimals
+
+
+def test_compare_robust_horizons_takes_controller_options():
+    """mpc_options reach every controller: forced PIQP equals auto's answers to tolerance."""
+    prob = om.build_problem()
+    args = (prob, [1, 2], PLANTS[:2], om.initial_state(), 5)
+    base = ex.compare_robust_horizons(*args, initial_input=np.zeros(1))
+    piqp = ex.compare_robust_horizons(
+        *args, initial_input=np.zeros(1),
+        mpc_options={"solver": "piqp", "solver_options": {"eps_abs": 1e-10, "eps_rel": 1e-10},
+                     "feasibility_tol": 1e-7},
+    )  # fmt: skip
+    for a, b in zip(base.rows, piqp.rows, strict=True):
+        assert b["cost_mean"] == pytest.approx(a["cost_mean"], rel=1e-6, abs=1e-9)
+    with pytest.raises(msmpc.UnknownOptionError):
+        ex.compare_robust_horizons(*args, mpc_options={"solvr": "piqp"})
+    with pytest.raises(ValidationError, match="may not set"):
+        ex.compare_robust_horizons(*args, mpc_options={"mode": "shrinking"})
+    with pytest.raises(ValidationError, match="feasibility_tol"):
+        ex.compare_robust_horizons(*args, mpc_options={"feasibility_tol": 2.0})
+    with pytest.raises(ValidationError, match="must be a dict"):
+        ex.compare_robust_horizons(*args, mpc_options=["piqp"])
+
+
 def test_campaign_with_references_tracks_and_measures_from_them():
     """A setpoint campaign equals closed_loop with that reference; cost from the math."""
     h = 0.2

@@ -47,12 +47,22 @@ def test_the_optimum_does_not_move_with_the_scan_offset(offset):
     res = maximize_scalar(two_near_equal_peaks, 0.0, 4.0, n_scan=9, xatol=1e-9,
                           scan_offset=offset)  # fmt: skip
     assert res.x == pytest.approx(3.1, abs=1e-6)
-    assert np.all(res.scan_x <= 4.0) and res.scan_x[0] == pytest.approx(offset * 0.5)
+    assert res.scan_x[0] == 0.0 and res.scan_x[-1] == 4.0  # the bounds, whatever the offset
+    assert res.scan_x[1] == pytest.approx(offset * 0.5 if offset else 0.5)
+
+
+@pytest.mark.parametrize("offset", [0.0, 0.25, 0.5, 0.75])
+def test_an_optimum_on_a_bound_is_found_on_every_offset_grid(offset):
+    def f(x: float) -> float:  # the global maximum at the lower bound, a broad one at 3
+        return max(1.0 - 10.0 * x, 0.5 - (x - 3.0) ** 2)
+
+    res = maximize_scalar(f, 0.0, 4.0, n_scan=9, xatol=1e-9, scan_offset=offset)
+    assert res.x == 0.0 and res.f == 1.0
 
 
 def test_scan_grid_and_maxima_by_definition():
     assert np.allclose(scan_grid(0.0, 1.0, 5), [0, 0.25, 0.5, 0.75, 1.0])
-    assert np.allclose(scan_grid(0.0, 1.0, 5, 0.5), [0.125, 0.375, 0.625, 0.875])
+    assert np.allclose(scan_grid(0.0, 1.0, 5, 0.5), [0, 0.125, 0.375, 0.625, 0.875, 1.0])
     vals = np.array([0.0, 2.0, 1.0, 3.0, -math.inf, 2.5, 2.5, 1.0])
     assert scan_maxima(vals, 5) == [3, 6, 1]  # a plateau counts once (its last point)
     assert scan_maxima(np.array([-math.inf, 1.0, -math.inf]), 3) == [1]

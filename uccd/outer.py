@@ -147,17 +147,19 @@ def _refine(evaluate: Callable[[float], float], grid, vals, n_refine: int, xatol
 
 
 def scan_grid(lower: float, upper: float, n_scan: int, offset: float = 0.0) -> np.ndarray:
-    """``lower + (i + offset) h`` for ``i = 0..n_scan-1``, ``h = (upper - lower) / (n_scan - 1)``.
+    """``lower + (i + offset) h``, ``h = (upper - lower) / (n_scan - 1)``, and both bounds.
 
-    Points beyond ``upper`` are dropped (one, for ``offset > 0``).
+    The interior points ``i = 0..n_scan-1`` inside ``(lower, upper)``; the bounds are always
+    scanned, so that an optimum on a bound (or in the cell next to it) is found whatever the
+    offset.  ``offset = 0`` is ``linspace(lower, upper, n_scan)``.
     """
     if not 0.0 <= offset < 1.0:
         raise msmpc.ValidationError(f"scan offset must lie in [0, 1), got {offset!r}")
     if offset == 0.0:
         return np.linspace(lower, upper, n_scan)
     h = (upper - lower) / (n_scan - 1)
-    grid = lower + (np.arange(n_scan) + offset) * h
-    return grid[grid <= upper]
+    inner = lower + (np.arange(n_scan) + offset) * h
+    return np.concatenate([[lower], inner[inner < upper], [upper]])
 
 
 def scan_maxima(vals: np.ndarray, n: int) -> list[int]:

@@ -67,9 +67,10 @@ def _campaign_lines(c: dict[str, Any]) -> list[str]:
     table = markdown(
         ["robust horizon", "S", "QP vars", "cost mean", "cost max", "max violation",
          "fallback steps", "median step [ms]"],
-        [[r["robust_horizon"], r["n_scenarios"], r["qp_variables"], r["cost_mean"],
-          r["cost_max"], r["violation_max"], r["infeasible_steps"],
-          1e3 * r["step_time_median"]] for r in rows],
+        [[r["robust_horizon"], r["n_scenarios"], r["qp_variables"],
+          _spread_cell(r["cost_mean"], r.get("cost_mean_spread")),
+          _spread_cell(r["cost_max"], r.get("cost_max_spread")), r["violation_max"],
+          r["infeasible_steps"], 1e3 * r["step_time_median"]] for r in rows],
     )  # fmt: skip
     return [
         f"\nClosed-loop campaign at the MSC-WCR design to 3 decimals, μk = "
@@ -79,6 +80,35 @@ def _campaign_lines(c: dict[str, Any]) -> list[str]:
         "`msmpc.experiments.compare_robust_horizons`; cost = the problem's expected "
         "-ξ1(tf) + 100 ξ2(tf)² on the realised trajectory (lower is better).\n",
         table,
+        *_campaign_spread_note(c, rows),
+    ]
+
+
+def _spread_cell(value: float, spread: float | None) -> str:
+    """Return a campaign cost to the digits its measured spread leaves († when fewer than 6)."""
+    text = determined(value, spread or 0.0)
+    return text if text == fmt(value) else f"{text} †"
+
+
+def _campaign_spread_note(c: dict[str, Any], rows: list[dict[str, Any]]) -> list[str]:
+    """Return the campaign's † note: what moved each cost, measured."""
+    measured = [r for r in rows if "cost_mean_spread" in r]
+    if not measured or "spread_runs" not in c:
+        return []
+    parts = [
+        f"r = {r['robust_horizon']}: mean {difference(r['cost_mean_spread'])}, max "
+        f"{difference(r['cost_max_spread'])}, fallback steps {r['fallback_range'][0]}–"
+        f"{r['fallback_range'][1]}"
+        for r in measured
+    ]
+    runs = c["spread_runs"]
+    factors = ", ".join(f"×{f:g}" for f in runs["tolerance_factors"])
+    return [
+        f"\n† printed to the digits that the same campaign with {runs['solver'].upper()} alone "
+        f"at tolerances {factors} (certificate tolerance likewise) leaves: the shrinking "
+        "loops' degenerate late tails (a terminal-only cost) have many optimal controls, and "
+        "which one a solver returns moves a sampled plant's realised cost. Largest change of "
+        "each cost over those runs: " + "; ".join(parts)
     ]
 
 

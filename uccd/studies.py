@@ -432,7 +432,9 @@ def robust_horizon_campaign(
     ``fast``) on true plants with (k, J) drawn uniformly in the uncertainty box around the
     design (:func:`msmpc.experiments.sample_parameters`, seeded), from ξ = (0, μ_ξ2,0).  The
     cost column is the problem's own expected cost :math:`-\xi_1(t_f) + 100\,\xi_2(t_f)^2`
-    (lower is better).
+    (lower is better).  The campaign runs again with PIQP alone at each tolerance factor
+    (:func:`campaign_solver_options`); each row records how far those runs move its cost
+    mean and max (:func:`campaign_spread`), the digits the report prints.
     """
     from msmpc.experiments import compare_robust_horizons, sample_parameters
 
@@ -445,24 +447,73 @@ def robust_horizon_campaign(
     plants = [sasa_system(k, J).discretize(plant.tf / N, "zoh") for k, J in samples]
     problem = msc_wcr_problem(mu_k, unc, nt, robust_horizon=1)
     horizons = [1, "full"] if fast else [1, 2, 5, "full"]
-    comparison = compare_robust_horizons(
-        problem, horizons, plants, [0.0, unc.mu_xi20], N, mode="shrinking", executor=executor,
-        seed=CAMPAIGN_SEED,
-    )  # fmt: skip
-    lost = sum(row.get("lost_loops", 0) for row in comparison.rows)
-    if lost:  # a report without them would be silently wrong: the run stops, as for a pool
-        raise msmpc.MSMPCError(
-            f"a worker process died: {lost} closed loops of the robust-horizon campaign "
-            "were lost; the studies finished before it are written — run again with --resume"
-        )
+
+    def run(mpc_options: dict[str, Any] | None) -> Any:
+        comparison = compare_robust_horizons(
+            problem, horizons, plants, [0.0, unc.mu_xi20], N, mode="shrinking",
+            executor=executor, seed=CAMPAIGN_SEED, mpc_options=mpc_options,
+        )  # fmt: skip
+        lost = sum(row.get("lost_loops", 0) for row in comparison.rows)
+        if lost:  # a report without them would be silently wrong: the run stops, as a pool
+            raise msmpc.MSMPCError(
+                f"a worker process died: {lost} closed loops of the robust-horizon campaign "
+                "were lost; the studies finished before it are written — run again with "
+                "--resume"
+            )
+        return comparison
+
+    main = run(None)
+    reruns = [run(options).rows for options in campaign_solver_options()]
+    spread = campaign_spread(main.rows, reruns)
     return {
         "design_mu_k": float(mu_k),
         "plants": n,
         "seed": CAMPAIGN_SEED,
         "sampling": "uniform in the (k, J) box around the design",
-        "rows": comparison.rows,
-        "settings": comparison.settings,
+        "rows": [row | spread.get(row["robust_horizon"], {}) for row in main.rows],
+        "spread_runs": {"solver": "piqp", "tolerance_factors": list(TOLERANCE_FACTORS)},
+        "settings": main.settings,
     }
+
+
+def campaign_solver_options() -> list[dict[str, Any]]:
+    """Return the controllers' options of the campaign's spread runs: PIQP per tolerance.
+
+    The campaign itself runs as a user's would (``solver="auto"``: condensed DAQP for the
+    tails whose Hessian is positive definite, PIQP for the others); the spread runs take
+    PIQP alone with its ``eps_abs``, ``eps_rel`` and the certificate's tolerance scaled by
+    :data:`TOLERANCE_FACTORS` (absolute factors, as :func:`tolerance_spread`).
+    """
+    from .perturbation import PIQP_EPS_ABS, PIQP_EPS_REL, Perturbation
+
+    out = []
+    for factor in TOLERANCE_FACTORS:
+        pert = Perturbation(0.0, factor)
+        eps = pert.piqp_options or {"eps_abs": PIQP_EPS_ABS, "eps_rel": PIQP_EPS_REL}
+        out.append({"solver": "piqp", "solver_options": eps, "feasibility_tol":
+                    pert.feasibility_tol})  # fmt: skip
+    return out
+
+
+def campaign_spread(rows: list[dict], reruns: list[list[dict]]) -> dict[Any, dict[str, Any]]:
+    """Per robust horizon, how far the spread runs move its cost mean and max (measured).
+
+    Returns ``{robust_horizon: {"cost_mean_spread", "cost_max_spread", "fallback_range"}}``
+    for the rows that ran (status "ok") in the campaign and in every rerun.
+    """
+    out: dict[Any, dict[str, Any]] = {}
+    for row in rows:
+        key = row["robust_horizon"]
+        same = [r for rerun in reruns for r in rerun if r["robust_horizon"] == key]
+        if row.get("status") != "ok" or any(r.get("status") != "ok" for r in same):
+            continue
+        steps = [row["infeasible_steps"]] + [r["infeasible_steps"] for r in same]
+        out[key] = {
+            "cost_mean_spread": max(abs(r["cost_mean"] - row["cost_mean"]) for r in same),
+            "cost_max_spread": max(abs(r["cost_max"] - row["cost_max"]) for r in same),
+            "fallback_range": [min(steps), max(steps)],
+        }
+    return out
 
 
 def study_robust_horizon(

@@ -880,10 +880,15 @@ def tree_size(problem: Any) -> dict[str, int]:
     }
 
 
-def _make_mpc(problem: Any, mode: str, initial_input: Any) -> Any:
+def _make_mpc(problem: Any, mode: str, initial_input: Any, options: dict | None = None) -> Any:
     from ..control.mpc import MPC
 
-    return MPC(problem, mode=mode, on_infeasible="soften", initial_input=initial_input)
+    options = dict(options or {})
+    tol = options.pop("feasibility_tol", None)
+    ctrl = MPC(problem, mode=mode, on_infeasible="soften", initial_input=initial_input, **options)
+    if tol is not None:
+        ctrl.feasibility_tol = tol
+    return ctrl
 
 
 def compare_robust_horizons(
@@ -902,13 +907,15 @@ def compare_robust_horizons(
     u_ref: Any = None,
     reference: Any = None,
     input_reference: Any = None,
+    mpc_options: dict[str, Any] | None = None,
 ) -> ComparisonResult:
     """Run the same campaign for every robust horizon of ``problem`` (module docstring).
 
     Every setting gets ``MPC(problem.with_options(robust_horizon=r), mode=mode,
-    on_infeasible="soften")``.  Rows: ``robust_horizon``, ``n_scenarios``, ``qp_variables``,
-    ``qp_constraints`` (:func:`tree_size`),
-    ``open_loop_objective`` (the tree objective from the first initial state),
+    on_infeasible="soften", **mpc_options)`` (``mpc_options``: e.g. ``solver``,
+    ``solver_options``; ``feasibility_tol`` sets the controller's certificate tolerance).
+    Rows: ``robust_horizon``, ``n_scenarios``, ``qp_variables``, ``qp_constraints``
+    (:func:`tree_size`), ``open_loop_objective`` (the tree objective from the first initial state),
     ``cost_mean``, ``cost_max``, ``violation_max``, ``infeasible_steps`` (steps that needed
     the fallback), ``failed`` loops, ``step_time_median`` / ``_p95`` / ``_max`` and the
     median settling step.  A setting the controller cannot run (several scenarios without a
@@ -920,6 +927,7 @@ def compare_robust_horizons(
     from ..problem.multistage import MultiStageProblem
 
     reference, input_reference = _references(x_ref, reference, u_ref, input_reference)
+    options = _checked_mpc_options(mpc_options)
 
     if not isinstance(problem, MultiStageProblem):
         raise ValidationError(f"problem must be a MultiStageProblem, got {type(problem).__name__}")
@@ -933,7 +941,7 @@ def compare_robust_horizons(
                 f"{problem.horizon}, got {r!r}"
             )
     x_first = check_finite("x0s", as_array("x0s", x0s)).reshape(-1, problem.nx)[0]
-    rows = []
+    rows, checked = [], False
     for r in robust_horizons:
         label = r if r is None or isinstance(r, str) else int(r)
         try:
@@ -950,7 +958,10 @@ def compare_robust_horizons(
             solve, prob, x_first, _first_window(reference, prob.horizon + 1),
             _first_window(input_reference, prob.horizon),
         )  # fmt: skip
-        make = functools.partial(_make_mpc, prob, mode, initial_input)
+        make = functools.partial(_make_mpc, prob, mode, initial_input, options)
+        if options and not checked:  # a bad name or value raises here, not in the workers
+            make()
+            checked = True
         camp = run_closed_loops(
             make, plants, x0s, steps, disturbances=disturbances, executor=executor, seed=seed,
             reference=reference, input_reference=input_reference,
@@ -963,6 +974,21 @@ def compare_robust_horizons(
     settings = {"mode": mode, "steps": positive_int("steps", steps), "loops": len(plants),
                 "seed": int(seed), "reference": reference is not None}  # fmt: skip
     return ComparisonResult(rows=rows, settings=settings)
+
+
+def _checked_mpc_options(options: Any) -> dict[str, Any]:
+    """Validate ``mpc_options``' form (MPC checks names and values at the first setting)."""
+    if options is None:
+        return {}
+    if not isinstance(options, dict):
+        raise ValidationError(f"mpc_options must be a dict, got {type(options).__name__}")
+    reserved = sorted({"mode", "on_infeasible", "initial_input"} & set(options))
+    if reserved:
+        raise ValidationError(f"mpc_options may not set {reserved}: they are arguments here")
+    tol = options.get("feasibility_tol")
+    if tol is not None and not (isinstance(tol, (int, float)) and 0 < tol < 1):
+        raise ValidationError(f"mpc_options['feasibility_tol'] must be in (0, 1), got {tol!r}")
+    return dict(options)
 
 
 def _open_loop(solve, prob, x0, x_ref=None, u_ref=None) -> float:

@@ -117,7 +117,6 @@ class CondensedQP:
     n_g: int
     positive_definite: bool
     K: Any  # [T^T P Z; 0; G Z; Z_bounded], shape (2 nw + m, n_x), as T
-
     K_init: np.ndarray  # K's columns of the initial rows, dense, (2 nw + m, n_init)
     K_x0: np.ndarray  # K summed over the scenarios' initial rows, (2 nw + m, nx)
     n_init: int  # S * nx initial rows at the top of b
@@ -481,13 +480,8 @@ def _state_map(qp: TreeQP, free: np.ndarray, group: np.ndarray):
     Neither map is formed dense: most of their entries are zeros (other scenarios' inputs
     and rows), and writing them costs more than the products that use them.
     """
-    idx = qp.index
-    n, nw = qp.n_variables, free.size
-    x_vars = idx.x.ravel()
-    n_x_rows = idx.initial_rows.size + idx.dynamics_rows.size
-    A_rows = qp.A[:n_x_rows]
-    members = np.flatnonzero(group >= 0)
-    E = sp.csr_matrix((np.ones(members.size), (members, group[members])), shape=(n, nw))
+    n, x_vars, A_rows, E = _elimination_parts(qp, free, group)
+    n_x_rows = A_rows.shape[0]
     A_w = (A_rows @ E).tocsr()  # the free and copied inputs' columns, summed per group
     rec = state_recursion(qp)
     if rec is None:
@@ -508,13 +502,8 @@ def _state_map(qp: TreeQP, free: np.ndarray, group: np.ndarray):
 
 def _dense_state_map(qp: TreeQP, free: np.ndarray, group: np.ndarray):
     """:func:`_state_map` with dense ``T`` and ``Z`` (small QPs: no sparse constructors)."""
-    idx = qp.index
-    n, nw = qp.n_variables, free.size
-    x_vars = idx.x.ravel()
-    n_x_rows = idx.initial_rows.size + idx.dynamics_rows.size
-    A_rows = qp.A[:n_x_rows]
-    members = np.flatnonzero(group >= 0)
-    E = sp.csc_matrix((np.ones(members.size), (members, group[members])), shape=(n, nw))
+    n, x_vars, A_rows, E = _elimination_parts(qp, free, group)
+    n_x_rows, nw = A_rows.shape[0], free.size
     A_w = (A_rows @ E).toarray()
     T, Z = E.toarray(), np.zeros((n, n_x_rows))
     rec = state_recursion(qp)
@@ -528,6 +517,16 @@ def _dense_state_map(qp: TreeQP, free: np.ndarray, group: np.ndarray):
     rows_of = np.argsort(rec.position).reshape(S, L)
     Z[x_vars.reshape(S, L, 1), rows_of[:, None, :]] = inv
     return T, Z, (inv, rows_of)
+
+
+def _elimination_parts(qp: TreeQP, free: np.ndarray, group: np.ndarray) -> tuple:
+    """``n``, the state variables, the initial and dynamics rows and ``E`` (input copies)."""
+    idx = qp.index
+    n = qp.n_variables
+    A_rows = qp.A[: idx.initial_rows.size + idx.dynamics_rows.size]
+    members = np.flatnonzero(group >= 0)
+    E = sp.csr_matrix((np.ones(members.size), (members, group[members])), shape=(n, free.size))
+    return n, idx.x.ravel(), A_rows, E
 
 
 def _rows_placed(M: sp.csr_matrix, rows: np.ndarray, n: int) -> sp.csr_matrix:
