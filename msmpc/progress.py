@@ -19,6 +19,7 @@ extrapolated from the wall clock:
 
 from __future__ import annotations
 
+import heapq
 import math
 import sys
 import time
@@ -55,11 +56,10 @@ def remaining_seconds(
     The items are list-scheduled: each goes to the worker that frees first, so the result
     is at least the longest remaining item and about :math:`\sum_j w_j c / W` for many.
     """
-    loads = [0.0] * max(1, workers)
+    loads = [0.0] * max(1, workers)  # a heap: the worker that frees first on top
     for j, w in enumerate(pending):
         cost = w * per_unit * (0.5 if j < in_flight else 1.0)
-        k = min(range(len(loads)), key=loads.__getitem__)
-        loads[k] += cost
+        heapq.heapreplace(loads, loads[0] + cost)
     return max(loads)
 
 
