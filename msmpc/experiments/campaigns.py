@@ -924,22 +924,10 @@ def compare_robust_horizons(
     ``input_reference``: their former names).
     """
     from ..control.open_loop import solve
-    from ..problem.multistage import MultiStageProblem
 
     reference, input_reference = _references(x_ref, reference, u_ref, input_reference)
     options = _checked_mpc_options(mpc_options)
-
-    if not isinstance(problem, MultiStageProblem):
-        raise ValidationError(f"problem must be a MultiStageProblem, got {type(problem).__name__}")
-    if isinstance(robust_horizons, (str, bytes)) or not robust_horizons:
-        raise ValidationError("robust_horizons must be a non-empty list, e.g. [1, 2, 'full']")
-    for r in robust_horizons:
-        integer = isinstance(r, (int, np.integer)) and not isinstance(r, bool)
-        if not (r is None or r == "full" or (integer and 0 <= r <= problem.horizon)):
-            raise ValidationError(
-                f"robust_horizons entries must be None, 'full' or an integer 0..N = "
-                f"{problem.horizon}, got {r!r}"
-            )
+    _check_comparison(problem, robust_horizons)
     x_first = check_finite("x0s", as_array("x0s", x0s)).reshape(-1, problem.nx)[0]
     rows, checked = [], False
     for r in robust_horizons:
@@ -974,6 +962,23 @@ def compare_robust_horizons(
     settings = {"mode": mode, "steps": positive_int("steps", steps), "loops": len(plants),
                 "seed": int(seed), "reference": reference is not None}  # fmt: skip
     return ComparisonResult(rows=rows, settings=settings)
+
+
+def _check_comparison(problem: Any, robust_horizons: Any) -> None:
+    """Raise unless ``problem`` is a tree problem and ``robust_horizons`` its valid settings."""
+    from ..problem.multistage import MultiStageProblem
+
+    if not isinstance(problem, MultiStageProblem):
+        raise ValidationError(f"problem must be a MultiStageProblem, got {type(problem).__name__}")
+    if isinstance(robust_horizons, (str, bytes)) or not robust_horizons:
+        raise ValidationError("robust_horizons must be a non-empty list, e.g. [1, 2, 'full']")
+    for r in robust_horizons:
+        integer = isinstance(r, (int, np.integer)) and not isinstance(r, bool)
+        if not (r is None or r == "full" or (integer and 0 <= r <= problem.horizon)):
+            raise ValidationError(
+                f"robust_horizons entries must be None, 'full' or an integer 0..N = "
+                f"{problem.horizon}, got {r!r}"
+            )
 
 
 def _checked_mpc_options(options: Any) -> dict[str, Any]:
