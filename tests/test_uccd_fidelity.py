@@ -9,7 +9,7 @@ import pytest
 
 import msmpc
 from uccd.cli import main
-from uccd.outer import maximize_scalar, scan_grid, scan_maxima
+from uccd.outer import Lattice, maximize_scalar, scan_grid, scan_maxima
 from uccd.perturbation import (
     ENV_SCAN_OFFSET,
     ENV_TOLERANCE_SCALE,
@@ -58,6 +58,73 @@ def test_an_optimum_on_a_bound_is_found_on_every_offset_grid(offset):
 
     res = maximize_scalar(f, 0.0, 4.0, n_scan=9, xatol=1e-9, scan_offset=offset)
     assert res.x == 0.0 and res.f == 1.0
+
+
+def random_sawtooth(seed: int):
+    """Ramps 0.125–0.4 wide, each rising at 0.07 to a cliff — the MSC closed loops' shape.
+
+    The cliffs' values lie on a broad peak at 3.5 with ±0.01 of seeded noise (measured on
+    the r = 10 and 25 closed loops at a step of 0.025: ramps of that width and slope, maxima
+    within 1 % of each other).  Returns the function, the best cliff and its value.
+    """
+    rng = np.random.default_rng(seed)
+    cliffs = np.cumsum(rng.uniform(0.125, 0.4, 60))
+    cliffs = np.append(cliffs[cliffs < 8.0], 8.0)
+    tops = 0.2 - 0.02 * np.abs(cliffs - 3.5) + rng.uniform(-0.01, 0.01, cliffs.size)
+
+    def f(x: float) -> float:
+        k = min(int(np.searchsorted(cliffs, x)), cliffs.size - 1)  # the ramp (c_{k-1}, c_k]
+        return float(tops[k] - 0.07 * (cliffs[k] - x))
+
+    return f, float(cliffs[np.argmax(tops)]), float(tops.max())
+
+
+SAWTOOTH_LATTICE = Lattice(step=0.05, window=0.64, snap=2e-4)
+OFFSETS = (0.0, 0.25, 0.5, 0.75)
+
+
+def test_a_lattice_search_reports_one_design_whatever_the_scan_offset():
+    # the refinement of the scan's maxima moves with the offset on most of these sawtooths;
+    # on the absolute lattices the same design (bit for bit) on all but one of 40, and the
+    # global maximum (to the snap lattice) in all but one of the 160 searches
+    moved, same, found = 0, 0, 0
+    for seed in range(40):
+        f, _cliff, top = random_sawtooth(seed)
+        plain = {round(maximize_scalar(f, 0.6, 8.0, n_scan=24, xatol=2e-4, scan_offset=o).x, 3)
+                 for o in OFFSETS}  # fmt: skip
+        res = [maximize_scalar(f, 0.6, 8.0, n_scan=24, n_refine=2, scan_offset=o,
+                               lattice=SAWTOOTH_LATTICE) for o in OFFSETS]  # fmt: skip
+        moved += len(plain) > 1
+        same += len({(r.x, r.f) for r in res}) == 1
+        found += sum(r.f >= top - 0.07 * 2e-4 - 1e-12 for r in res)
+        for r in res:  # a design on the snap lattice, its neighbours there no better
+            assert r.x == round(round(r.x / 2e-4) * 2e-4, 12)
+            assert f(r.x) == r.f and f(r.x - 2e-4) <= r.f and f(r.x + 2e-4) <= r.f
+    assert moved == 28 and same >= 39 and found >= 159  # 95 evaluations a search, 79 before
+
+
+def test_a_lattice_search_refines_the_window_and_records_it():
+    f, cliff, _top = random_sawtooth(3)
+    res = maximize_scalar(f, 0.6, 8.0, n_scan=24, n_refine=2, lattice=SAWTOOTH_LATTICE)
+    xs = [x for x, _ in res.window]
+    assert xs == sorted(xs) and max(xs) - min(xs) <= 2 * 0.64 + 1e-12
+    assert all(x == round(round(x / 0.05) * 0.05, 12) for x in xs)  # the fine lattice
+    assert len(res.refined) == 2 and (res.x, res.f) == max(res.refined, key=lambda c: c[1])
+    assert abs(res.x - cliff) <= 2e-4 and res.f == f(res.x)
+    assert dict(res.history)[res.x] == res.f  # every evaluation is in the history
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        (dict(step=0.0, window=1.0, snap=1e-3), "Lattice.step"),
+        (dict(step=0.1, window=math.inf, snap=1e-3), "Lattice.window"),
+        (dict(step=0.1, window=1.0, snap=0.1), "finer"),
+    ],
+)
+def test_a_lattice_is_checked(kwargs, match):
+    with pytest.raises(msmpc.ValidationError, match=match):
+        Lattice(**kwargs)
 
 
 def test_scan_grid_and_maxima_by_definition():
@@ -302,3 +369,27 @@ def test_the_flat_width_of_a_maximum_follows_from_curvature_slope_and_accuracy()
     assert flat_width(ramp, 2.0, 1.0, (0.0, 2.0), 1e-9) == pytest.approx(2e-6, rel=1e-6)
     kink = lambda x: 1.0 - 10.0 * abs(x - 1.0)  # noqa: E731
     assert flat_width(kink, 1.0, 1.0, (0.0, 2.0), 1e-5) == pytest.approx(1e-5)  # xatol floor
+
+
+def _closed_loop_row(objective: float, tolerance_spread: float, peaks: list) -> dict:
+    return {
+        "closed_loop_objective": objective, "closed_loop_mu_k": 6.65,
+        "closed_loop_xatol": 2e-4, "closed_loop_local_maxima": peaks,
+        "closed_loop_spread": 0.0, "closed_loop_tolerance_spread": tolerance_spread,
+        "closed_loop_softened_range": [0, 0],
+    }  # fmt: skip
+
+
+def test_a_closed_loop_design_is_printed_only_as_far_as_its_objective_is_determined():
+    from uccd.sections import NOT_DETERMINED, _closed_loop_cells
+
+    one_peak = [(6.65, 0.0017)]
+    # determined: six significant digits, the design to twice the search's tolerance
+    assert _closed_loop_cells(_closed_loop_row(0.25243448, 1e-9, one_peak))[:2] == [
+        "0.252434", "6.65"]  # fmt: skip
+    # a tolerance spread of 1e-5 leaves 4 decimals of the objective, the design its own
+    cells = _closed_loop_cells(_closed_loop_row(0.24399765, 1.2e-5, one_peak))
+    assert cells == ["0.2440 †", "6.65 †", f"{NOT_DETERMINED} †"]
+    # no digit of the objective survives (r = 50: spread 1.7e-2 on 0.0017): no design either
+    cells = _closed_loop_cells(_closed_loop_row(0.0016732, 1.7e-2, one_peak))
+    assert cells == [f"{NOT_DETERMINED} †"] * 3

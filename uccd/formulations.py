@@ -25,7 +25,7 @@ import scipy.optimize
 import msmpc
 
 from .inner import InnerLP, InnerSolution
-from .outer import OuterResult, evaluate_fixed, maximize_scalar
+from .outer import Lattice, OuterResult, evaluate_fixed, maximize_scalar
 from .perturbation import current as current_perturbation
 from .sasa import SASAPlant, SASAUncertainty, sasa_system
 
@@ -383,11 +383,17 @@ def msc_wcr(
     branching: str = "delayed",
     n_scan: int = 15,
     xatol: float = 1e-4,
+    n_refine: int = 3,
+    lattice: Lattice | None = None,
     mu_k_bounds: tuple[float, float] | None = None,
     evaluator: MSCEvaluator | None = None,
     progress: bool = False,
 ) -> MSCWCRResult:
-    r"""Optimise :math:`\mu_k` over the whole MSC closed loop (scan, then Brent)."""
+    r"""Optimise :math:`\mu_k` over the whole MSC closed loop (scan, then Brent).
+
+    ``n_scan``, ``xatol``, ``n_refine`` and ``lattice`` are
+    :func:`uccd.outer.maximize_scalar`'s.
+    """
     unc = uncertainty or SASAUncertainty()
     ev = evaluator or MSCEvaluator(unc, nt, robust_horizon=robust_horizon, branching=branching)
     lo = max(unc.mu_k_min, 1e-3) + 1e-9
@@ -401,7 +407,15 @@ def msc_wcr(
 
     if mu_k is None:
         outer = maximize_scalar(
-            f, bounds[0], bounds[1], n_scan=n_scan, xatol=xatol, label="msc-wcr", progress=progress
+            f,
+            bounds[0],
+            bounds[1],
+            n_scan=n_scan,
+            xatol=xatol,
+            n_refine=n_refine,
+            lattice=lattice,
+            label="msc-wcr",
+            progress=progress,
         )
     else:
         outer = evaluate_fixed(f, mu_k)

@@ -7,6 +7,13 @@ evaluated points (scan and refinements), which matters for rugged objectives wit
 near-equal local maxima.
 Infeasible evaluations return ``-inf`` and are counted, never dropped.  Every evaluation is
 recorded in the result.
+
+With a :class:`Lattice`, the levels after the scan evaluate absolute designs — multiples of
+the lattice's steps, whatever the scan's offset — so that two searches whose scans find the
+same region evaluate the same designs there and report the same one, bit for bit
+(:func:`lattice_search`): objectives made of ramps ending in cliffs (the MSC closed loops)
+have their narrow ramps sampled by the fine lattice, the best few refined by Brent inside
+fixed brackets, and the design is the best local maximum on the snap lattice.
 """
 
 from __future__ import annotations
@@ -21,7 +28,15 @@ import scipy.optimize
 
 import msmpc
 
-__all__ = ["OuterResult", "evaluate_fixed", "maximize_scalar", "scan_grid", "scan_maxima"]
+__all__ = [
+    "Lattice",
+    "OuterResult",
+    "evaluate_fixed",
+    "lattice_search",
+    "maximize_scalar",
+    "scan_grid",
+    "scan_maxima",
+]
 
 #: Finite stand-in for an infeasible design inside Brent's parabolic steps (never reported).
 INFEASIBLE_PENALTY = 1e12
@@ -39,6 +54,43 @@ class OuterResult:
     scan_f: np.ndarray
     history: tuple[tuple[float, float], ...]
     time_s: float
+    #: With a :class:`Lattice`: the fine lattice's points in the window around the best,
+    #: sorted, and each refined local maximum's snapped design and value.
+    window: tuple[tuple[float, float], ...] = ()
+    refined: tuple[tuple[float, float], ...] = ()
+
+
+@dataclass(frozen=True)
+class Lattice:
+    """The absolute levels of a search after its scan (:func:`lattice_search`).
+
+    Attributes
+    ----------
+    step : float
+        Fine lattice: the multiples ``k * step`` inside the cells beside the scan's best
+        maxima, then every multiple within ``window`` of the best fine point.
+    window : float
+        Half-width of that window (its local maxima are the competitors).
+    snap : float
+        The reported design is a local maximum on the multiples of ``snap`` (Brent, with
+        ``xatol = snap``, brings each competitor there, a walk on the lattice ends it).
+    """
+
+    step: float
+    window: float
+    snap: float
+
+    def __post_init__(self) -> None:
+        for name in ("step", "window", "snap"):
+            val = getattr(self, name)
+            if not (isinstance(val, (int, float)) and math.isfinite(val) and val > 0):
+                raise msmpc.ValidationError(
+                    f"Lattice.{name} must be a positive number, got {val!r}"
+                )
+        if self.snap >= self.step:
+            raise msmpc.ValidationError(
+                f"Lattice.snap ({self.snap}) must be finer than Lattice.step ({self.step})"
+            )
 
 
 def maximize_scalar(
@@ -50,6 +102,7 @@ def maximize_scalar(
     xatol: float = 1e-6,
     n_refine: int = 3,
     scan_offset: float | None = None,
+    lattice: Lattice | None = None,
     label: str = "",
     progress: bool = False,
 ) -> OuterResult:
@@ -67,13 +120,14 @@ def maximize_scalar(
     xatol : float
         Absolute tolerance of each refinement.
     n_refine : int
-        How many of the scan's best local maxima are refined (each by bounded Brent over its
-        two cells): near-equal maxima (the closed loops' cliffs) are each resolved, so the
-        reported one is the best to ``xatol``, not the one rounding happened to favour.
+        How many of the scan's best local maxima are refined (bounded Brent over the two
+        cells of each), so that of near-equal maxima the best is reported.
     scan_offset : float, optional
-        Shift of the grid by this fraction of ``h``, in [0, 1) (the points beyond
-        ``upper`` dropped); default :func:`uccd.perturbation.current`'s (0 unless a
-        perturbation run sets it).
+        Shift of the grid by this fraction of ``h``, in [0, 1); default
+        :func:`uccd.perturbation.current`'s (0 unless a perturbation run sets it).
+    lattice : Lattice, optional
+        After the scan, search on absolute lattices (:func:`lattice_search`); ``xatol`` is
+        then unused (``lattice.snap`` is the resolution).
     label, progress
         Progress lines on stderr (at most one every 2 s, and the last) when ``progress``.
     """
@@ -82,8 +136,7 @@ def maximize_scalar(
     from .perturbation import current
 
     _check_search(lower, upper, n_scan)
-    if scan_offset is None:
-        scan_offset = current().scan_offset
+    scan_offset = current().scan_offset if scan_offset is None else scan_offset
     t0 = time.perf_counter()
     history: list[tuple[float, float]] = []
     bar = Progress(None, f"[{label}]", enabled=progress)
@@ -96,14 +149,14 @@ def maximize_scalar(
 
     grid = scan_grid(lower, upper, n_scan, scan_offset)
     vals = np.array([evaluate(x) for x in grid])
-    if not np.any(np.isfinite(vals)):
-        raise msmpc.SolverError(
-            f"{label or 'outer loop'}: every scanned design is infeasible on [{lower}, {upper}]",
-            status="all_infeasible",
-            solver="outer",
+    _check_scan(vals, label, lower, upper)
+    if lattice is None:
+        _refine(evaluate, grid, vals, n_refine, xatol)
+        (x_best, f_best), window, refined = max(history, key=lambda c: c[1]), (), ()
+    else:
+        (x_best, f_best), window, refined = lattice_search(
+            evaluate, grid, vals, lattice, (lower, upper), n_refine
         )
-    _refine(evaluate, grid, vals, n_refine, xatol)
-    x_best, f_best = max(history, key=lambda c: c[1])
     bar.finish(
         f"done: {len(history)} evaluations in {time.perf_counter() - t0:.1f} s, "
         f"best mu_k = {x_best:.6f}, f = {f_best:.6f}"
@@ -117,7 +170,19 @@ def maximize_scalar(
         scan_f=vals,
         history=tuple(history),
         time_s=time.perf_counter() - t0,
+        window=window,
+        refined=refined,
     )
+
+
+def _check_scan(vals: np.ndarray, label: str, lower: float, upper: float) -> None:
+    """Raise :class:`msmpc.SolverError` when no scanned design is feasible."""
+    if not np.any(np.isfinite(vals)):
+        raise msmpc.SolverError(
+            f"{label or 'outer loop'}: every scanned design is infeasible on [{lower}, {upper}]",
+            status="all_infeasible",
+            solver="outer",
+        )
 
 
 def _value(f: Callable[[float], float], x: float) -> float:
@@ -144,6 +209,129 @@ def _refine(evaluate: Callable[[float], float], grid, vals, n_refine: int, xatol
         a, b = grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]
         scipy.optimize.minimize_scalar(brent_objective, bounds=(a, b), method="bounded",
                                        options={"xatol": xatol})  # fmt: skip
+
+
+def lattice_search(evaluate: Callable[[float], float], grid: np.ndarray, vals: np.ndarray,
+                   lattice: Lattice, bounds: tuple[float, float],
+                   n_refine: int) -> tuple[tuple[float, float], tuple, tuple]:  # fmt: skip
+    """Search after a scan on absolute lattices; return the best, the window, the refined.
+
+    1. Fine: every multiple of ``lattice.step`` inside the cells beside the scan's
+       ``n_refine`` best maxima.
+    2. Window: every multiple within ``lattice.window`` of the best fine point (and a bound
+       there), re-centred until the best is the centre's.
+    3. The window's ``n_refine`` best local maxima, each refined by bounded Brent between
+       its lattice neighbours (``xatol = lattice.snap``), then walked uphill on the
+       multiples of ``lattice.snap`` to a local maximum there.
+
+    Everything after the scan evaluates designs that depend on the region the scan found,
+    not on its offset: two searches whose best fine points agree report the same design.
+
+    Parameters
+    ----------
+    evaluate : callable
+        The objective (``-inf`` where infeasible); each design is evaluated once.
+    grid, vals : ndarray
+        The scan's designs (sorted) and values.
+    lattice : Lattice
+        The fine and snap lattices and the window.
+    bounds : tuple of float
+        The search interval ``(lower, upper)``.
+    n_refine : int
+        How many scan maxima get a fine scan and how many window maxima are refined.
+
+    Returns
+    -------
+    tuple
+        ``((x, f), window, refined)``: the best refined design and its value, the window's
+        designs and values (sorted), each refined maximum's design and value.
+    """
+    seen: dict[float, float] = dict(zip(grid.tolist(), vals.tolist(), strict=True))
+
+    def at(x: float) -> float:
+        if x not in seen:
+            seen[x] = evaluate(x)
+        return seen[x]
+
+    lo, hi = bounds
+    for i in scan_maxima(vals, n_refine):
+        for x in _multiples(grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)], lattice.step):
+            at(x)
+    window = _window(at, seen, lattice, bounds)
+    wx = np.array([x for x, _ in window])
+    wf = np.array([v for _, v in window])
+    refined = []
+    for j in scan_maxima(wf, n_refine):
+        a, b = wx[max(j - 1, 0)], wx[min(j + 1, len(wx) - 1)]
+        x0 = _brent(at, a, b, wx[j], lattice.snap)
+        refined.append(_snap_uphill(at, x0, lattice.snap, (max(a, lo), min(b, hi))))
+    best = max(refined, key=lambda c: (c[1], -c[0]))
+    return best, tuple(window), tuple(refined)
+
+
+def _multiples(a: float, b: float, step: float) -> list[float]:
+    """Return the multiples of ``step`` in ``[a, b]`` (exact floats: ``round(k * step, 12)``)."""
+    k0, k1 = math.ceil(a / step - 1e-9), math.floor(b / step + 1e-9)
+    return [x for x in (round(k * step, 12) for k in range(k0, k1 + 1)) if a <= x <= b]
+
+
+def _window(at: Callable[[float], float], seen: dict, lattice: Lattice,
+            bounds: tuple[float, float]) -> list[tuple[float, float]]:  # fmt: skip
+    """Return the fine lattice around its best point (re-centred at most 3 times), valued."""
+    lo, hi = bounds
+    fine = {x for x in seen if _on_lattice(x, lattice.step)}
+    centre = max(sorted(fine), key=lambda x: seen[x])
+    for _ in range(3):
+        a, b = max(centre - lattice.window, lo), min(centre + lattice.window, hi)
+        xs = _multiples(a, b, lattice.step) + [x for x in bounds if a <= x <= b]
+        for x in xs:
+            at(x)
+        new = max(sorted(set(xs)), key=lambda x: seen[x])
+        if new == centre:
+            break
+        centre = new
+    return [(x, seen[x]) for x in sorted(set(xs))]
+
+
+def _on_lattice(x: float, step: float) -> bool:
+    return round(round(x / step) * step, 12) == x
+
+
+def _brent(at: Callable[[float], float], a: float, b: float, x_lattice: float,
+           xatol: float) -> float:  # fmt: skip
+    """Bounded Brent on ``[a, b]``; the best point it evaluated (or ``x_lattice``)."""
+    trail: list[tuple[float, float]] = [(x_lattice, at(x_lattice))]
+
+    def objective(x: float) -> float:
+        val = at(float(x))
+        trail.append((float(x), val))
+        return -val if math.isfinite(val) else INFEASIBLE_PENALTY
+
+    if b > a:
+        scipy.optimize.minimize_scalar(objective, bounds=(a, b), method="bounded",
+                                       options={"xatol": xatol})  # fmt: skip
+    return max(trail, key=lambda c: (c[1], -c[0]))[0]
+
+
+def _snap_uphill(at: Callable[[float], float], x0: float, snap: float,
+                 bounds: tuple[float, float]) -> tuple[float, float]:  # fmt: skip
+    """Walk from the multiples of ``snap`` next to ``x0`` to a local maximum among them."""
+    lo, hi = bounds
+    k_lo, k_hi = math.ceil(lo / snap - 1e-9), math.floor(hi / snap + 1e-9)
+
+    def point(k: int) -> float:
+        return round(k * snap, 12)
+
+    if k_lo > k_hi:  # no multiple inside the bracket: its best end
+        return max(((x, at(x)) for x in (lo, hi)), key=lambda c: (c[1], -c[0]))
+    k = min(max(math.floor(x0 / snap), k_lo), k_hi)
+    if k + 1 <= k_hi and at(point(k + 1)) > at(point(k)):
+        k += 1
+    while True:
+        up = [j for j in (k - 1, k + 1) if k_lo <= j <= k_hi and at(point(j)) > at(point(k))]
+        if not up:
+            return point(k), at(point(k))
+        k = max(up, key=lambda j: at(point(j)))
 
 
 def scan_grid(lower: float, upper: float, n_scan: int, offset: float = 0.0) -> np.ndarray:

@@ -427,4 +427,13 @@ def _timing_lines(results: dict) -> list[str]:
             ],
         ),
         "",
+        *_work_lines(results),
     ]
+
+
+def _work_lines(results: dict) -> list[str]:
+    """How much work a search did: like its time, it moves with where the search evaluates."""
+    evaluations = (results.get("msc-wcr") or {}).get("evaluations")
+    if evaluations is None:
+        return []
+    return [f"msc-wcr's outer search evaluated {evaluations} closed loops.", ""]

@@ -175,8 +175,7 @@ def _msc_wcr(data: dict[str, Any]) -> list[str]:
         f"true-plant final state: xi1 = {data['x_final'][0]:.6f}, "
         f"xi2 = {data['x_final'][1]:.1e} (the design's search stops within 1e-6, which moves "
         "this residual velocity in its third digit); "
-        f"fallback steps: {data['fallback_steps']}; "
-        f"closed-loop evaluations: {data['evaluations']}"
+        f"fallback steps: {data['fallback_steps']} (the search's work: under Timings)"
     )
     lines.append(
         f"our closed loop at the paper's mu_k: {fmt(data['objective_at_paper_mu_k'])}; "
@@ -259,11 +258,13 @@ def _closed_loop_cells(r: dict[str, Any]) -> list[Any]:
     if not _undetermined(r):
         return [fmt(r["closed_loop_objective"]), determined(r["closed_loop_mu_k"], stop),
                 _softened(r)]  # fmt: skip
-    return [
-        f"{determined(r['closed_loop_objective'], _value_spread(r))} †",
-        f"{determined(r['closed_loop_mu_k'], max(_mu_k_spread(r), stop))} †",
-        f"{NOT_DETERMINED} †",  # which evaluation softens which step: in the † note
-    ]
+    objective = determined(r["closed_loop_objective"], _value_spread(r))
+    # an objective of which not one digit survives its spread has no determined maximiser
+    # either: any design whose objective lies within that spread could be it
+    mu_k = (NOT_DETERMINED if objective == NOT_DETERMINED
+            else determined(r["closed_loop_mu_k"], max(_mu_k_spread(r), stop)))  # fmt: skip
+    # which evaluation softens which step: in the † note
+    return [f"{objective} †", f"{mu_k} †", f"{NOT_DETERMINED} †"]
 
 
 def _undetermined_lines(rows: list[dict[str, Any]]) -> list[str]:
@@ -289,12 +290,13 @@ def _undetermined_lines(rows: list[dict[str, Any]]) -> list[str]:
         "\n† not determined to 6 digits, so printed to the digits the measured spreads "
         "leave (n.d.: none) and left out of CI's report check, which compares every number "
         "the report calls determined: the closed-loop objective has several local maxima "
-        "within 2 % of its scale among the outer loop's evaluations (a closed loop whose "
-        "active sets change from design to design is rugged at the 1e-4 scale of μk, so the "
-        "best one found moves with where the scan and Brent evaluate: spread of their "
-        "values and designs), and the objective at the found design changes when the inner "
-        "tolerances are scaled by 0.1 and 10 (tolerance spread; the softened steps are those "
-        "of any of these evaluations): " + "; ".join(detail(r) for r in rows)
+        "within 2 % of its scale among the designs its search compares (its fine lattice "
+        "around the best and the refined maxima; a closed loop whose active sets change from "
+        "design to design is a sawtooth of ramps ending in cliffs: spread of their values "
+        "and designs), or the objective at the "
+        "found design changes when the inner tolerances are scaled by 0.1 and 10 (tolerance "
+        "spread; the softened steps are those of any of these evaluations): "
+        + "; ".join(detail(r) for r in rows)
     ]
 
 

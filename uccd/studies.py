@@ -31,7 +31,7 @@ from .formulations import (
     olsc_wcr,
 )
 from .inner import InnerLP
-from .outer import maximize_scalar
+from .outer import Lattice, maximize_scalar
 from .paper import PAPER
 from .sasa import SASAPlant, SASAUncertainty, sasa_system
 
@@ -262,9 +262,10 @@ def _scan_peaks(x: np.ndarray, f: np.ndarray, best: float, within: float = 0.02)
 
     Near: within ``within`` times the objective's scale (its largest magnitude over the
     evaluations, so that a best value near zero does not shrink the band to nothing).
-    ``x, f`` are every evaluation of the outer loop (scan and refinements).  More than one
-    such maximum means the optimum found depends on where the loop evaluates; their spread
-    bounds how far.
+    ``x, f`` are the evaluations the comparison rests on (sorted by x): for the closed-loop
+    searches, the lattice window's designs and the refined maxima — the same designs in
+    every run whose scan finds the same region.  More than one such maximum means the
+    optimum found depends on where the loop evaluates; their spread bounds how far.
     """
     f = np.where(np.isfinite(f), f, -np.inf)
     scale = float(np.max(np.abs(f[np.isfinite(f)]), initial=abs(best)))
@@ -282,14 +283,17 @@ def _closed_loop_columns(r: Any, branching: str, nt: int) -> dict[str, Any]:
     """Return the MSC closed-loop design of one robust horizon and how well it is determined."""
     t1 = time.perf_counter()
     bounds = (0.6 + 1e-9, 8.0)
-    res = msc_wcr(nt=nt, robust_horizon=r, branching=branching, n_scan=24,
-                  xatol=CLOSED_LOOP_XATOL, mu_k_bounds=bounds)  # fmt: skip
-    hist = np.array(sorted(res.outer.history))
-    peaks = _scan_peaks(hist[:, 0], hist[:, 1], res.objective)
+    res = msc_wcr(nt=nt, robust_horizon=r, branching=branching, n_scan=24, xatol=CLOSED_LOOP_XATOL,
+                  n_refine=2, lattice=CLOSED_LOOP_LATTICE, mu_k_bounds=bounds)  # fmt: skip
+    # the competitors: the lattice window's points with the refined maxima (the same designs
+    # in every run whose scan finds the same region), not the offset-dependent scan's
+    pts = np.array(sorted(set(res.outer.window) | set(res.outer.refined)))
+    peaks = _scan_peaks(pts[:, 0], pts[:, 1], res.objective)
     return {
         "closed_loop_objective": res.objective,
         "closed_loop_mu_k": res.mu_k,
         "closed_loop_xatol": CLOSED_LOOP_XATOL,
+        "closed_loop_lattice": [CLOSED_LOOP_LATTICE.step, CLOSED_LOOP_LATTICE.window],
         "closed_loop_local_maxima": peaks,
         "closed_loop_multimodal": len(peaks) > 1,
         "closed_loop_spread": (
@@ -305,6 +309,13 @@ def _closed_loop_columns(r: Any, branching: str, nt: int) -> dict[str, Any]:
 
 #: Outer tolerance of the robust-horizon closed-loop searches (each evaluation is a closed loop).
 CLOSED_LOOP_XATOL = 2e-4
+#: The closed-loop searches' absolute lattices (:class:`uccd.outer.Lattice`): fine step 0.05
+#: in the cells beside the scan's 2 best maxima (step 0.32) and within two scan steps of the
+#: best, designs on multiples of the outer tolerance.  Measured 2026-12-22 at step 0.025: the
+#: closed loops of r = 10 and 25 are sawtooths, ramps 0.125–0.4 wide ending in cliffs, whose
+#: best ramps a step of 0.32 hits or misses with its offset (tests/test_uccd_fidelity.py: on
+#: random sawtooths of that kind the same design on 39 of 40 at four offsets).
+CLOSED_LOOP_LATTICE = Lattice(step=0.05, window=0.64, snap=CLOSED_LOOP_XATOL)
 
 #: Factors on the default inner tolerances at which a closed-loop design is evaluated again.
 TOLERANCE_FACTORS = (0.1, 1.0, 10.0)
@@ -411,8 +422,9 @@ def _robust_horizon_row(args: tuple[Any, str, int, bool]) -> dict[str, Any]:
 
 
 #: A robust-horizon case with its closed-loop search costs about this many open-loop-only
-#: cases (the ETA's weights): measured 2026-12-22 with 2 workers, 20–86 s against 8.5 s.
-CLOSED_LOOP_CASE_COST = 6.0
+#: cases (the ETA's weights): measured 2026-12-22 with 2 workers and the lattice search,
+#: 43–97 s against 3.9–4.0 s.
+CLOSED_LOOP_CASE_COST = 15.0
 
 #: Seed of the robust-horizon campaign's sampled true plants.
 CAMPAIGN_SEED = 0
