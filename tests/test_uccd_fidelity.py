@@ -127,6 +127,29 @@ def test_a_lattice_is_checked(kwargs, match):
         Lattice(**kwargs)
 
 
+def test_a_lattice_too_fine_for_its_search_is_refused_before_it_evaluates():
+    with pytest.raises(msmpc.ValidationError, match="window / step"):
+        Lattice(step=1e-3, window=100.0, snap=1e-4)  # 1e5 window points
+    calls = []
+    fine = Lattice(step=1e-5, window=0.05, snap=1e-6)  # 32,000 points in a scan cell of 0.32
+
+    def f(x: float) -> float:
+        calls.append(x)
+        return -x
+
+    with pytest.raises(msmpc.ValidationError, match="scan cell"):
+        maximize_scalar(f, 0.6, 8.0, n_scan=24, lattice=fine)
+    assert len(calls) == 24  # the scan only
+
+
+def test_a_lattice_coarser_than_the_interval_falls_back_to_the_scanned_points():
+    # no multiple of 0.05 inside [0.001, 0.009]: the window is the bounds and the best scan
+    # point, and the design still lands on the snap lattice at the maximum
+    res = maximize_scalar(lambda x: -((x - 0.005) ** 2), 0.001, 0.009, n_scan=9,
+                          lattice=Lattice(step=0.05, window=0.1, snap=1e-4))  # fmt: skip
+    assert res.x == pytest.approx(0.005, abs=1e-12) and res.refined
+
+
 def test_scan_grid_and_maxima_by_definition():
     assert np.allclose(scan_grid(0.0, 1.0, 5), [0, 0.25, 0.5, 0.75, 1.0])
     assert np.allclose(scan_grid(0.0, 1.0, 5, 0.5), [0, 0.125, 0.375, 0.625, 0.875, 1.0])

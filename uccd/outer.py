@@ -40,6 +40,8 @@ __all__ = [
 
 #: Finite stand-in for an infeasible design inside Brent's parabolic steps (never reported).
 INFEASIBLE_PENALTY = 1e12
+#: Most lattice points a :class:`Lattice` may put in a window, a scan cell or a bracket.
+MAX_LATTICE_POINTS = 10_000
 
 
 @dataclass(frozen=True, eq=False)
@@ -91,6 +93,13 @@ class Lattice:
             raise msmpc.ValidationError(
                 f"Lattice.snap ({self.snap}) must be finer than Lattice.step ({self.step})"
             )
+        for ratio, what in ((self.window / self.step, "window / step"),
+                            (self.step / self.snap, "step / snap")):  # fmt: skip
+            if ratio > MAX_LATTICE_POINTS:
+                raise msmpc.ValidationError(
+                    f"Lattice {what} = {ratio:.3g} points, more than {MAX_LATTICE_POINTS}: "
+                    "use a coarser lattice"
+                )
 
 
 def maximize_scalar(
@@ -254,6 +263,12 @@ def lattice_search(evaluate: Callable[[float], float], grid: np.ndarray, vals: n
         return seen[x]
 
     lo, hi = bounds
+    cells = float(np.max(np.diff(grid), initial=0.0)) / lattice.step
+    if cells > MAX_LATTICE_POINTS:
+        raise msmpc.ValidationError(
+            f"Lattice.step {lattice.step} puts {cells:.3g} points in a scan cell, more than "
+            f"{MAX_LATTICE_POINTS}: use a coarser lattice or more scan points"
+        )
     for i in scan_maxima(vals, n_refine):
         for x in _multiples(grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)], lattice.step):
             at(x)
@@ -265,7 +280,8 @@ def lattice_search(evaluate: Callable[[float], float], grid: np.ndarray, vals: n
         a, b = wx[max(j - 1, 0)], wx[min(j + 1, len(wx) - 1)]
         x0 = _brent(at, a, b, wx[j], lattice.snap)
         refined.append(_snap_uphill(at, x0, lattice.snap, (max(a, lo), min(b, hi))))
-    best = max(refined, key=lambda c: (c[1], -c[0]))
+    # no finite design in the window (an infeasible region): the best evaluated one
+    best = max(refined or seen.items(), key=lambda c: (c[1], -c[0]))
     return best, tuple(window), tuple(refined)
 
 
@@ -280,10 +296,10 @@ def _window(at: Callable[[float], float], seen: dict, lattice: Lattice,
     """Return the fine lattice around its best point (re-centred at most 3 times), valued."""
     lo, hi = bounds
     fine = {x for x in seen if _on_lattice(x, lattice.step)}
-    centre = max(sorted(fine), key=lambda x: seen[x])
+    centre = max(sorted(fine or seen), key=lambda x: seen[x])  # no multiple yet: the best
     for _ in range(3):
         a, b = max(centre - lattice.window, lo), min(centre + lattice.window, hi)
-        xs = _multiples(a, b, lattice.step) + [x for x in bounds if a <= x <= b]
+        xs = _multiples(a, b, lattice.step) + [x for x in (*bounds, centre) if a <= x <= b]
         for x in xs:
             at(x)
         new = max(sorted(set(xs)), key=lambda x: seen[x])
