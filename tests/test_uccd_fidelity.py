@@ -9,7 +9,14 @@ import pytest
 
 import msmpc
 from uccd.cli import main
-from uccd.outer import Lattice, maximize_scalar, scan_grid, scan_maxima
+from uccd.outer import (
+    Lattice,
+    OuterResult,
+    bracket_maxima,
+    maximize_scalar,
+    scan_grid,
+    scan_maxima,
+)
 from uccd.perturbation import (
     ENV_SCAN_OFFSET,
     ENV_TOLERANCE_SCALE,
@@ -112,6 +119,60 @@ def test_a_lattice_search_refines_the_window_and_records_it():
     assert len(res.refined) == 2 and (res.x, res.f) == max(res.refined, key=lambda c: c[1])
     assert abs(res.x - cliff) <= 2e-4 and res.f == f(res.x)
     assert dict(res.history)[res.x] == res.f  # every evaluation is in the history
+
+
+def narrow_sawtooth(seed: int):
+    """Ramps 0.002–0.008 wide rising at 10 to their cliffs: features the fine lattice misses.
+
+    The r = 90 and "full" closed loops next to μk = 8, measured 2026-12-24: values jump by
+    5e-3 between designs 3e-5 apart and their tops lie 4e-3 apart within 0.01 of μk.
+    """
+    rng = np.random.default_rng(seed)
+    cliffs = np.cumsum(rng.uniform(0.002, 0.008, 4000))
+    cliffs = np.append(cliffs[cliffs < 8.0], 8.0)
+    tops = 0.2 - 0.02 * np.abs(cliffs - 3.5) + rng.uniform(-0.01, 0.01, cliffs.size)
+
+    def f(x: float) -> float:
+        k = min(int(np.searchsorted(cliffs, x)), cliffs.size - 1)
+        return float(tops[k] - 10.0 * (cliffs[k] - x))
+
+    return f
+
+
+def test_ramps_narrower_than_the_fine_lattice_are_measured_not_ranked():
+    # ramps the lattice resolves: one maximum within a fine step of the design, every seed
+    for seed in range(40):
+        f, _cliff, _top = random_sawtooth(seed)
+        res = maximize_scalar(f, 0.6, 8.0, n_scan=24, n_refine=2, lattice=SAWTOOTH_LATTICE)
+        assert len(bracket_maxima(res, SAWTOOTH_LATTICE)) == 1
+    # ramps 10-50x narrower than its step: several distinct maxima beside the design, and
+    # their spread covers how far the searches at the other scan offsets end (39 of 40)
+    flagged, covered = 0, 0
+    for seed in range(40):
+        f = narrow_sawtooth(seed)
+        runs = [maximize_scalar(f, 0.6, 8.0, n_scan=24, n_refine=2, scan_offset=o,
+                                lattice=SAWTOOTH_LATTICE) for o in OFFSETS]  # fmt: skip
+        tops = bracket_maxima(runs[0], SAWTOOTH_LATTICE)
+        assert all(abs(x - runs[0].x) <= 0.05 + 1e-9 and f(x) == v for x, v in tops)
+        values = [v for _, v in tops] + [runs[0].f]
+        flagged += len(tops) >= 2
+        covered += all(abs(r.f - runs[0].f) <= max(values) - min(values) for r in runs)
+    assert flagged >= 39 and covered >= 39
+
+
+def test_bracket_maxima_leave_out_the_offset_dependent_scan_points():
+    # three ramps' tops within a step of the design; the one at 2.02 is an interior scan
+    # point off the fine lattice (another offset does not evaluate it), the bound is kept
+    history = ((1.95, 0.5), (1.98, 0.9), (1.99, 0.1), (2.0, 0.95), (2.01, 0.2), (2.02, 0.93),
+               (2.03, 0.1), (2.05, 0.4))  # fmt: skip
+    res = OuterResult(x=2.0, f=0.95, n_evaluations=8, n_infeasible=0,
+                      scan_x=np.array([0.0, 2.02, 4.0]), scan_f=np.array([0.0, 0.93, 0.0]),
+                      history=history, time_s=0.0)  # fmt: skip
+    assert bracket_maxima(res, SAWTOOTH_LATTICE) == ((1.98, 0.9), (2.0, 0.95))
+    # tops not separated by a drop of more than 2 % of the scale are one ramp's
+    flat = tuple((x, 0.95 - 0.001 * (i % 2)) for i, (x, _) in enumerate(history))
+    res = OuterResult(**{**res.__dict__, "history": flat})
+    assert len(bracket_maxima(res, SAWTOOTH_LATTICE)) == 1
 
 
 @pytest.mark.parametrize(
@@ -416,3 +477,10 @@ def test_a_closed_loop_design_is_printed_only_as_far_as_its_objective_is_determi
     # no digit of the objective survives (r = 50: spread 1.7e-2 on 0.0017): no design either
     cells = _closed_loop_cells(_closed_loop_row(0.0016732, 1.7e-2, one_peak))
     assert cells == [f"{NOT_DETERMINED} †"] * 3
+    # ramps narrower than the fine lattice beside the design (the r = 90 closed loop,
+    # 2026-12-24): their spread 4.5e-3 leaves 2 decimals, their designs' 2.9e-3 two of μk
+    row = _closed_loop_row(-0.0234918, 2.1e-7, one_peak) | {
+        "closed_loop_mu_k": 7.9878,
+        "closed_loop_bracket_maxima": [(7.98477, -0.027942), (7.98763, -0.023473)],
+    }
+    assert _closed_loop_cells(row) == ["-0.02 †", "7.99 †", f"{NOT_DETERMINED} †"]

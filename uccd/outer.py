@@ -31,6 +31,7 @@ import msmpc
 __all__ = [
     "Lattice",
     "OuterResult",
+    "bracket_maxima",
     "evaluate_fixed",
     "lattice_search",
     "maximize_scalar",
@@ -327,6 +328,49 @@ def _brent(at: Callable[[float], float], a: float, b: float, x_lattice: float,
         scipy.optimize.minimize_scalar(objective, bounds=(a, b), method="bounded",
                                        options={"xatol": xatol})  # fmt: skip
     return max(trail, key=lambda c: (c[1], -c[0]))[0]
+
+
+def bracket_maxima(result: OuterResult, lattice: Lattice,
+                   within: float = 0.02) -> tuple[tuple[float, float], ...]:  # fmt: skip
+    """Return the distinct local maxima a lattice search evaluated within one step of its best.
+
+    The fine lattice compares ramps that are wider than its step.  Within one step of the
+    reported design the refinement (Brent and the snap walk) evaluates densely; two or more
+    *distinct* local maxima there — tops separated by a drop of more than ``within`` times
+    the objective's scale there (its largest magnitude), i.e. by a cliff or a valley — are
+    ramps narrower than the fine step, which the lattice cannot rank: any of them, or one
+    between them that no evaluation hit, could be the best in another run.  Their spread
+    of values and designs is the measured part of that uncertainty.
+
+    Only evaluations that every search whose scan finds the same region makes are used:
+    the scan's interior points off the fine lattice (they move with the scan's offset) are
+    left out.  Interior maxima only: a bracket end that is the highest point there is the
+    foot of a ramp the window compares.
+
+    Returns
+    -------
+    tuple of (float, float)
+        ``(design, value)`` of each distinct maximum, sorted by design (one or none when
+        the lattice resolves the objective there).
+    """
+    scan = set(result.scan_x.tolist()[1:-1])
+    pts = sorted((x, f) for x, f in dict(result.history).items()
+                 if abs(x - result.x) <= lattice.step * (1 + 1e-9)
+                 and (x not in scan or _on_lattice(x, lattice.step)))  # fmt: skip
+    f = np.array([v for _, v in pts], dtype=float)
+    if f.size < 3 or not np.isfinite(f).any():
+        return ()
+    band = within * float(np.max(np.abs(f[np.isfinite(f)])))
+    g = np.where(np.isfinite(f), f, -np.inf)
+    tops: list[int] = []
+    for i in range(1, len(g) - 1):
+        if not (np.isfinite(g[i]) and g[i] >= g[i - 1] and g[i] >= g[i + 1]):
+            continue
+        if tops and np.min(g[tops[-1] : i + 1]) >= min(g[tops[-1]], g[i]) - band:
+            tops[-1] = tops[-1] if g[tops[-1]] >= g[i] else i  # one ramp: keep its top
+        else:
+            tops.append(i)
+    return tuple(pts[i] for i in tops)
 
 
 def _snap_uphill(at: Callable[[float], float], x0: float, snap: float,

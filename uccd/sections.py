@@ -271,33 +271,39 @@ def _undetermined_lines(rows: list[dict[str, Any]]) -> list[str]:
     """Return the † note: why those rows are not determined, with every spread measured."""
     if not rows:
         return []
-
-    def detail(r: dict[str, Any]) -> str:
-        soft = r.get("closed_loop_softened_steps") or []
-        return (
-            f"r = {r['robust_horizon']} ({r['branching']}): maxima spread "
-            f"{r.get('closed_loop_spread') or 0.0:.1e} (μk {_mu_k_spread(r):.1e}), "
-            f"tolerance spread {r.get('closed_loop_tolerance_spread') or 0.0:.1e}"
-            + (f", softened steps {', '.join(map(str, soft))}" if soft else "")
-            + (
-                ", best design at the search bound μk = 8"
-                if r.get("closed_loop_mu_k_at_search_bound")
-                else ""
-            )
-        )
-
     return [
         "\n† not determined to 6 digits, so printed to the digits the measured spreads "
-        "leave (n.d.: none) and left out of CI's report check, which compares every number "
-        "the report calls determined: the closed-loop objective has several local maxima "
-        "within 2 % of its scale among the designs its search compares (its fine lattice "
-        "around the best and the refined maxima; a closed loop whose active sets change from "
-        "design to design is a sawtooth of ramps ending in cliffs: spread of their values "
-        "and designs), or the objective at the "
-        "found design changes when the inner tolerances are scaled by 0.1 and 10 (tolerance "
-        "spread; the softened steps are those of any of these evaluations): "
-        + "; ".join(detail(r) for r in rows)
+        "leave (n.d.: none) and compared by CI's report check to those digits only: the "
+        "closed-loop objective has several local maxima within 2 % of its scale among the "
+        "designs its search compares (its fine lattice around the best and the refined "
+        "maxima; a closed loop whose active sets change from design to design is a sawtooth "
+        "of ramps ending in cliffs: spread of their values and designs), or ramps narrower "
+        "than the fine lattice's step next to the found design (distinct maxima, separated "
+        "by a drop of more than 2 %, among the refinement's evaluations within one step of "
+        "it: the lattice cannot rank them, and another run may stop on another; their "
+        "spread), or the objective at the found design changes when the inner tolerances "
+        "are scaled by 0.1 and 10 (tolerance spread; the softened steps are those of any of "
+        "these evaluations): " + "; ".join(_undetermined_detail(r) for r in rows)
     ]
+
+
+def _undetermined_detail(r: dict[str, Any]) -> str:
+    """One row's measured spreads in the † note."""
+    soft = r.get("closed_loop_softened_steps") or []
+    peaks = r.get("closed_loop_local_maxima") or []
+    peaks_mu = max(x for x, _ in peaks) - min(x for x, _ in peaks) if len(peaks) > 1 else 0.0
+    tops = r.get("closed_loop_bracket_maxima") or []
+    value, design = _bracket_spreads(r)
+    return (
+        f"r = {r['robust_horizon']} ({r['branching']}): maxima spread "
+        f"{r.get('closed_loop_spread') or 0.0:.1e} (μk {peaks_mu:.1e}), "
+        + (f"{len(tops)} ramps within a fine step, spread {value:.1e} (μk {design:.1e}), "
+           if len(tops) > 1 else "")
+        + f"tolerance spread {r.get('closed_loop_tolerance_spread') or 0.0:.1e}"
+        + (f", softened steps {', '.join(map(str, soft))}" if soft else "")
+        + (", best design at the search bound μk = 8"
+           if r.get("closed_loop_mu_k_at_search_bound") else "")
+    )  # fmt: skip
 
 
 def _softened(row: dict[str, Any]) -> Any:
@@ -309,9 +315,23 @@ def _softened(row: dict[str, Any]) -> Any:
 
 
 def _value_spread(row: dict[str, Any]) -> float:
-    """Return the larger of a row's near-equal maxima spread and its tolerance spread."""
+    """Return the largest of a row's maxima spread, tolerance spread and bracket spread."""
     peaks, tol = row.get("closed_loop_spread"), row.get("closed_loop_tolerance_spread")
-    return max(peaks or 0.0, tol or 0.0)
+    return max(peaks or 0.0, tol or 0.0, _bracket_spreads(row)[0])
+
+
+def _bracket_spreads(row: dict[str, Any]) -> tuple[float, float]:
+    """Value and design spread of the distinct maxima within one fine step of the design.
+
+    Two or more (:func:`uccd.outer.bracket_maxima`): ramps narrower than the fine lattice,
+    which its search cannot rank; ``(0, 0)`` for one or none.
+    """
+    tops = row.get("closed_loop_bracket_maxima") or []
+    if len(tops) < 2:
+        return 0.0, 0.0
+    values = [f for _, f in tops] + [row["closed_loop_objective"]]
+    designs = [x for x, _ in tops] + [row["closed_loop_mu_k"]]
+    return max(values) - min(values), max(designs) - min(designs)
 
 
 def _undetermined(row: dict[str, Any]) -> bool:
@@ -321,9 +341,10 @@ def _undetermined(row: dict[str, Any]) -> bool:
 
 
 def _mu_k_spread(row: dict[str, Any]) -> float:
-    """Spread of the designs of a closed loop's near-equal local maxima (0 for one)."""
+    """Spread of the designs of a closed loop's near-equal or unranked maxima (0 for one)."""
     peaks = row.get("closed_loop_local_maxima") or []
-    return max(x for x, _ in peaks) - min(x for x, _ in peaks) if len(peaks) > 1 else 0.0
+    spread = max(x for x, _ in peaks) - min(x for x, _ in peaks) if len(peaks) > 1 else 0.0
+    return max(spread, _bracket_spreads(row)[1])
 
 
 def _fallback_lines(rows: list[dict[str, Any]]) -> list[str]:

@@ -31,7 +31,7 @@ from .formulations import (
     olsc_wcr,
 )
 from .inner import InnerLP
-from .outer import Lattice, maximize_scalar
+from .outer import Lattice, bracket_maxima, maximize_scalar
 from .paper import PAPER
 from .sasa import SASAPlant, SASAUncertainty, sasa_system
 
@@ -299,6 +299,8 @@ def _closed_loop_columns(r: Any, branching: str, nt: int) -> dict[str, Any]:
         "closed_loop_spread": (
             max(f for _, f in peaks) - min(f for _, f in peaks) if len(peaks) > 1 else 0.0
         ),
+        # ramps narrower than the fine lattice next to the design: it cannot rank them
+        "closed_loop_bracket_maxima": list(bracket_maxima(res.outer, CLOSED_LOOP_LATTICE)),
         **tolerance_spread(res.mu_k, nt, r, branching, res.objective),
         "closed_loop_mu_k_at_search_bound": bool(abs(res.mu_k - bounds[1]) < 1e-2),
         "closed_loop_fallback_steps": res.n_fallbacks,
