@@ -109,22 +109,23 @@ def _factor(f, W_r, W_b, delta, M, Pm, scratch):
         eb = off_E[n]
         for i in range(nx * kp):
             scratch[i] = 0.0
-        for i in range(nx):  # scratch = P E (nx x kp)
-            for m in range(nx):
-                pim = Pm[pb + i * nx + m]
-                em = eb + m * kp
-                si = i * kp
-                for j in range(kp):
-                    scratch[si + j] += pim * E[em + j]
+        for m in range(nx):  # scratch = P E (nx x kp), rows of E that are zero skipped
+            em = eb + m * kp
+            for j in range(kp):
+                ej = E[em + j]
+                if ej != 0.0:
+                    for i in range(nx):
+                        scratch[i * kp + j] += Pm[pb + i * nx + m] * ej
         bp = off_H[p]
-        for m in range(nx):  # M_p += E' (P E), lower triangle
+        for m in range(nx):  # M_p += E' (P E), lower triangle, zero entries of E skipped
             em = eb + m * kp
             sm = m * kp
             for a in range(kp):
                 e = E[em + a]
-                ra = bp + a * kp
-                for j in range(kp):
-                    M[ra + j] += e * scratch[sm + j]
+                if e != 0.0:
+                    ra = bp + a * kp
+                    for j in range(a + 1):
+                        M[ra + j] += e * scratch[sm + j]
     return bad
 
 
@@ -138,7 +139,8 @@ def _push_forward(f, n, src, offset, out):
         if p >= 0:
             kp, op, row = nv[p], off_v[p], off_E[n] + i * nv[p]
             for a in range(kp):
-                acc += E[row + a] * src[op + a]
+                if E[row + a] != 0.0:  # E is sparse (dynamics, input copies)
+                    acc += E[row + a] * src[op + a]
         out[o + i] = acc
 
 
@@ -178,7 +180,8 @@ def _solve(f, M, Pm, ghat, re, dv, dpi, mm, tv, pv):
                     acc += Pm[pb + i * nx + m] * re[o + m]
                 if acc != 0.0:
                     for a in range(kp):
-                        mm[op + a] += E[eb + i * kp + a] * acc
+                        if E[eb + i * kp + a] != 0.0:
+                            mm[op + a] += E[eb + i * kp + a] * acc
     for n in range(nn):
         k = nv[n]
         nx = nxt[n]
