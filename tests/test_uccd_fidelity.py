@@ -176,6 +176,22 @@ def test_bracket_maxima_leave_out_the_offset_dependent_scan_points():
 
 
 @pytest.mark.parametrize(
+    ("args", "match"),
+    [
+        (("not a result", SAWTOOTH_LATTICE), "OuterResult and a Lattice"),
+        ((None, 0.05), "OuterResult and a Lattice"),
+        ((None, SAWTOOTH_LATTICE, 1.5), "within must be"),
+        ((None, SAWTOOTH_LATTICE, math.nan), "within must be"),
+        ((None, SAWTOOTH_LATTICE, True), "within must be"),
+    ],
+)
+def test_bracket_maxima_checks_its_arguments(args, match):
+    res = maximize_scalar(lambda x: -x * x, -1.0, 1.0, n_scan=5, lattice=SAWTOOTH_LATTICE)
+    with pytest.raises(msmpc.ValidationError, match=match):
+        bracket_maxima(*(res if a is None else a for a in args[:1]), *args[1:])
+
+
+@pytest.mark.parametrize(
     ("kwargs", "match"),
     [
         (dict(step=0.0, window=1.0, snap=1e-3), "Lattice.step"),

@@ -353,6 +353,16 @@ def bracket_maxima(result: OuterResult, lattice: Lattice,
         ``(design, value)`` of each distinct maximum, sorted by design (one or none when
         the lattice resolves the objective there).
     """
+    if not isinstance(result, OuterResult) or not isinstance(lattice, Lattice):
+        raise msmpc.ValidationError(
+            f"bracket_maxima needs an OuterResult and a Lattice, got "
+            f"{type(result).__name__} and {type(lattice).__name__}"
+        )
+    if isinstance(within, bool) or not isinstance(within, (int, float)) or not 0 <= within < 1:
+        raise msmpc.ValidationError(
+            f"within must be a number in [0, 1) (a fraction of the objective's scale), "
+            f"got {within!r}"
+        )
     scan = set(result.scan_x.tolist()[1:-1])
     pts = sorted((x, f) for x, f in dict(result.history).items()
                  if abs(x - result.x) <= lattice.step * (1 + 1e-9)

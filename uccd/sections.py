@@ -290,8 +290,7 @@ def _undetermined_lines(rows: list[dict[str, Any]]) -> list[str]:
 def _undetermined_detail(r: dict[str, Any]) -> str:
     """One row's measured spreads in the † note."""
     soft = r.get("closed_loop_softened_steps") or []
-    peaks = r.get("closed_loop_local_maxima") or []
-    peaks_mu = max(x for x, _ in peaks) - min(x for x, _ in peaks) if len(peaks) > 1 else 0.0
+    peaks_mu = _peaks_mu_k_spread(r)
     tops = r.get("closed_loop_bracket_maxima") or []
     value, design = _bracket_spreads(r)
     return (
@@ -342,9 +341,13 @@ def _undetermined(row: dict[str, Any]) -> bool:
 
 def _mu_k_spread(row: dict[str, Any]) -> float:
     """Spread of the designs of a closed loop's near-equal or unranked maxima (0 for one)."""
+    return max(_peaks_mu_k_spread(row), _bracket_spreads(row)[1])
+
+
+def _peaks_mu_k_spread(row: dict[str, Any]) -> float:
+    """Spread of the designs of a closed loop's near-equal local maxima (0 for one)."""
     peaks = row.get("closed_loop_local_maxima") or []
-    spread = max(x for x, _ in peaks) - min(x for x, _ in peaks) if len(peaks) > 1 else 0.0
-    return max(spread, _bracket_spreads(row)[1])
+    return max(x for x, _ in peaks) - min(x for x, _ in peaks) if len(peaks) > 1 else 0.0
 
 
 def _fallback_lines(rows: list[dict[str, Any]]) -> list[str]:

@@ -109,7 +109,7 @@ def _factor(f, W_r, W_b, delta, M, Pm, scratch):
         eb = off_E[n]
         for i in range(nx * kp):
             scratch[i] = 0.0
-        for m in range(nx):  # scratch = P E (nx x kp), rows of E that are zero skipped
+        for m in range(nx):  # scratch = P E (nx x kp), zero entries of E skipped
             em = eb + m * kp
             for j in range(kp):
                 ej = E[em + j]
