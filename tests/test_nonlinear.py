@@ -147,6 +147,52 @@ def test_linearize_many_equals_linearize(differentiation):
     assert model._batch_ok == [True]
 
 
+@pytest.mark.parametrize("method", ["zoh", "euler", "collocation", "rk4"])
+def test_linearize_arrays_are_linearize_many_stacked(method):
+    model = msmpc.NonlinearSystem(cstr.rhs, 4, 2, 2)
+    params = cstr.parameter_grid()
+    x = np.tile(cstr.X0, (9, 1)) + np.linspace(0, 1, 9)[:, None]
+    u = np.tile([20.0, -1000.0], (9, 1))
+    many = model.linearize_many(x, u, params, dt=cstr.DT, method=method)
+    A, B, c = model.linearize_arrays(x, u, params, dt=cstr.DT, method=method)
+    assert A.shape == (9, 4, 4) and B.shape == (9, 4, 2) and c.shape == (9, 4)
+    assert not (A.flags.writeable or B.flags.writeable or c.flags.writeable)
+    for i, m in enumerate(many):
+        assert m.method == method
+        np.testing.assert_array_equal(A[i], m.A)
+        np.testing.assert_array_equal(B[i], m.B)
+        np.testing.assert_array_equal(c[i], np.zeros(4) if m.c is None else m.c)
+        # and the model is exact at its point: A x + B u + c is the step map there
+        step = model.linearize(x[i], u[i], params[i], dt=cstr.DT, method=method)
+        np.testing.assert_allclose(A[i] @ x[i] + B[i] @ u[i] + c[i],
+                                   step.A @ x[i] + step.B @ u[i] + step.c, rtol=1e-9)  # fmt: skip
+
+
+def test_linearize_arrays_of_a_discrete_model():
+    model = msmpc.NonlinearSystem(lambda x, u, p: 0.9 * x + np.sin(x) * u[0], 2, 1, dt=0.5)
+    x, u = np.array([[0.1, 0.2], [0.3, -0.4]]), np.array([[1.0], [2.0]])
+    A, B, c = model.linearize_arrays(x, u)
+    for i in range(2):
+        one = model.linearize(x[i], u[i])
+        np.testing.assert_allclose(A[i], one.A, rtol=1e-13)
+        np.testing.assert_allclose(B[i], one.B, rtol=1e-13)
+        np.testing.assert_allclose(A[i] @ x[i] + B[i] @ u[i] + c[i], model.evaluate(x[i], u[i]))
+
+
+def test_batched_linearisation_checks_the_parameters_once():
+    model = msmpc.NonlinearSystem(cstr.rhs, 4, 2, 2)
+    x, u = np.tile(cstr.X0, (3, 1)), np.tile([20.0, -1000.0], (3, 1))
+    _bad(lambda: model.linearize_arrays(x, u, dt=cstr.DT), "n_params = 2: pass parameters")
+    _bad(lambda: model.linearize_arrays(x, u, np.ones((2, 2)), dt=cstr.DT),
+         r"parameters must have shape \(3, 2\) or \(2,\)", msmpc.ShapeError)  # fmt: skip
+    _bad(lambda: model.linearize_many(x, u, [[1.0, np.nan]], dt=cstr.DT), "parameters contains NaN")
+    one = model.linearize_arrays(x, u, [1.0, 1.0], dt=cstr.DT)  # one vector for every point
+    np.testing.assert_array_equal(one[0][0], one[0][2])
+    free = msmpc.NonlinearSystem(lambda x, u, p: -x, 2, 1)
+    _bad(lambda: free.linearize_many(np.zeros((2, 2)), np.zeros((2, 1)), [[1.0], [2.0]], dt=0.1),
+         "n_params = 0")  # fmt: skip
+
+
 def test_batch_expm_matches_scipy():
     rng = np.random.default_rng(3)
     for scale in (1e-3, 0.4, 3.0, 20.0):
@@ -182,7 +228,20 @@ def test_cstr_successive_linearisation_closed_loop_is_feasible():
     traj = cstr.build_controller("trajectory")
     res_t = msmpc.closed_loop(cstr.true_plant(), traj, cstr.X0, 3, reference=cstr.x_reference())
     assert set(res_t.status) == {"optimal"}
-    assert isinstance(traj.problem.systems[0], list)  # per-stage models along the plan
+    # per-stage models along the last plan shifted by one stage, one sequence per scenario
+    seqs = traj.problem.systems
+    assert len(seqs) == 9 and all(len(seq) == cstr.HORIZON for seq in seqs)
+    before = traj.mpc.last_step()
+    traj.mpc.update_systems(traj._systems_along_plan())
+    xs = before.solution.variable(before.qp.index.x)
+    us = before.solution.variable(before.qp.index.u)
+    for s, p in ((0, traj.parameters[0]), (8, traj.parameters[8])):
+        for k, node in ((0, 1), (7, 8), (cstr.HORIZON - 1, cstr.HORIZON - 1)):
+            want = traj.model.linearize(xs[s, node], us[s, node], p, dt=cstr.DT)
+            got = traj.problem.systems[s][k]
+            np.testing.assert_allclose(got.A, want.A, rtol=1e-9, atol=1e-12)
+            np.testing.assert_allclose(got.B, want.B, rtol=1e-9, atol=1e-9)
+            np.testing.assert_allclose(got.c, want.c, rtol=1e-9, atol=1e-9)
 
 
 def test_dynamics_offset_equals_the_problem_with_that_affine_term():

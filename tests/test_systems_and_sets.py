@@ -85,3 +85,71 @@ def test_box_polytope_round_trip(bounds):
 def test_bad_polytopes(H, h, match):
     with pytest.raises(msmpc.ValidationError, match=match):
         msmpc.Polytope(H=H, h=h)
+
+
+def _stage_arrays(seed: int, S: int = 3, N: int = 6, nx: int = 2, nu: int = 1):
+    rng = np.random.default_rng(seed)
+    A = np.eye(nx) + 0.1 * rng.standard_normal((S, N, nx, nx))
+    B = rng.standard_normal((S, N, nx, nu))
+    c = 0.1 * rng.standard_normal((S, N, nx))
+    return A, B, c
+
+
+def _tv_problem(systems, N: int = 6) -> msmpc.MultiStageProblem:
+    return msmpc.MultiStageProblem(
+        systems=systems, horizon=N, robust_horizon=1, u_min=-1.0, u_max=1.0,
+        x_min=-5.0, x_max=5.0,
+        stage_cost=msmpc.QuadraticCost(Q=np.eye(2), R=[[0.1]], R_delta=[[0.2]]),
+        terminal_cost=msmpc.QuadraticCost(Q=np.eye(2)),
+    )  # fmt: skip
+
+
+def test_stage_systems_are_the_time_varying_systems_they_hold():
+    A, B, c = _stage_arrays(0)
+    held = [msmpc.model.StageSystems(A[s], B[s], c[s], dt=0.1) for s in range(3)]
+    listed = [[msmpc.DiscreteSystem(A[s, k], B[s, k], c=c[s, k], dt=0.1) for k in range(6)]
+              for s in range(3)]  # fmt: skip
+    for s in range(3):
+        assert len(held[s]) == 6 and held[s].nx == 2 and held[s].nu == 1
+        for k in (0, 3, -1):
+            one, want = held[s][k], listed[s][k]
+            np.testing.assert_array_equal(one.A, want.A)
+            np.testing.assert_array_equal(one.B, want.B)
+            np.testing.assert_array_equal(one.c, want.c)
+            assert one.dt == 0.1 and not one.A.flags.writeable
+        assert len(held[s][1:4]) == 3
+    # a problem of StageSystems is the problem of the same systems listed: the same QP
+    qa = msmpc.qp.assemble(_tv_problem(held))
+    qb = msmpc.qp.assemble(_tv_problem(listed))
+    for name in ("P", "A", "G"):
+        np.testing.assert_array_equal(getattr(qa, name).toarray(), getattr(qb, name).toarray())
+    for name in ("q", "h", "lb", "ub"):
+        np.testing.assert_array_equal(getattr(qa, name), getattr(qb, name))
+    np.testing.assert_array_equal(qa.with_initial_state([1.0, -1.0]),
+                                  qb.with_initial_state([1.0, -1.0]))  # fmt: skip
+    # and MPC.update_systems takes them: the same plan as a controller built on them
+    A2, B2, c2 = _stage_arrays(1)
+    moved = [msmpc.model.StageSystems(A2[s], B2[s], c2[s], dt=0.1) for s in range(3)]
+    ctrl = msmpc.MPC(_tv_problem(held), initial_input=[0.0], solver="piqp")
+    ctrl.update_systems(moved)
+    fresh = msmpc.MPC(_tv_problem(moved), initial_input=[0.0], solver="piqp")
+    np.testing.assert_allclose(ctrl.step([1.0, -1.0]), fresh.step([1.0, -1.0]), atol=1e-9)
+
+
+def test_stage_systems_refuse_bad_input():
+    A, B, c = _stage_arrays(0)
+    S = msmpc.model.StageSystems
+    with pytest.raises(msmpc.ShapeError, match=r"A must have shape \(N, nx, nx\)"):
+        S(A[0, 0], B[0], c[0])
+    with pytest.raises(msmpc.ShapeError, match="B must have shape"):
+        S(A[0], B[0, :3], c[0])
+    with pytest.raises(msmpc.ShapeError, match=r"c must have shape \(6, 2\)"):
+        S(A[0], B[0], c[0, :2])
+    with pytest.raises(msmpc.ValidationError, match="NaN"):
+        S(np.full_like(A[0], np.nan), B[0])
+    with pytest.raises(msmpc.ValidationError, match="dt must be"):
+        S(A[0], B[0], dt=-1.0)
+    with pytest.raises(IndexError, match="out of range"):
+        S(A[0], B[0])[6]
+    with pytest.raises(msmpc.ValidationError, match="horizon=5"):
+        _tv_problem([S(A[s], B[s], c[s]) for s in range(3)], N=5)

@@ -94,7 +94,7 @@ class Iterate:
     ----------
     z : ndarray
         The tree QP's variables.
-    systems : list of list of DiscreteSystem
+    systems : list of StageSystems
         Per scenario, the N linearisations at its (x_k, u_k).
     defect : ndarray (S, N, nx)
         :math:`x_{k+1} - F(x_k, u_k)` per scenario and stage.

@@ -37,7 +37,7 @@ import numpy as np
 from .._validation import as_array, check_choice, check_finite, keywords_checked, positive_int
 from ..errors import ShapeError, ValidationError
 from ..model.nonlinear import LINEARIZATION_METHODS, NonlinearSystem, parameter_values
-from ..model.systems import collocation_options
+from ..model.systems import StageSystems, collocation_options
 from ..problem.multistage import MultiStageProblem
 from ._horizon import LastStep
 from .mpc import MPC
@@ -194,16 +194,26 @@ class SuccessiveLinearizationMPC:
         )  # fmt: skip
 
     def _systems_along_plan(self) -> list:
+        """Per scenario, the N models about the last plan shifted by one stage (batched)."""
         last = self.mpc.last_step()
         prob, qp, sol = last.problem, last.qp, last.solution
         N = prob.horizon
         xs = sol.variable(qp.index.x)  # (S, N+1, nx)
         us = sol.variable(qp.index.u)  # (S, n_controls, nu)
         stages = np.minimum(np.arange(1, N + 1), N - 1)
-        return [
-            [self.model.linearize(xs[s, k], us[s, k], p, **self._lin) for k in stages]
-            for s, p in enumerate(self.parameters)
-        ]
+        S, nx, nu = xs.shape[0], xs.shape[2], us.shape[2]
+        P = None if self._parameter_array is None else np.repeat(self._parameter_array, N, 0)
+        A, B, c = self.model.linearize_arrays(
+            xs[:, stages].reshape(-1, nx), us[:, stages].reshape(-1, nu), P, **self._lin
+        )
+        return self._stage_systems(A.reshape(S, N, nx, nx), B.reshape(S, N, nx, nu),
+                                   c.reshape(S, N, nx))  # fmt: skip
+
+    def _stage_systems(self, A: np.ndarray, B: np.ndarray, c: np.ndarray) -> list:
+        """One :class:`~msmpc.model.StageSystems` per scenario of the (S, N, ...) arrays."""
+        label = self._lin["method"] if self.model.is_continuous else "given"
+        h = self.model.step_length(self.dt)
+        return [StageSystems(A[s], B[s], c[s], dt=h, method=label) for s in range(A.shape[0])]
 
     def step(self, x: Any, **online: Any) -> np.ndarray:
         """Linearise (per ``linearization``), solve the tree QP, return the input (nu,).
@@ -249,18 +259,15 @@ class SuccessiveLinearizationMPC:
         return self._iterate_at(last, z)
 
     def _iterate_at(self, last: LastStep, z: np.ndarray) -> Iterate:
-        """Linearise the step map at every node of ``z`` (one batched call)."""
+        """Linearise the step map at every node of ``z`` (one batched call, arrays only)."""
         N = last.problem.horizon
         xs, us = trajectory(last.qp.index, z, N)
         S, nx, nu = xs.shape[0], xs.shape[2], us.shape[2]
         P = None if self._parameter_array is None else np.repeat(self._parameter_array, N, 0)
-        flat = self.model.linearize_many(xs[:, :N].reshape(-1, nx), us.reshape(-1, nu), P,
-                                         **self._lin)  # fmt: skip
-        A = np.array([m.A for m in flat]).reshape(S, N, nx, nx)
-        B = np.array([m.B for m in flat]).reshape(S, N, nx, nu)
-        c = np.array([np.zeros(nx) if m.c is None else m.c for m in flat]).reshape(S, N, nx)
-        systems = [flat[s * N : (s + 1) * N] for s in range(S)]
-        return Iterate(z, systems, defects(A, B, c, xs, us))
+        A, B, c = self.model.linearize_arrays(xs[:, :N].reshape(-1, nx), us.reshape(-1, nu), P,
+                                              **self._lin)  # fmt: skip
+        A, B, c = A.reshape(S, N, nx, nx), B.reshape(S, N, nx, nu), c.reshape(S, N, nx)
+        return Iterate(z, self._stage_systems(A, B, c), defects(A, B, c, xs, us))
 
     def _iterated_step(self, x: np.ndarray, online: dict) -> np.ndarray:
         """Solve QPs re-linearised at each plan until converged or out of iterations."""

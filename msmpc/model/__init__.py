@@ -14,6 +14,7 @@ from .nonlinear import parameter_values as parameter_values
 from .systems import DISCRETIZATION_METHODS as DISCRETIZATION_METHODS
 from .systems import DiscreteSystem as DiscreteSystem
 from .systems import LinearSystem as LinearSystem
+from .systems import StageSystems as StageSystems
 from .uncertainty import Box as Box
 from .uncertainty import Polytope as Polytope
 
@@ -30,5 +31,6 @@ __all__ = [
     "LinearSystem",
     "NonlinearSystem",
     "Polytope",
+    "StageSystems",
     "parameter_values",
 ]

@@ -367,7 +367,8 @@ class NonlinearSystem:
         once and checked against a single-point call; otherwise point by point), the
         zero-order holds are one batched matrix exponential, and the collocation steps of
         all points are one batched Newton solve.  Same results as :meth:`linearize` per
-        point (``"rk4"`` goes point by point).
+        point (``"rk4"`` goes point by point).  :meth:`linearize_arrays` returns the same
+        models as stacked arrays.
 
         Parameters
         ----------
@@ -384,32 +385,37 @@ class NonlinearSystem:
         substeps, degree, scheme
             As in :meth:`linearize`.
         """
-        check_choice("method", method, LINEARIZATION_METHODS)
-        tableau, elements = collocation_options(method, degree, scheme, substeps)
+        options = dict(dt=dt, method=method, substeps=substeps, degree=degree, scheme=scheme)
+        batched = _batched_linearization(self, x, u, parameters, **options)
+        if isinstance(batched, list):
+            return batched
+        A, B, c, label = batched
         h = self.step_length(dt)
-        X = _points("x", x, self.nx)
-        U = _points("u", u, self.nu)
-        n = X.shape[0]
-        P = [self.parameters_of(p) for p in _broadcast_parameters(parameters, self.n_params, n)]
-        if U.shape[0] != n:
-            raise ShapeError(f"x has {n} points but u has {U.shape[0]}")
-        if tableau is not None and self.is_continuous:
-            x1, Jx, Ju = collocation_map(_batch_model(self, P), X, U, h / elements, tableau,
-                                         elements)  # fmt: skip
-            c = x1 - np.einsum("nij,nj->ni", Jx, X) - np.einsum("nij,nj->ni", Ju, U)
-            for arr in (Jx, Ju, c):  # the systems keep read-only views, not copies
-                arr.setflags(write=False)
-            return [DiscreteSystem.from_trusted(Jx[i], Ju[i], c[i], h, "collocation")
-                    for i in range(n)]  # fmt: skip
-        if method == "rk4" or self.jacobian is not None or not _takes_columns(self, X, U, P):
-            return [self.linearize(X[i], U[i], P[i], dt=dt, method=method, substeps=substeps)
-                    for i in range(n)]  # fmt: skip
-        A, B, f0 = self._batch_jacobians(X, U, P)
-        c = f0 - np.einsum("nij,nj->ni", A, X) - np.einsum("nij,nj->ni", B, U)
-        if not self.is_continuous:
-            return [DiscreteSystem.from_trusted(A[i], B[i], c[i], h, "given") for i in range(n)]
-        Ad, Bd, cd = _batch_discretize(A, B, c, h, method)
-        return [DiscreteSystem.from_trusted(Ad[i], Bd[i], cd[i], h, method) for i in range(n)]
+        return [DiscreteSystem.from_trusted(A[i], B[i], c[i], h, label) for i in range(len(A))]
+
+    def linearize_arrays(self, x: Any, u: Any, parameters: Any = None, *, dt: Any = None,
+                         method: str = "zoh", substeps: int = 1, degree: int | None = None,
+                         scheme: str | None = None) -> tuple[np.ndarray, ...]:  # fmt: skip
+        r"""Return the models of :meth:`linearize_many` as stacked, read-only arrays.
+
+        Point ``i``'s step is :math:`x^+ \approx A_i x + B_i u + c_i`, exact at
+        :math:`(x_i, u_i)`.  No model object is built (the per-iteration path of
+        :class:`~msmpc.SuccessiveLinearizationMPC`).
+
+        Parameters
+        ----------
+        x, u, parameters, dt, method, substeps, degree, scheme
+            As in :meth:`linearize_many` (``parameters`` may be one vector for all points).
+
+        Returns
+        -------
+        A : ndarray (n, nx, nx)
+        B : ndarray (n, nx, nu)
+        c : ndarray (n, nx)
+        """
+        options = dict(dt=dt, method=method, substeps=substeps, degree=degree, scheme=scheme)
+        batched = _batched_linearization(self, x, u, parameters, **options)
+        return _stacked(batched, self.nx) if isinstance(batched, list) else batched[:3]
 
     def discretize(
         self,
@@ -486,6 +492,48 @@ def _step_map(model: NonlinearSystem, options: dict) -> NonlinearSystem:
                            jacobian=jacobian)  # fmt: skip
 
 
+def _batched_linearization(self: NonlinearSystem, x, u, parameters, *, dt, method, substeps,
+                           degree, scheme):  # fmt: skip
+    """Return ``(A, B, c, method label)`` of all points at once, or the per-point models."""
+    check_choice("method", method, LINEARIZATION_METHODS)
+    tableau, elements = collocation_options(method, degree, scheme, substeps)
+    h = self.step_length(dt)
+    X = _points("x", x, self.nx)
+    U = _points("u", u, self.nu)
+    n = X.shape[0]
+    P = _broadcast_parameters(parameters, self.n_params, n)
+    if U.shape[0] != n:
+        raise ShapeError(f"x has {n} points but u has {U.shape[0]}")
+    if tableau is not None and self.is_continuous:
+        x1, A, B = collocation_map(_batch_model(self, P), X, U, h / elements, tableau,
+                                   elements)  # fmt: skip
+        c, label = x1 - np.einsum("nij,nj->ni", A, X) - np.einsum("nij,nj->ni", B, U), method
+    elif method == "rk4" or self.jacobian is not None or not _takes_columns(self, X, U, P):
+        return [self.linearize(X[i], U[i], P[i], dt=dt, method=method, substeps=substeps)
+                for i in range(n)]  # fmt: skip
+    else:
+        A, B, f0 = self._batch_jacobians(X, U, P)
+        c = f0 - np.einsum("nij,nj->ni", A, X) - np.einsum("nij,nj->ni", B, U)
+        label = "given"
+        if self.is_continuous:
+            (A, B, c), label = _batch_discretize(A, B, c, h, method), method
+    for arr in (A, B, c):  # models built on them keep read-only views, not copies
+        arr.setflags(write=False)
+    return A, B, c, label
+
+
+def _stacked(models: list, nx: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return ``(A, B, c)`` of point-by-point models, stacked and read-only."""
+    arrays = (
+        np.array([m.A for m in models]),
+        np.array([m.B for m in models]),
+        np.array([np.zeros(nx) if m.c is None else m.c for m in models]),
+    )
+    for arr in arrays:
+        arr.setflags(write=False)
+    return arrays
+
+
 def _batch_model(model: NonlinearSystem, P: list) -> Any:
     """``fun(X, U, owner, jacobians) -> (f, f_x, f_u)`` on rows, the parameters ``P[owner]``.
 
@@ -544,11 +592,19 @@ def _points(name: str, value: Any, width: int) -> np.ndarray:
 
 
 def _broadcast_parameters(parameters: Any, n_params: int, n: int) -> list:
+    """Each point's parameter vector (n_params,), checked once for all points (None without)."""
     if n_params == 0:
+        if parameters is not None and np.size(parameters):
+            raise ValidationError("parameters were given but the model has n_params = 0")
         return [None] * n
+    if parameters is None:
+        raise ValidationError(f"the model has n_params = {n_params}: pass parameters")
     values = check_finite("parameters", as_array("parameters", parameters))
-    values = np.broadcast_to(values.reshape(-1, n_params), (n, n_params))
-    return list(values)
+    if values.size not in (n_params, n * n_params):
+        raise ShapeError(
+            f"parameters must have shape ({n}, {n_params}) or ({n_params},), got {values.shape}"
+        )
+    return list(np.broadcast_to(values.reshape(-1, n_params), (n, n_params)))
 
 
 def _batch_discretize(A, B, c, h: float, method: str):

@@ -14,6 +14,7 @@ the :math:`N+1` grid points.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import KW_ONLY, dataclass, field
 from typing import Any
 
@@ -24,7 +25,7 @@ from .._validation import as_array, check_choice, check_finite, keywords_checked
 from ..errors import ShapeError, ValidationError
 from .collocation import CollocationTableau, collocation_tableau, linear_collocation
 
-__all__ = ["DISCRETIZATION_METHODS", "DiscreteSystem", "LinearSystem"]
+__all__ = ["DISCRETIZATION_METHODS", "DiscreteSystem", "LinearSystem", "StageSystems"]
 
 #: Discretisation methods understood by :meth:`LinearSystem.discretize`.
 DISCRETIZATION_METHODS = ("zoh", "trapezoidal", "foh", "euler", "collocation")
@@ -367,3 +368,53 @@ class LinearSystem:
             dt=h,
             method=method,
         )
+
+
+class StageSystems(Sequence):
+    r"""The N time-varying affine systems of one scenario, held as stacked arrays.
+
+    Item ``k`` is the :class:`DiscreteSystem` :math:`x_{k+1} = A_k x_k + B_k u_k + c_k`
+    (built on access, on read-only views of the arrays).  Anywhere a sequence of N
+    :class:`DiscreteSystem` is taken (``MultiStageProblem(systems=...)``,
+    :meth:`~msmpc.control.MPC.update_systems`) this is one, and the problem takes its arrays
+    as they are instead of stacking N objects — the per-iteration path of successive
+    linearisation.
+
+    Parameters
+    ----------
+    A : array_like (N, nx, nx)
+    B : array_like (N, nx, nu)
+    c : array_like (N, nx), optional
+        Affine terms (zero without).
+    dt : float, optional
+        Sampling time.
+    method : str
+        How the systems were obtained (:attr:`DiscreteSystem.method`).
+    """
+
+    def __init__(self, A: Any, B: Any, c: Any = None, *, dt: float | None = None,
+                 method: str = "given") -> None:  # fmt: skip
+        a = _kept(check_finite("A", as_array("A", A)))
+        b = _kept(check_finite("B", as_array("B", B)))
+        if a.ndim != 3 or a.shape[1] != a.shape[2] or a.shape[0] == 0:
+            raise ShapeError(f"A must have shape (N, nx, nx) with N >= 1, got {a.shape}")
+        if b.ndim != 3 or b.shape[:2] != a.shape[:2]:
+            raise ShapeError(f"B must have shape {(a.shape[0], a.shape[1], 'nu')}, got {b.shape}")
+        cv = np.zeros(a.shape[:2]) if c is None else check_finite("c", as_array("c", c))
+        if cv.shape != a.shape[:2]:
+            raise ShapeError(f"c must have shape {a.shape[:2]}, got {cv.shape}")
+        if dt is not None:
+            check_dt(dt)
+        self.A, self.B, self.c = a, b, _kept(cv)
+        self.dt, self.method = dt, method
+        self.nx, self.nu = a.shape[1], b.shape[2]
+
+    def __len__(self) -> int:
+        return self.A.shape[0]
+
+    def __getitem__(self, k: Any) -> Any:
+        if isinstance(k, slice):
+            return [self[i] for i in range(*k.indices(len(self)))]
+        if not isinstance(k, (int, np.integer)) or not -len(self) <= k < len(self):
+            raise IndexError(f"stage {k!r} out of range for {len(self)} stages")
+        return DiscreteSystem.from_trusted(self.A[k], self.B[k], self.c[k], self.dt, self.method)

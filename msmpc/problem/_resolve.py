@@ -15,7 +15,7 @@ import numpy as np
 
 from .._validation import as_array, broadcast_bound, check_choice, positive_int
 from ..errors import ShapeError, ValidationError
-from ..model.systems import DiscreteSystem, LinearSystem
+from ..model.systems import DiscreteSystem, LinearSystem, StageSystems
 from ..model.uncertainty import Box, Polytope
 from .costs import LinearConstraint, QuadraticCost
 from .tree import BRANCHINGS, ScenarioTree, normalize_robust_horizon
@@ -36,18 +36,24 @@ __all__ = [
 OBJECTIVES = ("expected", "worst")
 
 
-def stage_sequences(systems: Any, horizon: int) -> list[list[DiscreteSystem]]:
-    """Normalise ``systems`` to one list of per-stage DiscreteSystem per entry."""
+def stage_sequences(systems: Any, horizon: int) -> list[Sequence[DiscreteSystem]]:
+    """Normalise ``systems`` to one sequence of per-stage DiscreteSystem per entry.
+
+    Each is a list, or a :class:`~msmpc.model.StageSystems` kept as it is (its arrays).
+    """
     if isinstance(systems, (DiscreteSystem, LinearSystem)):
         systems = [systems]
     if not isinstance(systems, Sequence) or isinstance(systems, str) or len(systems) == 0:
         raise ValidationError("systems must be a non-empty sequence of DiscreteSystem")
-    out = []
+    out: list[Sequence[DiscreteSystem]] = []
     for i, item in enumerate(systems):
         if isinstance(item, LinearSystem):
             raise ValidationError(
                 f"systems[{i}] is continuous-time: call .discretize(dt, method) first"
             )
+        if isinstance(item, StageSystems) and len(item) == horizon:
+            out.append(item)  # its arrays are taken as they are (stack_systems)
+            continue
         seq = [item] if isinstance(item, DiscreteSystem) else item
         if (
             not isinstance(seq, Sequence)
@@ -78,8 +84,10 @@ def _check_size(n_sys: int, S: int, N: int, nx: int, nu: int, nw: int, limit: in
         )
 
 
-def stack_systems(seqs: list[list[DiscreteSystem]], horizon: int) -> tuple[np.ndarray, ...]:
+def stack_systems(seqs: list[Sequence[DiscreteSystem]], horizon: int) -> tuple[np.ndarray, ...]:
     """Arrays A (n, N, nx, nx), B and B_next (n, N, nx, nu), c (n, N, nx), E (n, N, nx, nw)."""
+    if all(isinstance(seq, StageSystems) for seq in seqs):
+        return _stacked_arrays(seqs, horizon)
     first = seqs[0][0]
     nx, nu = first.nx, first.nu
     nw = max(d.nw for seq in seqs for d in seq)
@@ -110,6 +118,21 @@ def stack_systems(seqs: list[list[DiscreteSystem]], horizon: int) -> tuple[np.nd
         c[i, sl] = pick(lambda d: np.zeros(nx) if d.c is None else d.c)
         E[i, sl] = pick(lambda d: np.zeros((nx, nw)) if d.E is None else d.E)
     return A, B, Bn, c, E
+
+
+def _stacked_arrays(seqs: list[StageSystems], horizon: int) -> tuple[np.ndarray, ...]:
+    """:func:`stack_systems` of :class:`StageSystems` alone: their arrays, no per-stage loop."""
+    nx, nu = seqs[0].nx, seqs[0].nu
+    for i, seq in enumerate(seqs):
+        if (seq.nx, seq.nu) != (nx, nu):
+            raise ShapeError(
+                f"systems[{i}] has (nx, nu) = {(seq.nx, seq.nu)}, systems[0] has {(nx, nu)}"
+            )
+    A = np.stack([seq.A for seq in seqs])
+    B = np.stack([seq.B for seq in seqs])
+    c = np.stack([seq.c for seq in seqs])
+    n = len(seqs)
+    return A, B, np.zeros((n, horizon, nx, nu)), c, np.zeros((n, horizon, nx, 0))
 
 
 def disturbance_vertices(disturbance: Any, nw: int) -> np.ndarray:
