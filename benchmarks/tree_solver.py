@@ -16,8 +16,16 @@ Tables (``--table``, default all):
 ``chain``
     The paper's SASA plant on delayed trees (terminal-only cost, robust horizon 1):
     per-step time of auto (the reduced PIQP path there), tree and PIQP.
+``units``
+    The random trees of the test suite (``tests/fuzz_trees.py``, seed 2212: both branchings,
+    soft and general rows, rate terms, disturbances) that have a node form, in the units of
+    ``tests/test_rescaling.py`` (states, inputs, cost × 10^±8 and combined): per unit system,
+    how many solves the tree answers itself with a certified optimum — on the node form as
+    it is (the path before balanced units) and by a fresh ``TreeWorkspace`` (as it is, then
+    in the certificate's balanced units once an answer is not certified), side by side —
+    and how many of those are the original optimum (first input to 1e-5).
 
-    python benchmarks/tree_solver.py [--table loop|scaling|chain|all] [--full] [--json PATH]
+    python benchmarks/tree_solver.py [--table loop|scaling|chain|units|all] [--full] [--json PATH]
 """
 
 from __future__ import annotations
@@ -31,6 +39,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 import rotating_masses as rm
 from _common import limit_blas_threads, machine, sasa_grid_problem, table, write_json
 
@@ -114,9 +123,58 @@ def chain_rows(steps: int) -> list[dict]:
     return rows
 
 
+def _as_is(qp, b) -> str:
+    """The tree solve without balanced units (the path before them), certified."""
+    from msmpc.qp.node_form import node_form
+    from msmpc.solvers.tree_ipm import solve_node_qp
+
+    form = node_form(qp, b)
+    point = solve_node_qp(form.forward(qp, b)[0])
+    return certify(qp, b, form.inverse(qp, b, point), 1e-6).status
+
+
+def units_rows(draws: int) -> list[dict]:
+    from fuzz_trees import draw_case
+    from rescale import rescaled_instance
+    from test_rescaling import UNITS
+    from test_vocabulary import random_instance
+
+    from msmpc.qp import step_data, step_qp
+    from msmpc.qp.node_form import node_form_reason
+
+    rng, cases = np.random.default_rng(2212), []
+    for _ in range(draws):
+        kw = dict(draw_case(rng))
+        problem, _, data = random_instance(kw.pop("seed"), **kw)
+        if node_form_reason(msmpc.qp.assemble(problem)) is None:
+            try:
+                cases.append((problem, data, msmpc.solve(problem, solver="piqp", **data)))
+            except msmpc.InfeasibleError:
+                continue
+    rows = []
+    for sx, su, sc in [(1.0, 1.0, 1.0), *UNITS]:
+        row = {"units": f"x {sx:g}, u {su:g}, J {sc:g}", "solves": 0, "as_is": 0, "now": 0,
+               "right": 0}  # fmt: skip
+        for problem, data, base in cases:
+            new, d = rescaled_instance(problem, data, sx, su, sc)
+            x0 = d.pop("x0")
+            qp = step_qp(msmpc.qp.assemble(new), step_data(new, x0, **d))
+            sol = certify(qp, qp.b, TreeWorkspace().solve(qp, qp.b), 1e-6)
+            u0 = sol.variable(qp.index.u[:, 0])[0] / su
+            right = np.abs(u0 - base.u[0, 0]).max() <= 1e-5 * max(1.0, np.abs(base.u).max())
+            row["solves"] += 1
+            row["as_is"] += _as_is(qp, qp.b) == "optimal"
+            row["now"] += sol.status == "optimal"
+            row["right"] += bool(sol.status == "optimal" and right)
+        rows.append(row)
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--table", default="all", choices=["loop", "scaling", "chain", "all"])
+    parser.add_argument("--table", default="all",
+                        choices=["loop", "scaling", "chain", "units", "all"])  # fmt: skip
+    parser.add_argument("--draws", type=int, default=20, help="random trees of --table units")
     parser.add_argument("--steps", type=int, default=20)
     parser.add_argument("--repeat", type=int, default=5)
     parser.add_argument("--full", action="store_true", help="add S = 729")
@@ -124,7 +182,7 @@ def main() -> None:
     args = parser.parse_args()
     limit_blas_threads()
     out: dict = {"machine": machine(), "settings": vars(args) | {"json": str(args.json)}}
-    wanted = ["loop", "scaling", "chain"] if args.table == "all" else [args.table]
+    wanted = ["loop", "scaling", "chain", "units"] if args.table == "all" else [args.table]
     if "loop" in wanted:
         out["loop"] = loop_rows(args.steps)
         print(table(out["loop"], [("S", "S", "d"), ("solver", "solver", ""),
@@ -143,6 +201,12 @@ def main() -> None:
         print(table(out["chain"], [("S", "S", "d"), ("N", "N", "d"), ("auto_ms", "auto ms", ".1f"),
                                    ("auto_used", "auto path", ""), ("tree_ms", "tree ms", ".1f"),
                                    ("piqp_ms", "PIQP ms", ".1f")]))  # fmt: skip
+    if "units" in wanted:
+        out["units"] = units_rows(args.draws)
+        print(table(out["units"], [("units", "units", ""), ("solves", "solves", "d"),
+                                   ("as_is", "tree's own, as it is", "d"),
+                                   ("now", "tree's own, now", "d"),
+                                   ("right", "of those the optimum", "d")]))  # fmt: skip
     write_json(args.json, out)
 
 

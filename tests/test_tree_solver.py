@@ -17,6 +17,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import rotating_masses as rm
 from fuzz_trees import draw_case
 from reference_qp import solve_reference
+from rescale import rescaled_instance
+from test_rescaling import UNITS
 from test_vocabulary import random_instance
 
 import msmpc
@@ -24,6 +26,7 @@ from msmpc.qp import step_data, step_qp
 from msmpc.qp.node_form import node_form, node_form_reason
 from msmpc.solvers import TreeWorkspace
 from msmpc.solvers import _tree_kernels as kernels
+from msmpc.solvers._node_scaling import node_scaling
 from msmpc.solvers.auto import auto_backend
 
 pytestmark = pytest.mark.skipif("tree" not in msmpc.available_solvers(), reason="no numba")
@@ -171,6 +174,89 @@ def test_random_trees_agree_with_the_independent_formulation_and_piqp():
             eligible += 1
             by_tree += plan.solver_status.startswith("tree: converged")
     assert checked >= 20 and eligible >= 10 and by_tree >= 0.9 * eligible
+
+
+def test_balanced_node_form_is_the_same_qp_in_other_variables():
+    _, _, _, _, qp = _stepped(**FEATURE_CASES[3])
+    form = node_form(qp)
+    rng = np.random.default_rng(5)
+    d = 2.0 ** rng.integers(-20, 20, qp.n_variables)
+    f = 2.0 ** rng.integers(-20, 20, qp.n_inequalities)
+    sc = node_scaling(form, d, f, 2.0**-30)
+    node_qp, _ = form.forward(qp, qp.b)
+    H, g, C, h, Eq, e = _dense_node_qp(form, node_qp.vectors)
+    Hs, gs, Cs, hs, Eqs, es = _dense_node_qp(sc.form, sc.forward(node_qp).vectors)
+    S = np.diag(sc.s)
+    # v = S v_hat: the cost times the cost factor, each row times its factor (exact: powers of 2)
+    np.testing.assert_array_equal(Hs, 2.0**-30 * S @ H @ S)
+    np.testing.assert_array_equal(gs, 2.0**-30 * S @ g)
+    row_factor = np.concatenate([sc.f, 1.0 / sc.s[form.bpos]])
+    np.testing.assert_array_equal(Cs, row_factor[:, None] * C @ S)
+    np.testing.assert_array_equal(hs, row_factor * h)
+    own = np.concatenate([form.off_v[k] + np.arange(form.nxt[k]) for k in range(form.n_nodes)])
+    np.testing.assert_array_equal(Eqs, Eq @ S / sc.s[own][:, None])
+    np.testing.assert_array_equal(es, e / sc.s[own])
+    # a carried copy (an entry of no variable of its own) keeps its unit dynamics row
+    copies = np.setdiff1d(np.arange(form.n_entries), form.zpos)
+    rows = np.flatnonzero(np.isin(own, copies))
+    assert rows.size and np.array_equal(Eqs[rows], Eq[rows])
+    # the answer maps back: the same minimiser and multipliers with and without the change of
+    # variables (mild factors: random ones of 2^±20 would make a badly scaled QP of it)
+    mild = node_scaling(form, 2.0 ** rng.integers(-3, 4, qp.n_variables),
+                        2.0 ** rng.integers(-3, 4, qp.n_inequalities), 0.25)  # fmt: skip
+    solve = msmpc.solvers.tree_ipm.solve_node_qp
+    point, direct = mild.inverse(solve(mild.forward(node_qp))), solve(node_qp)
+    assert point.status == direct.status == "optimal"
+    for name in ("z", "lam", "mu"):
+        a, b = getattr(point, name), getattr(direct, name)
+        np.testing.assert_allclose(a, b, atol=1e-7 * max(1.0, np.abs(b).max()))
+
+
+def test_rescaled_trees_are_answered_by_the_tree_itself():
+    # in any units the interior point stops where the certificate holds: before balanced
+    # units, 43 of these 126 solves ended on an uncertified point and went to PIQP
+    rng = np.random.default_rng(2212)
+    own = eligible = 0
+    for _ in range(20):
+        kw = dict(draw_case(rng))
+        problem, _, data = random_instance(kw.pop("seed"), **kw)
+        if node_form_reason(msmpc.qp.assemble(problem)) is not None:
+            continue
+        try:
+            base = msmpc.solve(problem, solver="piqp", **data)
+        except msmpc.InfeasibleError:
+            continue
+        for sx, su, sc in [(1.0, 1.0, 1.0), *UNITS]:
+            new, d = rescaled_instance(problem, data, sx, su, sc)
+            plan = msmpc.solve(new, solver="tree", **d)
+            eligible += 1
+            own += plan.solver_status.startswith("tree: converged")
+            size = max(1.0, float(np.abs(base.u).max()))
+            assert np.abs(plan.u / su - base.u).max() <= 1e-5 * size, (kw, sx, su, sc)
+            assert abs(plan.objective / sc - base.objective) <= 1e-6 * max(1.0, abs(base.objective))
+    assert eligible >= 100 and own == eligible
+
+
+def test_the_badly_scaled_cstr_is_answered_by_the_tree_itself():
+    # do-mpc's CSTR: heat input ~1e4, concentrations ~1, input-rate weights ~1e-7
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
+    import cstr
+
+    ctrl = cstr.build_controller(linearization="current", method="collocation", iterations=2,
+                                 solver="tree")  # fmt: skip
+    res = msmpc.closed_loop(cstr.true_plant(1.05, 0.9), ctrl, cstr.X0, 5,
+                            reference=cstr.x_reference())  # fmt: skip
+    assert {r.solver for r in ctrl.mpc.records} == {"tree"}
+    assert all(r.solver_status.startswith("tree: converged") for r in ctrl.mpc.records)
+    ref = cstr.build_controller(linearization="current", method="collocation", iterations=2)
+    again = msmpc.closed_loop(cstr.true_plant(1.05, 0.9), ref, cstr.X0, 5,
+                              reference=cstr.x_reference())  # fmt: skip
+    # the heat input's weight is 1e-7 of the concentration's: certified answers may differ in
+    # it by 1e-4 relative while the cost and the states agree far more closely
+    np.testing.assert_allclose(res.u, again.u, rtol=1e-4)
+    np.testing.assert_allclose(res.x, again.x, rtol=1e-7)
+    cost, cost_piqp = (cstr.closed_loop_cost(r.x, r.u) for r in (res, again))
+    assert abs(cost - cost_piqp) <= 1e-7 * abs(cost_piqp)
 
 
 def test_move_blocking_has_no_node_form_and_piqp_answers():

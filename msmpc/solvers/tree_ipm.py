@@ -12,6 +12,10 @@ The answer maps back to the tree QP exactly: the primal point by the node layout
 and bound multipliers as they are, the equality multipliers from the stationarity of the
 states and input copies (the rule of :mod:`msmpc.qp.condensed`) — a full
 :class:`~msmpc.solvers.QPSolution`, certified by :func:`msmpc.qp.certify` like any other.
+A problem stated in units far from balanced (states × 1e8, inputs × 1e-8) can meet the
+interior point's stopping rule, or miss it, where the certificate does not hold; from the
+first such answer on, a workspace solves in the certificate's balanced units
+(``msmpc.solvers._node_scaling``: an exact diagonal change of variables of the node form).
 A QP the node form cannot hold, an iteration limit or numerical trouble is reported as
 ``"failed"``; callers hand those to PIQP, so every infeasibility or unboundedness verdict
 stays PIQP's checked one.
@@ -35,7 +39,9 @@ import numpy as np
 
 from ..errors import UnknownOptionError, ValidationError
 from ..qp.assembly import TreeQP
+from ..qp.certificate import FEASIBILITY_TOL, certify, qp_frame
 from ..qp.node_form import NodeForm, NodeQP, node_form, node_form_reason
+from ._node_scaling import NodeScaling, node_scaling
 from .solution import FAILED, MAX_ITER, OPTIMAL, QPSolution
 
 __all__ = ["TREE_DEFAULTS", "TreeWorkspace", "solve_node_qp"]
@@ -78,6 +84,8 @@ class TreeWorkspace:
         self.settings = _checked_settings(settings)
         self._form: NodeForm | None = None
         self._reason: tuple[tuple[int, int, int], str] | None = None
+        self._scaling: tuple[NodeForm, NodeScaling] | None = None
+        self._balanced = False  # set by the first answer the certificate rejects
         self.n_setups = 0
         self.n_updates = 0
 
@@ -102,8 +110,25 @@ class TreeWorkspace:
         self.n_setups += 1
         return form
 
+    def _scaling_for(self, form: NodeForm, qp: TreeQP) -> NodeScaling | None:
+        """Return the balanced units of ``form`` once this workspace needs them (else None)."""
+        if not self._balanced:
+            return None
+        if self._scaling is None or self._scaling[0] is not form:
+            bal = qp_frame(qp).balance
+            self._scaling = (form, node_scaling(form, bal.d, bal.f, bal.cost))
+        return self._scaling[1]
+
     def solve(self, qp: TreeQP, b: np.ndarray) -> QPSolution:
-        """Solve ``qp`` with right-hand side ``b`` (status ``"failed"`` when no tree holds it)."""
+        """Solve ``qp`` with right-hand side ``b`` (status ``"failed"`` when no tree holds it).
+
+        The node form is solved as it is until an answer is not certified optimal
+        (:func:`~msmpc.qp.certify` at :data:`~msmpc.qp.certificate.FEASIBILITY_TOL`: a
+        stopping rule met, or missed, in units the certificate does not judge in); that solve
+        and every later one of this workspace then runs in the certificate's balanced units
+        (``msmpc.solvers._node_scaling``), where the interior point stops where the
+        certificate holds, in any units.
+        """
         t0 = time.perf_counter()
         if not isinstance(qp, TreeQP):
             raise ValidationError(f"qp must be a TreeQP, got {type(qp).__name__}")
@@ -113,10 +138,20 @@ class TreeWorkspace:
             return _failed(qp, f"tree: {reason}", time.perf_counter() - t0)
         node_qp, _ = form.forward(qp, b)
         t1 = time.perf_counter()
-        point = solve_node_qp(node_qp, self.settings)
-        t2 = time.perf_counter()
-        back = form.inverse(qp, b, point)
-        return replace(back, setup_time=t1 - t0 + time.perf_counter() - t2)
+        back = self._solved(form, qp, b, node_qp)
+        if not self._balanced and certify(qp, b, back, FEASIBILITY_TOL).status != OPTIMAL:
+            self._balanced = True
+            back = self._solved(form, qp, b, node_qp)
+        return replace(back, setup_time=t1 - t0)
+
+    def _solved(self, form: NodeForm, qp: TreeQP, b: np.ndarray, node_qp: NodeQP) -> Any:
+        """One interior-point solve of ``node_qp`` (balanced if needed), mapped to ``qp``."""
+        scaling = self._scaling_for(form, qp)
+        if scaling is None:
+            point = solve_node_qp(node_qp, self.settings)
+        else:
+            point = scaling.inverse(solve_node_qp(scaling.forward(node_qp), self.settings))
+        return form.inverse(qp, b, point)
 
 
 def solve_node_qp(node_qp: NodeQP, settings: dict[str, Any] | None = None) -> QPSolution:
