@@ -124,7 +124,7 @@ def chain_rows(steps: int) -> list[dict]:
 
 
 def _as_is(qp, b) -> str:
-    """The tree solve without balanced units (the path before them), certified."""
+    """Return the certified status of a tree solve without balanced units (the old path)."""
     from msmpc.qp.node_form import node_form
     from msmpc.solvers.tree_ipm import solve_node_qp
 
