@@ -214,7 +214,8 @@ def test_balanced_node_form_is_the_same_qp_in_other_variables():
 
 def test_rescaled_trees_are_answered_by_the_tree_itself():
     # in any units the interior point stops where the certificate holds: before balanced
-    # units, 43 of these 126 solves ended on an uncertified point and went to PIQP
+    # units only 42 of these 126 solves were the tree's own certified answers (the other
+    # 84 went to PIQP; benchmarks/tree_solver.py --table units)
     rng = np.random.default_rng(2212)
     own = eligible = 0
     for _ in range(20):
