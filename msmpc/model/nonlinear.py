@@ -492,30 +492,30 @@ def _step_map(model: NonlinearSystem, options: dict) -> NonlinearSystem:
                            jacobian=jacobian)  # fmt: skip
 
 
-def _batched_linearization(self: NonlinearSystem, x, u, parameters, *, dt, method, substeps,
+def _batched_linearization(model: NonlinearSystem, x, u, parameters, *, dt, method, substeps,
                            degree, scheme):  # fmt: skip
     """Return ``(A, B, c, method label)`` of all points at once, or the per-point models."""
     check_choice("method", method, LINEARIZATION_METHODS)
     tableau, elements = collocation_options(method, degree, scheme, substeps)
-    h = self.step_length(dt)
-    X = _points("x", x, self.nx)
-    U = _points("u", u, self.nu)
+    h = model.step_length(dt)
+    X = _points("x", x, model.nx)
+    U = _points("u", u, model.nu)
     n = X.shape[0]
-    P = _broadcast_parameters(parameters, self.n_params, n)
+    P = _broadcast_parameters(parameters, model.n_params, n)
     if U.shape[0] != n:
         raise ShapeError(f"x has {n} points but u has {U.shape[0]}")
-    if tableau is not None and self.is_continuous:
-        x1, A, B = collocation_map(_batch_model(self, P), X, U, h / elements, tableau,
+    if tableau is not None and model.is_continuous:
+        x1, A, B = collocation_map(_batch_model(model, P), X, U, h / elements, tableau,
                                    elements)  # fmt: skip
         c, label = x1 - np.einsum("nij,nj->ni", A, X) - np.einsum("nij,nj->ni", B, U), method
-    elif method == "rk4" or self.jacobian is not None or not _takes_columns(self, X, U, P):
-        return [self.linearize(X[i], U[i], P[i], dt=dt, method=method, substeps=substeps)
+    elif method == "rk4" or model.jacobian is not None or not _takes_columns(model, X, U, P):
+        return [model.linearize(X[i], U[i], P[i], dt=dt, method=method, substeps=substeps)
                 for i in range(n)]  # fmt: skip
     else:
-        A, B, f0 = self._batch_jacobians(X, U, P)
+        A, B, f0 = model._batch_jacobians(X, U, P)
         c = f0 - np.einsum("nij,nj->ni", A, X) - np.einsum("nij,nj->ni", B, U)
         label = "given"
-        if self.is_continuous:
+        if model.is_continuous:
             (A, B, c), label = _batch_discretize(A, B, c, h, method), method
     for arr in (A, B, c):  # models built on them keep read-only views, not copies
         arr.setflags(write=False)

@@ -86,6 +86,7 @@ class TreeWorkspace:
         self._reason: tuple[tuple[int, int, int], str] | None = None
         self._scaling: tuple[NodeForm, NodeScaling] | None = None
         self._balanced = False  # set by the first answer the certificate rejects
+        self._checked: NodeForm | None = None  # the form whose first answer was checked
         self.n_setups = 0
         self.n_updates = 0
 
@@ -122,10 +123,12 @@ class TreeWorkspace:
     def solve(self, qp: TreeQP, b: np.ndarray) -> QPSolution:
         """Solve ``qp`` with right-hand side ``b`` (status ``"failed"`` when no tree holds it).
 
-        The node form is solved as it is until an answer is not certified optimal
-        (:func:`~msmpc.qp.certify` at :data:`~msmpc.qp.certificate.FEASIBILITY_TOL`: a
-        stopping rule met, or missed, in units the certificate does not judge in); that solve
-        and every later one of this workspace then runs in the certificate's balanced units
+        The node form is solved as it is until the first answer on a set of matrices is not
+        certified optimal (:func:`~msmpc.qp.certify` at
+        :data:`~msmpc.qp.certificate.FEASIBILITY_TOL`: a stopping rule met, or missed, in
+        units the certificate does not judge in; later answers on the same matrices are not
+        checked here, the caller certifies them); that solve and every later one of this
+        workspace then runs in the certificate's balanced units
         (``msmpc.solvers._node_scaling``), where the interior point stops where the
         certificate holds, in any units.
         """
@@ -137,12 +140,15 @@ class TreeWorkspace:
             reason = self._reason[1] if self._reason else "no node form"
             return _failed(qp, f"tree: {reason}", time.perf_counter() - t0)
         node_qp, _ = form.forward(qp, b)
-        t1 = time.perf_counter()
         back = self._solved(form, qp, b, node_qp)
-        if not self._balanced and certify(qp, b, back, FEASIBILITY_TOL).status != OPTIMAL:
-            self._balanced = True
-            back = self._solved(form, qp, b, node_qp)
-        return replace(back, setup_time=t1 - t0)
+        if not self._balanced and self._checked is not form:  # once per set of matrices
+            self._checked = form
+            if certify(qp, b, back, FEASIBILITY_TOL).status != OPTIMAL:
+                self._balanced = True
+                first = back.solve_time
+                back = self._solved(form, qp, b, node_qp)
+                back = replace(back, solve_time=back.solve_time + first)
+        return replace(back, setup_time=time.perf_counter() - t0 - back.solve_time)
 
     def _solved(self, form: NodeForm, qp: TreeQP, b: np.ndarray, node_qp: NodeQP) -> Any:
         """One interior-point solve of ``node_qp`` (balanced if needed), mapped to ``qp``."""
