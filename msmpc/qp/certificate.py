@@ -132,15 +132,26 @@ class CertificateFrame:
     def __init__(self, P, A, G, q, groups, row_family) -> None:
         n = P.shape[0]
         self.balance: Balance = unit_balance(P, A, G, q, groups, passes=FRAME_PASSES)
-        self.P_abs, self.A_abs, self.G_abs = abs(P), abs(A), abs(G)  # not P, A, G: weak keys
+        self.P_abs, self.A_abs = abs(P), abs(A)  # not P, A, G: weak keys
         # transposes built once (views of the data, not of the matrices the keys watch)
-        self.A_T, self.G_T = A.T, G.T
-        self.A_abs_T, self.G_abs_T = self.A_abs.T, self.G_abs.T
+        self.A_T, self.A_abs_T = A.T, self.A_abs.T
+        # without inequality rows none of these is needed
+        self.G_abs: Any = None
+        self.G_T: Any = None
+        self.G_abs_T: Any = None
+        if G.shape[0]:
+            self.G_abs, self.G_T = abs(G), G.T
+            self.G_abs_T = self.G_abs.T
         self.zero_hessian = not np.any(self.P_abs.data if hasattr(P, "nnz") else self.P_abs)
         labels = _labels(n, G.shape[0], groups, row_family)
         self.var_group, self.n_var_groups, self.var_grouping, self.physical = labels[:4]
         self.row_group, self.n_row_groups, self.row_grouping = labels[4:]
         self.vectors: Any = None  # the last solve's derived bound data (``_vectors``)
+
+    def row_products(self, A: Any, G: Any, x: np.ndarray) -> np.ndarray:
+        """Return ``[A x; G x]`` (``A``, ``G``: the frame's matrices or their absolute values)."""
+        ax = A @ x
+        return ax if self.G_abs is None else np.concatenate([ax, G @ x])
 
 
 _LABELS: dict[tuple, tuple] = {}
@@ -310,8 +321,10 @@ def residuals_in(frame: CertificateFrame, qp: Any, b, z, y, lam, mu) -> KKTResid
     primal, row_val, row_size = _primal(frame, qp, b, z, sizes, vec)
     if frame.zero_hessian and not np.any(qp.q):
         return KKTResiduals(primal, 0.0, 0.0)  # no cost: every feasible point, zero duals
-    dual, dual_scale = _dual(frame, qp, z, y, lam, mu, sizes, vec)
-    comp = _complementarity(frame, qp, z, lam, mu, sizes, dual_scale, row_val, row_size, vec)
+    Pz = qp.P @ z
+    dual, dual_scale = _dual(frame, qp, z, y, lam, mu, sizes, vec, Pz)
+    comp = _complementarity(frame, qp, z, lam, mu, sizes, dual_scale, row_val, row_size, vec,
+                            Pz)  # fmt: skip
     return KKTResiduals(primal, dual, comp)
 
 
@@ -342,13 +355,13 @@ def _primal(frame, qp, b, z, sizes, vec=None):
     """Rows relative to their terms at the groups' sizes, bounds to the group size."""
     vec = _vectors(frame, qp) if vec is None else vec
     h = qp.h
-    rhs = np.concatenate([b, vec.h_fin])
-    row_val = np.concatenate([qp.A @ z, qp.G @ z]) - rhs
+    rhs = np.concatenate([b, vec.h_fin]) if h.size else b
+    row_val = frame.row_products(qp.A, qp.G, z) - rhs
     n_eq = b.size
     row_res = np.abs(row_val)
     if h.size:
         row_res[n_eq:] = np.where(vec.h_fin_mask, np.maximum(row_val[n_eq:], 0.0), 0.0)
-    row_size = np.concatenate([frame.A_abs @ sizes, frame.G_abs @ sizes]) + np.abs(rhs)
+    row_size = frame.row_products(frame.A_abs, frame.G_abs, sizes) + np.abs(rhs)
     bound_res = np.maximum(np.maximum(qp.lb - z, 0.0), np.maximum(z - qp.ub, 0.0))
     primal = max(_worst_ratio(row_res, row_size), _worst_ratio(bound_res, sizes))
     return primal, row_val, row_size
@@ -364,15 +377,16 @@ def _worst_ratio(res: np.ndarray, scale: np.ndarray) -> float:
     return float((res[hit] / scale[hit]).max())
 
 
-def _dual(frame, qp, z, y, lam, mu, sizes, vec=None):
+def _dual(frame, qp, z, y, lam, mu, sizes, vec=None, Pz=None):
     r"""Stationarity per variable, relative to its unit group's gradient terms.
 
     Returns the residual and the per-variable dual scale (balanced, with the floor:
-    :data:`FLOOR` times the largest physical group's scale).
+    :data:`FLOOR` times the largest physical group's scale).  ``Pz``: ``qp.P @ z``, if
+    the caller has it.
     """
     bal = frame.balance
     cd = bal.cost * bal.d
-    grad = qp.P @ z + qp.q + mu + frame.A_T @ y
+    grad = (qp.P @ z if Pz is None else Pz) + qp.q + mu + frame.A_T @ y
     size = frame.P_abs @ sizes + np.abs(qp.q) + np.abs(mu) + frame.A_abs_T @ np.abs(y)
     if lam.size:
         grad += frame.G_T @ lam
@@ -391,7 +405,8 @@ def _dual(frame, qp, z, y, lam, mu, sizes, vec=None):
     return _worst_ratio(res, scale), (scale, top)
 
 
-def _complementarity(frame, qp, z, lam, mu, sizes, dual_scale, row_val, row_size, vec=None):
+def _complementarity(frame, qp, z, lam, mu, sizes, dual_scale, row_val, row_size, vec=None,
+                     Pz=None):  # fmt: skip
     r"""Per constraint, the smaller of its relative slack and its relative multiplier.
 
     A bound or row that is neither tight nor free of its multiplier (an interior-point
@@ -403,19 +418,23 @@ def _complementarity(frame, qp, z, lam, mu, sizes, dual_scale, row_val, row_size
     multiplier (floored by :data:`FLOOR` of the largest physical dual scale).  And the
     duality gap :math:`\sum \lambda_i |s_i|` over the objective's own terms
     :math:`\max(|z^\top P z|, |q^\top z|)`, which bounds the objective's relative error.
+    ``Pz``: ``qp.P @ z``, if the caller has it.
     """
     vec = _vectors(frame, qp) if vec is None else vec
     bal = frame.balance
     cd = bal.cost * bal.d
     dual_scale, top = dual_scale
-    worst = 0.0
+    worst, bound_gaps = 0.0, []
     for bound, mult, finite in ((qp.ub, np.maximum(mu, 0.0), vec.ub_fin),
                                 (qp.lb, np.maximum(-mu, 0.0), vec.lb_fin)):  # fmt: skip
         fin = finite & (mult > 0)
         if fin.any():
-            slack = _safe_ratio(np.abs(bound[fin] - z[fin]), sizes[fin])
-            rel = cd[fin] * mult[fin] / dual_scale[fin]  # mult > 0: its scale is > 0
+            m_fin = mult[fin]
+            dist = np.abs(bound[fin] - z[fin])
+            slack = _safe_ratio(dist, sizes[fin])
+            rel = cd[fin] * m_fin / dual_scale[fin]  # mult > 0: its scale is > 0
             worst = max(worst, float(np.minimum(slack, rel).max()))
+            bound_gaps.append(float((m_fin * dist).sum()))
     n_eq = row_val.size - lam.size
     gap = 0.0
     if lam.size:
@@ -427,14 +446,11 @@ def _complementarity(frame, qp, z, lam, mu, sizes, dual_scale, row_val, row_size
             slack = _safe_ratio(np.abs(row_val[n_eq:][fin]), row_size[n_eq:][fin])
             worst = max(worst, float(np.minimum(slack, lam_b[fin] / scale[fin]).max()))
             gap += float(np.abs(lam[fin] * row_val[n_eq:][fin]).sum())
-    for bound, mult, finite in ((qp.ub, np.maximum(mu, 0.0), vec.ub_fin),
-                                (qp.lb, np.maximum(-mu, 0.0), vec.lb_fin)):  # fmt: skip
-        fin = finite & (mult > 0)
-        if fin.any():
-            gap += float((mult[fin] * np.abs(bound[fin] - z[fin])).sum())
+    for part in bound_gaps:  # after the rows' part, upper bounds before lower ones
+        gap += part
     # the duality gap against the objective's own terms: what bounds the objective's error
-    terms = max(abs(float(z @ (qp.P @ z))), abs(float(qp.q @ z)))
-    return max(worst, float(_safe_ratio(np.array([gap]), np.array([terms]))[0]))
+    terms = max(abs(float(z @ (qp.P @ z if Pz is None else Pz))), abs(float(qp.q @ z)))
+    return max(worst, _ratio(gap, terms))
 
 
 def _safe_ratio(res: np.ndarray, scale: np.ndarray) -> np.ndarray:
@@ -633,7 +649,7 @@ def recession_residual(qp: Any, direction: np.ndarray) -> tuple[float, float]:
     n_eq = qp.A.shape[0]
     viol = np.abs(rows)
     viol[n_eq:] = np.maximum(rows[n_eq:], 0.0)
-    row_size = _inf_norm(row_f * np.concatenate([frame.A_abs @ ad, frame.G_abs @ ad]))
+    row_size = _inf_norm(row_f * frame.row_products(frame.A_abs, frame.G_abs, ad))
     cd = bal.cost * bal.d
     hess = _inf_norm(cd * (qp.P @ direction))
     hess_size = _inf_norm(cd * (frame.P_abs @ ad))
