@@ -42,7 +42,6 @@ from typing import Any, ClassVar
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
-from scipy.sparse.csgraph import connected_components
 
 from ..errors import ValidationError
 from .assembly import TreeQP
@@ -359,26 +358,47 @@ def _tie_groups(qp: TreeQP, n_x_rows: int) -> np.ndarray:
     r"""Component label of each input variable under the tie rows (rows past ``n_x_rows``).
 
     A tie row is :math:`c\,(u_a - u_b) = 0` for any :math:`c \ne 0` (an equilibrated QP
-    scales it), so its two variables are copies.
+    scales it), so its two variables are copies.  A component's label is its smallest
+    variable index (:func:`_components`).
     """
     n = qp.n_variables
-    ties = qp.A[n_x_rows:].tocsr()
-    if ties.shape[0]:
-        ties.sort_indices()
-        pairs = ties.data.reshape(-1, 2) if np.all(np.diff(ties.indptr) == 2) else None
-        if pairs is None or not (
-            np.all(pairs[:, 0] != 0)
-            and np.allclose(pairs[:, 0], -pairs[:, 1], rtol=1e-12, atol=0.0)
-        ):
-            raise ValidationError(
-                "internal: tie rows must be c (u_a - u_b) = 0"
-            )  # pragma: no cover
-        cols = ties.indices.reshape(-1, 2)
-        adj = sp.coo_matrix((np.ones(cols.shape[0]), (cols[:, 0], cols[:, 1])), shape=(n, n))
-    else:
-        adj = sp.coo_matrix((n, n))
-    _, label = connected_components(adj, directed=False)
-    return label
+    A = qp.A.tocsc()
+    col = np.repeat(np.arange(A.shape[1]), np.diff(A.indptr))
+    tie = A.indices >= n_x_rows
+    if not tie.any():
+        return np.arange(n)
+    rows = A.indices[tie]
+    order = np.argsort(rows, kind="stable")  # by row; within a row by column (CSC order)
+    rows, cols, data = rows[order], col[tie][order], A.data[tie][order]
+    two_each = rows.size % 2 == 0 and np.array_equal(rows[0::2], rows[1::2]) \
+        and np.unique(rows[0::2]).size == rows.size // 2  # fmt: skip
+    if not two_each or rows.size // 2 != A.shape[0] - n_x_rows:
+        raise ValidationError("internal: tie rows must be c (u_a - u_b) = 0")  # pragma: no cover
+    pairs, cols = data.reshape(-1, 2), cols.reshape(-1, 2)
+    if not (np.all(pairs[:, 0] != 0)
+            and np.allclose(pairs[:, 0], -pairs[:, 1], rtol=1e-12, atol=0.0)):  # fmt: skip
+        raise ValidationError("internal: tie rows must be c (u_a - u_b) = 0")  # pragma: no cover
+    return _components(n, cols[:, 0], cols[:, 1])
+
+
+def _components(n: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Return each node's smallest fellow member of its component (``n`` nodes, edges ``a-b``).
+
+    Union by hooking every edge's larger root onto its smaller one, then pointer jumping
+    until every node points at its root; rounds until no edge joins two roots.
+    """
+    parent = np.arange(n)
+    while True:
+        ra, rb = parent[a], parent[b]  # roots: parent is fully compressed
+        lo, hi = np.minimum(ra, rb), np.maximum(ra, rb)
+        if np.array_equal(lo, hi):
+            return parent
+        np.minimum.at(parent, hi, lo)
+        while True:
+            jumped = parent[parent]
+            if np.array_equal(jumped, parent):
+                break
+            parent = jumped
 
 
 def free_variables(qp: TreeQP) -> tuple[np.ndarray, np.ndarray]:

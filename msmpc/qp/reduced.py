@@ -378,7 +378,7 @@ def reduce_qp(qp: TreeQP) -> ReducedQP:
         free=free,
         group=group,
         observed=observed,
-        eliminated=np.setdiff1d(x_vars, observed),
+        eliminated=_eliminated(n, x_vars, observed),
         state_rows=x_vars[bounded],
         n_g=qp.n_inequalities,
         qp=qp,
@@ -386,6 +386,13 @@ def reduce_qp(qp: TreeQP) -> ReducedQP:
         _A_w=A_w,
         _coupling=np.ascontiguousarray(T_s),
     )
+
+
+def _eliminated(n: int, x_vars: np.ndarray, observed: np.ndarray) -> np.ndarray:
+    """Return the states not observed, sorted (``np.setdiff1d(x_vars, observed)``)."""
+    kept = np.ones(n, dtype=bool)
+    kept[observed] = False
+    return np.unique(x_vars[kept[x_vars]])
 
 
 def _entries(mat) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -418,8 +425,11 @@ def _compressed(r, c, d, shape, fmt: str):
     """Build the CSC / CSR matrix of the entries ``(r, c, d)``: duplicates summed, no zeros."""
     major, minor = (c, r) if fmt == "csc" else (r, c)
     n_major = shape[1] if fmt == "csc" else shape[0]
-    order = np.lexsort((minor, major))  # stable: duplicates keep their order
-    major, minor, d = major[order], minor[order], d[order]
+    in_order = bool(np.all((major[1:] > major[:-1])
+                           | ((major[1:] == major[:-1]) & (minor[1:] > minor[:-1]))))  # fmt: skip
+    if not in_order:  # (a map that keeps the order, as the states', keeps it sorted)
+        order = np.lexsort((minor, major))  # stable: duplicates keep their order
+        major, minor, d = major[order], minor[order], d[order]
     if major.size:
         new = np.empty(major.size, dtype=bool)
         new[0] = True
