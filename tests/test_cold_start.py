@@ -242,3 +242,49 @@ def test_bad_input_to_the_new_public_helpers_raises():
     for k, which in ((-1, 0), (0, 2), (1.5, 0), (True, 0)):
         with pytest.raises(msmpc.ValidationError, match="own_reference needs"):
             own_reference(ctrl, k, which)
+
+
+def _same_partition(a, b):
+    """Whether two labellings group the same elements together."""
+    pairs = np.unique(np.column_stack([a, b]), axis=0)
+    return np.unique(pairs[:, 0]).size == pairs.shape[0] == np.unique(pairs[:, 1]).size
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_union_find_components_are_csgraphs(seed):
+    """``_components`` against scipy's connected components, on chains, stars and noise."""
+    from scipy.sparse.csgraph import connected_components
+
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(2, 300))
+    m = int(rng.integers(0, 2 * n))
+    a, b = rng.integers(0, n, m), rng.integers(0, n, m)
+    if seed % 2:  # a long chain (non-anticipativity of many scenarios) in shuffled order
+        perm = rng.permutation(n)
+        a, b = np.r_[a, perm[:-1]], np.r_[b, perm[1:]]
+    label = cond._components(n, a, b)
+    _, ref = connected_components(sp.coo_matrix((np.ones(a.size), (a, b)), shape=(n, n)),
+                                  directed=False)  # fmt: skip
+    assert _same_partition(label, ref)
+    assert np.all(label <= np.arange(n)) and np.all(label[label] == label)  # smallest member
+
+
+@pytest.mark.parametrize("case", SMALL_CASES)
+def test_tie_groups_are_the_tie_rows_components(case):
+    """Each input's group: the connected component of the tie rows, read independently."""
+    from scipy.sparse.csgraph import connected_components
+
+    prob = random_instance(5, *case)[0]
+    qp = assemble(prob)
+    idx = qp.index
+    n_x = idx.initial_rows.size + idx.dynamics_rows.size
+    ties = qp.A[n_x:].tocsr()
+    cols = [ties.indices[ties.indptr[i] : ties.indptr[i + 1]] for i in range(ties.shape[0])]
+    edges = np.array([c for c in cols if c.size == 2]).reshape(-1, 2)
+    n = qp.n_variables
+    adj = sp.coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n, n))
+    _, ref = connected_components(adj, directed=False)
+    free, group = cond.free_variables(qp)
+    u = np.sort(idx.u.ravel())
+    assert _same_partition(group[u], ref[u])
+    assert np.array_equal(free[group[u]], [u[ref[u] == ref[v]].min() for v in u])
