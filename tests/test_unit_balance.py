@@ -139,3 +139,20 @@ def test_a_qp_without_inequality_rows_or_constraint_entries():
     b = unit_balance(P, A, G, np.ones(3), [], passes=3)
     assert b.f.shape == (0,)
     assert b.d[1] ** 2 * 2.0**-20 == 1.0  # a Hessian-only column: its entry centred on one
+
+
+def test_the_pattern_tables_stay_within_their_budget(monkeypatch):
+    """Index tables are kept within a byte budget (oldest first); a larger one is not kept."""
+    from msmpc.qp import equilibration as eq
+
+    rng = np.random.default_rng(7)
+    mats = [_random_pattern(rng, n, 12, 4, 0.2) for n in (10, 11, 12, 13, 400)]
+    sizes = [eq._build_balance_pattern(*m, []).nbytes() for m in mats]
+    cache = eq._BoundedCache(max_items=100, max_bytes=sum(sizes[:3]))
+    monkeypatch.setattr(eq, "_BALANCE_PATTERNS", cache)
+    for P, A, G in mats:
+        assert_same(P, A, G, np.ones(P.shape[0]))  # kept or not, the same balance
+        assert cache._bytes <= cache.max_bytes
+    # the 4th pushed the oldest out until it fit; the 5th alone is over the budget
+    assert sizes[4] > cache.max_bytes and len(cache._items) == 2
+    assert cache._bytes == sum(sizes[2:4])

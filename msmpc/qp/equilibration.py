@@ -33,6 +33,7 @@ get the equilibrated QP.
 
 from __future__ import annotations
 
+import threading
 import weakref
 import zlib
 from dataclasses import dataclass, field
@@ -656,8 +657,50 @@ class _BalancePattern:
     group_order: np.ndarray
     group_starts: np.ndarray
 
+    def nbytes(self) -> int:
+        """Return the bytes of the arrays held (what the cache counts)."""
+        arrays = [v for v in vars(self).values() if isinstance(v, np.ndarray)]
+        for lines in (self.k_columns, self.k_row_lines, self.p_columns):
+            if lines is not None:
+                arrays += [v for v in vars(lines).values() if isinstance(v, np.ndarray)]
+        return sum(a.nbytes for a in arrays)
 
-_BALANCE_PATTERNS: dict[tuple, _BalancePattern] = {}
+
+class _BoundedCache:
+    """Values by key within a count and a byte budget; the oldest go first (thread-safe)."""
+
+    def __init__(self, max_items: int, max_bytes: int) -> None:
+        self.max_items, self.max_bytes = max_items, max_bytes
+        self._items: dict[Any, Any] = {}
+        self._sizes: dict[Any, int] = {}
+        self._bytes = 0
+        self._lock = threading.Lock()
+
+    def get(self, key: Any) -> Any:
+        """Return the value kept for ``key`` (None if none)."""
+        return self._items.get(key)
+
+    def put(self, key: Any, value: Any, size: int) -> None:
+        """Keep ``value`` (``size`` bytes) unless it alone exceeds the budget."""
+        if size > self.max_bytes:
+            return
+        with self._lock:
+            while self._items and (len(self._items) >= self.max_items
+                                   or self._bytes + size > self.max_bytes):  # fmt: skip
+                oldest = next(iter(self._items))
+                del self._items[oldest]
+                self._bytes -= self._sizes.pop(oldest)
+            if key not in self._items:
+                self._items[key], self._sizes[key] = value, size
+                self._bytes += size
+
+
+#: Bytes of index tables :func:`unit_balance` keeps over all patterns: 64 MB hold the ~200
+#: tail patterns of a shrinking 99-step MSC controller (~0.1 MB each) many times over, and
+#: a tree of millions of entries is balanced without its tables being kept.
+BALANCE_PATTERN_BYTES = 64 * 2**20
+
+_BALANCE_PATTERNS = _BoundedCache(_MAX_PATTERNS, BALANCE_PATTERN_BYTES)
 
 
 def _log_entries(M: sp.csc_matrix) -> np.ndarray:
@@ -684,9 +727,7 @@ def _balance_pattern(P, A, G, groups: Any) -> _BalancePattern:
     hit = _BALANCE_PATTERNS.get(key)
     if hit is None:
         hit = _build_balance_pattern(P, A, G, groups)
-        if len(_BALANCE_PATTERNS) >= _MAX_PATTERNS:
-            _BALANCE_PATTERNS.pop(next(iter(_BALANCE_PATTERNS)))
-        _BALANCE_PATTERNS[key] = hit
+        _BALANCE_PATTERNS.put(key, hit, hit.nbytes())
     return hit
 
 
