@@ -126,7 +126,9 @@ class CertificateFrame:
     across stages and scenarios, or the variable alone: slacks, the epigraph);
     ``physical`` marks the groups of states and inputs, whose sizes set the floors;
     ``row_group`` labels the inequality rows by family (rows of one constraint across
-    stages and scenarios share their multipliers' unit).
+    stages and scenarios share their multipliers' unit).  ``P_abs``, ``A_abs``, ``G_abs``
+    and the transposes ``A_T``, ``A_abs_T``, ``G_T``, ``G_abs_T`` are built once (the ``G``
+    ones are None for a QP without inequality rows).
     """
 
     def __init__(self, P, A, G, q, groups, row_family) -> None:

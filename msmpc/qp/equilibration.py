@@ -575,8 +575,8 @@ def unit_balance(
     d_exp, k_exp = np.zeros(P.shape[0]), np.zeros(A.shape[0] + G.shape[0])
     for _ in range(passes):  # alternate: centre the units' columns, then the rows
         lo, hi = pat.k_columns.ranges(k_log)
-        if pat.p_columns is not None:  # columns without constraint entries: the Hessian's,
-            p_lo, p_hi = pat.p_columns.ranges(p_log)  # halved
+        if pat.p_columns is not None:  # columns without constraint entries: P's, halved
+            p_lo, p_hi = pat.p_columns.ranges(p_log)
             lo[pat.free], hi[pat.free] = 0.5 * p_lo[pat.free], 0.5 * p_hi[pat.free]
         g_lo = np.minimum.reduceat(lo[pat.group_order], pat.group_starts)
         g_hi = np.maximum.reduceat(hi[pat.group_order], pat.group_starts)
@@ -607,7 +607,7 @@ class _Lines:
     """
 
     def __init__(self, line: np.ndarray, size: int) -> None:
-        in_order = line.size < 2 or bool((line[1:] >= line[:-1]).all())  # CSC columns are
+        in_order = line.size < 2 or bool((line[1:] >= line[:-1]).all())  # CSC's columns
         order = np.arange(line.size) if in_order else np.argsort(line, kind="stable")
         sorted_line = line[order]
         count = np.bincount(line, minlength=size)
@@ -732,6 +732,7 @@ def _balance_pattern(P, A, G, groups: Any) -> _BalancePattern:
 
 
 def _build_balance_pattern(P, A, G, groups: list[np.ndarray]) -> _BalancePattern:
+    """Build the index tables of :class:`_BalancePattern` (no values are read but zeros)."""
     n = P.shape[0]
     a_rows, a_cols = _entries(A)
     g_rows, g_cols = _entries(G)
@@ -750,8 +751,7 @@ def _build_balance_pattern(P, A, G, groups: list[np.ndarray]) -> _BalancePattern
     return _BalancePattern(
         k_rows, k_cols, _Lines(k_cols, n), _Lines(k_rows, A.shape[0] + G.shape[0]),
         p_rows, p_cols, _Lines(p_cols, n) if free.size else None, *_entries(P, nonzero=False),
-        free, group_of,
-        group_order, group_starts,
+        free, group_of, group_order, group_starts,
     )  # fmt: skip
 
 
