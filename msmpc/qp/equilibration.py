@@ -231,10 +231,45 @@ class Equilibration:
         )
 
 
+class _BoundedCache:
+    """Values by key within a count and a byte budget; the oldest go first (thread-safe)."""
+
+    def __init__(self, max_items: int, max_bytes: int) -> None:
+        self.max_items, self.max_bytes = max_items, max_bytes
+        self._items: dict[Any, Any] = {}
+        self._sizes: dict[Any, int] = {}
+        self._bytes = 0
+        self._lock = threading.Lock()
+
+    def get(self, key: Any) -> Any:
+        """Return the value kept for ``key`` (None if none)."""
+        return self._items.get(key)
+
+    def put(self, key: Any, value: Any, size: int) -> None:
+        """Keep ``value`` (``size`` bytes) unless it alone exceeds the budget."""
+        if size > self.max_bytes:
+            return
+        with self._lock:
+            while self._items and (len(self._items) >= self.max_items
+                                   or self._bytes + size > self.max_bytes):  # fmt: skip
+                oldest = next(iter(self._items))
+                del self._items[oldest]
+                self._bytes -= self._sizes.pop(oldest)
+            if key not in self._items:
+                self._items[key], self._sizes[key] = value, size
+                self._bytes += size
+
+
+#: Bytes of index tables each pattern cache keeps (the equilibration's row/column
+#: bookkeeping, :func:`unit_balance`'s tables): 64 MB hold the ~200 tail patterns of a
+#: shrinking 99-step MSC controller (~0.1 MB each) many times over, and a tree of millions
+#: of entries is scaled without its tables being kept.
+PATTERN_CACHE_BYTES = 64 * 2**20
+_MAX_PATTERNS = 512
+
 #: Row/column bookkeeping of recently seen sparsity patterns (a new design of the same tree
 #: has new matrices of the same pattern: only its values are new).
-_PATTERNS: dict[tuple, tuple[np.ndarray, ...]] = {}
-_MAX_PATTERNS = 512
+_PATTERNS = _BoundedCache(_MAX_PATTERNS, PATTERN_CACHE_BYTES)
 
 
 def _pattern_of(M: sp.csc_matrix, nz: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -249,9 +284,7 @@ def _pattern_of(M: sp.csc_matrix, nz: np.ndarray) -> tuple[np.ndarray, ...]:
     row_order = np.argsort(rows, kind="stable")
     row_starts, row_ids = _starts(rows[row_order])
     out = (rows, cols, col_starts, col_ids, row_order, row_starts, row_ids)
-    if len(_PATTERNS) >= _MAX_PATTERNS:
-        _PATTERNS.pop(next(iter(_PATTERNS)))
-    _PATTERNS[key] = out
+    _PATTERNS.put(key, out, sum(a.nbytes for a in out))
     return out
 
 
@@ -666,41 +699,7 @@ class _BalancePattern:
         return sum(a.nbytes for a in arrays)
 
 
-class _BoundedCache:
-    """Values by key within a count and a byte budget; the oldest go first (thread-safe)."""
-
-    def __init__(self, max_items: int, max_bytes: int) -> None:
-        self.max_items, self.max_bytes = max_items, max_bytes
-        self._items: dict[Any, Any] = {}
-        self._sizes: dict[Any, int] = {}
-        self._bytes = 0
-        self._lock = threading.Lock()
-
-    def get(self, key: Any) -> Any:
-        """Return the value kept for ``key`` (None if none)."""
-        return self._items.get(key)
-
-    def put(self, key: Any, value: Any, size: int) -> None:
-        """Keep ``value`` (``size`` bytes) unless it alone exceeds the budget."""
-        if size > self.max_bytes:
-            return
-        with self._lock:
-            while self._items and (len(self._items) >= self.max_items
-                                   or self._bytes + size > self.max_bytes):  # fmt: skip
-                oldest = next(iter(self._items))
-                del self._items[oldest]
-                self._bytes -= self._sizes.pop(oldest)
-            if key not in self._items:
-                self._items[key], self._sizes[key] = value, size
-                self._bytes += size
-
-
-#: Bytes of index tables :func:`unit_balance` keeps over all patterns: 64 MB hold the ~200
-#: tail patterns of a shrinking 99-step MSC controller (~0.1 MB each) many times over, and
-#: a tree of millions of entries is balanced without its tables being kept.
-BALANCE_PATTERN_BYTES = 64 * 2**20
-
-_BALANCE_PATTERNS = _BoundedCache(_MAX_PATTERNS, BALANCE_PATTERN_BYTES)
+_BALANCE_PATTERNS = _BoundedCache(_MAX_PATTERNS, PATTERN_CACHE_BYTES)
 
 
 def _log_entries(M: sp.csc_matrix) -> np.ndarray:
