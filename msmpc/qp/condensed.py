@@ -44,6 +44,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from ..errors import ValidationError
+from ._csc import csc_entries
 from .assembly import TreeQP
 
 __all__ = [
@@ -363,7 +364,7 @@ def _tie_groups(qp: TreeQP, n_x_rows: int) -> np.ndarray:
     """
     n = qp.n_variables
     A = qp.A.tocsc()
-    col = np.repeat(np.arange(A.shape[1]), np.diff(A.indptr))
+    _, col = csc_entries(A)
     tie = A.indices >= n_x_rows
     if not tie.any():
         return np.arange(n)

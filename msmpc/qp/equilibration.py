@@ -43,6 +43,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..errors import ValidationError
+from ._csc import csc_entries
 
 __all__ = [
     "FAR_BOUND",
@@ -272,44 +273,78 @@ _MAX_PATTERNS = 512
 _PATTERNS = _BoundedCache(_MAX_PATTERNS, PATTERN_CACHE_BYTES)
 
 
-def _pattern_of(M: sp.csc_matrix, nz: np.ndarray) -> tuple[np.ndarray, ...]:
-    """Rows, columns and the run starts of the nonzero entries of ``M`` (cached by pattern)."""
+def _pattern_of(M: sp.csc_matrix) -> tuple[np.ndarray, np.ndarray, _Lines, _Lines]:
+    """Rows and columns of the nonzero entries of ``M`` and their lines (cached by pattern)."""
+    nz = M.data != 0
     key = (M.shape, zlib.crc32(M.indices), zlib.crc32(M.indptr), zlib.crc32(nz))
     hit = _PATTERNS.get(key)
     if hit is not None:
         return hit
-    col_of = np.repeat(np.arange(M.shape[1]), np.diff(M.indptr))
-    rows, cols = M.indices[nz], col_of[nz]
-    col_starts, col_ids = _starts(cols)
-    row_order = np.argsort(rows, kind="stable")
-    row_starts, row_ids = _starts(rows[row_order])
-    out = (rows, cols, col_starts, col_ids, row_order, row_starts, row_ids)
-    _PATTERNS.put(key, out, sum(a.nbytes for a in out))
+    rows, cols = csc_entries(M, nonzero=True)
+    out = (rows, cols, _Lines(cols, M.shape[1]), _Lines(rows, M.shape[0]))
+    _PATTERNS.put(key, out, rows.nbytes + cols.nbytes + out[2].nbytes() + out[3].nbytes())
     return out
+
+
+class _Lines:
+    """The entries of every line (row or column) of a sparse pattern, for their log ranges.
+
+    ``line`` labels each entry with its line (``size`` lines).  Short lines are read as a
+    padded ``(width, size)`` table of entry positions (the pad an appended ±inf), so a
+    range is one gather and ``width - 1`` elementwise minima; a pattern with a long line
+    (padding over 4x its entries) uses ``reduceat`` over the entries sorted by line.
+    """
+
+    def __init__(self, line: np.ndarray, size: int) -> None:
+        in_order = line.size < 2 or bool((line[1:] >= line[:-1]).all())  # CSC's columns
+        order = np.arange(line.size) if in_order else np.argsort(line, kind="stable")
+        sorted_line = line[order]
+        count = np.bincount(line, minlength=size)
+        width = int(count.max(initial=0))
+        self.size, self.padded = size, width * size <= 4 * line.size + 64
+        if self.padded:
+            first = np.cumsum(count) - count  # each line's first position in sorted order
+            self.table = np.full((width, size), line.size)
+            self.table[np.arange(line.size) - first[sorted_line], sorted_line] = order
+        else:
+            self.order = order
+            self.starts, self.ids = _starts(sorted_line)
+
+    def nbytes(self) -> int:
+        """Return the bytes of the index arrays held."""
+        return sum(a.nbytes for a in vars(self).values() if isinstance(a, np.ndarray))
+
+    def ranges(self, log: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per-line (min, max) of ``log`` (one value per entry); (+inf, -inf) on empty lines."""
+        if not self.padded:
+            return _reduce(log[self.order], self.starts, self.ids, self.size)
+        if not self.table.shape[0]:
+            return np.full(self.size, np.inf), np.full(self.size, -np.inf)
+        lo = np.minimum.reduce(np.append(log, np.inf)[self.table], axis=0)
+        hi = np.maximum.reduce(np.append(log, -np.inf)[self.table], axis=0)
+        return lo, hi
 
 
 class _LogMagnitudes:
     """log2 magnitudes of a sparse matrix's nonzero entries, rescaled in place.
 
     All factors are powers of two, so a sweep adds integer exponents to the entries'
-    logarithms; rows are reduced through a row-sorted copy of the pattern.
+    logarithms; a line's range is read through the pattern's :class:`_Lines`.
     """
 
     def __init__(self, M: sp.csc_matrix) -> None:
-        nz = M.data != 0
-        self.log = np.log2(np.abs(M.data[nz]))
+        self.log = _log_entries(M)
         self.shape = M.shape
-        (self.rows, self.cols, self._col_starts, self._col_ids, self._row_order,
-         self._row_starts, self._row_ids) = _pattern_of(M, nz)  # fmt: skip
+        self.rows, self.cols, self._columns, self._row_lines = _pattern_of(M)
 
     def scale(self, row_exp: np.ndarray, col_exp: np.ndarray) -> None:
         self.log += row_exp[self.rows] + col_exp[self.cols]
 
     def column_range(self) -> tuple[np.ndarray, np.ndarray]:
-        return _reduce(self.log, self._col_starts, self._col_ids, self.shape[1])
+        return self._columns.ranges(self.log)
 
     def row_range(self) -> tuple[np.ndarray, np.ndarray]:
-        return _reduce(self.log[self._row_order], self._row_starts, self._row_ids, self.shape[0])
+        return self._row_lines.ranges(self.log)
 
 
 def _check_qp(qp: Any, name: str = "qp") -> None:
@@ -359,9 +394,13 @@ def _power_of_two(value: float) -> float:
 
 def _scaled(M: sp.csc_matrix, row_exp: np.ndarray, col_exp: np.ndarray) -> sp.csc_matrix:
     """``diag(2^row_exp) M diag(2^col_exp)`` with ``M``'s pattern (exact, zeros kept)."""
-    col_of = np.repeat(np.arange(M.shape[1]), np.diff(M.indptr))
-    exp = (row_exp[M.indices] + col_exp[col_of]).astype(np.int64)
-    return sp.csc_matrix((np.ldexp(M.data, exp), M.indices, M.indptr), shape=M.shape)
+    data = _scaled_data(M.data, *csc_entries(M), row_exp, col_exp)
+    return sp.csc_matrix((data, M.indices, M.indptr), shape=M.shape)
+
+
+def _scaled_data(data, rows, cols, row_exp: np.ndarray, col_exp: np.ndarray) -> np.ndarray:
+    """Entries ``data`` at ``(rows, cols)`` times ``2^(row_exp + col_exp)`` (exact)."""
+    return np.ldexp(data, (row_exp[rows] + col_exp[cols]).astype(np.int64))
 
 
 def _grouped(lo: np.ndarray, hi: np.ndarray, groups: list[np.ndarray]):
@@ -622,47 +661,12 @@ def unit_balance(
         if not (dd.any() or dk.any()):
             break
     d = np.exp2(d_exp)
-    hessian = np.ldexp(P.data, (d_exp[pat.p_all_rows] + d_exp[pat.p_all_cols]).astype(np.int64))
+    hessian = _scaled_data(P.data, pat.p_all_rows, pat.p_all_cols, d_exp, d_exp)
     return Balance(
         d=d, e=np.exp2(k_exp[: A.shape[0]]), f=np.exp2(k_exp[A.shape[0]:]),
         cost=_cost_factor(hessian, d * q),
         has_hessian=bool(np.abs(P.data).max(initial=0.0) > _TINY),
     )  # fmt: skip
-
-
-class _Lines:
-    """The entries of every line (row or column) of a sparse pattern, for their log ranges.
-
-    ``line`` labels each entry with its line (``size`` lines).  Short lines are read as a
-    padded ``(width, size)`` table of entry positions (the pad an appended ±inf), so a
-    range is one gather and ``width - 1`` elementwise minima; a pattern with a long line
-    (padding over 4x its entries) uses ``reduceat`` over the entries sorted by line.
-    """
-
-    def __init__(self, line: np.ndarray, size: int) -> None:
-        in_order = line.size < 2 or bool((line[1:] >= line[:-1]).all())  # CSC's columns
-        order = np.arange(line.size) if in_order else np.argsort(line, kind="stable")
-        sorted_line = line[order]
-        count = np.bincount(line, minlength=size)
-        width = int(count.max(initial=0))
-        self.size, self.padded = size, width * size <= 4 * line.size + 64
-        if self.padded:
-            first = np.cumsum(count) - count  # each line's first position in sorted order
-            self.table = np.full((width, size), line.size)
-            self.table[np.arange(line.size) - first[sorted_line], sorted_line] = order
-        else:
-            self.order = order
-            self.starts, self.ids = _starts(sorted_line)
-
-    def ranges(self, log: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Per-line (min, max) of ``log`` (one value per entry); (+inf, -inf) on empty lines."""
-        if not self.padded:
-            return _reduce(log[self.order], self.starts, self.ids, self.size)
-        if not self.table.shape[0]:
-            return np.full(self.size, np.inf), np.full(self.size, -np.inf)
-        lo = np.minimum.reduce(np.append(log, np.inf)[self.table], axis=0)
-        hi = np.maximum.reduce(np.append(log, -np.inf)[self.table], axis=0)
-        return lo, hi
 
 
 @dataclass(frozen=True, eq=False)
@@ -692,11 +696,10 @@ class _BalancePattern:
 
     def nbytes(self) -> int:
         """Return the bytes of the arrays held (what the cache counts)."""
-        arrays = [v for v in vars(self).values() if isinstance(v, np.ndarray)]
-        for lines in (self.k_columns, self.k_row_lines, self.p_columns):
-            if lines is not None:
-                arrays += [v for v in vars(lines).values() if isinstance(v, np.ndarray)]
-        return sum(a.nbytes for a in arrays)
+        lines = (self.k_columns, self.k_row_lines, self.p_columns)
+        return sum(v.nbytes for v in vars(self).values() if isinstance(v, np.ndarray)) + sum(
+            x.nbytes() for x in lines if x is not None
+        )
 
 
 _BALANCE_PATTERNS = _BoundedCache(_MAX_PATTERNS, PATTERN_CACHE_BYTES)
@@ -705,15 +708,6 @@ _BALANCE_PATTERNS = _BoundedCache(_MAX_PATTERNS, PATTERN_CACHE_BYTES)
 def _log_entries(M: sp.csc_matrix) -> np.ndarray:
     """log2 magnitudes of ``M``'s nonzero entries, in its storage order."""
     return np.log2(np.abs(M.data[M.data != 0]))
-
-
-def _entries(M: sp.csc_matrix, nonzero: bool = True) -> tuple[np.ndarray, np.ndarray]:
-    """Rows and columns of ``M``'s (nonzero) stored entries, in its storage order."""
-    cols = np.repeat(np.arange(M.shape[1]), np.diff(M.indptr))
-    if not nonzero:
-        return M.indices, cols
-    nz = M.data != 0
-    return M.indices[nz], cols[nz]
 
 
 def _balance_pattern(P, A, G, groups: Any) -> _BalancePattern:
@@ -733,11 +727,11 @@ def _balance_pattern(P, A, G, groups: Any) -> _BalancePattern:
 def _build_balance_pattern(P, A, G, groups: list[np.ndarray]) -> _BalancePattern:
     """Build the index tables of :class:`_BalancePattern` (no values are read but zeros)."""
     n = P.shape[0]
-    a_rows, a_cols = _entries(A)
-    g_rows, g_cols = _entries(G)
+    a_rows, a_cols = csc_entries(A, nonzero=True)
+    g_rows, g_cols = csc_entries(G, nonzero=True)
     k_rows = np.concatenate([a_rows, g_rows + A.shape[0]])
     k_cols = np.concatenate([a_cols, g_cols])
-    p_rows, p_cols = _entries(P)
+    p_rows, p_cols = csc_entries(P, nonzero=True)
     free = np.flatnonzero(np.bincount(k_cols, minlength=n) == 0)
     label = np.arange(n) + n * (len(groups) + 1)  # ungrouped columns: a group of their own
     for gid, idx in enumerate(groups):
@@ -749,7 +743,7 @@ def _build_balance_pattern(P, A, G, groups: list[np.ndarray]) -> _BalancePattern
     group_of[group_order] = np.repeat(np.arange(group_starts.size), np.diff(np.r_[group_starts, n]))
     return _BalancePattern(
         k_rows, k_cols, _Lines(k_cols, n), _Lines(k_rows, A.shape[0] + G.shape[0]),
-        p_rows, p_cols, _Lines(p_cols, n) if free.size else None, *_entries(P, nonzero=False),
+        p_rows, p_cols, _Lines(p_cols, n) if free.size else None, *csc_entries(P),
         free, group_of, group_order, group_starts,
     )  # fmt: skip
 

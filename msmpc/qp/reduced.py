@@ -41,6 +41,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from ..errors import ValidationError
+from ._csc import csc_entries
 from .assembly import TreeQP
 from .condensed import (
     LazyMultipliers,
@@ -398,8 +399,7 @@ def _eliminated(n: int, x_vars: np.ndarray, observed: np.ndarray) -> np.ndarray:
 def _entries(mat) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(row, col, value)`` of every stored entry of a sparse matrix (CSC read directly)."""
     if sp.issparse(mat) and mat.format == "csc":
-        col = np.repeat(np.arange(mat.shape[1]), np.diff(mat.indptr))
-        return mat.indices, col, mat.data
+        return *csc_entries(mat), mat.data
     coo = mat.tocoo()
     return coo.row, coo.col, coo.data
 
