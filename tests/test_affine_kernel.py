@@ -67,6 +67,15 @@ def _twin_loops(prob, plant, x0, steps, *, resets=1, perturb=None, **kw):
     return fast, general, out
 
 
+def _stepped(prob, plant, x0, steps, **kw):
+    """A controller after ``steps`` closed-loop steps from ``x0`` (its kernels built)."""
+    ctrl = msmpc.MPC(prob, **kw)
+    x = np.array(x0, dtype=float)
+    for _ in range(steps):
+        x = plant[0] @ x + plant[1] @ ctrl.step(x)
+    return ctrl, x
+
+
 def _assert_twins(fast, general, out):
     assert _x_kernels(fast) or _data_kernel_keys(fast)  # the fast controller had kernels to run on
     for (u_f, plan_f), (u_g, plan_g) in zip(out["fast"], out["general"], strict=True):
@@ -162,10 +171,7 @@ def test_unusual_or_bad_states_take_the_validating_path():
 
 def test_certificate_tolerance_is_read_at_every_step():
     prob, plant = _spring_mass()
-    ctrl = msmpc.MPC(prob)
-    x = np.array([1.8, 0.0])
-    for _ in range(3):
-        x = plant[0] @ x + plant[1] @ ctrl.step(x)
+    ctrl, x = _stepped(prob, plant, [1.8, 0.0], 3)
     kernel = next(iter(_x_kernels(ctrl).values()))
     assert isinstance(kernel, AffineKernel)
     assert kernel.run(np.append(x, 1.0), tol=-1.0) is None  # nothing passes a negative tolerance
@@ -262,3 +268,78 @@ def test_data_kernel_never_accepts_what_the_general_path_rejects():
         ctrl.step(x, x_ref=ref, bounds={"u_max": np.full(1, np.inf)})
     u = ctrl.step(x, x_ref=ref, bounds={"u_max": np.full(1, 0.5)})  # and it still works
     assert abs(u[0]) <= 0.5
+
+
+def _saturated(N=20):
+    """A double integrator pushed far: its input bound is active over the whole horizon."""
+    sys_ = msmpc.LinearSystem([[0.0, 1.0], [0.0, 0.0]], [[0.0], [1.0]]).discretize(0.05, "zoh")
+    prob = msmpc.MultiStageProblem(
+        systems=[sys_], horizon=N, stage_cost=msmpc.QuadraticCost(Q=np.diag([10.0, 1.0]),
+        R=[[0.1]]), terminal_cost=msmpc.QuadraticCost(Q=np.diag([10.0, 1.0])),
+        u_min=-0.5, u_max=0.5, x_ref=[5.0, 0.0],
+    )  # fmt: skip
+    return prob, (sys_.A, sys_.B)
+
+
+def test_shift_keeps_daqps_working_set_after_a_short_solve():
+    from msmpc.solvers.daqp_backend import KEEP_ITERATIONS
+
+    prob, plant = _saturated()
+    fast, general, out = _twin_loops(prob, plant, [0.0, 0.0], 40)
+    _assert_twins(fast, general, out)  # the kernel keeps exactly when the general path does
+    saturated = [r.iterations for r, (u, _) in zip(fast.records, out["fast"][-40:], strict=True)
+                 if u[0] == 0.5]  # fmt: skip
+    assert len(saturated) >= 8 and max(saturated[2:]) == 1  # kept: no stage to add back
+    ws = fast._daqp
+    assert ws.keeps(ws.last_active[0]) == (ws.last_iterations <= KEEP_ITERATIONS)
+    x = np.array([0.0, 0.0])
+    for k in range(40):  # every step is the optimum: a cold solve of the same QP agrees
+        u = out["fast"][k][0]
+        cold = msmpc.solve(prob, x, solver="piqp").u[0, 0]
+        np.testing.assert_allclose(u, cold, atol=1e-7)
+        x = plant[0] @ x + plant[1] @ u
+
+
+def test_the_keep_rule_and_a_moved_working_set():
+    prob, plant = _saturated()
+    ctrl, _ = _stepped(prob, plant, [0.0, 0.0], 5)
+    ws = ctrl._daqp
+    cq, lam = ws.last_active
+    ws.record(cq, lam, 3)
+    assert not ws.keeps(cq)  # a long solve: the shifted start
+    ws.record(cq, lam, 1)
+    assert ws.keeps(cq) and ws.kept_sense() is None  # DAQP holds the set as it left it
+    ws.model_moved = True
+    flags = ws.kept_sense()
+    np.testing.assert_array_equal(flags, np.where(lam < 0, 3, np.where(lam > 0, 1, 0)))
+    assert np.count_nonzero(flags) == np.count_nonzero(lam) > 0
+
+
+def test_an_uncertified_kernel_run_leaves_the_next_solve_as_it_would_have_been():
+    prob, plant = _saturated()
+    ctrls = [msmpc.MPC(prob), msmpc.MPC(prob)]
+    xs = [np.array([0.0, 0.0]), np.array([0.0, 0.0])]
+    for k in range(12):
+        if k >= 3:  # on one controller, a kernel run that is not taken moves DAQP's set
+            kernel = next(iter(_x_kernels(ctrls[0]).values()))
+            assert kernel.run(np.append(xs[0] + [0.3, -0.2], 1.0), tol=-1.0) is None
+            assert ctrls[0]._daqp.model_moved
+        us = [c.step(x) for c, x in zip(ctrls, xs, strict=True)]
+        np.testing.assert_allclose(us[0], us[1], rtol=0, atol=1e-12)
+        assert ctrls[0].records[-1].iterations == ctrls[1].records[-1].iterations
+        xs = [plant[0] @ x + plant[1] @ u for x, u in zip(xs, us, strict=True)]
+
+
+def test_clip_input_equals_the_numpy_clip_and_keeps_inside_inputs():
+    prob, plant = _spring_mass()
+    ctrl, _ = _stepped(prob, plant, [1.8, 0.0], 3)
+    kernel = next(iter(_x_kernels(ctrl).values()))
+    rng = np.random.default_rng(3)
+    values = np.concatenate([rng.uniform(-3, 3, 40), [2.0, -2.0, 2.0 + 1e-15, -2.0 - 1e-15,
+                                                      -0.0, np.inf, -np.inf]])  # fmt: skip
+    for v in values:
+        u = np.array([v])
+        expected = np.minimum(np.maximum(u, kernel.u_min), kernel.u_max)
+        out = kernel.clip_input(u)
+        assert out is u  # in place: the step's input
+        assert np.array_equal(out, expected) and np.signbit(out) == np.signbit(expected)

@@ -3,6 +3,7 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -124,7 +125,14 @@ def test_reproduce_all_fast_writes_report(tmp_path):
     ):
         assert needle in report
     assert (out / "json" / "closed-loop.json").exists()
-    assert len(list((out / "figures").glob("*.png"))) == 13
+    # every study names the figures it drew; those are the files, each a PNG and a PDF
+    studies = [json.loads(f.read_text()) for f in sorted((out / "json").glob("*.json"))]
+    named = {Path(path).name for study in studies for path in study["figures"]}
+    assert all(study["figures"] for study in studies) and len(studies) == 9
+    assert named == {f.name for f in (out / "figures").iterdir()}
+    assert {Path(n).stem for n in named if n.endswith(".png")} == {
+        Path(n).stem for n in named if n.endswith(".pdf")
+    }
 
 
 def test_reproduce_all_subset_writes_each_study_and_resumes(tmp_path):

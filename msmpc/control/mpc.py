@@ -625,11 +625,7 @@ def _kernel_input(kernel: Any, result: tuple) -> np.ndarray:
     """Return a kernel step's first input (certified within tol: its rounding clipped)."""
     w, inside = result[0], result[-1]
     u = w[kernel.first_input]
-    if not inside:
-        u_min, u_max = kernel.input_bounds()
-        np.maximum(u, u_min, out=u)
-        np.minimum(u, u_max, out=u)
-    return u
+    return u if inside else kernel.clip_input(u)
 
 
 def _first_input(last: LastStep) -> np.ndarray:

@@ -7,8 +7,9 @@ reduced to what must happen, on buffers allocated once:
 1. the condensed vectors ``[f; lower; upper] = offset + gain p`` (one product, the exact
    affine map of :func:`~msmpc.solvers.affine_data`; ``p`` is ``x`` or ``(x, u_prev)``,
    passed with a trailing 1 that multiplies the offset);
-2. the warm start: the last solve's working set shifted by one stage
-   (:func:`~msmpc.qp.condensed.shift_map`, the same start as ``warm_start="shift"``);
+2. the warm start of ``warm_start="shift"``: the last solve's working set shifted by one
+   stage (:func:`~msmpc.qp.condensed.shift_map`), or DAQP's own kept as it is after a short
+   solve of the same QP (:data:`~msmpc.solvers.daqp_backend.KEEP_ITERATIONS`);
 3. ``daqp.Model.update`` + ``solve`` (DAQP keeps pointers to the buffers; nothing is copied);
 4. the certificate in absolute terms: every simple bound and row of the condensed QP —
    every hard bound and row of the sparse QP — holds within ``tol``:
@@ -17,7 +18,8 @@ reduced to what must happen, on buffers allocated once:
 
 Anything else — a DAQP flag other than optimal, a violation above ``tol``, a NaN — returns
 ``None`` and the controller takes its general path for the step, which solves the same QP
-again from the same warm start and applies the usual verdicts (a cold retry, the relative
+again from the same warm start (a working set this run moved is passed explicitly) and
+applies the usual verdicts (a cold retry, the relative
 judgement, PIQP's verdict, ``on_infeasible``).  So the kernel changes the time of a step,
 never its answer: the applied input, the records and :attr:`~msmpc.control.MPC.last_plan` are
 those of the general path (tested side by side).
@@ -124,6 +126,7 @@ class AffineKernel:
         slack = data.qp.index.slack
         self.slack_w = cq.group[slack] if slack.size else None
         self.u_min, self.u_max = np.array(u_min, dtype=float), np.array(u_max, dtype=float)
+        self._input_box = list(zip(self.u_min.tolist(), self.u_max.tolist(), strict=True))
         self.moving_bounds = moving_bounds
 
     def input_bounds(self) -> tuple[np.ndarray, np.ndarray]:
@@ -131,6 +134,22 @@ class AffineKernel:
         if not self.moving_bounds:
             return self.u_min, self.u_max
         return self.lower[self.first_input], self.upper[self.first_input]
+
+    def clip_input(self, u: np.ndarray) -> np.ndarray:
+        """Clip a certified first input onto the stage-0 input bounds (in place), return it.
+
+        The certificate admits ``tol`` of rounding; the plant never gets more.  With fixed
+        bounds, an input inside them is returned as it is (a clip would not change it): a
+        few Python comparisons instead of two NumPy calls.
+        """
+        if not self.moving_bounds and all(
+            lo <= v <= hi for v, (lo, hi) in zip(u.tolist(), self._input_box, strict=True)
+        ):
+            return u
+        u_min, u_max = self.input_bounds()
+        np.maximum(u, u_min, out=u)
+        np.minimum(u, u_max, out=u)
+        return u
 
     def bounds_at(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Fresh ``(lower, upper)`` of the condensed QP for ``p = [x, (u_prev,) 1]``."""
@@ -153,23 +172,25 @@ class AffineKernel:
             return None  # an empty row: the general path raises or softens, naming it
         ws, model = self.workspace, self.entry.model
         last = ws.last_active
-        if last is not None and last[1] is self._clear_lam:
+        kept = None
+        if last is not None and last[1] is self._clear_lam and not ws.model_moved:
             # this kernel solved last with every row strictly inside its bounds, so nothing
             # was active: the shifted working set is DAQP's own (empty) one, kept as it is
             model.update(f=self.f, bupper=self.upper, blower=self.lower)
+        elif ws.keeps(self.condensed) and (kept := ws.kept_sense()) is None:
+            model.update(f=self.f, bupper=self.upper, blower=self.lower)
         else:
-            sense = self._shifted_sense(last)
+            sense = self._shifted_sense(last) if kept is None else kept
             model.update(f=self.f, bupper=self.upper, blower=self.lower, sense=sense)
         t1 = time.perf_counter()
         w, _, flag, info = model.solve()
         t2 = time.perf_counter()
-        if flag < 1:
-            return None
-        worst = self._excess_of(w)
+        worst = self._excess_of(w) if flag >= 1 else np.nan
         if not worst <= tol:  # NaN fails too
+            ws.model_moved = True  # the general path starts this solve again as it began
             return None
         lam = info["lam"]
-        ws.last_active = (self.condensed, lam)
+        ws.record(self.condensed, lam, info["iterations"])
         ws.n_updates += 1
         # an active row has no slack; every row 1e-7 inside its bounds: none was active
         self._clear_lam = lam if worst < -CLEAR else None

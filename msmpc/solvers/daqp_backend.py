@@ -6,8 +6,12 @@ only writes the linear term and the bounds (``Model.update``).  The working set 
 solve is the warm start: kept as it is (``warm_start="keep"``, DAQP's own reuse), shifted by
 one stage for the next step of a receding or shrinking controller (``"shift"``: the
 constraint of stage k starts as the last step's constraint of stage k + 1), or dropped
-(``"cold"``).  A warm start changes the work, never the answer: a start DAQP rejects, or a
-warm solve that does not end optimal, is solved again cold.
+(``"cold"``).  ``"shift"`` keeps DAQP's own working set instead when the same QP is solved
+again after a solve that took at most :data:`KEEP_ITERATIONS` iterations: its start was
+nearly right (the active set barely moves, as along a saturated input), and a kept set
+keeps DAQP's factorisation of it too, where a shifted one is factorised anew.  A warm start
+changes the work, never the answer: a start DAQP rejects, or a warm solve that does not
+end optimal, is solved again cold.
 
 Answers are :class:`CondensedSolution` objects — a :class:`~msmpc.solvers.QPSolution` of the
 sparse QP whose ``z, y, lam, mu`` are recovered on first use — and are certified in the
@@ -28,6 +32,7 @@ from ..qp.assembly import TreeQP
 from ..qp.condensed import CondensedQP, LazyMultipliers, condense_qp, shift_map
 
 __all__ = [
+    "KEEP_ITERATIONS",
     "WARM_STARTS",
     "AffineData",
     "CondensedSolution",
@@ -38,6 +43,16 @@ __all__ = [
 ]
 
 WARM_STARTS = ("keep", "shift", "cold")
+
+#: Most iterations of the last solve of a QP after which a ``"shift"`` start of the same QP
+#: keeps DAQP's working set (module docstring).  Measured with
+#: ``benchmarks/small_problems.py`` (2026-12-24): TinyMPC's cart-pole, whose input bounds
+#: are active over the whole horizon for most of its loop, 14.3 -> 10.1 us a step (a shifted
+#: start drops the last stage's bound, which DAQP then adds back: 2 iterations); the other
+#: small problems and the oscillating masses' trees unchanged within noise (1: the
+#: cart-pole never leaves the shifted start; always keeping: the trees take 1.5-1.8x the
+#: iterations).
+KEEP_ITERATIONS = 2
 
 #: DAQP exit flags (``daqp.solve``) in msmpc's status words.
 _DAQP_STATUS = {1: "optimal", 2: "optimal", -1: "infeasible", -3: "unbounded", -4: "max_iter"}
@@ -276,6 +291,10 @@ class DAQPWorkspace:
         self._entries: dict[tuple[int, int, int], ModelEntry] = {}
         #: ``(condensed QP, multipliers)`` of the last optimal solve: the shifted warm start.
         self.last_active: tuple[CondensedQP, np.ndarray] | None = None
+        #: DAQP iterations of that solve (the keep rule of ``"shift"``).
+        self.last_iterations = 0
+        #: A solve after it (an uncertified kernel run) moved its model's working set.
+        self.model_moved = False
         self._signs: dict[int, np.ndarray] = {}
         self.n_setups = 0
         self.n_updates = 0
@@ -305,6 +324,29 @@ class DAQPWorkspace:
     def forget_warm_start(self) -> None:
         """Drop the working set kept from the last solve (the next solve starts cold)."""
         self.last_active = None
+
+    def keeps(self, cq: CondensedQP) -> bool:
+        """Whether a ``"shift"`` start of ``cq`` keeps DAQP's working set (module docstring)."""
+        last = self.last_active
+        return last is not None and last[0] is cq and self.last_iterations <= KEEP_ITERATIONS
+
+    def kept_sense(self) -> np.ndarray | None:
+        """Return the kept working set's flags: None while DAQP's model holds it as it was.
+
+        After :attr:`model_moved` (a solve whose answer was not taken), the last answer's
+        set is passed explicitly (its multipliers' signs), so the next solve starts where
+        it would have.
+        """
+        if not self.model_moved or self.last_active is None:
+            return None
+        lam = self.last_active[1]
+        return np.sign(lam).astype(np.int32) & (ACTIVE | LOWER)
+
+    def record(self, cq: CondensedQP, lam: np.ndarray | None, iterations: int) -> None:
+        """Note the last solve: its QP and multipliers (None: not optimal), its iterations."""
+        self.last_active = None if lam is None else (cq, lam)
+        self.last_iterations = iterations
+        self.model_moved = False
 
     def solve(self, qp: TreeQP, b: np.ndarray, *, warm_start: str = "keep") -> CondensedSolution:
         """Solve ``qp`` with right-hand side ``b`` on the condensed path.
@@ -368,7 +410,7 @@ class DAQPWorkspace:
         lam = info["lam"]
         status = _DAQP_STATUS.get(flag, "failed")
         text = FLAG_TEXT.get(flag) or f"DAQP exitflag {flag}"
-        self.last_active = (cq, lam) if flag >= 1 else None
+        self.record(cq, lam if flag >= 1 else None, iterations)
         nw = cq.n_variables
         return CondensedSolution(
             w, lam[:nw], lam[nw:], cq, qp, rhs, lower, upper, status, text,
@@ -407,8 +449,10 @@ class DAQPWorkspace:
         old, lam = self.last_active
         if warm_start == "keep":
             if old is cq:
-                return None
+                return self.kept_sense()
             return np.zeros(m, dtype=np.int32)
+        if self.keeps(cq):
+            return self.kept_sense()
         signs = self._signs.get(lam.size)
         if signs is None:  # one buffer per size; its last entry stays 0 (no predecessor)
             signs = self._signs[lam.size] = np.zeros(lam.size + 1)
