@@ -336,10 +336,28 @@ def test_clip_input_equals_the_numpy_clip_and_keeps_inside_inputs():
     kernel = next(iter(_x_kernels(ctrl).values()))
     rng = np.random.default_rng(3)
     values = np.concatenate([rng.uniform(-3, 3, 40), [2.0, -2.0, 2.0 + 1e-15, -2.0 - 1e-15,
-                                                      -0.0, np.inf, -np.inf]])  # fmt: skip
+                                                      -0.0, np.inf, -np.inf, np.nan]])  # fmt: skip
     for v in values:
         u = np.array([v])
         expected = np.minimum(np.maximum(u, kernel.u_min), kernel.u_max)
         out = kernel.clip_input(u)
         assert out is u  # in place: the step's input
-        assert np.array_equal(out, expected) and np.signbit(out) == np.signbit(expected)
+        assert np.array_equal(out, expected, equal_nan=True)
+        assert np.signbit(out) == np.signbit(expected)
+
+
+def test_fixed_bounds_go_to_daqp_once_and_again_after_another_solve():
+    prob, plant = _saturated()
+    fast, twin = msmpc.MPC(prob), msmpc.MPC(prob)
+    x = np.array([0.0, 0.0])
+    for k in range(12):
+        _drop_kernels(twin)  # the twin's every step on the general path
+        # a list takes the validating general path on the fast controller too (step 6)
+        u = fast.step(list(x) if k == 6 else x)
+        np.testing.assert_array_equal(u, twin.step(x))  # bit for bit
+        assert fast.records[-1].iterations == twin.records[-1].iterations
+        kernel = _x_kernels(fast).get((prob.horizon, False))
+        if kernel is not None:
+            assert kernel.fixed_bounds  # input bounds only: no parameter moves them
+            assert kernel.entry.bounds_from is (None if k == 6 else kernel) or k < 1
+        x = plant[0] @ x + plant[1] @ u

@@ -10,7 +10,9 @@ reduced to what must happen, on buffers allocated once:
 2. the warm start of ``warm_start="shift"``: the last solve's working set shifted by one
    stage (:func:`~msmpc.qp.condensed.shift_map`), or DAQP's own kept as it is after a short
    solve of the same QP (:data:`~msmpc.solvers.daqp_backend.KEEP_ITERATIONS`);
-3. ``daqp.Model.update`` + ``solve`` (DAQP keeps pointers to the buffers; nothing is copied);
+3. ``daqp.Model.update`` + ``solve`` (DAQP keeps pointers to the buffers; nothing is copied;
+   bounds that no parameter moves are passed once, and again after another solve of the
+   model);
 4. the certificate in absolute terms: every simple bound and row of the condensed QP —
    every hard bound and row of the sparse QP — holds within ``tol``:
    :math:`\max(Dw - \text{upper},\ \text{lower} - Dw) \le \text{tol}` with
@@ -128,6 +130,9 @@ class AffineKernel:
         self.u_min, self.u_max = np.array(u_min, dtype=float), np.array(u_max, dtype=float)
         self._input_box = list(zip(self.u_min.tolist(), self.u_max.tolist(), strict=True))
         self.moving_bounds = moving_bounds
+        # bounds that no parameter moves go to DAQP once: it keeps reading these buffers,
+        # which every run rewrites with the same values (the affine map's offset)
+        self.fixed_bounds = not moving_bounds and not data.gain[nw:].any()
 
     def input_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Stage-0 input bounds of the last run (the step's own when the bounds move)."""
@@ -139,16 +144,17 @@ class AffineKernel:
         """Clip a certified first input onto the stage-0 input bounds (in place), return it.
 
         The certificate admits ``tol`` of rounding; the plant never gets more.  With fixed
-        bounds, an input inside them is returned as it is (a clip would not change it): a
-        few Python comparisons instead of two NumPy calls.
+        bounds the clip is a few Python comparisons, entry by entry (the values of
+        ``np.minimum(np.maximum(u, u_min), u_max)``, tested), instead of two NumPy calls.
         """
-        if not self.moving_bounds and all(
-            lo <= v <= hi for v, (lo, hi) in zip(u.tolist(), self._input_box, strict=True)
-        ):
+        if self.moving_bounds:
+            u_min, u_max = self.input_bounds()
+            np.maximum(u, u_min, out=u)
+            np.minimum(u, u_max, out=u)
             return u
-        u_min, u_max = self.input_bounds()
-        np.maximum(u, u_min, out=u)
-        np.minimum(u, u_max, out=u)
+        for i, (v, (lo, hi)) in enumerate(zip(u.tolist(), self._input_box, strict=True)):
+            if not lo <= v <= hi:
+                u[i] = min(max(v, lo), hi)
         return u
 
     def bounds_at(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -176,12 +182,11 @@ class AffineKernel:
         if last is not None and last[1] is self._clear_lam and not ws.model_moved:
             # this kernel solved last with every row strictly inside its bounds, so nothing
             # was active: the shifted working set is DAQP's own (empty) one, kept as it is
-            model.update(f=self.f, bupper=self.upper, blower=self.lower)
+            self._update(model, None)
         elif ws.keeps(self.condensed) and (kept := ws.kept_sense()) is None:
-            model.update(f=self.f, bupper=self.upper, blower=self.lower)
+            self._update(model, None)
         else:
-            sense = self._shifted_sense(last) if kept is None else kept
-            model.update(f=self.f, bupper=self.upper, blower=self.lower, sense=sense)
+            self._update(model, self._shifted_sense(last) if kept is None else kept)
         t1 = time.perf_counter()
         w, _, flag, info = model.solve()
         t2 = time.perf_counter()
@@ -195,6 +200,21 @@ class AffineKernel:
         # an active row has no slack; every row 1e-7 inside its bounds: none was active
         self._clear_lam = lam if worst < -CLEAR else None
         return w, lam, flag, info["iterations"], t1 - t0, t2 - t1, worst <= 0.0
+
+    def _update(self, model: Any, sense: np.ndarray | None) -> None:
+        """Write the run's data into DAQP's model (the bounds only when they can differ)."""
+        entry = self.entry
+        if self.fixed_bounds and entry.bounds_from is self:
+            if sense is None:
+                model.update(f=self.f)
+            else:
+                model.update(f=self.f, sense=sense)
+            return
+        if sense is None:
+            model.update(f=self.f, bupper=self.upper, blower=self.lower)
+        else:
+            model.update(f=self.f, bupper=self.upper, blower=self.lower, sense=sense)
+        entry.bounds_from = self
 
     def _excess_of(self, w: np.ndarray) -> float:
         """Largest violation of the condensed bounds and rows by ``w`` (absolute)."""

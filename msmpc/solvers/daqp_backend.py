@@ -254,6 +254,9 @@ class ModelEntry:
         self.qp = qp  # keeps the matrices (and so the ids of the cache key) alive
         self.condensed = condensed
         self.model: Any = None
+        #: Who gave the model the bounds it holds (a kernel that passes them once; None: a
+        #: solve of this workspace, which passes them every time).
+        self.bounds_from: Any = None
 
 
 class DAQPWorkspace:
@@ -438,6 +441,7 @@ class DAQPWorkspace:
             entry.model.update(f=f, bupper=upper, blower=lower)
         else:
             entry.model.update(f=f, bupper=upper, blower=lower, sense=sense)
+        entry.bounds_from = None
         self.n_updates += 1
         return 1
 
