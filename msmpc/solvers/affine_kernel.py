@@ -170,7 +170,8 @@ class AffineKernel:
         every bound holds without rounding (nothing to clip).
 
         ``None``: not certified here (see the module docstring); the workspace's warm start
-        is then left as it was, so the general path repeats this solve exactly.
+        is left as it was and the model's working set marked as moved, so the general path
+        starts this solve where it began.
         """
         t0 = time.perf_counter()
         np.dot(p, self.map, out=self.out)
