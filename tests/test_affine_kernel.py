@@ -361,3 +361,20 @@ def test_fixed_bounds_go_to_daqp_once_and_again_after_another_solve():
             assert kernel.fixed_bounds  # input bounds only: no parameter moves them
             assert kernel.entry.bounds_from is (None if k == 6 else kernel) or k < 1
         x = plant[0] @ x + plant[1] @ u
+
+
+def test_a_reset_run_repeats_to_rounding_and_a_new_controller_bit_for_bit():
+    prob, plant = _spring_mass()
+
+    def run(ctrl):
+        x, us = np.array([1.8, 0.0]), []
+        for _ in range(30):
+            us.append(ctrl.step(x).copy())
+            x = plant[0] @ x + plant[1] @ us[-1]
+        return np.array(us)
+
+    ctrl = msmpc.MPC(prob)
+    first = run(ctrl)
+    ctrl.reset()
+    np.testing.assert_allclose(run(ctrl), first, rtol=0, atol=1e-10)
+    np.testing.assert_array_equal(run(msmpc.MPC(prob)), first)
