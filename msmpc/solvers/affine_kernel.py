@@ -178,16 +178,7 @@ class AffineKernel:
         if self.moving_bounds and (self.lower > self.upper).any():
             return None  # an empty row: the general path raises or softens, naming it
         ws, model = self.workspace, self.entry.model
-        last = ws.last_active
-        kept = None
-        if last is not None and last[1] is self._clear_lam and not ws.model_moved:
-            # this kernel solved last with every row strictly inside its bounds, so nothing
-            # was active: the shifted working set is DAQP's own (empty) one, kept as it is
-            self._update(model, None)
-        elif ws.keeps(self.condensed) and (kept := ws.kept_sense()) is None:
-            self._update(model, None)
-        else:
-            self._update(model, self._shifted_sense(last) if kept is None else kept)
+        self._update(model, self._start(ws))
         t1 = time.perf_counter()
         w, _, flag, info = model.solve()
         t2 = time.perf_counter()
@@ -201,6 +192,17 @@ class AffineKernel:
         # an active row has no slack; every row 1e-7 inside its bounds: none was active
         self._clear_lam = lam if worst < -CLEAR else None
         return w, lam, flag, info["iterations"], t1 - t0, t2 - t1, worst <= 0.0
+
+    def _start(self, ws: DAQPWorkspace) -> np.ndarray | None:
+        """DAQP sense flags of the run's warm start (None: DAQP's own working set as it is)."""
+        last = ws.last_active
+        if last is not None and last[1] is self._clear_lam and not ws.model_moved:
+            # this kernel solved last with every row strictly inside its bounds, so nothing
+            # was active: the shifted working set is DAQP's own (empty) one, kept as it is
+            return None
+        if ws.keeps(self.condensed):
+            return ws.kept_sense()
+        return self._shifted_sense(last)
 
     def _update(self, model: Any, sense: np.ndarray | None) -> None:
         """Write the run's data into DAQP's model (the bounds only when they can differ)."""

@@ -342,8 +342,7 @@ class DAQPWorkspace:
         """
         if not self.model_moved or self.last_active is None:
             return None
-        lam = self.last_active[1]
-        return np.sign(lam).astype(np.int32) & (ACTIVE | LOWER)
+        return _sense_flags(np.sign(self.last_active[1]))
 
     def record(self, cq: CondensedQP, lam: np.ndarray | None, iterations: int) -> None:
         """Note the last solve: its QP and multipliers (None: not optimal), its iterations."""
@@ -461,5 +460,12 @@ class DAQPWorkspace:
         if signs is None:  # one buffer per size; its last entry stays 0 (no predecessor)
             signs = self._signs[lam.size] = np.zeros(lam.size + 1)
         np.sign(lam, out=signs[:-1])
-        # sign -1 / 0 / +1 as int32 is ...11 / 0 / 1: "& 3" gives ACTIVE|LOWER, 0, ACTIVE
-        return signs[shift_map(cq, old)].astype(np.int32) & (ACTIVE | LOWER)
+        return _sense_flags(signs[shift_map(cq, old)])
+
+
+def _sense_flags(signs: np.ndarray) -> np.ndarray:
+    """DAQP sense flags of multipliers' signs: ACTIVE | LOWER (-1), 0 (0), ACTIVE (+1).
+
+    A sign -1 / 0 / +1 as int32 is ...11 / 0 / 1, so ``& (ACTIVE | LOWER)`` gives the flags.
+    """
+    return signs.astype(np.int32) & (ACTIVE | LOWER)
