@@ -18,6 +18,36 @@ def test_delayed_tree_sharing():
     np.testing.assert_array_equal(tree.realization, np.repeat(np.arange(4)[:, None], 5, axis=1))
 
 
+def test_same_structure_whatever_the_branching_is_called():
+    delayed = msmpc.ScenarioTree(4, horizon=6, robust_horizon=1)
+    stagewise = msmpc.ScenarioTree.stagewise(4, horizon=6, robust_horizon=1)
+    assert delayed.branching != stagewise.branching
+    assert delayed.same_structure(stagewise) and stagewise.same_structure(delayed)
+    # a second shared stage, other weights, another horizon: other trees
+    assert not msmpc.ScenarioTree(16, 6, 2).same_structure(msmpc.ScenarioTree.stagewise(4, 6, 2))
+    weighted = msmpc.ScenarioTree(4, 6, 1, weights=[0.1, 0.2, 0.3, 0.4])
+    assert not weighted.same_structure(delayed)
+    assert not msmpc.ScenarioTree(4, 7, 1).same_structure(delayed)
+    assert not msmpc.ScenarioTree(4, 6, "full").same_structure(delayed)
+
+
+def test_same_structure_means_the_same_qp():
+    """Problems on two trees of the same structure assemble to the same QP, every tail too."""
+    from conftest import random_problem
+
+    from msmpc.qp import assemble
+
+    problems = [random_problem(3, branching=b)[0] for b in ("delayed", "stagewise")]
+    assert problems[0].tree.same_structure(problems[1].tree)
+    for k in range(6):
+        a, b = (assemble(p.shrink(k)) for p in problems)
+        for name in ("P", "A", "G"):
+            x, y = getattr(a, name), getattr(b, name)
+            assert x.shape == y.shape and (x != y).nnz == 0
+        for name in ("q", "lb", "ub", "h"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+
+
 def test_olmc_and_olsc_trees():
     assert msmpc.ScenarioTree(3, 4, None).is_decoupled
     assert msmpc.ScenarioTree(3, 4, 0).is_decoupled

@@ -138,3 +138,21 @@ def test_olsc_is_one_control_with_relaxed_terminal_velocity():
     assert np.max(np.abs(plan.u - plan.u[:1])) < 1e-7
     assert np.all(np.abs(plan.x[:, -1, 1]) <= 0.3 + 1e-7)
     assert res.objective == pytest.approx(plan.x[:, -1, 0].min(), abs=1e-7)
+
+
+def test_robust_horizon_cases_on_the_same_tree_are_computed_once():
+    from uccd.studies import _rows_of_cases, same_tree_cases
+
+    cases = [(1, "delayed", 30, True), (2, "delayed", 30, True), (1, "stagewise", 30, True),
+             (2, "stagewise", 30, True), (1, "stagewise", 30, False)]  # fmt: skip
+    source = same_tree_cases(cases)
+    # stagewise r = 1 is the delayed r = 1 tree (4 scenarios); stagewise r = 2 has 16
+    assert source == [0, 1, 0, 3, 4]
+    computed = {cases[i]: {"robust_horizon": cases[i][0], "branching": cases[i][1],
+                           "objective": float(i), "time_s": 1.0, "closed_loop_time_s": 2.0}
+                for i in (0, 1, 3, 4)}  # fmt: skip
+    rows = _rows_of_cases(cases, source, computed)
+    assert rows[2]["branching"] == "stagewise" and rows[2]["objective"] == 0.0
+    assert rows[2]["same_tree_as"] == {"robust_horizon": 1, "branching": "delayed"}
+    assert rows[2]["time_s"] == rows[2]["closed_loop_time_s"] == 0.0
+    assert "same_tree_as" not in rows[0] and rows[0]["time_s"] == 1.0

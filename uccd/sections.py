@@ -230,6 +230,13 @@ def _robust_horizon(data: dict[str, Any]) -> list[str]:
         )
     )
     lines.append(f"\nopen-loop objective monotone OLMC → OLSC: {data['open_loop_monotone']}")
+    lines += [
+        f"\nr = {r['robust_horizon']} ({r['branching']}): the tree of r = "
+        f"{r['same_tree_as']['robust_horizon']} ({r['same_tree_as']['branching']}) "
+        "(`msmpc.ScenarioTree.same_structure`: every QP the same), its row computed once"
+        for r in data["rows"]
+        if r.get("same_tree_as")
+    ]
     lines.append(
         "\nopen-loop mu_k: to the digits twice its flat width leaves (two runs may stop "
         "anywhere within ± the width of the designs whose objective the certified solves, "

@@ -423,6 +423,41 @@ def _robust_horizon_row(args: tuple[Any, str, int, bool]) -> dict[str, Any]:
     return row
 
 
+def same_tree_cases(cases: list[tuple[Any, str, int, bool]]) -> list[int]:
+    """Index of the first case each robust-horizon case repeats (its own when none).
+
+    Two cases repeat each other when their MSC-WCR trees have the same structure
+    (:meth:`msmpc.ScenarioTree.same_structure`: then every open-loop and closed-loop QP
+    of the two is the same) and both or neither search the closed loop — a stagewise tree
+    of robust horizon 1 is the delayed one.
+    """
+    trees = [msc_wcr_problem(1.0, nt=nt, robust_horizon=r, branching=b).tree
+             for r, b, nt, _ in cases]  # fmt: skip
+
+    def repeats(j: int, i: int) -> bool:
+        return cases[j][2:] == cases[i][2:] and trees[j].same_structure(trees[i])
+
+    return [next(j for j in range(i + 1) if repeats(j, i)) for i in range(len(cases))]
+
+
+def _rows_of_cases(cases: list, source: list[int], computed: dict) -> list[dict[str, Any]]:
+    """Every case's row; a repeated case's is its first case's, named as asked, no time."""
+    rows = []
+    for i, j in enumerate(source):
+        row = dict(computed[cases[j]])
+        if j != i:
+            first = cases[j]
+            row.update(
+                branching=cases[i][1],
+                time_s=0.0,
+                same_tree_as={"robust_horizon": first[0], "branching": first[1]},
+            )
+            if row.get("closed_loop_time_s") is not None:
+                row["closed_loop_time_s"] = 0.0
+        rows.append(row)
+    return rows
+
+
 #: A robust-horizon case with its closed-loop search costs about this many open-loop-only
 #: cases (the ETA's weights): measured 2026-12-22 with 2 workers and the lattice search,
 #: 43–97 s against 3.9–4.0 s.
@@ -552,15 +587,18 @@ def study_robust_horizon(
     cases = [(r, "delayed", nt, r not in (None, 0)) for r in rs]
     cases += [(1, "stagewise", nt, True), (2, "stagewise", nt, not fast)]
     t0 = time.perf_counter()
-    rows = _run_cases(
+    source = same_tree_cases(cases)
+    distinct = [case for i, case in enumerate(cases) if source[i] == i]
+    computed = _run_cases(
         _robust_horizon_row,
-        cases,
+        distinct,
         workers,
         scheduler,
         progress,
         "[robust-horizon]",
-        weights=[CLOSED_LOOP_CASE_COST if closed else 1.0 for *_, closed in cases],
+        weights=[CLOSED_LOOP_CASE_COST if closed else 1.0 for *_, closed in distinct],
     )
+    rows = _rows_of_cases(cases, source, dict(zip(distinct, computed, strict=True)))
     delayed = [row for row in rows if row["branching"] == "delayed"]
     open_objs = [row["objective"] for row in delayed]
     monotone = all(b <= a + 1e-6 for a, b in itertools.pairwise(open_objs))

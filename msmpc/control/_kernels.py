@@ -43,11 +43,10 @@ _ONE = np.ones(1)
 def x_parameters(kernel: AffineKernel, x: np.ndarray, u_prev: Any) -> np.ndarray:
     """Return ``[x, (u_prev,) 1]``, the x-only kernel's parameters (also the step's record)."""
     nx = x.size
-    p = np.empty(kernel.n_parameters + 1)
+    p = kernel.parameter_template.copy()  # its last entry is the 1
     p[:nx] = x
     if u_prev is not None:
         p[nx:-1] = u_prev
-    p[-1] = 1.0
     return p
 
 

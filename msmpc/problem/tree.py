@@ -228,6 +228,27 @@ class ScenarioTree:
             raise ValidationError(f"stage must lie in [0, {self.horizon}], got {stage}")
         return self._groups[stage]  # type: ignore[attr-defined]
 
+    def same_structure(self, other: ScenarioTree) -> bool:
+        """Whether ``other`` states the same tree, whatever its branching is called.
+
+        Same scenarios, stages, weights, realisations and shared groups at every stage — so
+        every problem built on either tree from the same data is the same QP.  A delayed and
+        a stagewise tree with one shared stage are: a stagewise tree of robust horizon 1 and
+        ``b`` branches is the delayed tree of ``b`` scenarios that share their first control.
+
+        Parameters
+        ----------
+        other : ScenarioTree
+            The tree to compare with.
+        """
+        return (
+            self.n_scenarios == other.n_scenarios
+            and self.horizon == other.horizon
+            and np.array_equal(self.weights, other.weights)
+            and np.array_equal(self.realization, other.realization)
+            and all(self.groups(k) == other.groups(k) for k in range(self.horizon + 1))
+        )
+
     def shares(self, stage: int, s: int, t: int) -> bool:
         """Whether scenarios ``s`` and ``t`` must share the control at ``stage``.
 

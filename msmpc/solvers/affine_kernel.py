@@ -40,7 +40,6 @@ from .daqp_backend import ACTIVE, LOWER, AffineData, DAQPWorkspace
 
 __all__ = ["AffineKernel"]
 
-_max = np.maximum.reduce
 
 #: Slack (absolute) below which a row may be active: a last solve with every row further
 #: inside its bounds had an empty working set.
@@ -103,6 +102,10 @@ class AffineKernel:
         # product is the faster BLAS call for these shapes)
         self.map = np.ascontiguousarray(np.vstack([gain.T, offset]))
         self.n_parameters = data.gain.shape[1]
+        #: ``[0, ..., 0, 1]``: a parameter vector's template (read-only; copy it, fill it)
+        self.parameter_template = np.zeros(self.n_parameters + 1)
+        self.parameter_template[-1] = 1.0
+        self.parameter_template.setflags(write=False)
         self.out = np.empty(offset.size)
         self.f, self.lower, self.upper = (
             self.out[:nw],
@@ -120,10 +123,12 @@ class AffineKernel:
             self._check = np.ascontiguousarray(cq.C)
         self._values = np.empty(m)  # [w; C w]
         self._excess = np.empty((2, m))
+        self._flat = self._excess.reshape(-1)  # a view: the excess, rows after rows
         self._sense = np.zeros(m, dtype=np.int32)
+        self._flag_mask = np.full(m, ACTIVE | LOWER, dtype=np.int32)  # an array: no scalar cast
         self._sources: dict[int, tuple[Any, np.ndarray]] = {}
         self._clear_lam: np.ndarray | None = None  # lam of a last run with no active row
-        self._signs: dict[int, np.ndarray] = {}
+        self._signs: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # signs, all but the last
         self.first_input = cq.first_input
         slack = data.qp.index.slack
         self.slack_w = cq.group[slack] if slack.size else None
@@ -152,7 +157,8 @@ class AffineKernel:
             np.maximum(u, u_min, out=u)
             np.minimum(u, u_max, out=u)
             return u
-        for i, (v, (lo, hi)) in enumerate(zip(u.tolist(), self._input_box, strict=True)):
+        for i, (lo, hi) in enumerate(self._input_box):
+            v = u.item(i)
             if not lo <= v <= hi:
                 u[i] = min(max(v, lo), hi)
         return u
@@ -222,17 +228,19 @@ class AffineKernel:
     def _excess_of(self, w: np.ndarray) -> float:
         """Largest violation of the condensed bounds and rows by ``w`` (absolute)."""
         excess = self._excess
+        flat = self._flat
         if self._dense:
-            flat = excess.reshape(-1)
             np.dot(w, self._check, out=flat)
             np.subtract(flat, self._limits, out=flat)
-            return float(_max(flat))
-        values = self._values
-        values[: w.size] = w
-        np.dot(self._check, w, out=values[w.size :])
-        np.subtract(values, self.upper, out=excess[0])
-        np.subtract(self.lower, values, out=excess[1])
-        return float(_max(excess, axis=None))
+        else:
+            values = self._values
+            values[: w.size] = w
+            np.dot(self._check, w, out=values[w.size :])
+            np.subtract(values, self.upper, out=excess[0])
+            np.subtract(self.lower, values, out=excess[1])
+        # the largest entry by its index: the value np.max gives (a NaN first, as NaN
+        # propagates there), without a ufunc reduction's fixed cost
+        return flat.item(flat.argmax())
 
     def _shifted_sense(self, last: tuple[Any, np.ndarray] | None) -> np.ndarray:
         """DAQP sense flags: the last working set shifted one stage (zeros when cold)."""
@@ -244,10 +252,11 @@ class AffineKernel:
         hit = self._sources.get(id(old))
         if hit is None or hit[0] is not old:
             hit = self._sources[id(old)] = (old, shift_map(self.condensed, old))
-        signs = self._signs.get(lam.size)
-        if signs is None:  # the last entry stays 0: a constraint without predecessor
-            signs = self._signs[lam.size] = np.zeros(lam.size + 1, dtype=np.int32)
-        np.sign(lam, out=signs[:-1], casting="unsafe")  # -1 / 0 / +1 as int32
-        signs.take(hit[1], out=sense)
-        np.bitwise_and(sense, ACTIVE | LOWER, out=sense)  # ...11 / 0 / 1: lower / - / upper
+        pair = self._signs.get(lam.size)
+        if pair is None:  # the last entry stays 0: a constraint without predecessor
+            signs = np.zeros(lam.size + 1, dtype=np.int32)
+            pair = self._signs[lam.size] = (signs, signs[:-1])
+        np.sign(lam, out=pair[1], casting="unsafe")  # -1 / 0 / +1 as int32
+        pair[0].take(hit[1], out=sense)
+        np.bitwise_and(sense, self._flag_mask, out=sense)  # ...11 / 0 / 1: lower / - / upper
         return sense
