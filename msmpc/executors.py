@@ -7,6 +7,7 @@ back in input order, so a parallel or distributed run gives the same numbers as 
 from __future__ import annotations
 
 import contextlib
+import math
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import Executor, ProcessPoolExecutor
@@ -21,6 +22,7 @@ __all__ = [
     "executor_for",
     "make_executor",
     "ordered_map",
+    "submission_order",
     "worker_count",
 ]
 
@@ -114,6 +116,7 @@ def ordered_map(
     keep_finished: bool = False,
     on_result: Callable[[int, Any], Any] | None = None,
     on_error: Callable[[int, BaseException], Any] | None = None,
+    costs: Iterable[float] | None = None,
 ) -> list[Any]:
     """``[fn(x) for x in items]``, on ``executor`` if given (order preserved).
 
@@ -128,7 +131,10 @@ def ordered_map(
     exception of ``fn``, a worker process that died (``BrokenProcessPool``: an
     ``os._exit``, a segfault, an OOM kill), a Dask ``KilledWorker`` — into the value stored
     for it, and the other items go on; without it the first failure cancels the rest and
-    is raised.
+    is raised.  ``costs``, if given, estimates each item's relative cost: on an executor the
+    costliest items are submitted first (the longest-processing-time order, so that no
+    worker starts a long item when the others are nearly done; equal costs in the items'
+    order); the results are in the items' order all the same.
     """
     if executor is not None and not callable(getattr(executor, "submit", None)):
         raise ValidationError(
@@ -137,6 +143,7 @@ def ordered_map(
             f"{type(executor).__name__}"
         )
     items = list(items) if not isinstance(items, Sequence) else items
+    order = submission_order(costs, len(items))
     out: list[Any] = [None] * len(items)
     keep = on_result if on_result is not None else _keep
     try:
@@ -147,7 +154,7 @@ def ordered_map(
                 if progress is not None:
                     progress.update(item=i, seconds=seconds)
             return out
-        _gather(fn, items, executor, progress, out, keep, on_error)
+        _gather(fn, items, executor, progress, out, keep, on_error, order)
         return out
     except KeyboardInterrupt:
         if not keep_finished:
@@ -176,15 +183,41 @@ def _keep(i: int, result: Any) -> Any:
     return result
 
 
-def _gather(fn, items, executor: Executor, progress: Any, out: list, keep, on_error) -> None:
-    """Submit every item, write each result into ``out`` as it arrives.
+def submission_order(costs: Iterable[float] | None, n: int) -> range | list[int]:
+    """Return the item indices costliest first (stable); the items' order without ``costs``.
+
+    Parameters
+    ----------
+    costs : iterable of float or None
+        Relative cost of each of the ``n`` items (finite, non-negative).
+    n : int
+        Number of items.
+    """
+    if costs is None:
+        return range(n)
+    try:
+        values = [float(c) for c in costs]
+    except (TypeError, ValueError):
+        values = []
+    if len(values) != n or not all(math.isfinite(c) and c >= 0 for c in values):
+        raise ValidationError(
+            f"costs must be a sequence of {n} finite, non-negative numbers (one per item), "
+            f"got {costs!r}"
+        )
+    return sorted(range(n), key=values.__getitem__, reverse=True)
+
+
+def _gather(fn, items, executor: Executor, progress: Any, out: list, keep, on_error,
+            order) -> None:  # fmt: skip
+    """Submit every item (in ``order``), write each result into ``out`` as it arrives.
 
     A failure cancels the rest and is raised, unless ``on_error`` turns it into a value.
     """
     from concurrent.futures import as_completed
 
     futures = {}
-    for i, x in enumerate(items):
+    for i in order:
+        x = items[i]
         try:
             futures[executor.submit(Timed(fn), x)] = i
         except Exception as exc:  # a pool already broken by a dead worker

@@ -63,6 +63,21 @@ def remaining_seconds(
     return max(loads)
 
 
+def _checked_order(order: Sequence[int] | None, total: int | None) -> list[int]:
+    """``order`` as a list, checked to be a permutation of ``range(total)``."""
+    if order is None:
+        return list(range(total or 0))
+    try:
+        out = [int(i) for i in order] if total is not None else []
+    except (TypeError, ValueError):
+        out = []
+    if total is None or sorted(out) != list(range(total)):
+        raise ValidationError(
+            f"order must be a permutation of range(total) (total = {total}), got {order!r}"
+        )
+    return out
+
+
 class Progress:
     """Rate-limited progress lines with an ETA (module docstring).
 
@@ -82,6 +97,10 @@ class Progress:
         Relative cost of each item, ``total`` positive numbers (default: equal).
     workers : int
         Items running at once (1 in-process; a pool's size).
+    order : sequence of int, optional
+        The order the items run in (a permutation of ``range(total)``; default: their
+        index order), e.g. :func:`msmpc.executors.submission_order` of the costs given to
+        :func:`~msmpc.executors.ordered_map`.
     """
 
     def __init__(
@@ -94,6 +113,7 @@ class Progress:
         stream: TextIO | None = None,
         weights: Sequence[float] | None = None,
         workers: int = 1,
+        order: Sequence[int] | None = None,
     ) -> None:
         self.total, self.label, self.enabled, self.every = total, label, enabled, every
         self.stream = stream
@@ -101,6 +121,7 @@ class Progress:
         if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
             raise ValidationError(f"workers must be an integer >= 1, got {workers!r}")
         self.workers = workers
+        self.order = _checked_order(order, total)
         self.done = 0
         self.lines = 0
         self._finished: set[int] = set()
@@ -166,7 +187,7 @@ class Progress:
             per_unit = self._busy / self._work_timed
         else:  # wall clock with every worker busy
             per_unit = elapsed * min(self.workers, self.total) / self._work_done
-        pending = [self._weight(i) for i in range(self.total) if i not in self._finished]
+        pending = [self._weight(i) for i in self.order if i not in self._finished]
         # just after a finish: the other workers' items are running (on average half
         # done), the one that finished takes the next
         in_flight = min(self.workers - 1, len(pending))

@@ -93,6 +93,38 @@ def test_ordered_map_reports_progress_from_a_process_pool():
     assert bar.done == 6 and "[p] 6/6" in out.getvalue()
 
 
+def test_ordered_map_submits_the_costliest_items_first():
+    from concurrent.futures import ThreadPoolExecutor
+
+    from msmpc.executors import ordered_map, submission_order
+
+    costs = [1.0, 5.0, 1.0, 3.0, 5.0]
+    assert submission_order(costs, 5) == [1, 4, 3, 0, 2]  # equal costs in the items' order
+    assert list(submission_order(None, 3)) == [0, 1, 2]
+    started = []
+    with ThreadPoolExecutor(1) as pool:  # one worker: the items run in submission order
+        res = ordered_map(lambda i: started.append(i) or 10 * i, range(5), pool, costs=costs)
+    assert res == [0, 10, 20, 30, 40] and started == [1, 4, 3, 0, 2]
+    assert ordered_map(abs, [-1, -2], costs=[0.0, 9.0]) == [1, 2]  # in-process: in order
+    for bad in ([1.0], [1.0, -1.0], [1.0, float("nan")], "ab", 3):
+        with pytest.raises(msmpc.ValidationError, match="costs must be a sequence of 2"):
+            ordered_map(abs, [-1, -2], ThreadPoolExecutor(1), costs=bad)
+
+
+def test_progress_eta_follows_the_run_order():
+    weights = [1.0, 1.0, 1.0, 1.0, 8.0]
+    bars = [Progress(5, "[o]", enabled=False, weights=weights, workers=2, order=order)
+            for order in (None, [4, 0, 1, 2, 3])]  # fmt: skip
+    for bar in bars:
+        for i in range(3):
+            bar.update(item=i, seconds=1.0)
+    # in index order item 3 runs (half done) and item 4 waits: 8 s to go; submitted
+    # costliest first, item 4 runs (half done, 4 s) while item 3 takes the other worker
+    assert bars[0].eta(3.0) == pytest.approx(8.0) and bars[1].eta(3.0) == pytest.approx(4.0)
+    with pytest.raises(msmpc.ValidationError, match="permutation of range"):
+        Progress(3, "[o]", order=[0, 0, 1])
+
+
 def test_suppress_stdout_silences_file_descriptor_one(capfd):
     with mio.suppress_stdout():
         os.write(1, b"banner from C\n")

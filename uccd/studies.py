@@ -236,20 +236,24 @@ def study_olsc_wcr(
 
 
 def _run_cases(
-    fn, cases, workers, scheduler, progress, label, weights=None
+    fn, cases, workers, scheduler, progress, label, weights=None, costs=None
 ) -> list[dict[str, Any]]:
     """Run independent study cases serially or on an executor, with progress lines.
 
-    ``weights``: each case's relative cost, for the ETA (:class:`msmpc.progress.Progress`).
+    ``weights``: each case's relative cost, for the ETA (:class:`msmpc.progress.Progress`);
+    ``costs`` (default: the weights) orders the submission, costliest first
+    (:func:`msmpc.executors.ordered_map`).
     """
-    from msmpc.executors import executor_for, worker_count
+    from msmpc.executors import executor_for, submission_order, worker_count
     from msmpc.progress import Progress
 
+    costs = weights if costs is None else costs
     with executor_for(workers, scheduler) as ex:
+        order = submission_order(costs, len(cases))
         bar = Progress(len(cases), label, enabled=progress, every=5.0, weights=weights,
-                       workers=worker_count(ex))  # fmt: skip
+                       workers=worker_count(ex), order=order)  # fmt: skip
         bar.start(f"{len(cases)} cases")
-        return ordered_map(fn, cases, ex, progress=bar)
+        return ordered_map(fn, cases, ex, progress=bar, costs=costs)
 
 
 def _open_loop_tree(mu_k: float, nt: int, robust_horizon: Any, branching: str) -> msmpc.Plan:
@@ -406,7 +410,7 @@ def _robust_horizon_row(args: tuple[Any, str, int, bool]) -> dict[str, Any]:
     plan = _open_loop_tree(out.x, nt, r, branching)
     size = tree_size(msc_wcr_problem(out.x, nt=nt, robust_horizon=r, branching=branching))
     row: dict[str, Any] = {
-        "robust_horizon": "OLMC" if r is None else r,
+        "robust_horizon": _horizon_label(r),
         "branching": branching,
         "scenarios": size["n_scenarios"],
         "objective": out.f,
@@ -423,21 +427,30 @@ def _robust_horizon_row(args: tuple[Any, str, int, bool]) -> dict[str, Any]:
     return row
 
 
-def same_tree_cases(cases: list[tuple[Any, str, int, bool]]) -> list[int]:
+def same_tree_cases(
+    cases: list[tuple[Any, str, int, bool]], trees: list | None = None
+) -> list[int]:
     """Index of the first case each robust-horizon case repeats (its own when none).
 
-    Two cases repeat each other when their MSC-WCR trees have the same structure
+    ``trees``: the cases' MSC-WCR trees (built here when not given).  Two cases repeat
+    each other when their trees have the same structure
     (:meth:`msmpc.ScenarioTree.same_structure`: then every open-loop and closed-loop QP
-    of the two is the same) and both or neither search the closed loop — a stagewise tree
-    of robust horizon 1 is the delayed one.
+    of the two is the same) and both or neither search the closed loop — robust horizon 0
+    is OLMC (no shared control), a stagewise tree of robust horizon 1 the delayed one.
     """
-    trees = [msc_wcr_problem(1.0, nt=nt, robust_horizon=r, branching=b).tree
-             for r, b, nt, _ in cases]  # fmt: skip
+    if trees is None:
+        trees = [msc_wcr_problem(1.0, nt=nt, robust_horizon=r, branching=b).tree
+                 for r, b, nt, _ in cases]  # fmt: skip
 
     def repeats(j: int, i: int) -> bool:
         return cases[j][2:] == cases[i][2:] and trees[j].same_structure(trees[i])
 
     return [next(j for j in range(i + 1) if repeats(j, i)) for i in range(len(cases))]
+
+
+def _horizon_label(r: Any) -> Any:
+    """Return a robust horizon as its row names it ("OLMC" for None)."""
+    return "OLMC" if r is None else r
 
 
 def _rows_of_cases(cases: list, source: list[int], computed: dict) -> list[dict[str, Any]]:
@@ -448,9 +461,10 @@ def _rows_of_cases(cases: list, source: list[int], computed: dict) -> list[dict[
         if j != i:
             first = cases[j]
             row.update(
+                robust_horizon=_horizon_label(cases[i][0]),
                 branching=cases[i][1],
                 time_s=0.0,
-                same_tree_as={"robust_horizon": first[0], "branching": first[1]},
+                same_tree_as={"robust_horizon": _horizon_label(first[0]), "branching": first[1]},
             )
             if row.get("closed_loop_time_s") is not None:
                 row["closed_loop_time_s"] = 0.0
@@ -587,18 +601,28 @@ def study_robust_horizon(
     cases = [(r, "delayed", nt, r not in (None, 0)) for r in rs]
     cases += [(1, "stagewise", nt, True), (2, "stagewise", nt, not fast)]
     t0 = time.perf_counter()
-    source = same_tree_cases(cases)
-    distinct = [case for i, case in enumerate(cases) if source[i] == i]
+    trees = [msc_wcr_problem(1.0, nt=nt, robust_horizon=r, branching=b).tree
+             for r, b, nt, _ in cases]  # fmt: skip
+    source = same_tree_cases(cases, trees)
+    distinct = [i for i in range(len(cases)) if source[i] == i]
+    weights = [CLOSED_LOOP_CASE_COST if cases[i][3] else 1.0 for i in distinct]
     computed = _run_cases(
         _robust_horizon_row,
-        distinct,
+        [cases[i] for i in distinct],
         workers,
         scheduler,
         progress,
         "[robust-horizon]",
-        weights=[CLOSED_LOOP_CASE_COST if closed else 1.0 for *_, closed in distinct],
+        weights=weights,
+        # larger trees first among equal weights (the stagewise r = 2 closed loop, 16
+        # scenarios, is one of the longest): no worker is left with it at the end
+        costs=[
+            w * (1.0 + 1e-3 * trees[i].n_scenarios) for w, i in zip(weights, distinct, strict=True)
+        ],
     )
-    rows = _rows_of_cases(cases, source, dict(zip(distinct, computed, strict=True)))
+    rows = _rows_of_cases(
+        cases, source, {cases[i]: row for i, row in zip(distinct, computed, strict=True)}
+    )
     delayed = [row for row in rows if row["branching"] == "delayed"]
     open_objs = [row["objective"] for row in delayed]
     monotone = all(b <= a + 1e-6 for a, b in itertools.pairwise(open_objs))
