@@ -29,6 +29,15 @@ def test_same_structure_whatever_the_branching_is_called():
     assert not weighted.same_structure(delayed)
     assert not msmpc.ScenarioTree(4, 7, 1).same_structure(delayed)
     assert not msmpc.ScenarioTree(4, 6, "full").same_structure(delayed)
+    # the sharing written out from the definition, not from the tree's own groups: stage 0
+    # one node of all four scenarios, every later stage four nodes of one
+    for tree in (delayed, stagewise):
+        assert [tree.groups(k) for k in range(7)] == [((0, 1, 2, 3),)] + [
+            ((0,), (1,), (2,), (3,))
+        ] * 6
+        np.testing.assert_array_equal(tree.realization, np.repeat(np.arange(4)[:, None], 6, 1))
+    with pytest.raises(msmpc.ValidationError, match="compares two ScenarioTree"):
+        delayed.same_structure("delayed")
 
 
 def test_same_structure_means_the_same_qp():

@@ -141,16 +141,16 @@ def test_olsc_is_one_control_with_relaxed_terminal_velocity():
 
 
 def test_robust_horizon_cases_on_the_same_tree_are_computed_once():
-    from uccd.studies import _rows_of_cases, same_tree_cases
+    from uccd.studies import _rows_of_cases, case_trees, same_tree_cases
 
     cases = [(1, "delayed", 30, True), (2, "delayed", 30, True), (1, "stagewise", 30, True),
              (2, "stagewise", 30, True), (1, "stagewise", 30, False), (None, "delayed", 30, False),
              (0, "delayed", 30, False)]  # fmt: skip
-    source = same_tree_cases(cases)
+    source = same_tree_cases(cases, case_trees(cases))
     # stagewise r = 1 is the delayed r = 1 tree (4 scenarios), r = 0 is OLMC; stagewise
     # r = 2 has 16 scenarios; a case without the closed loop is not one with it
     assert source == [0, 1, 0, 3, 4, 5, 5]
-    computed = {cases[i]: {"robust_horizon": cases[i][0] or "OLMC", "branching": cases[i][1],
+    computed = {i: {"robust_horizon": cases[i][0] or "OLMC", "branching": cases[i][1],
                            "objective": float(i), "time_s": 1.0, "closed_loop_time_s": 2.0}
                 for i in (0, 1, 3, 4, 5)}  # fmt: skip
     rows = _rows_of_cases(cases, source, computed)

@@ -427,20 +427,21 @@ def _robust_horizon_row(args: tuple[Any, str, int, bool]) -> dict[str, Any]:
     return row
 
 
-def same_tree_cases(
-    cases: list[tuple[Any, str, int, bool]], trees: list | None = None
-) -> list[int]:
+def case_trees(cases: list[tuple[Any, str, int, bool]]) -> list[msmpc.ScenarioTree]:
+    """Return the MSC-WCR tree of each robust-horizon case ``(r, branching, nt, closed)``."""
+    return [msc_wcr_problem(1.0, nt=nt, robust_horizon=r, branching=b).tree
+            for r, b, nt, _ in cases]  # fmt: skip
+
+
+def same_tree_cases(cases: list[tuple[Any, str, int, bool]], trees: list) -> list[int]:
     """Index of the first case each robust-horizon case repeats (its own when none).
 
-    ``trees``: the cases' MSC-WCR trees (built here when not given).  Two cases repeat
-    each other when their trees have the same structure
-    (:meth:`msmpc.ScenarioTree.same_structure`: then every open-loop and closed-loop QP
-    of the two is the same) and both or neither search the closed loop — robust horizon 0
-    is OLMC (no shared control), a stagewise tree of robust horizon 1 the delayed one.
+    ``trees``: the cases' trees (:func:`case_trees`).  Two cases repeat each other when
+    their trees have the same structure (:meth:`msmpc.ScenarioTree.same_structure`: then
+    every open-loop and closed-loop QP of the two is the same) and both or neither search
+    the closed loop — robust horizon 0 is OLMC (no shared control), a stagewise tree of
+    robust horizon 1 the delayed one.
     """
-    if trees is None:
-        trees = [msc_wcr_problem(1.0, nt=nt, robust_horizon=r, branching=b).tree
-                 for r, b, nt, _ in cases]  # fmt: skip
 
     def repeats(j: int, i: int) -> bool:
         return cases[j][2:] == cases[i][2:] and trees[j].same_structure(trees[i])
@@ -454,10 +455,13 @@ def _horizon_label(r: Any) -> Any:
 
 
 def _rows_of_cases(cases: list, source: list[int], computed: dict) -> list[dict[str, Any]]:
-    """Every case's row; a repeated case's is its first case's, named as asked, no time."""
+    """Every case's row; a repeated case's is its first case's, named as asked, no time.
+
+    ``computed``: the row of each computed case, by its index in ``cases``.
+    """
     rows = []
     for i, j in enumerate(source):
-        row = dict(computed[cases[j]])
+        row = dict(computed[j])
         if j != i:
             first = cases[j]
             row.update(
@@ -601,8 +605,7 @@ def study_robust_horizon(
     cases = [(r, "delayed", nt, r not in (None, 0)) for r in rs]
     cases += [(1, "stagewise", nt, True), (2, "stagewise", nt, not fast)]
     t0 = time.perf_counter()
-    trees = [msc_wcr_problem(1.0, nt=nt, robust_horizon=r, branching=b).tree
-             for r, b, nt, _ in cases]  # fmt: skip
+    trees = case_trees(cases)
     source = same_tree_cases(cases, trees)
     distinct = [i for i in range(len(cases)) if source[i] == i]
     weights = [CLOSED_LOOP_CASE_COST if cases[i][3] else 1.0 for i in distinct]
@@ -620,9 +623,7 @@ def study_robust_horizon(
             w * (1.0 + 1e-3 * trees[i].n_scenarios) for w, i in zip(weights, distinct, strict=True)
         ],
     )
-    rows = _rows_of_cases(
-        cases, source, {cases[i]: row for i, row in zip(distinct, computed, strict=True)}
-    )
+    rows = _rows_of_cases(cases, source, dict(zip(distinct, computed, strict=True)))
     delayed = [row for row in rows if row["branching"] == "delayed"]
     open_objs = [row["objective"] for row in delayed]
     monotone = all(b <= a + 1e-6 for a, b in itertools.pairwise(open_objs))

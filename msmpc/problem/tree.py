@@ -241,6 +241,11 @@ class ScenarioTree:
         other : ScenarioTree
             The tree to compare with.
         """
+        if not isinstance(other, ScenarioTree):
+            raise ValidationError(
+                f"same_structure compares two ScenarioTree objects; other is a "
+                f"{type(other).__name__} (pass problem.tree)"
+            )
         return (
             self.n_scenarios == other.n_scenarios
             and self.horizon == other.horizon
