@@ -116,3 +116,19 @@ def sasa_grid_problem(
         u_max=1.0,
         terminal_x_max=np.column_stack([1.0 / kj[:, 0], np.full(len(kj), np.inf)]),
     )
+
+
+def dompc_modules():
+    """Return ``(casadi, do_mpc)`` imported quietly, casadi's legacy numpy behaviour kept."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        import casadi as ca
+        import do_mpc
+
+    try:  # keep casadi's legacy numpy behaviour, without its notice on every run
+        ca.GlobalOptions.setNumpyMode(-1)
+    except AttributeError:
+        pass
+    return ca, do_mpc

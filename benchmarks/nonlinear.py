@@ -32,13 +32,12 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-import warnings
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import limit_blas_threads, machine, table, write_json
+from _common import dompc_modules, limit_blas_threads, machine, table, write_json
 
 import msmpc
 
@@ -68,15 +67,7 @@ def build_dompc(ipopt_tol: float | None = None):
     ``ipopt_tol`` tightens IPOPT's tolerance (default: do-mpc's, IPOPT's 1e-8), to compare
     solutions of the same NLP rather than of IPOPT's stopping point.
     """
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        import casadi as ca
-        import do_mpc
-
-    try:  # keep casadi's legacy numpy behaviour, without its notice on every run
-        ca.GlobalOptions.setNumpyMode(-1)
-    except AttributeError:
-        pass
+    ca, do_mpc = dompc_modules()
     model = do_mpc.model.Model("continuous", "SX")
     x = [model.set_variable("_x", n) for n in ("C_a", "C_b", "T_R", "T_K")]
     u = [model.set_variable("_u", n) for n in ("F", "Q_dot")]

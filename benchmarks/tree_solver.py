@@ -14,8 +14,19 @@ Tables (``--table``, default all):
     workspace over ``--repeat`` solves (set-up excluded), interior-point iterations, and
     the first-solve time of the tree (node form + multiplier map).
 ``chain``
-    The paper's SASA plant on delayed trees (terminal-only cost, robust horizon 1):
-    per-step time of auto (the reduced PIQP path there), tree and PIQP.
+    The paper's SASA plant on delayed trees (terminal-only cost, robust horizon 1,
+    S = 16 … 1024): per-step time of auto (the reduced PIQP path below 256 scenarios, the
+    tree from there), tree and PIQP.
+``dompc``
+    do-mpc's own tool on the same rotating masses (do-mpc 5, a ``discrete`` model whose
+    right-hand side is the exact ZOH of the realisation its two uncertain indices select,
+    ``set_uncertainty_values`` over 3 × 3 indices, n_robust 1 and 2, IPOPT tol 1e-10)
+    against msmpc's ``auto`` (the tree interior point at 81 scenarios): per-step wall time
+    of the controller call over ``--steps`` closed-loop steps on the nominal plant, after
+    both loops agree (max |Δx| ≤ 1e-5).  Needs ``pip install -e ".[bench]"``.
+``rule``
+    The cases behind ``solver="auto"``'s tree rule (:func:`msmpc.solvers.auto.prefers_tree`):
+    warm receding loops of tree, PIQP and auto on trees of different width and node size.
 ``units``
     The random trees of the test suite (``tests/fuzz_trees.py``, seed 2212: both branchings,
     soft and general rows, rate terms, disturbances) that have a node form, in the units of
@@ -25,12 +36,14 @@ Tables (``--table``, default all):
     in the certificate's balanced units once an answer is not certified), side by side —
     and how many of those are the original optimum (first input to 1e-5).
 
-    python benchmarks/tree_solver.py [--table loop|scaling|chain|units|all] [--full] [--json PATH]
+    python benchmarks/tree_solver.py [--table loop|scaling|chain|dompc|rule|units|all]
+                                     [--full] [--json PATH]
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import sys
 import time
 from pathlib import Path
@@ -41,7 +54,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 import rotating_masses as rm
-from _common import limit_blas_threads, machine, sasa_grid_problem, table, write_json
+from _common import (
+    dompc_modules,
+    limit_blas_threads,
+    machine,
+    sasa_grid_problem,
+    table,
+    write_json,
+)
 
 import msmpc
 from msmpc.qp.certificate import certify
@@ -113,13 +133,107 @@ def scaling_rows(repeat: int, full: bool) -> list[dict]:
 def chain_rows(steps: int) -> list[dict]:
     plant = msmpc.LinearSystem([[0, 1], [-3.0, 0]], [[0], [1.0]]).discretize(1 / 99, "zoh")
     rows = []
-    for S, N in ((16, 99), (64, 99), (256, 50)):
+    for S, N in ((16, 99), (64, 99), (144, 50), (256, 50), (1024, 50)):
         prob = sasa_grid_problem(S, N, "delayed", 1)
         row = {"S": S, "N": N}
         for s in ("auto", "tree", "piqp"):
             t, _, used = _loop(prob, s, [0.0, 0.0], plant, steps)
             row[f"{s}_ms"], row[f"{s}_used"] = 1e3 * t, ",".join(used)
         rows.append(row)
+    return rows
+
+
+def build_dompc(robust_horizon: int):
+    """do-mpc's MPC of the rotating masses (exact ZOH per realisation, see the module docstring)."""
+    ca, do_mpc = dompc_modules()
+    model = do_mpc.model.Model("discrete", "SX")
+    x = model.set_variable("_x", "x", (8, 1))
+    u = model.set_variable("_u", "u", (2, 1))
+    i1, i2 = model.set_variable("_p", "i1"), model.set_variable("_p", "i2")
+    nxt = 0
+    for (a, f1), (b, f2) in itertools.product(enumerate(rm.FACTORS), enumerate(rm.FACTORS)):
+        d = rm.continuous(rm.THETA * f1, rm.THETA * f2).discretize(rm.T_STEP, "zoh")
+        nxt = nxt + (i1 == a) * (i2 == b) * (ca.DM(d.A) @ x + ca.DM(d.B) @ u)
+    model.set_rhs("x", nxt)
+    model.setup()
+    mpc = do_mpc.controller.MPC(model)
+    mpc.settings.n_horizon, mpc.settings.n_robust = rm.HORIZON, robust_horizon
+    mpc.settings.t_step, mpc.settings.store_full_solution = rm.T_STEP, False
+    mpc.settings.supress_ipopt_output()
+    mpc.settings.nlpsol_opts["ipopt.tol"] = 1e-10
+    phi = x[0] ** 2 + x[1] ** 2 + x[2] ** 2
+    mpc.set_objective(mterm=phi, lterm=phi)
+    mpc.set_rterm(u=1e-2)
+    x_max = np.array([2 * np.pi] * 3 + [np.inf] * 5)
+    mpc.bounds["lower", "_x", "x"], mpc.bounds["upper", "_x", "x"] = -x_max, x_max
+    mpc.bounds["lower", "_u", "u"], mpc.bounds["upper", "_u", "u"] = -2 * np.pi, 2 * np.pi
+    mpc.set_uncertainty_values(i1=np.arange(3.0), i2=np.arange(3.0))
+    mpc.setup()
+    return mpc
+
+
+def _dompc_loop(robust_horizon: int, steps: int):
+    t0 = time.perf_counter()
+    mpc = build_dompc(robust_horizon)
+    setup = time.perf_counter() - t0
+    p = rm.plant()
+    x = np.asarray(rm.X0, float).reshape(-1, 1)
+    mpc.x0 = x
+    mpc.set_initial_guess()
+    xs, times = [x.ravel()], []
+    for _ in range(steps):
+        t0 = time.perf_counter()
+        u = mpc.make_step(x)
+        times.append(time.perf_counter() - t0)
+        x = p.A @ x + p.B @ u
+        xs.append(x.ravel())
+    return np.median(times), np.array(xs), setup
+
+
+def dompc_rows(steps: int) -> list[dict]:
+    rows = []
+    for r in (1, 2):
+        prob = rm.build_problem(r)
+        t_ms, res, used = _loop(prob, "auto", rm.X0, rm.plant(), steps, np.zeros(2))
+        t_dm, xs, setup = _dompc_loop(r, steps)
+        dx = float(np.abs(res.x - xs).max())
+        if dx > 1e-5:
+            raise SystemExit(f"do-mpc and msmpc disagree at n_robust {r}: max |dx| = {dx:.2e}")
+        rows.append({"S": prob.n_scenarios, "msmpc_ms": 1e3 * t_ms, "used": ",".join(used),
+                     "dompc_ms": 1e3 * t_dm, "dompc_setup_s": setup, "ratio": t_dm / t_ms,
+                     "dx": dx})  # fmt: skip
+        print(f"S = {prob.n_scenarios}: msmpc {1e3 * t_ms:.1f} ms, do-mpc {1e3 * t_dm:.1f} ms",
+              file=sys.stderr, flush=True)  # fmt: skip
+    return rows
+
+
+def _rule_cases():
+    cost = msmpc.QuadraticCost(Q=np.eye(2), R=1e-2 * np.eye(1))
+    sasa = msmpc.LinearSystem([[0, 1], [-3.0, 0]], [[0], [1.0]]).discretize(1 / 99, "zoh")
+    rot = (rm.X0, rm.plant(), np.zeros(2))
+    soft27 = _stagewise(3, 3).with_options(soft_state=True)
+    nominal = rm.build_problem(1).with_options(systems=[rm.plant()], soft_state=True, horizon=200)
+    yield "rotating masses, soft |φ|", rm.build_problem(1).with_options(soft_state=True), rot
+    yield "rotating masses, soft |φ|", soft27, rot
+    yield "rotating masses", rm.build_problem(2), rot
+    yield "rotating masses, nominal, N = 200, soft", nominal, rot
+    for S in (16, 32, 64):
+        grid = sasa_grid_problem(S, 99, "delayed", 1).with_options(stage_cost=cost)
+        yield "SASA with a stage cost", grid, ([0.0, 0.0], sasa, None)
+    yield "SASA terminal-only", sasa_grid_problem(16, 99, "delayed", 1), ([0.0, 0.0], sasa, None)
+
+
+def rule_rows(steps: int) -> list[dict]:
+    rows = []
+    for name, prob, (x0, plant, u0) in _rule_cases():
+        out = {s: _loop(prob, s, x0, plant, steps, u0) for s in ("tree", "piqp", "auto")}
+        ref = out["piqp"][1].x
+        dx = max(float(np.abs(o[1].x - ref).max()) for o in out.values())
+        rows.append({"case": name, "S": prob.n_scenarios, "nx": prob.nx,
+                     "tree_ms": 1e3 * out["tree"][0], "piqp_ms": 1e3 * out["piqp"][0],
+                     "auto_ms": 1e3 * out["auto"][0], "auto_used": ",".join(out["auto"][2]),
+                     "ratio": out["piqp"][0] / out["tree"][0], "dx": dx})  # fmt: skip
+        print(f"{name} S = {prob.n_scenarios}: done", file=sys.stderr, flush=True)
     return rows
 
 
@@ -172,8 +286,8 @@ def units_rows(draws: int) -> list[dict]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--table", default="all",
-                        choices=["loop", "scaling", "chain", "units", "all"])  # fmt: skip
+    tables = ["loop", "scaling", "chain", "dompc", "rule", "units", "all"]
+    parser.add_argument("--table", default="all", choices=tables)
     parser.add_argument("--draws", type=int, default=20, help="random trees of --table units")
     parser.add_argument("--steps", type=int, default=20)
     parser.add_argument("--repeat", type=int, default=5)
@@ -182,7 +296,8 @@ def main() -> None:
     args = parser.parse_args()
     limit_blas_threads()
     out: dict = {"machine": machine(), "settings": vars(args) | {"json": str(args.json)}}
-    wanted = ["loop", "scaling", "chain", "units"] if args.table == "all" else [args.table]
+    every = ["loop", "scaling", "chain", "dompc", "rule", "units"]
+    wanted = every if args.table == "all" else [args.table]
     if "loop" in wanted:
         out["loop"] = loop_rows(args.steps)
         print(table(out["loop"], [("S", "S", "d"), ("solver", "solver", ""),
@@ -201,6 +316,21 @@ def main() -> None:
         print(table(out["chain"], [("S", "S", "d"), ("N", "N", "d"), ("auto_ms", "auto ms", ".1f"),
                                    ("auto_used", "auto path", ""), ("tree_ms", "tree ms", ".1f"),
                                    ("piqp_ms", "PIQP ms", ".1f")]))  # fmt: skip
+    if "dompc" in wanted:
+        out["dompc"] = dompc_rows(args.steps)
+        print(table(out["dompc"], [("S", "S", "d"), ("used", "msmpc records", ""),
+                                   ("msmpc_ms", "msmpc ms/step", ".1f"),
+                                   ("dompc_ms", "do-mpc ms/step", ".1f"),
+                                   ("ratio", "do-mpc / msmpc", ".1f"),
+                                   ("dompc_setup_s", "do-mpc set-up s", ".1f"),
+                                   ("dx", "max |Δx|", ".1e")]))  # fmt: skip
+    if "rule" in wanted:
+        out["rule"] = rule_rows(args.steps // 2)
+        print(table(out["rule"], [("case", "case", ""), ("S", "S", "d"), ("nx", "states", "d"),
+                                  ("tree_ms", "tree ms", ".2f"), ("piqp_ms", "PIQP ms", ".2f"),
+                                  ("ratio", "PIQP / tree", ".2f"), ("auto_used", "auto path", ""),
+                                  ("auto_ms", "auto ms", ".2f"),
+                                  ("dx", "max |Δx|", ".1e")]))  # fmt: skip
     if "units" in wanted:
         out["units"] = units_rows(args.draws)
         print(table(out["units"], [("units", "units", ""), ("solves", "solves", "d"),

@@ -27,6 +27,7 @@ from msmpc.qp.node_form import node_form, node_form_reason
 from msmpc.solvers import TreeWorkspace
 from msmpc.solvers import _tree_kernels as kernels
 from msmpc.solvers._node_scaling import node_scaling
+from msmpc.solvers._tree_layout import tree_layout
 from msmpc.solvers.auto import auto_backend
 
 pytestmark = pytest.mark.skipif("tree" not in msmpc.available_solvers(), reason="no numba")
@@ -108,20 +109,20 @@ def test_riccati_newton_step_solves_the_dense_kkt_system(case):
     H, _, G, _, A, _ = _dense_node_qp(form, form.vectors(qp, qp.b))
     rng = np.random.default_rng(0)
     n = form.n_entries
-    off_P = np.concatenate([[0], np.cumsum(form.nxt * form.nxt)])
+    lay = tree_layout(form)
     W_r, W_b = rng.uniform(0.1, 2.0, form.row_of.size), rng.uniform(0.1, 2.0, form.bpos.size)
-    M, Pm = np.zeros(form.off_H[-1]), np.zeros(off_P[-1])
-    structure = (form.parent, form.nxt, form.nv, form.off_v, form.off_H, off_P, form.off_E,
-                 form.off_C, form.off_r, form.off_b, form.H, form.E, form.C, form.bpos,
-                 form.bsgn)  # fmt: skip
-    kernels._factor(structure, W_r, W_b, 0.0, M, Pm, np.zeros(int(form.nv.max()) ** 2))
+    M, Pm, S, Q, acc, tmp, *vectors = kernels.new_work(lay.kernel, lay.max_lanes, lay.max_nv)
+    kernels._factor(lay.kernel, W_r, W_b, 0.0, M, Pm, S, Q, acc)
     is_x = np.zeros(n, dtype=bool)
     for k in range(form.n_nodes):
         is_x[form.off_v[k] : form.off_v[k] + form.nxt[k]] = True
     ghat, re = rng.normal(size=n), np.zeros(n)
     re[is_x] = rng.normal(size=is_x.sum())
     dv, dpi = np.zeros(n), np.zeros(n)
-    kernels._solve(structure, M, Pm, ghat, re, dv, dpi, np.zeros(n), np.zeros(n), np.zeros(n))
+    _, dv_b, dpi_b, mm, tv, pv, _ = vectors
+    kernels._solve(lay.kernel, M, Pm, lay.to_batched(ghat), lay.to_batched(re), dv_b, dpi_b, mm,
+                   tv, pv, acc, tmp)  # fmt: skip
+    dv, dpi = lay.to_flat(dv_b), lay.to_flat(dpi_b)
     K = np.block([[H + G.T @ np.diag(np.concatenate([W_r, W_b])) @ G, A.T],
                   [A, np.zeros((A.shape[0], A.shape[0]))]])  # fmt: skip
     exact = np.linalg.solve(K, np.concatenate([-ghat, re[is_x]]))
@@ -148,6 +149,31 @@ def test_stagewise_tree_has_do_mpcs_nodes_and_a_delayed_root_decides_the_shared_
     plan = msmpc.solve(prob, x0, solver="tree")
     assert plan.solver_status.startswith("tree: converged")
     np.testing.assert_allclose(plan.u, msmpc.solve(prob, x0, solver="piqp").u, atol=1e-7)
+
+
+def test_batched_layout_groups_a_stages_nodes_and_maps_back_exactly():
+    qp = msmpc.qp.assemble(rm.build_problem(2, horizon=6))
+    form = node_form(qp, qp.with_initial_state(rm.X0))
+    lay = tree_layout(form)
+    assert tree_layout(form) is lay  # built once per form
+    start, ns, bk, bnx = lay.kernel[0], lay.kernel[1], lay.kernel[2], lay.kernel[3]
+    # one batch per stage here (every node of a stage has the same sizes): 1, 9, 81, ... nodes
+    assert ns.tolist() == [min(9**k, 81) for k in range(7)]
+    for b in range(ns.size):
+        nodes = np.arange(start[b], start[b + 1])
+        assert np.unique(form.stage[nodes]).size == 1
+        assert set(form.nv[nodes]) == {bk[b]} and set(form.nxt[nodes]) == {bnx[b]}
+    # entry i of lane t at offset + i * lanes + t: a permutation, undone by to_flat
+    assert np.array_equal(np.sort(lay.perm), np.arange(form.n_entries))
+    v = np.random.default_rng(0).normal(size=form.n_entries)
+    assert np.array_equal(lay.to_flat(lay.to_batched(v)), v)
+    b2 = 2  # stage 2: node t's vector entries sit t apart, one lane of 81
+    n = start[b2] + 5
+    flat = np.arange(form.off_v[n], form.off_v[n + 1])
+    assert np.array_equal(lay.perm[flat], lay.kernel[8][b2] + np.arange(bk[b2]) * 81 + 5)
+    # a stage that branches has no direct parent map; one that continues the chains has
+    direct = lay.kernel[13]
+    assert direct.tolist() == [0, 0, 0, 1, 1, 1, 1]
 
 
 def test_random_trees_agree_with_the_independent_formulation_and_piqp():
@@ -310,12 +336,62 @@ def test_infeasible_and_unbounded_trees_go_to_piqp_and_raise_what_it_raises():
         msmpc.solve(free, [0.0, 0.0], solver="tree")
 
 
-def test_auto_keeps_piqp_for_large_trees():
-    # measured at parity with PIQP (benchmarks/tree_solver.py): auto has no rule for it yet
-    big = msmpc.qp.assemble(rm.build_problem(2))
-    assert auto_backend(big) == "piqp"
-    small = msmpc.qp.assemble(rm.build_problem(1, horizon=5))
+def test_auto_takes_the_tree_for_wide_trees_only():
+    # the rule of msmpc.solvers.auto (measured by benchmarks/tree_solver.py --table rule)
+    big = msmpc.qp.assemble(rm.build_problem(2))  # 81 scenarios, 8 states
+    assert auto_backend(big) == "tree"
+    assert auto_backend(big, tree=False) == "piqp"
+    small = msmpc.qp.assemble(rm.build_problem(1, horizon=5))  # condensed
     assert auto_backend(small) == "daqp"
+    soft9 = msmpc.qp.assemble(rm.build_problem(1).with_options(soft_state=True))
+    assert auto_backend(soft9) == "piqp"  # 9 scenarios: parity, PIQP kept
+    for S, taken in ((64, "piqp"), (256, "tree")):  # terminal-only: reduced up to 256
+        assert auto_backend(msmpc.qp.assemble(_sasa_grid(S, 30))) == taken
+    cost = msmpc.QuadraticCost(Q=np.eye(2), R=1e-2 * np.eye(1))
+    for S, taken in ((32, "piqp"), (64, "tree")):  # 2 states: from 64 scenarios on
+        wide = _sasa_grid(S, 99).with_options(stage_cost=cost)
+        assert auto_backend(msmpc.qp.assemble(wide)) == taken
+
+
+def _sasa_grid(S: int, N: int) -> msmpc.MultiStageProblem:
+    """The paper's plant on a delayed tree of S stiffness values (terminal cost and bound)."""
+    ks = np.linspace(2.4, 3.6, S)
+    systems = [msmpc.LinearSystem([[0, 1], [-k, 0]], [[0], [1.0]]).discretize(1 / 99, "zoh")
+               for k in ks]  # fmt: skip
+    return msmpc.MultiStageProblem(
+        systems=systems, horizon=N, robust_horizon=1,
+        terminal_cost=msmpc.QuadraticCost(Q=np.diag([0.0, 200.0]), q=[-1.0, 0.0]),
+        u_min=-1.0, u_max=1.0,
+        terminal_x_max=np.column_stack([1.0 / ks, np.full(S, np.inf)]),
+    )  # fmt: skip
+
+
+def test_auto_mpc_on_a_wide_tree_gives_piqps_closed_loop_by_the_tree():
+    prob = rm.build_problem(2, horizon=8)
+    loops = {}
+    for solver in ("auto", "piqp"):
+        ctrl = msmpc.MPC(prob, solver=solver, initial_input=np.zeros(2))
+        loops[solver] = (msmpc.closed_loop(rm.plant(), ctrl, rm.X0, 4), ctrl)
+    assert {r.solver for r in loops["auto"][1].records} == {"tree"}
+    np.testing.assert_allclose(loops["auto"][0].x, loops["piqp"][0].x, atol=1e-6)
+
+
+def test_an_answer_the_certificate_rejects_is_solved_again_tighter_before_piqp():
+    from msmpc.control._horizon import tree_solution
+    from msmpc.qp.certificate import certify
+
+    qp = msmpc.qp.assemble(rm.build_problem(1, horizon=8))
+    b = qp.with_initial_state(rm.X0)
+    loose = TreeWorkspace(eps_gap=1e-8)  # leaves a constraint undecided here
+    first = certify(qp, b, loose.solve(qp, b), 1e-6)
+    assert first.status == "inaccurate" and "complementarity" in first.solver_status
+    workspaces = {}
+    sol = tree_solution(workspaces, (8, False), qp, b, {"eps_gap": 1e-8}, 1e-6)
+    assert sol.status == "optimal" and sol.iterations > first.iterations
+    ref = msmpc.solvers.solve_qp(qp, b, solver="piqp")
+    assert abs(qp.objective(sol.z) - qp.objective(ref.z)) <= 1e-7 * abs(qp.objective(ref.z))
+    u0 = qp.index.u[0, 0]
+    np.testing.assert_allclose(sol.z[u0], ref.z[u0], atol=1e-5)
 
 
 def test_tree_settings_are_checked():

@@ -16,7 +16,7 @@ from ..problem.multistage import MultiStageProblem
 from ..qp.assembly import TreeQP, assemble
 from ..qp.certificate import certify
 from ..qp.reduced import ReducedQP, reduce_qp
-from ..solvers.auto import prefers_condensed, prefers_reduced, reduction_pays
+from ..solvers.auto import prefers_condensed, prefers_reduced, prefers_tree, reduction_pays
 from ..solvers.daqp_backend import DAQPWorkspace
 from ..solvers.piqp_backend import PIQPWorkspace
 from ..solvers.reduced_piqp import ReducedWorkspace
@@ -89,7 +89,8 @@ def choose_path(solver: str, candidates: tuple[str, ...], qp: TreeQP, daqp: Any)
     """Return the backend of one horizon: fixed, or chosen by ``auto``'s rule.
 
     ``daqp`` is a callable returning the controller's :class:`DAQPWorkspace` (created on
-    first use): ``auto`` takes the condensed path only when its Hessian is positive definite.
+    first use): ``auto`` takes the condensed path only when its Hessian is positive definite,
+    else the tree interior point when :func:`~msmpc.solvers.auto.prefers_tree`, else PIQP.
     """
     if solver not in (AUTO, "daqp"):
         return solver
@@ -97,10 +98,9 @@ def choose_path(solver: str, candidates: tuple[str, ...], qp: TreeQP, daqp: Any)
         return "piqp"
     if solver == "daqp" or prefers_condensed(qp):
         ws: DAQPWorkspace = daqp()
-        if solver == AUTO and not ws.condensed(qp).positive_definite:
-            return "piqp"
-        return "daqp"
-    return "piqp"
+        if solver == "daqp" or ws.condensed(qp).positive_definite:
+            return "daqp"
+    return "tree" if prefers_tree(qp) else "piqp"
 
 
 def _reduction(qp: TreeQP) -> ReducedQP | None:
@@ -153,12 +153,17 @@ def tree_solution(workspaces: dict, key: tuple, qp: TreeQP, b: Any, options: dic
                   tol: float) -> Any:  # fmt: skip
     """Solve one horizon's QP by the tree interior point (one workspace per key), certified.
 
-    The caller hands anything but a certified optimum to PIQP, which gives every verdict.
+    A converged answer the certificate rejects is solved once more to tighter tolerances
+    (a constraint left undecided within the default gap); the caller hands anything but a
+    certified optimum to PIQP, which gives every verdict.
     """
     ws = workspaces.get(key)
     if ws is None:
         ws = workspaces[key] = TreeWorkspace(**options)
-    return certify(qp, b, ws.solve(qp, b), tol)
+    sol = certify(qp, b, ws.solve(qp, b), tol)
+    if sol.status == "inaccurate":
+        sol = certify(qp, b, ws.solve(qp, b, tighter=True), tol)
+    return sol
 
 
 class HorizonCache:

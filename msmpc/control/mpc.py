@@ -93,8 +93,9 @@ class MPC:
         horizon must be at least one stage so that the applied control is shared.
     mode : {"receding", "shrinking"}
     solver : str
-        ``"auto"`` (default): per horizon length, the condensed DAQP path for small QPs
-        and the sparse PIQP path otherwise, by the rule of :mod:`msmpc.solvers.auto`;
+        ``"auto"`` (default): per horizon length, the condensed DAQP path for small QPs,
+        the tree interior point for wide trees and the sparse PIQP path otherwise, by the
+        rule of :mod:`msmpc.solvers.auto`;
         ``"daqp"`` / ``"piqp"`` / ``"tree"`` force a cached native path (``"tree"``:
         :mod:`msmpc.solvers.tree_ipm`, uncertified steps solved by PIQP); another
         :func:`~msmpc.solvers.available_solvers` name solves through qpsolvers.

@@ -41,7 +41,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from ..errors import ValidationError
-from ._csc import csc_entries
+from ._csc import csc_entries, symmetric_from_upper
 from .assembly import TreeQP
 from .condensed import (
     LazyMultipliers,
@@ -195,7 +195,7 @@ class ReducedQP:
         """Return the reduced Hessian in full (``P`` holds its upper triangle, PIQP's form)."""
         P = self._cache.get("P_full")
         if P is None:
-            P = self._cache["P_full"] = (self.P + sp.triu(self.P, k=1).T).tocsc()
+            P = self._cache["P_full"] = symmetric_from_upper(self.P)
         return P
 
     def _gathered(self, q: np.ndarray) -> np.ndarray:

@@ -1,7 +1,9 @@
 r"""Compiled kernels of the tree interior-point method (numba, cached on disk).
 
-All data are flat arrays in the layout of :class:`msmpc.qp.NodeForm`.  For the Newton
-system of the node QP with inequality weights :math:`W = \Lambda S^{-1}`,
+All data are flat arrays in the batched layout of :mod:`msmpc.solvers._tree_layout`
+(nodes of one stage and shape side by side; every innermost loop runs over a batch's
+lanes).  For the Newton system of the node QP with inequality weights
+:math:`W = \Lambda S^{-1}`,
 
 .. math::  \min_{\Delta v} \sum_n \tfrac12 \Delta v_n^\top M_n \Delta v_n
            + \hat g_n^\top \Delta v_n \quad\text{s.t.}\quad
@@ -15,6 +17,15 @@ sweeps forward :math:`\Delta w = -L^{-\top}(Y \Delta\tilde x + L^{-1} m_w)`, wit
 multipliers :math:`\Delta\pi_n = -(P_n \Delta\tilde x_n + p_n)` of the dynamics rows
 (stationarity :math:`\dots + \pi_n - \sum_c E_c^\top \pi_c = 0`).  One factorisation per
 interior-point iteration is :math:`O(\sum_n n_{v,n}^3)` dense work, no sparse pivoting.
+
+The layout tuple ``L`` (:attr:`~msmpc.solvers._tree_layout.TreeLayout.kernel`) holds, per
+batch: its first node and lane count (``start``, ``ns``), the sizes ``bk`` (:math:`n_v`),
+``bnx`` (:math:`n_{\tilde x}`), ``bkp`` (the parent's :math:`n_v`, 0 at the roots), the
+offsets of its ``M``/``H``, ``P``, ``E`` blocks, vectors and masks, and whether its
+parents are one batch's lanes in order (``direct``); per node its parent's batch and lane
+(``pb``, ``pl``, -1 at a root) and its own (``nbatch``, ``nlane``); the blocks ``Hb``,
+``Eb`` and masks ``Hm``, ``Em``; per bound the position of its diagonal entry in ``M``,
+its vector position and sign; the rows ``C`` as :class:`~msmpc.qp.NodeForm` stores them.
 """
 
 from __future__ import annotations
@@ -22,290 +33,460 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["ipm_solve"]
+__all__ = ["inequality_work", "ipm_solve", "new_work"]
 
 # status codes of ipm_solve
 CONVERGED, MAX_ITER, NUMERICAL = 0, 1, 2
 
 
 @njit(cache=True, error_model="numpy")
-def _blocks(f, W_r, W_b, delta, M):
-    """``M = H + C' W C + bounds + delta I`` per node (lower triangles)."""
-    parent, nxt, nv, off_v, off_H, off_P, off_E, off_C, off_r, off_b, H, E, C, bpos, bsgn = f
-    nn = parent.size
-    for n in range(nn):  # M = H + C' W C + bounds + delta I (lower triangle)
-        k = nv[n]
-        base = off_H[n]
-        for i in range(k):
-            for j in range(i + 1):
-                M[base + i * k + j] = H[base + i * k + j]
-            M[base + i * k + i] += delta
-        cb = off_C[n]
-        for r in range(off_r[n + 1] - off_r[n]):
-            w = W_r[off_r[n] + r]
-            row = cb + r * k
-            for i in range(k):
-                wc = w * C[row + i]
-                if wc != 0.0:
-                    for j in range(i + 1):
-                        M[base + i * k + j] += wc * C[row + j]
-        for j in range(off_b[n], off_b[n + 1]):
-            li = bpos[j] - off_v[n]
-            M[base + li * k + li] += W_b[j]
+def _rows_of(L, n):
+    """Return node ``n``'s rows: its first vector position, lane stride, size, rows, C base."""
+    ns, bk, off_vb, off_C, off_r, nbatch, nlane = L[1], L[2], L[8], L[21], L[22], L[24], L[25]
+    b = nbatch[n]
+    return off_vb[b] + nlane[n], ns[b], bk[b], off_r[n], off_r[n + 1], off_C[n]
 
 
 @njit(cache=True, error_model="numpy")
-def _factor(f, W_r, W_b, delta, M, Pm, scratch):
-    """Factorise by the backward Riccati sweep (module docstring); M: lower triangles only."""
-    parent, nxt, nv, off_v, off_H, off_P, off_E, off_C, off_r, off_b, H, E, C, bpos, bsgn = f
-    _blocks(f, W_r, W_b, delta, M)
-    bad = False
-    for n in range(parent.size - 1, -1, -1):
-        k = nv[n]
-        nx = nxt[n]
-        base = off_H[n]
-        for i in range(nx, k):  # row i of L (Cholesky of M_ww) and of Y = L^-1 M_wx
-            ri = base + i * k
-            for j in range(nx, i):
-                acc = M[ri + j]
-                rj = base + j * k
-                for m in range(nx, j):
-                    acc -= M[ri + m] * M[rj + m]
-                M[ri + j] = acc / M[rj + j]
-            acc = M[ri + i]
-            for m in range(nx, i):
-                acc -= M[ri + m] * M[ri + m]
-            if acc <= 1e-300:
-                bad = True
-                acc = 1e-300
-            M[ri + i] = np.sqrt(acc)
-        for i in range(nx, k):  # Y rows (the M_wx block, in place)
-            ri = base + i * k
-            for m in range(nx, i):
-                lim = M[ri + m]
-                rm = base + m * k
-                for j in range(nx):
-                    M[ri + j] -= lim * M[rm + j]
-            inv = 1.0 / M[ri + i]
-            for j in range(nx):
-                M[ri + j] *= inv
-        pb = off_P[n]
-        for i in range(nx):  # P = M_xx - Y'Y (full)
+def _blocks(L, W_r, W_b, delta, M):
+    """``M = H + C' W C + bounds + delta I`` per node (lower triangles)."""
+    ns, bk, off_M, Hb, C, bM = L[1], L[2], L[5], L[14], L[23], L[18]
+    for b in range(ns.size):
+        s, k, base = ns[b], bk[b], off_M[b]
+        Mb = M[base : base + k * k * s].reshape((k, k, s))
+        Hv = Hb[base : base + k * k * s].reshape((k, k, s))
+        for i in range(k):
             for j in range(i + 1):
-                Pm[pb + i * nx + j] = M[base + i * k + j]
-        for m in range(nx, k):
-            rm = base + m * k
-            for i in range(nx):
-                yi = M[rm + i]
-                for j in range(i + 1):
-                    Pm[pb + i * nx + j] -= yi * M[rm + j]
-        for i in range(nx):
-            for j in range(i):
-                Pm[pb + j * nx + i] = Pm[pb + i * nx + j]
-        p = parent[n]
-        if p < 0:
-            continue
-        kp = nv[p]
-        eb = off_E[n]
-        for i in range(nx * kp):
-            scratch[i] = 0.0
-        for m in range(nx):  # scratch = P E (nx x kp), zero entries of E skipped
-            em = eb + m * kp
-            for j in range(kp):
-                ej = E[em + j]
-                if ej != 0.0:
-                    for i in range(nx):
-                        scratch[i * kp + j] += Pm[pb + i * nx + m] * ej
-        bp = off_H[p]
-        for m in range(nx):  # M_p += E' (P E), lower triangle, zero entries of E skipped
-            em = eb + m * kp
-            sm = m * kp
-            for a in range(kp):
-                e = E[em + a]
-                if e != 0.0:
-                    ra = bp + a * kp
-                    for j in range(a + 1):
-                        M[ra + j] += e * scratch[sm + j]
+                for t in range(s):
+                    Mb[i, j, t] = Hv[i, j, t]
+            for t in range(s):
+                Mb[i, i, t] += delta
+    if W_r.size:
+        off_M, nbatch, nlane = L[5], L[24], L[25]
+        for n in range(nbatch.size):
+            _, s, k, r0, r1, cb = _rows_of(L, n)
+            base = off_M[nbatch[n]] + nlane[n]
+            for r in range(r1 - r0):
+                w = W_r[r0 + r]
+                row = cb + r * k
+                for i in range(k):
+                    wc = w * C[row + i]
+                    if wc != 0.0:
+                        for j in range(i + 1):
+                            M[base + (i * k + j) * s] += wc * C[row + j]
+    for j in range(bM.size):
+        M[bM[j]] += W_b[j]
+
+
+@njit(cache=True, error_model="numpy")
+def _cholesky(Mb, nx, k, s, acc):
+    """Factorise the decision blocks of one batch in place (``L`` and ``Y``); any pivot floored."""
+    bad = False
+    for i in range(nx, k):  # row i of L (Cholesky of M_ww)
+        for j in range(nx, i):
+            for t in range(s):
+                acc[t] = Mb[i, j, t]
+            for m in range(nx, j):
+                for t in range(s):
+                    acc[t] -= Mb[i, m, t] * Mb[j, m, t]
+            for t in range(s):
+                Mb[i, j, t] = acc[t] / Mb[j, j, t]
+        for t in range(s):
+            acc[t] = Mb[i, i, t]
+        for m in range(nx, i):
+            for t in range(s):
+                acc[t] -= Mb[i, m, t] * Mb[i, m, t]
+        for t in range(s):
+            a = acc[t]
+            if a <= 1e-300:
+                bad = True
+                a = 1e-300
+            Mb[i, i, t] = np.sqrt(a)
+    for i in range(nx, k):  # Y rows (the M_wx block, in place)
+        for m in range(nx, i):
+            for j in range(nx):
+                for t in range(s):
+                    Mb[i, j, t] -= Mb[i, m, t] * Mb[m, j, t]
+        for t in range(s):
+            acc[t] = 1.0 / Mb[i, i, t]
+        for j in range(nx):
+            for t in range(s):
+                Mb[i, j, t] *= acc[t]
     return bad
 
 
 @njit(cache=True, error_model="numpy")
-def _push_forward(f, n, src, offset, out):
-    """``out_n = offset_n + E_n src_{p(n)}`` on node ``n``'s augmented state (roots: offset)."""
-    parent, nxt, nv, off_v, off_E, E = f[0], f[1], f[2], f[3], f[6], f[11]
-    o, p = off_v[n], parent[n]
-    for i in range(nxt[n]):
-        acc = offset[o + i]
-        if p >= 0:
-            kp, op, row = nv[p], off_v[p], off_E[n] + i * nv[p]
-            for a in range(kp):
-                if E[row + a] != 0.0:  # E is sparse (dynamics, input copies)
-                    acc += E[row + a] * src[op + a]
-        out[o + i] = acc
+def _schur(Mb, Pb, nx, k, s):
+    """``P = M_xx - Y'Y`` of one batch (full)."""
+    for i in range(nx):
+        for j in range(i + 1):
+            for t in range(s):
+                Pb[i, j, t] = Mb[i, j, t]
+    for m in range(nx, k):
+        for i in range(nx):
+            for j in range(i + 1):
+                for t in range(s):
+                    Pb[i, j, t] -= Mb[m, i, t] * Mb[m, j, t]
+    for i in range(nx):
+        for j in range(i):
+            for t in range(s):
+                Pb[j, i, t] = Pb[i, j, t]
 
 
 @njit(cache=True, error_model="numpy")
-def _solve(f, M, Pm, ghat, re, dv, dpi, mm, tv, pv):
+def _push_up(L, b, Pb, M, S, Q):
+    """``M_p += E' P E`` from every lane of batch ``b`` into its parent (lower triangles)."""
+    start, ns, bnx, bkp, off_M, off_E, off_em, pb, pl, direct, Eb, Em = (
+        L[0], L[1], L[3], L[4], L[5], L[7], L[10], L[11], L[12], L[13], L[16], L[17])  # fmt: skip
+    s, nx, kp, n0 = ns[b], bnx[b], bkp[b], start[b]
+    Ev = Eb[off_E[b] : off_E[b + 1]].reshape((nx, kp, s))
+    mask = Em[off_em[b] : off_em[b + 1]].reshape((nx, kp))
+    Sb = S[: nx * kp * s].reshape((nx, kp, s))  # S = P E
+    Sb[:, :, :] = 0.0
+    for m in range(nx):
+        for j in range(kp):
+            if mask[m, j]:
+                for i in range(nx):
+                    for t in range(s):
+                        Sb[i, j, t] += Pb[i, m, t] * Ev[m, j, t]
+    Qb = Q[: kp * kp * s].reshape((kp, kp, s))  # Q = E' S (lower triangle)
+    for a in range(kp):
+        for j in range(a + 1):
+            for t in range(s):
+                Qb[a, j, t] = 0.0
+    for m in range(nx):
+        for a in range(kp):
+            if mask[m, a]:
+                for j in range(a + 1):
+                    for t in range(s):
+                        Qb[a, j, t] += Ev[m, a, t] * Sb[m, j, t]
+    p0 = pb[n0]
+    if direct[b]:
+        Mp = M[off_M[p0] : off_M[p0] + kp * kp * s].reshape((kp, kp, s))
+        for a in range(kp):
+            for j in range(a + 1):
+                for t in range(s):
+                    Mp[a, j, t] += Qb[a, j, t]
+        return
+    for t in range(s - 1, -1, -1):  # children in reverse node order, as the sweep
+        q = pb[n0 + t]
+        ps, pbase = ns[q], off_M[q] + pl[n0 + t]
+        for a in range(kp):
+            for j in range(a + 1):
+                M[pbase + (a * kp + j) * ps] += Qb[a, j, t]
+
+
+@njit(cache=True, error_model="numpy")
+def _factor(L, W_r, W_b, delta, M, Pm, S, Q, acc):
+    """Factorise by the backward Riccati sweep (module docstring); M: lower triangles only."""
+    ns, bk, bnx, bkp, off_M, off_P = L[1], L[2], L[3], L[4], L[5], L[6]
+    _blocks(L, W_r, W_b, delta, M)
+    bad = False
+    for b in range(ns.size - 1, -1, -1):
+        s, k, nx, base = ns[b], bk[b], bnx[b], off_M[b]
+        Mb = M[base : base + k * k * s].reshape((k, k, s))
+        bad |= _cholesky(Mb, nx, k, s, acc)
+        Pb = Pm[off_P[b] : off_P[b + 1]].reshape((nx, nx, s))
+        _schur(Mb, Pb, nx, k, s)
+        if bkp[b] > 0:
+            _push_up(L, b, Pb, M, S, Q)
+    return bad
+
+
+@njit(cache=True, error_model="numpy")
+def _parent_vectors(L, b, src, tmp):
+    """Batch ``b``'s parents' vectors of ``src`` as a ``(kp, s)`` view (gathered into ``tmp``)."""
+    start, ns, bkp, off_vb, pb, pl, direct = L[0], L[1], L[4], L[8], L[11], L[12], L[13]
+    s, kp, n0 = ns[b], bkp[b], start[b]
+    if direct[b]:
+        o = off_vb[pb[n0]]
+        return src[o : o + kp * s].reshape((kp, s))
+    out = tmp[: kp * s].reshape((kp, s))
+    for t in range(s):
+        q = pb[n0 + t]
+        o, ps, lane = off_vb[q], ns[q], pl[n0 + t]
+        for a in range(kp):
+            out[a, t] = src[o + a * ps + lane]
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def _scatter_parent(L, b, dst, a, vals, sign):
+    """Entry ``a`` of lane ``t``'s parent vector in ``dst`` += ``sign * vals[t]``."""
+    start, ns, off_vb, pb, pl, direct = L[0], L[1], L[8], L[11], L[12], L[13]
+    s, n0 = ns[b], start[b]
+    if direct[b]:
+        row = off_vb[pb[n0]] + a * s
+        d_ = dst[row : row + s]
+        for t in range(s):
+            d_[t] += sign * vals[t]
+        return
+    for t in range(s - 1, -1, -1):
+        q = pb[n0 + t]
+        dst[off_vb[q] + a * ns[q] + pl[n0 + t]] += sign * vals[t]
+
+
+@njit(cache=True, error_model="numpy")
+def _push_forward(L, b, src, offset, out, tmp):
+    """``out = offset + E src_parent`` on batch ``b``'s augmented states (roots: offset)."""
+    ns, bnx, bkp, off_E, off_vb, off_em, Eb, Em = (
+        L[1], L[3], L[4], L[7], L[8], L[10], L[16], L[17])  # fmt: skip
+    s, nx, kp, o = ns[b], bnx[b], bkp[b], off_vb[b]
+    o_ = out[o : o + nx * s].reshape((nx, s))
+    f_ = offset[o : o + nx * s].reshape((nx, s))
+    for i in range(nx):
+        for t in range(s):
+            o_[i, t] = f_[i, t]
+    if kp == 0:
+        return
+    Ev = Eb[off_E[b] : off_E[b + 1]].reshape((nx, kp, s))
+    mask = Em[off_em[b] : off_em[b + 1]].reshape((nx, kp))
+    p_ = _parent_vectors(L, b, src, tmp)
+    for i in range(nx):
+        for a in range(kp):
+            if mask[i, a]:
+                for t in range(s):
+                    o_[i, t] += Ev[i, a, t] * p_[a, t]
+
+
+@njit(cache=True, error_model="numpy")
+def _solve(L, M, Pm, ghat, re, dv, dpi, mm, tv, pv, acc, tmp):
     """Solve the factorised Newton system for ``ghat``, ``re`` (module docstring)."""
-    parent, nxt, nv, off_v, off_H, off_P, off_E, off_C, off_r, off_b, H, E, C, bpos, bsgn = f
-    nn = parent.size
+    ns, bk, bnx, bkp, off_M, off_P, off_vb = L[1], L[2], L[3], L[4], L[5], L[6], L[8]
+    off_E, off_em, Eb, Em = L[7], L[10], L[16], L[17]
+    nb = ns.size
     for i in range(mm.size):
         mm[i] = ghat[i]
-    for n in range(nn - 1, -1, -1):
-        k = nv[n]
-        nx = nxt[n]
-        base = off_H[n]
-        o = off_v[n]
+    for b in range(nb - 1, -1, -1):
+        s, k, nx, kp, o = ns[b], bk[b], bnx[b], bkp[b], off_vb[b]
+        Mb = M[off_M[b] : off_M[b + 1]].reshape((k, k, s))
+        m_, t_, p_ = (mm[o : o + k * s].reshape((k, s)), tv[o : o + k * s].reshape((k, s)),
+                      pv[o : o + k * s].reshape((k, s)))  # fmt: skip
         for i in range(nx, k):  # t = L^-1 m_w
-            acc = mm[o + i]
+            for t in range(s):
+                acc[t] = m_[i, t]
             for m in range(nx, i):
-                acc -= M[base + i * k + m] * tv[o + m]
-            tv[o + i] = acc / M[base + i * k + i]
+                for t in range(s):
+                    acc[t] -= Mb[i, m, t] * t_[m, t]
+            for t in range(s):
+                t_[i, t] = acc[t] / Mb[i, i, t]
         for j in range(nx):
-            pv[o + j] = mm[o + j]
+            for t in range(s):
+                p_[j, t] = m_[j, t]
         for m in range(nx, k):  # p = m_x - Y' t
-            tm = tv[o + m]
-            rm = base + m * k
             for j in range(nx):
-                pv[o + j] -= M[rm + j] * tm
-        p = parent[n]
-        if p >= 0:
-            kp = nv[p]
-            eb = off_E[n]
-            pb = off_P[n]
-            op = off_v[p]
-            for i in range(nx):
-                acc = pv[o + i]
-                for m in range(nx):
-                    acc += Pm[pb + i * nx + m] * re[o + m]
-                if acc != 0.0:
-                    for a in range(kp):
-                        if E[eb + i * kp + a] != 0.0:
-                            mm[op + a] += E[eb + i * kp + a] * acc
-    for n in range(nn):
-        k = nv[n]
-        nx = nxt[n]
-        base = off_H[n]
-        o = off_v[n]
-        _push_forward(f, n, dv, re, dv)
-        for i in range(k - 1, nx - 1, -1):  # dw = -L^-T (Y dx + t)
-            acc = tv[o + i]
-            for j in range(nx):
-                acc += M[base + i * k + j] * dv[o + j]
-            for m in range(i + 1, k):
-                acc += M[base + m * k + i] * dv[o + m]
-            dv[o + i] = -acc / M[base + i * k + i]
-        pb = off_P[n]
+                for t in range(s):
+                    p_[j, t] -= Mb[m, j, t] * t_[m, t]
+        if kp == 0:
+            continue
+        Pb = Pm[off_P[b] : off_P[b + 1]].reshape((nx, nx, s))
+        r_ = re[o : o + k * s].reshape((k, s))
+        up = tmp[: nx * s].reshape((nx, s))  # p + P r
         for i in range(nx):
-            acc = pv[o + i]
+            for t in range(s):
+                up[i, t] = p_[i, t]
             for m in range(nx):
-                acc += Pm[pb + i * nx + m] * dv[o + m]
-            dpi[o + i] = -acc
+                for t in range(s):
+                    up[i, t] += Pb[i, m, t] * r_[m, t]
+        Ev = Eb[off_E[b] : off_E[b + 1]].reshape((nx, kp, s))
+        mask = Em[off_em[b] : off_em[b + 1]].reshape((nx, kp))
+        for a in range(kp):  # parent's m += E' (p + P r)
+            any_a = False
+            for t in range(s):
+                acc[t] = 0.0
+            for i in range(nx):
+                if mask[i, a]:
+                    any_a = True
+                    for t in range(s):
+                        acc[t] += Ev[i, a, t] * up[i, t]
+            if any_a:
+                _scatter_parent(L, b, mm, a, acc, 1.0)
+    for b in range(nb):
+        s, k, nx, o = ns[b], bk[b], bnx[b], off_vb[b]
+        _push_forward(L, b, dv, re, dv, tmp)
+        Mb = M[off_M[b] : off_M[b + 1]].reshape((k, k, s))
+        d_, t_, p_ = (dv[o : o + k * s].reshape((k, s)), tv[o : o + k * s].reshape((k, s)),
+                      pv[o : o + k * s].reshape((k, s)))  # fmt: skip
+        for i in range(k - 1, nx - 1, -1):  # dw = -L^-T (Y dx + t)
+            for t in range(s):
+                acc[t] = t_[i, t]
+            for j in range(nx):
+                for t in range(s):
+                    acc[t] += Mb[i, j, t] * d_[j, t]
+            for m in range(i + 1, k):
+                for t in range(s):
+                    acc[t] += Mb[m, i, t] * d_[m, t]
+            for t in range(s):
+                d_[i, t] = -acc[t] / Mb[i, i, t]
+        Pb = Pm[off_P[b] : off_P[b + 1]].reshape((nx, nx, s))
+        q_ = dpi[o : o + k * s].reshape((k, s))
+        for i in range(nx):
+            for t in range(s):
+                acc[t] = p_[i, t]
+            for m in range(nx):
+                for t in range(s):
+                    acc[t] += Pb[i, m, t] * d_[m, t]
+            for t in range(s):
+                q_[i, t] = -acc[t]
 
 
 @njit(cache=True, error_model="numpy")
-def _residuals(f, data, it, res, norms):
+def _max_abs(x):
+    """Largest ``|x_i|`` (0 for an empty array; NaN is left to the residuals' check)."""
+    m = 0.0
+    for i in range(x.size):
+        m = max(m, abs(x[i]))
+    return m
+
+
+@njit(cache=True, error_model="numpy")
+def _stationarity(L, g, v, pi, rd, hv, acc):
+    """``rd = H v + g + pi`` (pi on augmented states); returns max |H v|, |g|, |pi|."""
+    ns, bk, bnx, off_M, off_vb, off_hm, Hb, Hm = L[1], L[2], L[3], L[5], L[8], L[9], L[14], L[15]
+    n_ep = 0.0
+    for b in range(ns.size):
+        s, k, nx, o = ns[b], bk[b], bnx[b], off_vb[b]
+        Hv = Hb[off_M[b] : off_M[b + 1]].reshape((k, k, s))
+        mask = Hm[off_hm[b] : off_hm[b + 1]].reshape((k, k))
+        v_, g_ = v[o : o + k * s].reshape((k, s)), g[o : o + k * s].reshape((k, s))
+        r_, h_ = rd[o : o + k * s].reshape((k, s)), hv[o : o + k * s].reshape((k, s))
+        for i in range(k):
+            for t in range(s):
+                acc[t] = 0.0
+            for j in range(k):
+                if mask[i, j]:
+                    for t in range(s):
+                        acc[t] += Hv[i, j, t] * v_[j, t]
+            for t in range(s):
+                h_[i, t] = acc[t]
+                r_[i, t] = acc[t] + g_[i, t]
+        p_ = pi[o : o + nx * s]
+        q_ = rd[o : o + nx * s]
+        for i in range(nx * s):
+            q_[i] += p_[i]
+        n_ep = max(n_ep, _max_abs(p_))
+    return _max_abs(hv), _max_abs(g), n_ep
+
+
+@njit(cache=True, error_model="numpy")
+def _row_products(L, x, out):
+    """``out_r = C_r x_n``: every node row against its node's vector."""
+    C = L[23]
+    for n in range(L[24].size):
+        p0, s, k, r0, r1, cb = _rows_of(L, n)
+        for r in range(r1 - r0):
+            row = cb + r * k
+            a = 0.0
+            for j in range(k):
+                a += C[row + j] * x[p0 + j * s]
+            out[r0 + r] = a
+
+
+@njit(cache=True, error_model="numpy")
+def _add_row_terms(L, w, out):
+    """``out_n += C_n' w_n``: every node's rows into its vector; returns max ``|C_rj w_r|``."""
+    C = L[23]
+    m = 0.0
+    for n in range(L[24].size):
+        p0, s, k, r0, r1, cb = _rows_of(L, n)
+        for r in range(r1 - r0):
+            row = cb + r * k
+            for j in range(k):
+                t = C[row + j] * w[r0 + r]
+                out[p0 + j * s] += t
+                m = max(m, abs(t))
+    return m
+
+
+@njit(cache=True, error_model="numpy")
+def _residuals(L, data, it, res, norms, acc, tmp, hv):
     """Residuals and the sizes of the terms they are judged against (``norms``)."""
-    parent, nxt, nv, off_v, off_H, off_P, off_E, off_C, off_r, off_b, H, E, C, bpos, bsgn = f
+    ns, bnx, bkp, off_vb, bpos, bsgn = L[1], L[3], L[4], L[8], L[19], L[20]
+    off_E, off_em, Eb, Em = L[7], L[10], L[16], L[17]
     g, e, d, beta = data
     v, pi, s_r, lam_r, s_b, lam_b = it
     rd, re, rp_r, rp_b = res
-    nn = parent.size
-    n_hv = n_g = n_ct = n_ep = n_cv = n_d = n_x = 0.0
-    for n in range(nn):
-        k = nv[n]
-        o = off_v[n]
-        base = off_H[n]
-        for i in range(k):
-            acc = 0.0
-            for j in range(k):
-                acc += H[base + i * k + j] * v[o + j]
-            n_hv = max(n_hv, abs(acc))
-            n_g = max(n_g, abs(g[o + i]))
-            rd[o + i] = acc + g[o + i]
-        for i in range(nxt[n]):
-            rd[o + i] += pi[o + i]
-            n_ep = max(n_ep, abs(pi[o + i]))
-        cb = off_C[n]
-        for r in range(off_r[n + 1] - off_r[n]):
-            ri = off_r[n] + r
-            row = cb + r * k
-            acc = 0.0
-            for j in range(k):
-                acc += C[row + j] * v[o + j]
-                rd[o + j] += C[row + j] * lam_r[ri]
-                n_ct = max(n_ct, abs(C[row + j] * lam_r[ri]))
-            rp_r[ri] = acc + s_r[ri] - d[ri]
-            n_cv = max(n_cv, abs(acc))
+    n_hv, n_g, n_ep = _stationarity(L, g, v, pi, rd, hv, acc)
+    n_ct = n_cv = n_d = n_x = 0.0
+    if lam_r.size:
+        _row_products(L, v, rp_r)
+        n_ct = _add_row_terms(L, lam_r, rd)
+        for ri in range(rp_r.size):
+            n_cv = max(n_cv, abs(rp_r[ri]))
             n_d = max(n_d, abs(d[ri]))
-        for j in range(off_b[n], off_b[n + 1]):
-            val = bsgn[j] * v[bpos[j]]
-            rd[bpos[j]] += bsgn[j] * lam_b[j]
-            n_ct = max(n_ct, abs(lam_b[j]))
-            rp_b[j] = val + s_b[j] - beta[j]
-            n_cv = max(n_cv, abs(val))
-            n_d = max(n_d, abs(beta[j]))
-    for n in range(nn):
-        o = off_v[n]
-        p = parent[n]
-        _push_forward(f, n, v, e, re)  # re = E v_p + e - x
-        for i in range(nxt[n]):
-            re[o + i] -= v[o + i]
-            n_x = max(n_x, abs(e[o + i]), abs(v[o + i]) if p >= 0 else 0.0)
-        if p >= 0:
-            kp, op, eb = nv[p], off_v[p], off_E[n]
-            for i in range(nxt[n]):
-                pe = pi[o + i]
-                for a in range(kp):
-                    rd[op + a] -= E[eb + i * kp + a] * pe
+            rp_r[ri] = rp_r[ri] + s_r[ri] - d[ri]
+    for j in range(bpos.size):
+        val = bsgn[j] * v[bpos[j]]
+        rd[bpos[j]] += bsgn[j] * lam_b[j]
+        n_ct = max(n_ct, abs(lam_b[j]))
+        rp_b[j] = val + s_b[j] - beta[j]
+        n_cv = max(n_cv, abs(val))
+        n_d = max(n_d, abs(beta[j]))
+    for b in range(ns.size):
+        s, nx, kp, o = ns[b], bnx[b], bkp[b], off_vb[b]
+        _push_forward(L, b, v, e, re, tmp)  # re = E v_p + e - x
+        r_, v_ = re[o : o + nx * s], v[o : o + nx * s]
+        for i in range(nx * s):
+            r_[i] -= v_[i]
+        n_x = max(n_x, _max_abs(e[o : o + nx * s]), _max_abs(v_) if kp > 0 else 0.0)
+        if kp == 0:
+            continue
+        # the parent's rd -= E' pi (written out here and in _solve: a shared helper call
+        # measured 1.5x slower in both loops, inlined 1.1x)
+        Ev = Eb[off_E[b] : off_E[b + 1]].reshape((nx, kp, s))
+        mask = Em[off_em[b] : off_em[b + 1]].reshape((nx, kp))
+        p_ = pi[o : o + nx * s].reshape((nx, s))
+        for a in range(kp):
+            any_a = False
+            for t in range(s):
+                acc[t] = 0.0
+            for i in range(nx):
+                if mask[i, a]:
+                    any_a = True
+                    for t in range(s):
+                        acc[t] += Ev[i, a, t] * p_[i, t]
+            if any_a:
+                _scatter_parent(L, b, rd, a, acc, -1.0)
     norms[0] = max(n_hv, n_g, n_ct, n_ep)  # dual
     norms[1] = max(n_cv, n_d, n_x)  # primal
 
 
 @njit(cache=True, error_model="numpy")
-def _rhs(f, it, res, rc_r, rc_b, ghat):
+def _rhs(L, it, res, rc_r, rc_b, ghat):
     """``ghat = rd + C' ((lam rp - rc) / s)``."""
-    parent, nxt, nv, off_v, off_H, off_P, off_E, off_C, off_r, off_b, H, E, C, bpos, bsgn = f
+    bpos, bsgn, C = L[19], L[20], L[23]
     v, pi, s_r, lam_r, s_b, lam_b = it
     rd, re, rp_r, rp_b = res
     for i in range(ghat.size):
         ghat[i] = rd[i]
-    for n in range(nv.size):
-        k = nv[n]
-        o = off_v[n]
-        cb = off_C[n]
-        for r in range(off_r[n + 1] - off_r[n]):
-            ri = off_r[n] + r
-            t = (lam_r[ri] * rp_r[ri] - rc_r[ri]) / s_r[ri]
-            row = cb + r * k
-            for j in range(k):
-                ghat[o + j] += C[row + j] * t
-        for j in range(off_b[n], off_b[n + 1]):
-            t = (lam_b[j] * rp_b[j] - rc_b[j]) / s_b[j]
-            ghat[bpos[j]] += bsgn[j] * t
+    if lam_r.size:
+        for n in range(L[24].size):
+            p0, s, k, r0, r1, cb = _rows_of(L, n)
+            for r in range(r1 - r0):
+                ri = r0 + r
+                t = (lam_r[ri] * rp_r[ri] - rc_r[ri]) / s_r[ri]
+                row = cb + r * k
+                for j in range(k):
+                    ghat[p0 + j * s] += C[row + j] * t
+    for j in range(bpos.size):
+        t = (lam_b[j] * rp_b[j] - rc_b[j]) / s_b[j]
+        ghat[bpos[j]] += bsgn[j] * t
 
 
 @njit(cache=True, error_model="numpy")
-def _slack_steps(f, it, res, dv, rc_r, rc_b, ds_r, dl_r, ds_b, dl_b):
+def _slack_steps(L, it, res, dv, rc_r, rc_b, ds_r, dl_r, ds_b, dl_b):
     """``ds = -rp - C dv``, ``dlam = (-rc - lam ds) / s``."""
-    parent, nxt, nv, off_v, off_H, off_P, off_E, off_C, off_r, off_b, H, E, C, bpos, bsgn = f
+    bpos, bsgn = L[19], L[20]
     v, pi, s_r, lam_r, s_b, lam_b = it
     rd, re, rp_r, rp_b = res
-    for n in range(nv.size):
-        k = nv[n]
-        o = off_v[n]
-        cb = off_C[n]
-        for r in range(off_r[n + 1] - off_r[n]):
-            ri = off_r[n] + r
-            row = cb + r * k
-            acc = 0.0
-            for j in range(k):
-                acc += C[row + j] * dv[o + j]
-            ds_r[ri] = -rp_r[ri] - acc
+    if lam_r.size:
+        _row_products(L, dv, ds_r)
+        for ri in range(ds_r.size):
+            ds_r[ri] = -rp_r[ri] - ds_r[ri]
             dl_r[ri] = (-rc_r[ri] - lam_r[ri] * ds_r[ri]) / s_r[ri]
-        for j in range(off_b[n], off_b[n + 1]):
-            ds_b[j] = -rp_b[j] - bsgn[j] * dv[bpos[j]]
-            dl_b[j] = (-rc_b[j] - lam_b[j] * ds_b[j]) / s_b[j]
+    for j in range(bpos.size):
+        ds_b[j] = -rp_b[j] - bsgn[j] * dv[bpos[j]]
+        dl_b[j] = (-rc_b[j] - lam_b[j] * ds_b[j]) / s_b[j]
 
 
 @njit(cache=True)
@@ -326,7 +507,7 @@ def _dot(a, b):
 
 
 @njit(cache=True, error_model="numpy")
-def _initial_point(f, data, it, res, work, delta):
+def _initial_point(L, data, it, res, work, delta):
     """CVXOPT's start: v minimises 1/2 v'Hv + g'v + 1/2 |Cv - d|^2 on the dynamics.
 
     The row residual z = Cv - d gives s = -z and lam = z, each shifted positive.
@@ -335,21 +516,21 @@ def _initial_point(f, data, it, res, work, delta):
     g, e, d, beta = data
     v, pi, s_r, lam_r, s_b, lam_b = it
     rd, re, rp_r, rp_b = res
-    M, Pm, scratch, ghat, dv, dpi, mm, tv, pv = work
+    M, Pm, S, Q, acc, tmp, ghat, dv, dpi, mm, tv, pv, hv = work
     lam_r[:] = 0.0
     lam_b[:] = 0.0
     s_r[:] = 1.0
     s_b[:] = 1.0
     norms = np.zeros(2)
-    _residuals(f, data, it, res, norms)
-    bad = _factor(f, s_r, s_b, delta, M, Pm, scratch)
-    _rhs(f, it, res, d, beta, ghat)  # ghat = g - C'd
-    _solve(f, M, Pm, ghat, re, dv, dpi, mm, tv, pv)
+    _residuals(L, data, it, res, norms, acc, tmp, hv)
+    bad = _factor(L, s_r, s_b, delta, M, Pm, S, Q, acc)
+    _rhs(L, it, res, d, beta, ghat)  # ghat = g - C'd
+    _solve(L, M, Pm, ghat, re, dv, dpi, mm, tv, pv, acc, tmp)
     v += dv
     pi += dpi
     s_r[:] = 0.0
     s_b[:] = 0.0
-    _residuals(f, data, it, res, norms)
+    _residuals(L, data, it, res, norms, acc, tmp, hv)
     m = s_r.size + s_b.size
     if m == 0:
         return 0.0, bad
@@ -365,45 +546,118 @@ def _initial_point(f, data, it, res, work, delta):
 
 
 @njit(cache=True, error_model="numpy")
-def _direction(f, it, res, work, rc_r, rc_b, steps):
+def _direction(L, it, res, work, rc_r, rc_b, steps):
     """One Newton direction for the complementarity target ``rc`` into ``steps``."""
-    M, Pm, scratch, ghat, dv, dpi, mm, tv, pv = work
+    M, Pm, S, Q, acc, tmp, ghat, dv, dpi, mm, tv, pv, hv = work
     ds_r, dl_r, ds_b, dl_b = steps
-    _rhs(f, it, res, rc_r, rc_b, ghat)
-    _solve(f, M, Pm, ghat, res[1], dv, dpi, mm, tv, pv)
-    _slack_steps(f, it, res, dv, rc_r, rc_b, ds_r, dl_r, ds_b, dl_b)
+    _rhs(L, it, res, rc_r, rc_b, ghat)
+    _solve(L, M, Pm, ghat, res[1], dv, dpi, mm, tv, pv, acc, tmp)
+    _slack_steps(L, it, res, dv, rc_r, rc_b, ds_r, dl_r, ds_b, dl_b)
 
 
 @njit(cache=True, error_model="numpy")
-def _predictor_corrector(f, it, res, work, mu, mu0, delta):
+def _ratio(num, den, out):
+    for i in range(out.size):
+        out[i] = num[i] / den[i]
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def _products(a, b, out):
+    for i in range(out.size):
+        out[i] = a[i] * b[i]
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def _shifted_dot(s, ds, ap, lam, dl, ad):
+    """``(s + ap ds)' (lam + ad dl)``."""
+    acc = 0.0
+    for i in range(s.size):
+        acc += (s[i] + ap * ds[i]) * (lam[i] + ad * dl[i])
+    return acc
+
+
+@njit(cache=True, error_model="numpy")
+def _corrector_target(s, lam, ds, dl, sm, out):
+    """``out = s lam + ds dl - sm``: Mehrotra's complementarity target."""
+    for i in range(out.size):
+        out[i] = s[i] * lam[i] + ds[i] * dl[i] - sm
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def _axpy(alpha, x, y):
+    for i in range(y.size):
+        y[i] += alpha * x[i]
+
+
+@njit(cache=True, error_model="numpy")
+def inequality_work(m_r, m_b):
+    """Scratch of the inequality steps: weights, affine and corrected steps, targets."""
+    return (np.zeros(m_r), np.zeros(m_b), np.zeros(m_r), np.zeros(m_r), np.zeros(m_b),
+            np.zeros(m_b), np.zeros(m_r), np.zeros(m_r), np.zeros(m_b), np.zeros(m_b),
+            np.zeros(m_r), np.zeros(m_b))  # fmt: skip
+
+
+@njit(cache=True, error_model="numpy")
+def _predictor_corrector(L, it, res, work, iw, mu, mu0, delta):
     """Mehrotra's step: affine direction, centring from its gain, corrected direction."""
     v, pi, s_r, lam_r, s_b, lam_b = it
-    M, Pm, scratch, ghat, dv, dpi, mm, tv, pv = work
+    dv, dpi = work[7], work[8]
+    w_r, w_b, a0, a1, a2, a3, d0, d1, d2, d3, rc_r, rc_b = iw
     m = s_r.size + s_b.size
-    _factor(f, lam_r / s_r, lam_b / s_b, delta, M, Pm, scratch)
-    aff = (np.zeros(s_r.size), np.zeros(s_r.size), np.zeros(s_b.size), np.zeros(s_b.size))
-    _direction(f, it, res, work, s_r * lam_r, s_b * lam_b, aff)
-    ap = min(_max_step(s_r, aff[0], 1.0), _max_step(s_b, aff[2], 1.0))
-    ad = min(_max_step(lam_r, aff[1], 1.0), _max_step(lam_b, aff[3], 1.0))
-    mu_aff = (_dot(s_r + ap * aff[0], lam_r + ad * aff[1])
-              + _dot(s_b + ap * aff[2], lam_b + ad * aff[3])) / m  # fmt: skip
+    M, Pm, S, Q, acc = work[0], work[1], work[2], work[3], work[4]
+    _factor(L, _ratio(lam_r, s_r, w_r), _ratio(lam_b, s_b, w_b), delta, M, Pm, S, Q, acc)
+    aff = (a0, a1, a2, a3)
+    _direction(L, it, res, work, _products(s_r, lam_r, rc_r), _products(s_b, lam_b, rc_b), aff)
+    ap = min(_max_step(s_r, a0, 1.0), _max_step(s_b, a2, 1.0))
+    ad = min(_max_step(lam_r, a1, 1.0), _max_step(lam_b, a3, 1.0))
+    mu_aff = (_shifted_dot(s_r, a0, ap, lam_r, a1, ad)
+              + _shifted_dot(s_b, a2, ap, lam_b, a3, ad)) / m  # fmt: skip
     sigma = min(1.0, (mu_aff / mu) ** 3) if mu > 0.0 else 0.0
-    steps = (np.zeros(s_r.size), np.zeros(s_r.size), np.zeros(s_b.size), np.zeros(s_b.size))
-    rc_r = s_r * lam_r + aff[0] * aff[1] - sigma * mu
-    rc_b = s_b * lam_b + aff[2] * aff[3] - sigma * mu
-    _direction(f, it, res, work, rc_r, rc_b, steps)
+    steps = (d0, d1, d2, d3)
+    sm = sigma * mu
+    _direction(L, it, res, work, _corrector_target(s_r, lam_r, a0, a1, sm, rc_r),
+               _corrector_target(s_b, lam_b, a2, a3, sm, rc_b), steps)  # fmt: skip
     tau = min(0.9999, max(0.99, 1.0 - mu / mu0))
-    alpha = min(_max_step(s_r, steps[0], tau), _max_step(s_b, steps[2], tau),
-                _max_step(lam_r, steps[1], tau), _max_step(lam_b, steps[3], tau))  # fmt: skip
+    alpha = min(_max_step(s_r, d0, tau), _max_step(s_b, d2, tau),
+                _max_step(lam_r, d1, tau), _max_step(lam_b, d3, tau))  # fmt: skip
     if alpha < 1e-12:
         return False
-    v += alpha * dv
-    pi += alpha * dpi
-    s_r += alpha * steps[0]
-    lam_r += alpha * steps[1]
-    s_b += alpha * steps[2]
-    lam_b += alpha * steps[3]
+    _axpy(alpha, dv, v)
+    _axpy(alpha, dpi, pi)
+    _axpy(alpha, d0, s_r)
+    _axpy(alpha, d1, lam_r)
+    _axpy(alpha, d2, s_b)
+    _axpy(alpha, d3, lam_b)
     return True
+
+
+@njit(cache=True, error_model="numpy")
+def _max_abs_checked(x):
+    """Largest ``|x_i|`` (0 if empty), NaN if any entry is NaN."""
+    m = 0.0
+    for i in range(x.size):
+        a = abs(x[i])
+        if a > m:
+            m = a
+        elif a != a:
+            return np.nan
+    return m
+
+
+@njit(cache=True, error_model="numpy")
+def _max_product(a, b):
+    """Largest ``a_i b_i`` (0 if empty), NaN if any product is NaN."""
+    m = 0.0
+    for i in range(a.size):
+        p = a[i] * b[i]
+        if p > m:
+            m = p
+        elif p != p:
+            return np.nan
+    return m
 
 
 @njit(cache=True, error_model="numpy")
@@ -411,49 +665,57 @@ def _converged(res, it, norms, eps_abs, eps_rel, eps_gap):
     """-1: not finite; 1: residuals and every complementarity product small; 0: go on."""
     rd, re, rp_r, rp_b = res
     v, pi, s_r, lam_r, s_b, lam_b = it
-    r_d = np.max(np.abs(rd)) if rd.size else 0.0
-    r_p = np.max(np.abs(re)) if re.size else 0.0
-    r_p = max(r_p, np.max(np.abs(rp_r)) if rp_r.size else 0.0)
-    r_p = max(r_p, np.max(np.abs(rp_b)) if rp_b.size else 0.0)
-    c_max = max(np.max(s_r * lam_r) if s_r.size else 0.0, np.max(s_b * lam_b) if s_b.size else 0.0)
-    if not (np.isfinite(r_d) and np.isfinite(r_p) and np.isfinite(c_max)):
-        return -1
+    r_d, r_e = _max_abs_checked(rd), _max_abs_checked(re)
+    r_r, r_b = _max_abs_checked(rp_r), _max_abs_checked(rp_b)
+    c_r, c_b = _max_product(s_r, lam_r), _max_product(s_b, lam_b)
+    for val in (r_d, r_e, r_r, r_b, c_r, c_b):
+        if not np.isfinite(val):
+            return -1
+    r_p, c_max = max(r_e, r_r, r_b), max(c_r, c_b)
     small = r_d <= eps_abs + eps_rel * norms[0] and r_p <= eps_abs + eps_rel * norms[1]
     return 1 if small and c_max <= eps_abs * eps_abs + eps_gap * norms[0] * norms[1] else 0
 
 
 @njit(cache=True, error_model="numpy")
-def ipm_solve(f, data, eps_abs, eps_rel, eps_gap, max_iter, delta):
+def new_work(L, max_lanes, max_nv):
+    """Scratch of the sweeps for layout ``L``: ``M, P, S, Q, acc, tmp`` and seven vectors."""
+    n_v = L[8][-1]
+    block = max(1, max_nv * max_nv * max_lanes)
+    return (np.zeros(L[5][-1]), np.zeros(L[6][-1]), np.zeros(block), np.zeros(block),
+            np.zeros(max(1, max_lanes)), np.zeros(max(1, max_nv * max_lanes)), np.zeros(n_v),
+            np.zeros(n_v), np.zeros(n_v), np.zeros(n_v), np.zeros(n_v), np.zeros(n_v),
+            np.zeros(n_v))  # fmt: skip
+
+
+@njit(cache=True, error_model="numpy")
+def ipm_solve(L, work, iw, data, eps_abs, eps_rel, eps_gap, max_iter, delta):
     """Mehrotra predictor-corrector on the node QP; returns the point and a status code.
 
-    ``f`` is the structure tuple ``(parent, nxt, nv, off_v, off_H, off_P, off_E, off_C,
-    off_r, off_b, H, E, C, bpos, bsgn)``, ``data`` the vectors ``(g, e, d, beta)``.
-    Returns ``(status, iterations, v, pi, lam_r, lam_b)``; status 0 converged (residuals
-    below ``eps_abs + eps_rel * size``, every complementarity product below
-    ``eps_abs**2 + eps_gap * dual size * primal size``), 1 out of iterations, 2 numerical
-    trouble.
+    ``L`` is the batched layout (module docstring), ``work`` and ``iw`` its scratch
+    (:func:`new_work`, :func:`inequality_work`: reused from solve to solve, nothing read
+    before it is written), ``data`` the vectors ``(g, e, d, beta)`` with ``g`` and ``e``
+    batched.  Returns ``(status, iterations, v, pi, lam_r, lam_b)`` (``v``, ``pi``
+    batched); status 0 converged (residuals below ``eps_abs + eps_rel * size``, every
+    complementarity product below ``eps_abs**2 + eps_gap * dual size * primal size``), 1
+    out of iterations, 2 numerical trouble.
     """
-    off_v, off_H, off_P, nv, bpos = f[3], f[4], f[5], f[2], f[13]
-    n_v, m_r, m_b = off_v[-1], f[8][-1], bpos.size
+    n_v, m_r, m_b = L[8][-1], L[22][-1], L[19].size
     it = (np.zeros(n_v), np.zeros(n_v), np.ones(m_r), np.ones(m_r), np.ones(m_b), np.ones(m_b))
     res = (np.zeros(n_v), np.zeros(n_v), np.zeros(m_r), np.zeros(m_b))
-    kmax = max(1, np.max(nv * nv) if nv.size else 1)
-    work = (np.zeros(off_H[-1]), np.zeros(off_P[-1]), np.zeros(kmax), np.zeros(n_v),
-            np.zeros(n_v), np.zeros(n_v), np.zeros(n_v), np.zeros(n_v), np.zeros(n_v))  # fmt: skip
-    mu0, bad = _initial_point(f, data, it, res, work, delta)
+    mu0, bad = _initial_point(L, data, it, res, work, delta)
     if m_r + m_b == 0:
         return (NUMERICAL if bad else CONVERGED), 1, it[0], it[1], it[3], it[5]
     norms = np.zeros(2)
     status = MAX_ITER
     k = 0
     for k in range(1, max_iter + 1):  # noqa: B007 - the count is returned
-        _residuals(f, data, it, res, norms)
+        _residuals(L, data, it, res, norms, work[4], work[5], work[12])
         state = _converged(res, it, norms, eps_abs, eps_rel, eps_gap)
         if state != 0:
             status = CONVERGED if state == 1 else NUMERICAL
             break
         mu = (_dot(it[2], it[3]) + _dot(it[4], it[5])) / (m_r + m_b)
-        if not _predictor_corrector(f, it, res, work, mu, mu0, delta):
+        if not _predictor_corrector(L, it, res, work, iw, mu, mu0, delta):
             status = NUMERICAL
             break
     return status, k, it[0], it[1], it[3], it[5]

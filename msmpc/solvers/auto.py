@@ -28,10 +28,20 @@ problems (4 of 396 states observed per scenario) are the case it is for; a probl
 stage cost on every state is never reduced.  Only ``solver="auto"`` reduces, and only a
 QP that needs no equilibration; ``solver="piqp"`` solves the tree QP as assembled.
 
-``auto`` does not take the tree interior point (``solver="tree"``): measured by
-``benchmarks/tree_solver.py``, it is at parity with PIQP (0.8–1.1× on stagewise trees of
-9–243 scenarios) and slower than the reduced path on terminal-only trees, so no size rule
-would pick it yet.
+A tree QP that would go to PIQP goes to the tree interior point instead (``solver="tree"``,
+:mod:`msmpc.solvers.tree_ipm`) when :func:`prefers_tree`: the numba kernels are installed,
+the QP has at least :data:`TREE_MIN_VARIABLES` variables, its tree is wide — at least 24
+scenarios with 4 states or more, at least 64 with fewer (:data:`TREE_MIN_SCENARIOS`) — and
+at least a tenth of its states are observed (:data:`TREE_MIN_OBSERVED_FRACTION`) or it
+has at least :data:`TREE_MIN_SCENARIOS_REDUCED` scenarios (the paper's terminal-only
+problems, about 1 % observed, stay on the reduced path below).  The kernels sweep
+the nodes of a stage side by side, so their advantage grows with the tree's width and the
+nodes' size; measured by ``benchmarks/tree_solver.py`` (``--table scaling`` and ``--table
+rule``): do-mpc's rotating masses (8 states) 1.1× PIQP at 9 scenarios, 2.3× at 27, 3.2×
+at 81, 3.9× at 243; the paper's plant (2 states) with a stage cost 0.8× at 30 scenarios
+and 1.4× at 64, terminal-only against the reduced path 0.8× at 144 and 2× at 256; a
+single chain of 200 stages 0.3×.  Anything the tree does not certify is
+solved by PIQP, which gives every verdict.
 """
 
 from __future__ import annotations
@@ -51,11 +61,16 @@ __all__ = [
     "DENSE_WORK_LIMIT",
     "MAX_CONDENSED_VARIABLES",
     "MAX_OBSERVED_FRACTION",
+    "TREE_MIN_OBSERVED_FRACTION",
+    "TREE_MIN_SCENARIOS",
+    "TREE_MIN_SCENARIOS_REDUCED",
+    "TREE_MIN_VARIABLES",
     "auto_backend",
     "condensed_size",
     "native_candidates",
     "prefers_condensed",
     "prefers_reduced",
+    "prefers_tree",
     "reduction_pays",
 ]
 
@@ -76,6 +91,21 @@ MAX_CONDENSED_VARIABLES = 1_000
 
 #: Largest fraction of observed states (in a cost, bound or row) of a QP solved reduced.
 MAX_OBSERVED_FRACTION = 0.5
+
+#: Fewest scenarios of a QP ``auto`` solves by the tree interior point, as ``(states at
+#: least, scenarios at least)`` pairs, the first that applies (module docstring).
+TREE_MIN_SCENARIOS = ((4, 24), (0, 64))
+
+#: Fewest variables of a QP ``auto`` solves by the tree interior point.
+TREE_MIN_VARIABLES = 2000
+
+#: Smallest fraction of observed states of a QP ``auto`` solves by the tree interior point
+#: whatever its width: below it the reduced QP (:mod:`msmpc.qp.reduced`) is the smaller one...
+TREE_MIN_OBSERVED_FRACTION = 0.1
+
+#: ...up to this many scenarios (the paper's terminal-only trees: the reduced path 1.2× the
+#: tree at 144 scenarios, the tree 2× the reduced path at 256).
+TREE_MIN_SCENARIOS_REDUCED = 256
 
 
 def prefers_condensed(qp: TreeQP) -> bool:
@@ -104,23 +134,39 @@ def prefers_reduced(qp: TreeQP) -> bool:
 
 def reduction_pays(qp: TreeQP, reduced) -> bool:
     """Whether the reduced QP has no more nonzeros than ``qp`` (``P`` upper, ``A``, ``G``)."""
-    import scipy.sparse as sp
+    from ..qp._csc import upper_entries
 
-    full = sp.triu(qp.P).nnz + qp.A.nnz + qp.G.nnz
+    full = upper_entries(qp.P) + qp.A.nnz + qp.G.nnz
     return reduced.nnz <= full
 
 
-def auto_backend(qp: TreeQP) -> str:
-    """Return the backend ``solver="auto"`` gives one QP: ``"daqp"`` or ``"piqp"``.
+def prefers_tree(qp: TreeQP) -> bool:
+    """Whether ``auto``'s sparse path takes the tree interior point (module docstring)."""
+    from ..qp.reduced import observed_states
+    from .registry import available_solvers
+
+    S, _, nx = qp.index.x.shape
+    wide = next(S >= least for states, least in TREE_MIN_SCENARIOS if nx >= states)
+    if not wide or qp.n_variables < TREE_MIN_VARIABLES or "tree" not in available_solvers():
+        return False
+    if observed_states(qp).size >= TREE_MIN_OBSERVED_FRACTION * qp.index.x.size:
+        return True
+    return S >= TREE_MIN_SCENARIOS_REDUCED  # the reduced QP's dense rows grow with S
+
+
+def auto_backend(qp: TreeQP, tree: bool = True) -> str:
+    """Return the backend ``solver="auto"`` gives one QP: ``"daqp"``, ``"tree"`` or ``"piqp"``.
 
     The condensed path when :func:`prefers_condensed` and the condensed Hessian is positive
-    definite (a unique minimiser DAQP's active set finds exactly); the sparse path otherwise.
+    definite (a unique minimiser DAQP's active set finds exactly); else the tree interior
+    point when ``tree`` and :func:`prefers_tree`; else the sparse path.
     """
-    if not prefers_condensed(qp):
-        return "piqp"
-    from ..qp.condensed import condense_qp
+    if prefers_condensed(qp):
+        from ..qp.condensed import condense_qp
 
-    return "daqp" if condense_qp(qp).positive_definite else "piqp"
+        if condense_qp(qp).positive_definite:
+            return "daqp"
+    return "tree" if tree and prefers_tree(qp) else "piqp"
 
 
 def native_candidates(solver: str, options: dict[str, Any]) -> tuple[str, ...]:

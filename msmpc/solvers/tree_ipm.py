@@ -7,6 +7,12 @@ and solves it twice (predictor, corrector) by a backward and a forward sweep
 (``msmpc.solvers._tree_kernels``, compiled by numba): :math:`O(\sum_n n_{v,n}^3)`
 work with small dense blocks, where a sparse factorisation of the same KKT system
 (PIQP's) pays for pivoting and fill of a system with :math:`S N (n_x + n_u)` columns.
+The sweeps run on a batched layout (``msmpc.solvers._tree_layout``): the nodes of one
+stage and shape side by side, so every innermost loop runs over a stage's nodes (81 at
+once on do-mpc's 81-scenario tree) and compiles to vector instructions.  ``solver="auto"``
+takes this path for wide trees (:func:`msmpc.solvers.auto.prefers_tree`).  First use
+compiles the kernels (about 50 s once per installation; numba caches them on disk, and
+later processes load them in about 0.5 s).
 
 The answer maps back to the tree QP exactly: the primal point by the node layout, the row
 and bound multipliers as they are, the equality multipliers from the stationarity of the
@@ -31,7 +37,9 @@ couple of iterations at best and loses robustness (measured: ``benchmarks/tree_s
 
 from __future__ import annotations
 
+import threading
 import time
+import weakref
 from dataclasses import replace
 from typing import Any
 
@@ -42,13 +50,17 @@ from ..qp.assembly import TreeQP
 from ..qp.certificate import FEASIBILITY_TOL, certify, qp_frame
 from ..qp.node_form import NodeForm, NodeQP, node_form, node_form_reason
 from ._node_scaling import NodeScaling, node_scaling
+from ._tree_layout import TreeLayout, tree_layout
 from .solution import FAILED, MAX_ITER, OPTIMAL, QPSolution
 
-__all__ = ["TREE_DEFAULTS", "TreeWorkspace", "solve_node_qp"]
+__all__ = ["TIGHTER", "TREE_DEFAULTS", "TreeWorkspace", "solve_node_qp"]
 
 #: Default settings of :class:`TreeWorkspace` (module docstring).
 TREE_DEFAULTS: dict[str, Any] = {"eps_abs": 1e-10, "eps_rel": 1e-9, "eps_gap": 1e-14,
                                  "max_iter": 100, "delta": 1e-11}  # fmt: skip
+
+#: Factor of the tolerances of a retry (:meth:`TreeWorkspace.solve` with ``tighter``).
+TIGHTER = 1e-2
 
 
 def _checked_settings(settings: dict[str, Any]) -> dict[str, Any]:
@@ -82,6 +94,8 @@ class TreeWorkspace:
 
     def __init__(self, **settings: Any) -> None:
         self.settings = _checked_settings(settings)
+        tol = ("eps_abs", "eps_rel", "eps_gap")
+        self._tighter = {k: v * TIGHTER if k in tol else v for k, v in self.settings.items()}
         self._form: NodeForm | None = None
         self._reason: tuple[tuple[int, int, int], str] | None = None
         self._scaling: tuple[NodeForm, NodeScaling] | None = None
@@ -120,8 +134,12 @@ class TreeWorkspace:
             self._scaling = (form, node_scaling(form, bal.d, bal.f, bal.cost))
         return self._scaling[1]
 
-    def solve(self, qp: TreeQP, b: np.ndarray) -> QPSolution:
+    def solve(self, qp: TreeQP, b: np.ndarray, tighter: bool = False) -> QPSolution:
         """Solve ``qp`` with right-hand side ``b`` (status ``"failed"`` when no tree holds it).
+
+        ``tighter`` stops at tolerances :data:`TIGHTER` times the settings': the retry of
+        an answer the certificate rejected for a constraint the interior point left
+        undecided (slack and multiplier both small) within the default gap.
 
         The node form is solved as it is until the first answer on a set of matrices is not
         certified optimal (:func:`~msmpc.qp.certify` at
@@ -140,23 +158,25 @@ class TreeWorkspace:
             reason = self._reason[1] if self._reason else "no node form"
             return _failed(qp, f"tree: {reason}", time.perf_counter() - t0)
         node_qp, _ = form.forward(qp, b)
-        back = self._solved(form, qp, b, node_qp)
+        settings = self._tighter if tighter else self.settings
+        back = self._solved(form, qp, b, node_qp, settings)
         if not self._balanced and self._checked is not form:  # once per set of matrices
             self._checked = form
             if certify(qp, b, back, FEASIBILITY_TOL).status != OPTIMAL:
                 self._balanced = True
                 first = back.solve_time
-                back = self._solved(form, qp, b, node_qp)
+                back = self._solved(form, qp, b, node_qp, settings)
                 back = replace(back, solve_time=back.solve_time + first)
         return replace(back, setup_time=time.perf_counter() - t0 - back.solve_time)
 
-    def _solved(self, form: NodeForm, qp: TreeQP, b: np.ndarray, node_qp: NodeQP) -> Any:
+    def _solved(self, form: NodeForm, qp: TreeQP, b: np.ndarray, node_qp: NodeQP,
+                settings: dict[str, Any]) -> Any:  # fmt: skip
         """One interior-point solve of ``node_qp`` (balanced if needed), mapped to ``qp``."""
         scaling = self._scaling_for(form, qp)
         if scaling is None:
-            point = solve_node_qp(node_qp, self.settings)
+            point = solve_node_qp(node_qp, settings)
         else:
-            point = scaling.inverse(solve_node_qp(scaling.forward(node_qp), self.settings))
+            point = scaling.inverse(solve_node_qp(scaling.forward(node_qp), settings))
         return form.inverse(qp, b, point)
 
 
@@ -181,15 +201,35 @@ def solve_node_qp(node_qp: NodeQP, settings: dict[str, Any] | None = None) -> QP
 
 
 def _run(form: NodeForm, vec: Any, st: dict[str, Any], delta: float) -> tuple:
+    """Run the kernels on ``form``'s batched layout; the point back in the flat layout."""
     from ._tree_kernels import ipm_solve
 
-    off_P = np.concatenate([[0], np.cumsum(form.nxt * form.nxt)])
-    structure = (form.parent, form.nxt, form.nv, form.off_v, form.off_H, off_P, form.off_E,
-                 form.off_C, form.off_r, form.off_b, form.H, form.E, form.C, form.bpos,
-                 form.bsgn)  # fmt: skip
-    return ipm_solve(structure, (vec.g, vec.e, vec.d, vec.beta), float(st["eps_abs"]),
-                     float(st["eps_rel"]), float(st["eps_gap"]), int(st["max_iter"]),
-                     float(delta))  # fmt: skip
+    lay = tree_layout(form)
+    data = (lay.to_batched(vec.g), lay.to_batched(vec.e), vec.d, vec.beta)
+    work, iw = _scratch(lay)
+    status, iters, v, pi, lam_r, lam_b = ipm_solve(
+        lay.kernel, work, iw, data, float(st["eps_abs"]), float(st["eps_rel"]),
+        float(st["eps_gap"]), int(st["max_iter"]), float(delta),
+    )  # fmt: skip
+    return status, iters, lay.to_flat(v), lay.to_flat(pi), lam_r, lam_b
+
+
+_SCRATCH = threading.local()
+
+
+def _scratch(lay: TreeLayout) -> tuple:
+    """Return the kernels' scratch for ``lay`` in this thread (made once, kept while it lives)."""
+    from ._tree_kernels import inequality_work, new_work
+
+    cache = getattr(_SCRATCH, "by_layout", None)
+    if cache is None:
+        cache = _SCRATCH.by_layout = weakref.WeakKeyDictionary()
+    hit = cache.get(lay)
+    if hit is None:
+        L = lay.kernel
+        hit = cache[lay] = (new_work(L, lay.max_lanes, lay.max_nv),
+                            inequality_work(int(L[22][-1]), int(L[19].size)))  # fmt: skip
+    return hit
 
 
 def _failed(qp: TreeQP, why: str, elapsed: float) -> QPSolution:
