@@ -339,18 +339,18 @@ def test_infeasible_and_unbounded_trees_go_to_piqp_and_raise_what_it_raises():
 def test_auto_takes_the_tree_for_wide_trees_only():
     # the rule of msmpc.solvers.auto (measured by benchmarks/tree_solver.py --table rule)
     big = msmpc.qp.assemble(rm.build_problem(2))  # 81 scenarios, 8 states
-    assert auto_backend(big) == "tree"
-    assert auto_backend(big, tree=False) == "piqp"
+    assert auto_backend(big, tree=True) == "tree"  # a controller's fixed matrices
+    assert auto_backend(big) == "piqp"  # a one-shot solve: the node form not reused
     small = msmpc.qp.assemble(rm.build_problem(1, horizon=5))  # condensed
     assert auto_backend(small) == "daqp"
     soft9 = msmpc.qp.assemble(rm.build_problem(1).with_options(soft_state=True))
-    assert auto_backend(soft9) == "piqp"  # 9 scenarios: parity, PIQP kept
+    assert auto_backend(soft9, tree=True) == "piqp"  # 9 scenarios: parity, PIQP kept
     for S, taken in ((64, "piqp"), (256, "tree")):  # terminal-only: reduced up to 256
-        assert auto_backend(msmpc.qp.assemble(_sasa_grid(S, 30))) == taken
+        assert auto_backend(msmpc.qp.assemble(_sasa_grid(S, 30)), tree=True) == taken
     cost = msmpc.QuadraticCost(Q=np.eye(2), R=1e-2 * np.eye(1))
     for S, taken in ((32, "piqp"), (64, "tree")):  # 2 states: from 64 scenarios on
         wide = _sasa_grid(S, 99).with_options(stage_cost=cost)
-        assert auto_backend(msmpc.qp.assemble(wide)) == taken
+        assert auto_backend(msmpc.qp.assemble(wide), tree=True) == taken
 
 
 def _sasa_grid(S: int, N: int) -> msmpc.MultiStageProblem:
@@ -374,6 +374,12 @@ def test_auto_mpc_on_a_wide_tree_gives_piqps_closed_loop_by_the_tree():
         loops[solver] = (msmpc.closed_loop(rm.plant(), ctrl, rm.X0, 4), ctrl)
     assert {r.solver for r in loops["auto"][1].records} == {"tree"}
     np.testing.assert_allclose(loops["auto"][0].x, loops["piqp"][0].x, atol=1e-6)
+    # new matrices at every step (successive linearisation) would build a node form at
+    # every step: auto's horizons go back to PIQP once the systems are updated
+    ctrl = loops["auto"][1]
+    ctrl.update_systems(prob.systems)
+    ctrl.step(rm.X0)
+    assert ctrl.records[-1].solver == "piqp"
 
 
 def test_an_answer_the_certificate_rejects_is_solved_again_tighter_before_piqp():

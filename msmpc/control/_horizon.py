@@ -85,8 +85,12 @@ def qp_entries(qp: TreeQP) -> int:
     return qp.P.nnz + qp.A.nnz + qp.G.nnz + 4 * qp.n_variables
 
 
-def choose_path(solver: str, candidates: tuple[str, ...], qp: TreeQP, daqp: Any) -> str:
+def choose_path(solver: str, candidates: tuple[str, ...], qp: TreeQP, daqp: Any,
+                tree: bool = True) -> str:  # fmt: skip
     """Return the backend of one horizon: fixed, or chosen by ``auto``'s rule.
+
+    ``tree``: whether ``auto`` may take the tree interior point (the horizon's matrices stay
+    the problem's own, so its node form is built once).
 
     ``daqp`` is a callable returning the controller's :class:`DAQPWorkspace` (created on
     first use): ``auto`` takes the condensed path only when its Hessian is positive definite,
@@ -100,7 +104,7 @@ def choose_path(solver: str, candidates: tuple[str, ...], qp: TreeQP, daqp: Any)
         ws: DAQPWorkspace = daqp()
         if solver == "daqp" or ws.condensed(qp).positive_definite:
             return "daqp"
-    return "tree" if prefers_tree(qp) else "piqp"
+    return "tree" if tree and prefers_tree(qp) else "piqp"
 
 
 def _reduction(qp: TreeQP) -> ReducedQP | None:
@@ -181,6 +185,7 @@ class HorizonCache:
         self.candidates, self.workspaces, self.daqp = candidates, workspaces, daqp
         self.records: dict[tuple[int, bool], Horizon] = {}
         self._previous: dict[tuple[int, bool], tuple[TreeQP, str | None]] = {}
+        self._fixed = True  # the problem's own matrices (no update_systems yet)
         self._store: Any = True  # shared structure: True until looked up
 
     def get(self, remaining: int, soft: bool) -> Horizon:
@@ -204,7 +209,7 @@ class HorizonCache:
             if shared is not None:
                 shared_structure.remember(shared, key, hit, qp_entries(hit[1]))
         h = self.records[key] = Horizon(*hit)
-        h.path = path or choose_path(self.solver, self.candidates, h.qp, self.daqp)
+        h.path = path or choose_path(self.solver, self.candidates, h.qp, self.daqp, self._fixed)
         return h
 
     def structure_key(self) -> Any:
@@ -214,8 +219,15 @@ class HorizonCache:
         return self._store
 
     def update_systems(self, problem) -> None:
-        """Forget the records of the old systems (their QPs stay patterns for the new)."""
+        """Forget the records of the old systems (their QPs stay patterns for the new).
+
+        New matrices at every step would build a node form at every step: ``auto``'s
+        horizons leave the tree interior point for PIQP from here on.
+        """
         self.problem = problem
         self._store = None  # re-linearised matrices: this controller's own from now on
-        self._previous.update({key: (h.qp, h.path) for key, h in self.records.items()})
+        self._fixed = False
+        auto_tree = self.solver == AUTO
+        self._previous.update({key: (h.qp, "piqp" if auto_tree and h.path == "tree" else h.path)
+                               for key, h in self.records.items()})  # fmt: skip
         self.records.clear()

@@ -170,7 +170,7 @@ def _backend_for(qp: TreeQP, solver: str, solver_options: Any) -> str:
     if solver != AUTO:
         return solver
     fits = native_candidates(AUTO, dict(solver_options or {}))
-    return fits[0] if len(fits) == 1 else auto_backend(qp, tree=not solver_options)
+    return fits[0] if len(fits) == 1 else auto_backend(qp)
 
 
 def _solve_split(qp: TreeQP, b: np.ndarray, solver: str, solver_options: Any) -> QPSolution:

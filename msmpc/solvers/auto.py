@@ -34,7 +34,11 @@ the QP has at least :data:`TREE_MIN_VARIABLES` variables, its tree is wide — a
 scenarios with 4 states or more, at least 64 with fewer (:data:`TREE_MIN_SCENARIOS`) — and
 at least a tenth of its states are observed (:data:`TREE_MIN_OBSERVED_FRACTION`) or it
 has at least :data:`TREE_MIN_SCENARIOS_REDUCED` scenarios (the paper's terminal-only
-problems, about 1 % observed, stay on the reduced path below).  The kernels sweep
+problems, about 1 % observed, stay on the reduced path below).  Only a controller whose
+matrices stay fixed takes it (``MPC``: one node form per horizon length, built on first
+use); a one-shot solve and successive linearisation (new matrices at every step) keep
+PIQP, since building the node form costs about as much as PIQP's whole solve (175 against
+91 ms at 81 scenarios).  The kernels sweep
 the nodes of a stage side by side, so their advantage grows with the tree's width and the
 nodes' size; measured by ``benchmarks/tree_solver.py`` (``--table scaling`` and ``--table
 rule``): do-mpc's rotating masses (8 states) 1.1× PIQP at 9 scenarios, 2.3× at 27, 3.2×
@@ -154,12 +158,13 @@ def prefers_tree(qp: TreeQP) -> bool:
     return S >= TREE_MIN_SCENARIOS_REDUCED  # the reduced QP's dense rows grow with S
 
 
-def auto_backend(qp: TreeQP, tree: bool = True) -> str:
+def auto_backend(qp: TreeQP, tree: bool = False) -> str:
     """Return the backend ``solver="auto"`` gives one QP: ``"daqp"``, ``"tree"`` or ``"piqp"``.
 
     The condensed path when :func:`prefers_condensed` and the condensed Hessian is positive
     definite (a unique minimiser DAQP's active set finds exactly); else the tree interior
-    point when ``tree`` and :func:`prefers_tree`; else the sparse path.
+    point when ``tree`` (its node form will be reused: a controller's fixed matrices) and
+    :func:`prefers_tree`; else the sparse path.
     """
     if prefers_condensed(qp):
         from ..qp.condensed import condense_qp

@@ -456,7 +456,7 @@ def _solve_condensed(qp, b, options, workspace, verdict=True):
 def _solve_qp(qp, b, solver, options, workspace, equilibrate, force=False):
     """One solve; ``force``: equilibrate even a well-scaled QP (a fallback's choice)."""
     if solver == AUTO:
-        solver = auto_backend(qp, tree=not options)
+        solver = auto_backend(qp)
     if solver == "daqp":
         return _solve_condensed(qp, b, options, workspace)
     if solver == "tree":
