@@ -9,8 +9,9 @@ work with small dense blocks, where a sparse factorisation of the same KKT syste
 (PIQP's) pays for pivoting and fill of a system with :math:`S N (n_x + n_u)` columns.
 The sweeps run on a batched layout (``msmpc.solvers._tree_layout``): the nodes of one
 stage and shape side by side, so every innermost loop runs over a stage's nodes (81 at
-once on do-mpc's 81-scenario tree) and compiles to vector instructions.  ``solver="auto"``
-takes this path for wide trees (:func:`msmpc.solvers.auto.prefers_tree`).  First use
+once on do-mpc's 81-scenario tree) and compiles to vector instructions.  A controller's
+``solver="auto"`` takes this path for wide trees while its matrices stay fixed
+(:func:`msmpc.solvers.auto.prefers_tree`).  First use
 compiles the kernels (about 50 s once per installation; numba caches them on disk, and
 later processes load them in about 0.5 s).
 
