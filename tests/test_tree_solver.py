@@ -400,6 +400,18 @@ def test_an_answer_the_certificate_rejects_is_solved_again_tighter_before_piqp()
     np.testing.assert_allclose(sol.z[u0], ref.z[u0], atol=1e-5)
 
 
+def test_the_tree_rule_and_layout_take_only_their_own_types():
+    from msmpc.solvers.auto import prefers_tree
+
+    with pytest.raises(msmpc.ValidationError, match="TreeQP"):
+        prefers_tree(np.zeros(3))
+    with pytest.raises(msmpc.ValidationError, match="NodeForm"):
+        tree_layout(msmpc.qp.assemble(rm.build_problem(1, horizon=3)))
+    qp = msmpc.qp.assemble(rm.build_problem(1, horizon=3))
+    with pytest.raises(msmpc.ValidationError, match="tighter"):
+        TreeWorkspace().solve(qp, qp.with_initial_state(rm.X0), tighter="yes")
+
+
 def test_tree_settings_are_checked():
     with pytest.raises(msmpc.UnknownOptionError, match="eps_abs"):
         TreeWorkspace(tolerance=1e-3)

@@ -62,7 +62,7 @@ def _blocks(L, W_r, W_b, delta, M):
             for t in range(s):
                 Mb[i, i, t] += delta
     if W_r.size:
-        off_M, nbatch, nlane = L[5], L[24], L[25]
+        nbatch, nlane = L[24], L[25]
         for n in range(nbatch.size):
             _, s, k, r0, r1, cb = _rows_of(L, n)
             base = off_M[nbatch[n]] + nlane[n]
@@ -332,10 +332,14 @@ def _solve(L, M, Pm, ghat, re, dv, dpi, mm, tv, pv, acc, tmp):
 
 @njit(cache=True, error_model="numpy")
 def _max_abs(x):
-    """Largest ``|x_i|`` (0 for an empty array; NaN is left to the residuals' check)."""
+    """Largest ``|x_i|`` (0 if empty), NaN if any entry is NaN (the norms and the checks)."""
     m = 0.0
     for i in range(x.size):
-        m = max(m, abs(x[i]))
+        a = abs(x[i])
+        if a > m:
+            m = a
+        elif a != a:
+            return np.nan
     return m
 
 
@@ -635,19 +639,6 @@ def _predictor_corrector(L, it, res, work, iw, mu, mu0, delta):
 
 
 @njit(cache=True, error_model="numpy")
-def _max_abs_checked(x):
-    """Largest ``|x_i|`` (0 if empty), NaN if any entry is NaN."""
-    m = 0.0
-    for i in range(x.size):
-        a = abs(x[i])
-        if a > m:
-            m = a
-        elif a != a:
-            return np.nan
-    return m
-
-
-@njit(cache=True, error_model="numpy")
 def _max_product(a, b):
     """Largest ``a_i b_i`` (0 if empty), NaN if any product is NaN."""
     m = 0.0
@@ -665,8 +656,8 @@ def _converged(res, it, norms, eps_abs, eps_rel, eps_gap):
     """-1: not finite; 1: residuals and every complementarity product small; 0: go on."""
     rd, re, rp_r, rp_b = res
     v, pi, s_r, lam_r, s_b, lam_b = it
-    r_d, r_e = _max_abs_checked(rd), _max_abs_checked(re)
-    r_r, r_b = _max_abs_checked(rp_r), _max_abs_checked(rp_b)
+    r_d, r_e = _max_abs(rd), _max_abs(re)
+    r_r, r_b = _max_abs(rp_r), _max_abs(rp_b)
     c_r, c_b = _max_product(s_r, lam_r), _max_product(s_b, lam_b)
     for val in (r_d, r_e, r_r, r_b, c_r, c_b):
         if not np.isfinite(val):

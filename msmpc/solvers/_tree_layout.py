@@ -71,6 +71,11 @@ _LOCK = threading.Lock()
 
 def tree_layout(form: NodeForm) -> TreeLayout:
     """Return the batched layout of ``form`` (built on first use, kept while it lives)."""
+    if not isinstance(form, NodeForm):
+        from ..errors import ValidationError
+
+        raise ValidationError(f"form must be a NodeForm (msmpc.qp.node_form), got "
+                              f"{type(form).__name__}")  # fmt: skip
     with _LOCK:
         hit = _LAYOUTS.get(form)
     if hit is None:

@@ -55,7 +55,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import UnknownOptionError
+from ..errors import UnknownOptionError, ValidationError
 from ..qp.assembly import TreeQP
 from ..qp.condensed import condensed_size
 from .daqp_backend import DAQPWorkspace, daqp_available
@@ -150,6 +150,8 @@ def prefers_tree(qp: TreeQP) -> bool:
     from ..qp.reduced import observed_states
     from .registry import available_solvers
 
+    if not isinstance(qp, TreeQP):
+        raise ValidationError(f"qp must be a TreeQP (msmpc.qp.assemble), got {type(qp).__name__}")
     S, _, nx = qp.index.x.shape
     wide = next(S >= least for states, least in TREE_MIN_SCENARIOS if nx >= states)
     if not wide or qp.n_variables < TREE_MIN_VARIABLES or "tree" not in available_solvers():

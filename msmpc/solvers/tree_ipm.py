@@ -154,6 +154,8 @@ class TreeWorkspace:
         t0 = time.perf_counter()
         if not isinstance(qp, TreeQP):
             raise ValidationError(f"qp must be a TreeQP, got {type(qp).__name__}")
+        if not isinstance(tighter, bool):
+            raise ValidationError(f"tighter must be True or False, got {tighter!r}")
         form = self._form_for(qp, b)
         if form is None:
             reason = self._reason[1] if self._reason else "no node form"
