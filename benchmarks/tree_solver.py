@@ -12,7 +12,8 @@ Tables (``--table``, default all):
     S = 9, 27, 81, 243 (and 729 with ``--full``; 27 and 243 vary the first inertia only,
     3 realisations per stage): median wall time of the tree workspace and of a PIQP
     workspace over ``--repeat`` solves (set-up excluded), interior-point iterations, and
-    the first-solve time of the tree (node form + multiplier map).
+    the first-solve time of the tree (node form + multiplier map), and the node form's
+    construction alone.
 ``chain``
     The paper's SASA plant on delayed trees (terminal-only cost, robust horizon 1,
     S = 16 … 1024): per-step time of auto (the reduced PIQP path below 256 scenarios, the
@@ -27,6 +28,17 @@ Tables (``--table``, default all):
 ``rule``
     The cases behind ``solver="auto"``'s tree rule (:func:`msmpc.solvers.auto.prefers_tree`):
     warm receding loops of tree, PIQP and auto on trees of different width and node size.
+``certificate``
+    The certificate (:func:`msmpc.qp.certificate.residuals_in`) of one PIQP answer on the
+    rotating-masses trees from 9 to 243 scenarios and N = 5 to 20, by numpy and by the
+    compiled kernels (``compiled=True``): median time of each, and the largest relative
+    difference of the three residuals — behind ``COMPILED_MIN_ENTRIES``.
+``kernels``
+    The interior point's compiled kernels of git revision ``--against`` (loaded from git
+    as a module of their own) and of this checkout, on the same node QPs (a 20-step
+    rotating-masses loop, S = 9 and 81), alternating in one process: per-solve time,
+    iterations, and the largest difference of the answers.  A side-by-side measure of a
+    kernel change that the machine's phases do not blur.
 ``units``
     The random trees of the test suite (``tests/fuzz_trees.py``, seed 2212: both branchings,
     soft and general rows, rate terms, disturbances) that have a node form, in the units of
@@ -36,8 +48,8 @@ Tables (``--table``, default all):
     in the certificate's balanced units once an answer is not certified), side by side —
     and how many of those are the original optimum (first input to 1e-5).
 
-    python benchmarks/tree_solver.py [--table loop|scaling|chain|dompc|rule|units|all]
-                                     [--full] [--json PATH]
+    python benchmarks/tree_solver.py [--table loop|scaling|chain|dompc|rule|units|certificate|
+                                      kernels|all] [--full] [--against REV] [--json PATH]
 """
 
 from __future__ import annotations
@@ -65,6 +77,7 @@ from _common import (
 
 import msmpc
 from msmpc.qp.certificate import certify
+from msmpc.qp.node_form import node_form
 from msmpc.solvers import PIQPWorkspace, TreeWorkspace
 
 
@@ -107,6 +120,9 @@ def scaling_rows(repeat: int, full: bool) -> list[dict]:
         prob = _stagewise(b, r)
         qp = msmpc.qp.assemble(prob)
         bvec = qp.with_initial_state(rm.X0)
+        t0 = time.perf_counter()
+        node_form(qp, bvec)
+        form_s = time.perf_counter() - t0
         tree, piqp = TreeWorkspace(), PIQPWorkspace()
         t0 = time.perf_counter()
         first = certify(qp, bvec, tree.solve(qp, bvec), 1e-6)
@@ -124,9 +140,140 @@ def scaling_rows(repeat: int, full: bool) -> list[dict]:
         rows.append({"S": prob.n_scenarios, "n": qp.n_variables,
                      "nodes": tree.node_form.n_nodes, "tree_ms": 1e3 * t_tree,
                      "piqp_ms": 1e3 * t_piqp, "ratio": t_piqp / t_tree, "iters": it,
-                     "first_s": first_s, "status": first.status})  # fmt: skip
+                     "first_s": first_s, "form_ms": 1e3 * form_s,
+                     "status": first.status})  # fmt: skip
         print(f"S = {prob.n_scenarios}: tree {1e3 * t_tree:.1f} ms, piqp {1e3 * t_piqp:.1f} ms",
               file=sys.stderr, flush=True)  # fmt: skip
+    return rows
+
+
+def certificate_rows(repeat: int) -> list[dict]:
+    """Time the certificate of one PIQP answer by numpy and compiled, per QP size."""
+    from msmpc.qp.certificate import qp_frame, residuals_in
+
+    cases = [(9, 1, 5), (9, 1, 20), (3, 3, 20), (9, 2, 10), (9, 2, 20), (3, 5, 20)]
+    rows, first = [], None
+    for b, r, N in cases:
+        prob = _stagewise(b, r).with_options(horizon=N)
+        qp = msmpc.qp.assemble(prob)
+        bvec = qp.with_initial_state(rm.X0)
+        sol = PIQPWorkspace().solve(qp, bvec)
+        frame = qp_frame(qp)
+        args = (frame, qp, bvec, sol.z, sol.y, sol.lam, sol.mu)
+        if first is None:
+            t0 = time.perf_counter()
+            residuals_in(*args, compiled=True)
+            first = time.perf_counter() - t0
+        times: dict[bool, list[float]] = {False: [], True: []}
+        out = {}
+        for _ in range(repeat):
+            for comp in (False, True):
+                t0 = time.perf_counter()
+                for _ in range(10):
+                    out[comp] = residuals_in(*args, compiled=comp)
+                times[comp].append((time.perf_counter() - t0) / 10)
+        plain, fast = out[False], out[True]
+        diff = max(abs(a - c) / max(abs(a), 1e-300) for a, c in zip(
+            (plain.primal, plain.dual, plain.complementarity),
+            (fast.primal, fast.dual, fast.complementarity), strict=True))  # fmt: skip
+        t_np, t_c = float(np.median(times[False])), float(np.median(times[True]))
+        rows.append({"S": prob.n_scenarios, "N": N, "n": qp.n_variables,
+                     "entries": qp.P.nnz + qp.A.nnz + qp.G.nnz, "numpy_ms": 1e3 * t_np,
+                     "compiled_ms": 1e3 * t_c, "ratio": t_np / t_c, "diff": diff,
+                     "first_s": first})  # fmt: skip
+    return rows
+
+
+def _kernel_module(rev: str, where: Path):
+    """Load the tree kernels of git revision ``rev`` as a module of their own."""
+    import importlib.util
+    import subprocess
+
+    src = subprocess.run(["git", "show", f"{rev}:msmpc/solvers/_tree_kernels.py"],
+                         capture_output=True, text=True, check=True,
+                         cwd=Path(__file__).resolve().parents[1]).stdout  # fmt: skip
+    path = where / f"tree_kernels_{rev}.py"
+    path.write_text(src)
+    spec = importlib.util.spec_from_file_location(path.stem, path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _kernel_call(mod, lay, delta):
+    """Return ``data -> ipm_solve(...)`` of a kernel module (with the start's scratch or not)."""
+    import inspect
+
+    L = lay.kernel
+    work = mod.new_work(L, lay.max_lanes, lay.max_nv)
+    iw = mod.inequality_work(int(L[22][-1]), int(L[19].size))
+    tol = (1e-10, 1e-9, 1e-14, 100, delta)
+    if "start" in inspect.signature(mod.ipm_solve.py_func).parameters:
+        start = mod.start_work(L)
+        return lambda data: mod.ipm_solve(L, work, iw, start, data, *tol)
+    return lambda data: mod.ipm_solve(L, work, iw, data, *tol)
+
+
+def _loop_node_qps(robust_horizon: int):
+    """Return the layout and batched vectors of the QPs of a 20-step tree loop (every other)."""
+    from msmpc.control import _horizon
+    from msmpc.solvers._tree_layout import tree_layout
+
+    seen, certify_ = [], _horizon.certify
+
+    def recording(qp, b, sol, tol):
+        seen.append((qp, b))
+        return certify_(qp, b, sol, tol)
+
+    _horizon.certify = recording
+    try:
+        ctrl = msmpc.MPC(rm.build_problem(robust_horizon), solver="tree",
+                         initial_input=np.zeros(2))  # fmt: skip
+        msmpc.closed_loop(rm.plant(), ctrl, rm.X0, 20)
+    finally:
+        _horizon.certify = certify_
+    form = next(iter(ctrl._tree.values())).node_form
+    lay = tree_layout(form)
+    datas = []
+    for qp, b in seen[::2]:
+        vec = form.forward(qp, b)[0].vectors
+        datas.append((lay.to_batched(vec.g), lay.to_batched(vec.e), vec.d, vec.beta))
+    return lay, datas
+
+
+def kernel_rows(against: str, repeat: int) -> list[dict]:
+    """Time the interior point's kernels of ``against`` and of this checkout, same solves.
+
+    The QPs of a 20-step closed loop of the rotating masses (every other step), solved
+    by both kernel versions in turn in one process, ``repeat`` rounds: per-solve time
+    (the fastest round), iterations and the largest difference of the primal points.
+    """
+    import tempfile
+
+    from msmpc.solvers import _tree_kernels
+
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        old_mod = _kernel_module(against, Path(tmp))
+        for r in (1, 2):
+            lay, datas = _loop_node_qps(r)
+            delta = 1e-11 * lay.hessian_scale
+            calls = {"old": _kernel_call(old_mod, lay, delta),
+                     "new": _kernel_call(_tree_kernels, lay, delta)}  # fmt: skip
+            best = {k: np.inf for k in calls}
+            out: dict = {}
+            for rep in range(repeat + 1):  # the first round compiles and warms
+                for k, call in calls.items():
+                    t0 = time.perf_counter()
+                    out[k] = [call(d) for d in datas]
+                    if rep:
+                        best[k] = min(best[k], (time.perf_counter() - t0) / len(datas))
+            dv = max(float(np.abs(a[2] - b[2]).max())
+                     for a, b in zip(out["old"], out["new"], strict=True))  # fmt: skip
+            rows.append({"S": 9**r, "solves": len(datas), "old_ms": 1e3 * best["old"],
+                         "new_ms": 1e3 * best["new"], "ratio": best["old"] / best["new"],
+                         "old_iters": sum(o[1] for o in out["old"]),
+                         "new_iters": sum(o[1] for o in out["new"]), "dv": dv})  # fmt: skip
     return rows
 
 
@@ -286,18 +433,41 @@ def units_rows(draws: int) -> list[dict]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    tables = ["loop", "scaling", "chain", "dompc", "rule", "units", "all"]
+    tables = ["loop", "scaling", "chain", "dompc", "rule", "units", "certificate", "kernels", "all"]
     parser.add_argument("--table", default="all", choices=tables)
     parser.add_argument("--draws", type=int, default=20, help="random trees of --table units")
     parser.add_argument("--steps", type=int, default=20)
     parser.add_argument("--repeat", type=int, default=5)
     parser.add_argument("--full", action="store_true", help="add S = 729")
+    parser.add_argument("--against", default="HEAD~1", help="git revision of --table kernels")
     parser.add_argument("--json", type=Path, default=Path("results/benchmarks/tree_solver.json"))
     args = parser.parse_args()
     limit_blas_threads()
     out: dict = {"machine": machine(), "settings": vars(args) | {"json": str(args.json)}}
-    every = ["loop", "scaling", "chain", "dompc", "rule", "units"]
+    every = ["loop", "scaling", "chain", "dompc", "rule", "units", "certificate", "kernels"]
     wanted = every if args.table == "all" else [args.table]
+    if "kernels" in wanted:
+        out["kernels"] = kernel_rows(args.against, args.repeat)
+        print(table(out["kernels"], [("S", "S", "d"), ("solves", "solves", "d"),
+                                     ("old_ms", f"{args.against} ms/solve", ".2f"),
+                                     ("new_ms", "this checkout ms/solve", ".2f"),
+                                     ("ratio", "old / new", ".3f"),
+                                     ("old_iters", "old iterations", "d"),
+                                     ("new_iters", "new iterations", "d"),
+                                     ("dv", "max |Δv|", ".1e")]))  # fmt: skip
+    if "certificate" in wanted:
+        out["certificate"] = certificate_rows(args.repeat)
+        print(table(out["certificate"], [("S", "S", "d"), ("N", "N", "d"),
+                                         ("n", "QP variables", "d"),
+                                         ("entries", "matrix entries", "d"),
+                                         ("numpy_ms", "numpy ms", ".3f"),
+                                         ("compiled_ms", "compiled ms", ".3f"),
+                                         ("ratio", "numpy / compiled", ".2f"),
+                                         ("diff", "max rel. diff", ".1e")]))  # fmt: skip
+        print(
+            f"first compiled call in this process (numba import, cached kernels): "
+            f"{out['certificate'][0]['first_s']:.2f} s"
+        )
     if "loop" in wanted:
         out["loop"] = loop_rows(args.steps)
         print(table(out["loop"], [("S", "S", "d"), ("solver", "solver", ""),
@@ -310,7 +480,8 @@ def main() -> None:
                                      ("nodes", "nodes", "d"), ("iters", "tree iters", "d"),
                                      ("tree_ms", "tree ms", ".1f"), ("piqp_ms", "PIQP ms", ".1f"),
                                      ("ratio", "PIQP / tree", ".2f"),
-                                     ("first_s", "tree first solve s", ".2f")]))  # fmt: skip
+                                     ("first_s", "tree first solve s", ".2f"),
+                                     ("form_ms", "node form ms", ".0f")]))  # fmt: skip
     if "chain" in wanted:
         out["chain"] = chain_rows(args.steps // 2)
         print(table(out["chain"], [("S", "S", "d"), ("N", "N", "d"), ("auto_ms", "auto ms", ".1f"),

@@ -5,6 +5,8 @@ import pathlib
 import subprocess
 import sys
 
+import pytest
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
@@ -131,3 +133,11 @@ def test_mhe_benchmark_short(tmp_path):
     rows = run_benchmark("mhe_vs_dompc.py", tmp_path, "--steps", "12")["rows"]
     assert [r["tool"] for r in rows] == ["msmpc MHE", "do-mpc, IPOPT 1e-12", "do-mpc"]
     assert rows[0]["max_state_diff"] < 1e-7 and rows[0]["step_ms_median"] > 0
+
+
+def test_tree_solver_certificate_table(tmp_path):
+    pytest.importorskip("numba")
+    rows = run_benchmark("tree_solver.py", tmp_path, "--table", "certificate", "--repeat", "1")
+    rows = rows["certificate"]
+    assert [r["S"] for r in rows] == [9, 9, 27, 81, 81, 243]
+    assert all(r["diff"] <= 1e-12 and r["compiled_ms"] > 0 for r in rows)

@@ -50,6 +50,7 @@ direction of recession (:func:`recession_residual`).
 
 from __future__ import annotations
 
+import sys
 import threading
 import weakref
 from dataclasses import dataclass, replace
@@ -62,6 +63,7 @@ from .equilibration import Balance, state_growth, unit_balance, unit_groups
 __all__ = [
     "BOUND_RANGE",
     "CERTIFICATE_TOL",
+    "COMPILED_MIN_ENTRIES",
     "FEASIBILITY_TOL",
     "FLOOR",
     "GROWTH_LIMIT",
@@ -71,6 +73,7 @@ __all__ = [
     "certify",
     "check_infeasibility",
     "check_unboundedness",
+    "compiled_applies",
     "farkas_residual",
     "kkt_residuals",
     "qp_frame",
@@ -149,6 +152,9 @@ class CertificateFrame:
         self.var_group, self.n_var_groups, self.var_grouping, self.physical = labels[:4]
         self.row_group, self.n_row_groups, self.row_grouping = labels[4:]
         self.vectors: Any = None  # the last solve's derived bound data (``_vectors``)
+        b = self.balance  # the compiled kernels' unit data (``msmpc.qp._kkt_kernels``)
+        self.units = (b.d, b.e, b.f, self.var_group, self.physical, self.row_group,
+                      self.n_row_groups)  # fmt: skip
 
     def row_products(self, A: Any, G: Any, x: np.ndarray) -> np.ndarray:
         """Return ``[A x; G x]`` (``A``, ``G``: the frame's matrices or their absolute values)."""
@@ -290,6 +296,8 @@ class _Vectors:
             mags = np.abs(np.concatenate([lb / d, ub / d]))
         mags = mags[np.isfinite(mags) & (mags > 0.0)]
         self.tightest = float(mags.min()) if mags.size else np.inf
+        self.bounds = tuple(np.ascontiguousarray(a) for a in (
+            lb, ub, self.lb_fin, self.ub_fin, self.h_fin, self.h_fin_mask))  # fmt: skip
 
 
 def _vectors(frame: CertificateFrame, qp: Any) -> _Vectors:
@@ -313,8 +321,16 @@ def kkt_residuals(
     return residuals_in(qp_frame(qp), qp, b, z, y, lam, mu)
 
 
-def residuals_in(frame: CertificateFrame, qp: Any, b, z, y, lam, mu) -> KKTResiduals:
-    """:func:`kkt_residuals` in a given frame."""
+def residuals_in(frame: CertificateFrame, qp: Any, b, z, y, lam, mu,
+                 compiled: bool | None = None) -> KKTResiduals:  # fmt: skip
+    """:func:`kkt_residuals` in a given frame.
+
+    ``compiled`` chooses the arithmetic: numpy (False) or the same steps compiled by numba
+    (True, ``msmpc.qp._kkt_kernels``: CSC matrices, numba installed, else numpy).  None
+    (default) decides by :func:`compiled_applies`; both agree to rounding.
+    """
+    if compiled is not False and compiled_applies(qp, compiled is True):
+        return _compiled_residuals(frame, qp, b, z, y, lam, mu)
     if not (np.isfinite(z).all() and np.isfinite(y).all() and np.isfinite(lam).all()
             and np.isfinite(mu).all()):  # fmt: skip
         return KKTResiduals(np.inf, np.inf, np.inf)
@@ -328,6 +344,65 @@ def residuals_in(frame: CertificateFrame, qp: Any, b, z, y, lam, mu) -> KKTResid
     comp = _complementarity(frame, qp, z, lam, mu, sizes, dual_scale, row_val, row_size, vec,
                             Pz)  # fmt: skip
     return KKTResiduals(primal, dual, comp)
+
+
+#: Matrix entries (``P``, ``A`` and ``G`` together) from which :func:`residuals_in` takes
+#: the compiled kernels once numba is loaded (``benchmarks/tree_solver.py --table
+#: certificate``: 1.8x numpy's time from here up, 2-4x below, where a process that
+#: certifies a few small QPs would wait seconds for the kernels' first compilation).
+COMPILED_MIN_ENTRIES = 20_000
+
+_KERNELS: list[Any] = []  # [module or None], filled on the first compiled request
+
+
+def _kernels() -> Any:
+    """Return ``msmpc.qp._kkt_kernels`` (None without numba), imported once."""
+    if not _KERNELS:
+        import importlib.util
+
+        try:
+            found = importlib.util.find_spec("numba") is not None
+        except (ImportError, ValueError):
+            found = False
+        _KERNELS.append(importlib.import_module("._kkt_kernels", __package__) if found else None)
+    return _KERNELS[0]
+
+
+def compiled_applies(qp: Any, forced: bool = False) -> bool:
+    """Whether :func:`residuals_in` takes the compiled kernels for ``qp`` by default.
+
+    ``P``, ``A`` and ``G`` must be CSC and numba installed.  By default (``forced``
+    False) the matrices must also hold :data:`COMPILED_MIN_ENTRIES` entries or more and
+    numba be loaded already (by the tree interior point, ``solver="tree"``): the
+    certificate never pays numba's import itself (0.5 s, or seconds to compile its
+    kernels on a fresh installation), so a one-shot solve keeps numpy's path.  Both
+    give the same residuals to rounding; only the time differs.
+    """
+    mats = (qp.P, qp.A, qp.G)
+    if not all(getattr(m, "format", None) == "csc" for m in mats):
+        return False
+    if not forced and ("numba" not in sys.modules
+                       or sum(m.nnz for m in mats) < COMPILED_MIN_ENTRIES):  # fmt: skip
+        return False
+    return _kernels() is not None
+
+
+def _compiled_residuals(frame: CertificateFrame, qp: Any, b, z, y, lam, mu) -> KKTResiduals:
+    """:func:`residuals_in` by ``msmpc.qp._kkt_kernels`` (the same steps, compiled)."""
+    vec = _vectors(frame, qp)
+    mats = tuple(a for m in (qp.P, qp.A, qp.G) for a in (m.data, m.indices, m.indptr))
+    bal = frame.balance
+    scalars = (float(bal.cost), float(vec.f_h), float(vec.tightest), FLOOR, BOUND_RANGE)
+    zero_cost = bool(frame.zero_hessian and not np.any(qp.q))
+    out = _kernels().kkt_residuals_compiled(
+        mats, _floats(qp.q), _floats(b), _floats(z), _floats(y), _floats(lam), _floats(mu),
+        frame.units, vec.bounds, scalars, zero_cost,
+    )  # fmt: skip
+    return KKTResiduals(*(float(v) for v in out))
+
+
+def _floats(v: Any) -> np.ndarray:
+    return np.ascontiguousarray(v, dtype=np.float64)
 
 
 def _primal_sizes(

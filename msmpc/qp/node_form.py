@@ -223,6 +223,15 @@ def node_form(qp: TreeQP, b: np.ndarray | None = None) -> NodeForm | None:
         return None
 
 
+def _unique_pairs(v: np.ndarray, n: np.ndarray, n_nodes: int) -> tuple[np.ndarray, np.ndarray]:
+    """Return the distinct ``(v, n)`` pairs (``0 <= n < n_nodes``), by ``v`` then ``n``.
+
+    ``np.unique(..., axis=0)`` of the stacked pairs, by one integer key per pair.
+    """
+    key = np.unique(np.asarray(v, dtype=np.int64) * n_nodes + np.asarray(n, dtype=np.int64))
+    return key // n_nodes, key % n_nodes
+
+
 class _NotATree(Exception):
     """A coupling the node form cannot hold (its message says which)."""
 
@@ -464,9 +473,7 @@ class _Builder:
         return np.concatenate(uses_v), np.concatenate(uses_n)
 
     def _carry(self) -> None:
-        v, n = self._usage()
-        pairs = np.unique(np.column_stack([v, n]), axis=0) if v.size else np.zeros((0, 2), int)
-        v, n = pairs[:, 0], pairs[:, 1]
+        v, n = _unique_pairs(*self._usage(), self.parent.size)
         carried_v, carried_n = [], []
         pending = self.owner[v] != n
         v, n = v[pending], n[pending]
@@ -479,8 +486,9 @@ class _Builder:
             go_on = self.owner[v] != n
             v, n = v[go_on], n[go_on]
         if carried_v:
-            cp = np.unique(np.column_stack([np.concatenate(carried_v),
-                                            np.concatenate(carried_n)]), axis=0)  # fmt: skip
+            cv, cn = _unique_pairs(np.concatenate(carried_v), np.concatenate(carried_n),
+                                   self.parent.size)  # fmt: skip
+            cp = np.column_stack([cv, cn])
         else:
             cp = np.zeros((0, 2), dtype=np.int64)
         self.carried = cp  # (variable, node)

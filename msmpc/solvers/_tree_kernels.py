@@ -33,7 +33,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["inequality_work", "ipm_solve", "new_work"]
+__all__ = ["inequality_work", "ipm_solve", "new_work", "start_work"]
 
 # status codes of ipm_solve
 CONVERGED, MAX_ITER, NUMERICAL = 0, 1, 2
@@ -511,7 +511,28 @@ def _dot(a, b):
 
 
 @njit(cache=True, error_model="numpy")
-def _initial_point(L, data, it, res, work, delta):
+def start_work(L):
+    """Scratch of the start's factorisation: ``M0, P0`` and ``(delta, floored, valid)``."""
+    return np.zeros(L[5][-1]), np.zeros(L[6][-1]), np.zeros(3)
+
+
+@njit(cache=True, error_model="numpy")
+def _start_factor(L, s_r, s_b, delta, work, start):
+    """Factorise the start's Newton matrix (every weight 1) once per layout and ``delta``.
+
+    It depends on ``H``, ``C`` and ``delta`` only, so later solves on the same layout
+    reuse ``start``'s factors (the same numbers).  Returns ``M0, P0`` and whether a pivot
+    was floored.
+    """
+    M0, P0, state = start
+    if not (state[2] == 1.0 and state[0] == delta):
+        state[1] = 1.0 if _factor(L, s_r, s_b, delta, M0, P0, work[2], work[3], work[4]) else 0.0
+        state[0], state[2] = delta, 1.0
+    return M0, P0, state[1] == 1.0
+
+
+@njit(cache=True, error_model="numpy")
+def _initial_point(L, data, it, res, work, start, delta):
     """CVXOPT's start: v minimises 1/2 v'Hv + g'v + 1/2 |Cv - d|^2 on the dynamics.
 
     The row residual z = Cv - d gives s = -z and lam = z, each shifted positive.
@@ -525,16 +546,21 @@ def _initial_point(L, data, it, res, work, delta):
     lam_b[:] = 0.0
     s_r[:] = 1.0
     s_b[:] = 1.0
-    norms = np.zeros(2)
-    _residuals(L, data, it, res, norms, acc, tmp, hv)
-    bad = _factor(L, s_r, s_b, delta, M, Pm, S, Q, acc)
+    for i in range(rd.size):  # the residuals at v = pi = lam = 0, s = 1 (_residuals there)
+        rd[i] = g[i] + 0.0
+        re[i] = e[i] + 0.0
+    for i in range(rp_r.size):
+        rp_r[i] = 1.0 - d[i]
+    for i in range(rp_b.size):
+        rp_b[i] = 1.0 - beta[i]
+    M0, P0, bad = _start_factor(L, s_r, s_b, delta, work, start)
     _rhs(L, it, res, d, beta, ghat)  # ghat = g - C'd
-    _solve(L, M, Pm, ghat, re, dv, dpi, mm, tv, pv, acc, tmp)
+    _solve(L, M0, P0, ghat, re, dv, dpi, mm, tv, pv, acc, tmp)
     v += dv
     pi += dpi
     s_r[:] = 0.0
     s_b[:] = 0.0
-    _residuals(L, data, it, res, norms, acc, tmp, hv)
+    _residuals(L, data, it, res, np.zeros(2), acc, tmp, hv)
     m = s_r.size + s_b.size
     if m == 0:
         return 0.0, bad
@@ -679,21 +705,23 @@ def new_work(L, max_lanes, max_nv):
 
 
 @njit(cache=True, error_model="numpy")
-def ipm_solve(L, work, iw, data, eps_abs, eps_rel, eps_gap, max_iter, delta):
+def ipm_solve(L, work, iw, start, data, eps_abs, eps_rel, eps_gap, max_iter, delta):
     """Mehrotra predictor-corrector on the node QP; returns the point and a status code.
 
     ``L`` is the batched layout (module docstring), ``work`` and ``iw`` its scratch
     (:func:`new_work`, :func:`inequality_work`: reused from solve to solve, nothing read
-    before it is written), ``data`` the vectors ``(g, e, d, beta)`` with ``g`` and ``e``
-    batched.  Returns ``(status, iterations, v, pi, lam_r, lam_b)`` (``v``, ``pi``
-    batched); status 0 converged (residuals below ``eps_abs + eps_rel * size``, every
-    complementarity product below ``eps_abs**2 + eps_gap * dual size * primal size``), 1
-    out of iterations, 2 numerical trouble.
+    before it is written), ``start`` the start's factors (:func:`start_work`: computed by
+    the first solve on the layout, read by the later ones), ``data`` the vectors
+    ``(g, e, d, beta)`` with ``g`` and ``e`` batched.  Returns
+    ``(status, iterations, v, pi, lam_r, lam_b)`` (``v``, ``pi`` batched); status 0
+    converged (residuals below ``eps_abs + eps_rel * size``, every complementarity
+    product below ``eps_abs**2 + eps_gap * dual size * primal size``), 1 out of
+    iterations, 2 numerical trouble.
     """
     n_v, m_r, m_b = L[8][-1], L[22][-1], L[19].size
     it = (np.zeros(n_v), np.zeros(n_v), np.ones(m_r), np.ones(m_r), np.ones(m_b), np.ones(m_b))
     res = (np.zeros(n_v), np.zeros(n_v), np.zeros(m_r), np.zeros(m_b))
-    mu0, bad = _initial_point(L, data, it, res, work, delta)
+    mu0, bad = _initial_point(L, data, it, res, work, start, delta)
     if m_r + m_b == 0:
         return (NUMERICAL if bad else CONVERGED), 1, it[0], it[1], it[3], it[5]
     norms = np.zeros(2)

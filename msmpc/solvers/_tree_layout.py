@@ -46,6 +46,8 @@ class TreeLayout:
         Number of batches.
     max_lanes, max_nv : int
         The largest batch and node vector (the size of the kernels' scratch).
+    hessian_scale : float
+        The largest ``|H|`` entry (at least 1): the unit of the static regularisation.
     """
 
     perm: np.ndarray
@@ -53,6 +55,7 @@ class TreeLayout:
     n_batches: int
     max_lanes: int
     max_nv: int
+    hessian_scale: float
 
     def to_batched(self, flat: np.ndarray) -> np.ndarray:
         """Return a flat node vector in the batched layout."""
@@ -144,4 +147,5 @@ def _build(form: NodeForm) -> TreeLayout:
               form.off_C.astype(np.int64), form.off_r.astype(np.int64), form.C,
               batch.astype(np.int64), lane.astype(np.int64))  # fmt: skip
     return TreeLayout(perm=perm, kernel=kernel, n_batches=nb, max_lanes=int(ns.max(initial=1)),
-                      max_nv=int(form.nv.max(initial=1)))  # fmt: skip
+                      max_nv=int(form.nv.max(initial=1)),
+                      hessian_scale=max(float(np.abs(form.H).max(initial=0.0)), 1.0))  # fmt: skip

@@ -15,6 +15,12 @@ once on do-mpc's 81-scenario tree) and compiles to vector instructions.  A contr
 compiles the kernels (about 50 s once per installation; numba caches them on disk, and
 later processes load them in about 0.5 s).
 
+The start's Newton matrix (every inequality weight 1) depends on the matrices only, so
+the first solve on a layout factorises it and later ones reuse its factors; the start's
+residuals (at the origin) are written down, not computed.  The certificate of a tree
+answer takes the compiled arithmetic (:func:`msmpc.qp.certificate.compiled_applies`:
+numba is loaded here).
+
 The answer maps back to the tree QP exactly: the primal point by the node layout, the row
 and bound multipliers as they are, the equality multipliers from the stationarity of the
 states and input copies (the rule of :mod:`msmpc.qp.condensed`) — a full
@@ -194,8 +200,7 @@ def solve_node_qp(node_qp: NodeQP, settings: dict[str, Any] | None = None) -> QP
     st = _checked_settings(settings or {})
     form, vec = node_qp.form, node_qp.vectors
     t0 = time.perf_counter()
-    scale = max(float(np.abs(form.H).max(initial=0.0)), 1.0)
-    status, iters, v, pi, lam_r, lam_b = _run(form, vec, st, st["delta"] * scale)
+    status, iters, v, pi, lam_r, lam_b = _run(form, vec, st)
     word = {0: OPTIMAL, 1: MAX_ITER}.get(status, FAILED)
     raw = {0: "converged", 1: "max_iter"}.get(status, "numerical trouble")
     return QPSolution(z=v, y=pi, lam=lam_r, mu=lam_b, status=word, solver_status=f"tree: {raw}",
@@ -203,15 +208,19 @@ def solve_node_qp(node_qp: NodeQP, settings: dict[str, Any] | None = None) -> QP
                       iterations=int(iters))  # fmt: skip
 
 
-def _run(form: NodeForm, vec: Any, st: dict[str, Any], delta: float) -> tuple:
-    """Run the kernels on ``form``'s batched layout; the point back in the flat layout."""
+def _run(form: NodeForm, vec: Any, st: dict[str, Any]) -> tuple:
+    """Run the kernels on ``form``'s batched layout; the point back in the flat layout.
+
+    The static regularisation is ``delta`` times the layout's largest Hessian entry.
+    """
     from ._tree_kernels import ipm_solve
 
     lay = tree_layout(form)
+    delta = st["delta"] * lay.hessian_scale
     data = (lay.to_batched(vec.g), lay.to_batched(vec.e), vec.d, vec.beta)
-    work, iw = _scratch(lay)
+    work, iw, start = _scratch(lay)
     status, iters, v, pi, lam_r, lam_b = ipm_solve(
-        lay.kernel, work, iw, data, float(st["eps_abs"]), float(st["eps_rel"]),
+        lay.kernel, work, iw, start, data, float(st["eps_abs"]), float(st["eps_rel"]),
         float(st["eps_gap"]), int(st["max_iter"]), float(delta),
     )  # fmt: skip
     return status, iters, lay.to_flat(v), lay.to_flat(pi), lam_r, lam_b
@@ -221,8 +230,12 @@ _SCRATCH = threading.local()
 
 
 def _scratch(lay: TreeLayout) -> tuple:
-    """Return the kernels' scratch for ``lay`` in this thread (made once, kept while it lives)."""
-    from ._tree_kernels import inequality_work, new_work
+    """Return the kernels' scratch for ``lay`` in this thread (made once, kept while it lives).
+
+    Its third part holds the start's factorisation, which depends on the layout's
+    matrices only: the first solve on ``lay`` in a thread computes it, later ones reuse it.
+    """
+    from ._tree_kernels import inequality_work, new_work, start_work
 
     cache = getattr(_SCRATCH, "by_layout", None)
     if cache is None:
@@ -231,7 +244,8 @@ def _scratch(lay: TreeLayout) -> tuple:
     if hit is None:
         L = lay.kernel
         hit = cache[lay] = (new_work(L, lay.max_lanes, lay.max_nv),
-                            inequality_work(int(L[22][-1]), int(L[19].size)))  # fmt: skip
+                            inequality_work(int(L[22][-1]), int(L[19].size)),
+                        start_work(L))  # fmt: skip
     return hit
 
 
