@@ -183,3 +183,15 @@ def test_a_one_shot_solve_never_imports_numba():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_bad_switches_raise_a_validation_error():
+    qp = _instance(*_cases(1, 5)[0], (1.0, 1.0, 1.0))
+    sol = solve_qp(qp, qp.b, solver="piqp")
+    frame = certificate.qp_frame(qp)
+    with pytest.raises(msmpc.ValidationError, match="compiled must be"):
+        certificate.residuals_in(frame, qp, qp.b, sol.z, sol.y, sol.lam, sol.mu, compiled="yes")
+    with pytest.raises(msmpc.ValidationError, match="forced must be"):
+        certificate.compiled_applies(qp, forced=1)
+    with pytest.raises(msmpc.ValidationError, match="P, A and G"):
+        certificate.compiled_applies(object())

@@ -58,6 +58,7 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import ValidationError
 from .equilibration import Balance, state_growth, unit_balance, unit_groups
 
 __all__ = [
@@ -329,6 +330,8 @@ def residuals_in(frame: CertificateFrame, qp: Any, b, z, y, lam, mu,
     (True, ``msmpc.qp._kkt_kernels``: CSC matrices, numba installed, else numpy).  None
     (default) decides by :func:`compiled_applies`; both agree to rounding.
     """
+    if compiled is not None and not isinstance(compiled, bool):
+        raise ValidationError(f"compiled must be None, True or False, got {compiled!r}")
     if compiled is not False and compiled_applies(qp, compiled is True):
         return _compiled_residuals(frame, qp, b, z, y, lam, mu)
     if not (np.isfinite(z).all() and np.isfinite(y).all() and np.isfinite(lam).all()
@@ -378,7 +381,12 @@ def compiled_applies(qp: Any, forced: bool = False) -> bool:
     kernels on a fresh installation), so a one-shot solve keeps numpy's path.  Both
     give the same residuals to rounding; only the time differs.
     """
-    mats = (qp.P, qp.A, qp.G)
+    if not isinstance(forced, bool):
+        raise ValidationError(f"forced must be True or False, got {forced!r}")
+    mats = tuple(getattr(qp, name, None) for name in ("P", "A", "G"))
+    if any(m is None for m in mats):
+        raise ValidationError(f"qp must have matrices P, A and G (a TreeQP), got "
+                              f"{type(qp).__name__}")  # fmt: skip
     if not all(getattr(m, "format", None) == "csc" for m in mats):
         return False
     if not forced and ("numba" not in sys.modules
