@@ -141,3 +141,20 @@ def test_tree_solver_certificate_table(tmp_path):
     rows = rows["certificate"]
     assert [r["S"] for r in rows] == [9, 9, 27, 81, 81, 243]
     assert all(r["diff"] <= 1e-12 and r["compiled_ms"] > 0 for r in rows)
+
+
+def test_polish_benchmark_one_design(tmp_path):
+    data = run_benchmark("polish.py", tmp_path, "--designs", "1", "--rounds", "1")
+    assert data["polish"][0]["same"] and data["evaluation"][0]["same"]
+    assert data["polish"][0]["polishes"] > 0
+
+
+def test_tree_kernel_c_benchmark(tmp_path):
+    import shutil
+
+    pytest.importorskip("numba")
+    if shutil.which("cc") is None and shutil.which("gcc") is None:
+        pytest.skip("no C compiler")
+    rows = run_benchmark("tree_kernel_c.py", tmp_path, "--repeat", "2")["rows"]
+    assert [r["S"] for r in rows] == [9, 81]
+    assert all(r["diff"] < 1e-12 and r["c_ms"] > 0 for r in rows)  # the same factorisation

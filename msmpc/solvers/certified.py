@@ -24,6 +24,7 @@ from ..errors import (
     UnknownOptionError,
     ValidationError,
 )
+from ..qp._kkt_system import active_set_kkt
 from ..qp.assembly import TreeQP
 from ..qp.certificate import (
     FEASIBILITY_TOL,
@@ -307,13 +308,10 @@ def _polish_on(qp, b, sol, rows, up_b, lo_b, rounds: int = 1) -> QPSolution:
     t0 = time.perf_counter()
     n = qp.n_variables
     bnd = np.concatenate([up_b, lo_b])
-    eye = sp.csr_matrix((np.ones(bnd.size), (np.arange(bnd.size), bnd)), shape=(bnd.size, n))
     bal = qp_frame(qp).balance
     # in balanced units, regularised (quasi-definite, so the LU exists), then refined
     row_f = np.concatenate([bal.e, bal.f[rows], 1.0 / bal.d[bnd]])
-    D, R = sp.diags(bal.d), sp.diags(row_f)
-    C = (R @ sp.vstack([qp.A, qp.G[rows], eye]) @ D).tocsc()
-    K = sp.bmat([[bal.cost * (D @ qp.P @ D), C.T], [C, None]], format="csc")
+    K, K_reg, _ = active_set_kkt(qp, bal, rows, bnd, row_f, POLISH_REGULARISATION)
     rhs = np.concatenate(
         [
             -bal.cost * bal.d * qp.q,
@@ -325,13 +323,10 @@ def _polish_on(qp, b, sol, rows, up_b, lo_b, rounds: int = 1) -> QPSolution:
         solver_status="polish: singular active-set system", solve_time=0.0,
         setup_time=0.0, iterations=0,
     )  # fmt: skip
-    delta = POLISH_REGULARISATION * float(np.abs(K.data).max(initial=1.0))
-    m = C.shape[0]
-    reg = sp.diags(np.concatenate([np.full(n, delta), np.full(m, -delta)]), format="csc")
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            lu = spla.splu(K + reg)
+            lu = spla.splu(K_reg)
             v = lu.solve(rhs)
             for _ in range(POLISH_REFINEMENTS):
                 v = v + lu.solve(rhs - K @ v)
