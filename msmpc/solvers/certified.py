@@ -199,9 +199,11 @@ def solve_certified(
     own default iteration limit (status ``"max_iter"``: PIQP stalls on some epigraph
     QPs that every other path solves); a limit the caller set (any
     :data:`BUDGET_OPTIONS` in ``solver_options``) is the caller's budget and its answer
-    is reported as it is.  The fallbacks: the same
+    is reported as it is.  The fallbacks: the polish of a rejected answer; the same
     backend with the other scaling choice (equilibrated or as it
-    is); PIQP on the equilibrated QP at tight tolerances (:data:`TIGHT_PIQP`); the condensed
+    is); PIQP on the equilibrated QP at tight tolerances (:data:`TIGHT_PIQP`) — before the
+    other scaling when an equilibrated PIQP answer converged but was rejected (the QP was
+    judged badly scaled as stated); the condensed
     DAQP path (exact active set) when the QP condenses to a positive definite one.  The
     first certified answer is returned; otherwise the first answer, with every attempt in
     its ``solver_status``.  ``attempts`` (a field of the returned solution, where it has
@@ -391,13 +393,19 @@ def _fallbacks(qp, b, solver, options, equilibrate, first):
     opts = dict(options or {})
     if first.status == "inaccurate" and np.isfinite(first.z).all():
         yield "polish", lambda: polish(qp, b, first)
+    other_scaling, tight_first = None, False
     if solver == "tree":  # an answer the certificate rejects: PIQP decides
         yield "piqp", lambda: _solve_qp(qp, b, "piqp", {}, None, equilibrate)
     elif solver != "daqp":
         scaled = equilibrate and (solver != "piqp" or equilibration_for(qp, None, always=False))
         other = not scaled
         label = f"{solver}, {'equilibrated' if other else 'as stated'}"
-        yield label, lambda: _solve_qp(qp, b, solver, opts, None, other, force=other)
+        other_scaling = (label, lambda: _solve_qp(qp, b, solver, opts, None, other, force=other))
+        # an equilibrated PIQP answer that converged but missed the certificate wants more
+        # accuracy in the same units before the units the QP was judged badly scaled in
+        tight_first = solver == "piqp" and scaled and first.status == "inaccurate"
+    if other_scaling is not None and not tight_first:
+        yield other_scaling
     tight = {}
 
     def tight_solve():
@@ -407,6 +415,8 @@ def _fallbacks(qp, b, solver, options, equilibrate, first):
     yield "piqp, equilibrated, tight", tight_solve
     if tight.get("sol") is not None and tight["sol"].status == "optimal":
         yield "polish of the tight answer", lambda: polish(qp, b, tight["sol"])
+    if other_scaling is not None and tight_first:
+        yield other_scaling
     if solver != "daqp":
         yield "daqp", lambda: _as_qp_solution(_solve_condensed(qp, b, {}, None, verdict=False))
     for label, answer in (("", first), (" of the tight answer", tight.get("sol"))):
