@@ -91,17 +91,64 @@ def _loop(prob, solver: str, x0, plant, steps: int, u0=None):
     return per_step, res, sorted({r.solver for r in ctrl.records})
 
 
-def loop_rows(steps: int) -> list[dict]:
+def _timed_steps(ctrl, plant, x0, steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """Run ``ctrl`` on the linear ``plant`` from ``x0``: each step's wall time and the states."""
+    ctrl.reset()
+    x = np.asarray(x0, dtype=float)
+    xs, times = [x], np.empty(steps)
+    for k in range(steps):
+        t0 = time.perf_counter()
+        u = ctrl.step(x)
+        times[k] = time.perf_counter() - t0
+        x = plant.A @ x + plant.B @ u
+        xs.append(x)
+    return times, np.array(xs)
+
+
+def alternating_loops(prob, solvers, x0, plant, steps: int, rounds: int, u0=None) -> dict:
+    """Warm loops of every backend in turn, ``rounds`` times in one process.
+
+    Each controller runs one untimed loop first (set-up, compilation); then every round
+    runs each controller's loop once, timing each step.  Per backend: the median and the
+    mean step of every round, the states of the last loop and the backends the records
+    name.  Ratios of one round compare loops run a second apart, so a phase of the
+    machine moves both sides.
+    """
+    ctrls = {s: msmpc.MPC(prob, solver=s, initial_input=u0) for s in solvers}
+    for ctrl in ctrls.values():
+        _timed_steps(ctrl, plant, x0, steps)
+    out = {s: {"median": [], "mean": []} for s in solvers}
+    for _ in range(rounds):
+        for s, ctrl in ctrls.items():
+            times, xs = _timed_steps(ctrl, plant, x0, steps)
+            out[s]["median"].append(float(np.median(times)))
+            out[s]["mean"].append(float(times.mean()))
+            out[s]["x"] = xs
+            out[s]["used"] = sorted({r.solver for r in ctrl.records})
+    return out
+
+
+def _round_ratio(num: list[float], den: list[float]) -> float:
+    """Return the median over rounds of ``num / den`` (the rounds' own ratios)."""
+    return float(np.median(np.asarray(num) / np.asarray(den)))
+
+
+def loop_rows(steps: int, rounds: int) -> list[dict]:
     rows = []
     for r in (1, 2):
         prob = rm.build_problem(r)
-        out = {s: _loop(prob, s, rm.X0, rm.plant(), steps, np.zeros(2))
-               for s in ("tree", "piqp", "auto")}  # fmt: skip
-        ref = out["piqp"][1].x
-        for s, (t, res, used) in out.items():
-            rows.append({"S": prob.n_scenarios, "solver": s, "ms": 1e3 * t, "used": ",".join(used),
-                         "speedup": out["piqp"][0] / t,
-                         "dx": float(np.abs(res.x - ref).max())})  # fmt: skip
+        out = alternating_loops(prob, ("tree", "piqp", "auto"), rm.X0, rm.plant(), steps,
+                                rounds, np.zeros(2))  # fmt: skip
+        ref = out["piqp"]
+        for s, o in out.items():
+            rows.append({"S": prob.n_scenarios, "solver": s, "used": ",".join(o["used"]),
+                         "median_ms": 1e3 * float(np.median(o["median"])),
+                         "mean_ms": 1e3 * float(np.median(o["mean"])),
+                         "speedup": _round_ratio(ref["median"], o["median"]),
+                         "speedup_lo": float(np.min(np.asarray(ref["median"]) / o["median"])),
+                         "speedup_hi": float(np.max(np.asarray(ref["median"]) / o["median"])),
+                         "speedup_mean": _round_ratio(ref["mean"], o["mean"]),
+                         "dx": float(np.abs(o["x"] - ref["x"]).max())})  # fmt: skip
     return rows
 
 
@@ -319,38 +366,55 @@ def build_dompc(robust_horizon: int):
     return mpc
 
 
-def _dompc_loop(robust_horizon: int, steps: int):
-    t0 = time.perf_counter()
-    mpc = build_dompc(robust_horizon)
-    setup = time.perf_counter() - t0
+def _dompc_loop(mpc, steps: int):
+    """do-mpc's loop from do-mpc's start: each ``make_step``'s wall time and the states."""
     p = rm.plant()
     x = np.asarray(rm.X0, float).reshape(-1, 1)
-    mpc.x0 = x
+    mpc.reset_history()
+    mpc.x0, mpc.u0 = x, np.zeros((2, 1))
     mpc.set_initial_guess()
-    xs, times = [x.ravel()], []
-    for _ in range(steps):
+    xs, times = [x.ravel()], np.empty(steps)
+    for k in range(steps):
         t0 = time.perf_counter()
         u = mpc.make_step(x)
-        times.append(time.perf_counter() - t0)
+        times[k] = time.perf_counter() - t0
         x = p.A @ x + p.B @ u
         xs.append(x.ravel())
-    return np.median(times), np.array(xs), setup
+    return times, np.array(xs)
 
 
-def dompc_rows(steps: int) -> list[dict]:
+def dompc_rows(steps: int, rounds: int) -> list[dict]:
+    """Time msmpc's auto against do-mpc, loop for loop in turn (``rounds`` of each)."""
     rows = []
     for r in (1, 2):
         prob = rm.build_problem(r)
-        t_ms, res, used = _loop(prob, "auto", rm.X0, rm.plant(), steps, np.zeros(2))
-        t_dm, xs, setup = _dompc_loop(r, steps)
-        dx = float(np.abs(res.x - xs).max())
+        t0 = time.perf_counter()
+        mpc = build_dompc(r)
+        setup = time.perf_counter() - t0
+        ctrl = msmpc.MPC(prob, solver="auto", initial_input=np.zeros(2))
+        _timed_steps(ctrl, rm.plant(), rm.X0, steps)  # set-up, compilation
+        stats: dict = {"msmpc": {"median": [], "mean": []}, "dompc": {"median": [], "mean": []}}
+        dx = 0.0
+        for _ in range(rounds):
+            t_ms, x_ms = _timed_steps(ctrl, rm.plant(), rm.X0, steps)
+            t_dm, x_dm = _dompc_loop(mpc, steps)
+            dx = max(dx, float(np.abs(x_ms - x_dm).max()))
+            for key, t in (("msmpc", t_ms), ("dompc", t_dm)):
+                stats[key]["median"].append(float(np.median(t)))
+                stats[key]["mean"].append(float(t.mean()))
         if dx > 1e-5:
             raise SystemExit(f"do-mpc and msmpc disagree at n_robust {r}: max |dx| = {dx:.2e}")
-        rows.append({"S": prob.n_scenarios, "msmpc_ms": 1e3 * t_ms, "used": ",".join(used),
-                     "dompc_ms": 1e3 * t_dm, "dompc_setup_s": setup, "ratio": t_dm / t_ms,
-                     "dx": dx})  # fmt: skip
-        print(f"S = {prob.n_scenarios}: msmpc {1e3 * t_ms:.1f} ms, do-mpc {1e3 * t_dm:.1f} ms",
-              file=sys.stderr, flush=True)  # fmt: skip
+        ms, dm = stats["msmpc"], stats["dompc"]
+        used = ",".join(sorted({c.solver for c in ctrl.records}))
+        rows.append({"S": prob.n_scenarios, "used": used,
+                     "msmpc_ms": 1e3 * float(np.median(ms["median"])),
+                     "dompc_ms": 1e3 * float(np.median(dm["median"])),
+                     "ratio": _round_ratio(dm["median"], ms["median"]),
+                     "ratio_lo": float(np.min(np.asarray(dm["median"]) / ms["median"])),
+                     "ratio_mean": _round_ratio(dm["mean"], ms["mean"]),
+                     "dompc_setup_s": setup, "dx": dx})  # fmt: skip
+        print(f"S = {prob.n_scenarios}: msmpc {rows[-1]['msmpc_ms']:.1f} ms, do-mpc "
+              f"{rows[-1]['dompc_ms']:.1f} ms", file=sys.stderr, flush=True)  # fmt: skip
     return rows
 
 
@@ -438,6 +502,9 @@ def main() -> None:
     parser.add_argument("--draws", type=int, default=20, help="random trees of --table units")
     parser.add_argument("--steps", type=int, default=20)
     parser.add_argument("--repeat", type=int, default=5)
+    parser.add_argument(
+        "--rounds", type=int, default=5, help="alternating loops of --table loop and dompc"
+    )
     parser.add_argument("--full", action="store_true", help="add S = 729")
     parser.add_argument("--against", default="HEAD~1", help="git revision of --table kernels")
     parser.add_argument("--json", type=Path, default=Path("results/benchmarks/tree_solver.json"))
@@ -469,10 +536,14 @@ def main() -> None:
             f"{out['certificate'][0]['first_s']:.2f} s"
         )
     if "loop" in wanted:
-        out["loop"] = loop_rows(args.steps)
+        out["loop"] = loop_rows(args.steps, args.rounds)
         print(table(out["loop"], [("S", "S", "d"), ("solver", "solver", ""),
-                                  ("used", "records", ""), ("ms", "ms/step", ".1f"),
-                                  ("speedup", "vs PIQP", ".2f"),
+                                  ("used", "records", ""), ("median_ms", "median step ms", ".1f"),
+                                  ("mean_ms", "mean step ms", ".1f"),
+                                  ("speedup", "PIQP / it (median)", ".2f"),
+                                  ("speedup_lo", "lowest round", ".2f"),
+                                  ("speedup_hi", "highest round", ".2f"),
+                                  ("speedup_mean", "PIQP / it (mean)", ".2f"),
                                   ("dx", "max |Δx| vs PIQP", ".1e")]))  # fmt: skip
     if "scaling" in wanted:
         out["scaling"] = scaling_rows(args.repeat, args.full)
@@ -488,11 +559,13 @@ def main() -> None:
                                    ("auto_used", "auto path", ""), ("tree_ms", "tree ms", ".1f"),
                                    ("piqp_ms", "PIQP ms", ".1f")]))  # fmt: skip
     if "dompc" in wanted:
-        out["dompc"] = dompc_rows(args.steps)
+        out["dompc"] = dompc_rows(args.steps, args.rounds)
         print(table(out["dompc"], [("S", "S", "d"), ("used", "msmpc records", ""),
-                                   ("msmpc_ms", "msmpc ms/step", ".1f"),
-                                   ("dompc_ms", "do-mpc ms/step", ".1f"),
-                                   ("ratio", "do-mpc / msmpc", ".1f"),
+                                   ("msmpc_ms", "msmpc median step ms", ".1f"),
+                                   ("dompc_ms", "do-mpc median step ms", ".1f"),
+                                   ("ratio", "do-mpc / msmpc (median)", ".1f"),
+                                   ("ratio_lo", "lowest round", ".1f"),
+                                   ("ratio_mean", "do-mpc / msmpc (mean)", ".1f"),
                                    ("dompc_setup_s", "do-mpc set-up s", ".1f"),
                                    ("dx", "max |Δx|", ".1e")]))  # fmt: skip
     if "rule" in wanted:

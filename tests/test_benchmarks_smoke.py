@@ -143,6 +143,19 @@ def test_tree_solver_certificate_table(tmp_path):
     assert all(r["diff"] <= 1e-12 and r["compiled_ms"] > 0 for r in rows)
 
 
+def test_tree_solver_loop_table_alternates_rounds(tmp_path):
+    pytest.importorskip("numba")
+    data = run_benchmark("tree_solver.py", tmp_path, "--table", "loop", "--steps", "3",
+                         "--rounds", "2")  # fmt: skip
+    rows = data["loop"]
+    assert [(r["S"], r["solver"]) for r in rows] == [
+        (s, b) for s in (9, 81) for b in ("tree", "piqp", "auto")
+    ]
+    for r in rows:
+        assert r["speedup_lo"] <= r["speedup"] <= r["speedup_hi"] and r["median_ms"] > 0
+        assert r["dx"] <= 1e-6  # the same closed loop as PIQP's
+
+
 def test_polish_benchmark_one_design(tmp_path):
     data = run_benchmark("polish.py", tmp_path, "--designs", "1", "--rounds", "1")
     assert data["polish"][0]["same"] and data["evaluation"][0]["same"]

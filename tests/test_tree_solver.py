@@ -130,6 +130,40 @@ def test_riccati_newton_step_solves_the_dense_kkt_system(case):
     np.testing.assert_allclose(dpi[is_x], exact[n:], atol=1e-9 * max(1.0, np.abs(exact).max()))
 
 
+@pytest.mark.parametrize("case", FEATURE_CASES)
+def test_predicted_residuals_are_the_residuals_after_the_step(case):
+    # the Newton direction zeroes the linearised residuals: a step of length alpha leaves
+    # (1 - alpha) of each, and of stationarity also -alpha * delta * dv (the direction
+    # solves the system regularised by delta, taken large here so that the term shows)
+    case = dict(case)
+    _, _, _, _, qp = _stepped(case.pop("seed"), **case)
+    form = node_form(qp)
+    lay = tree_layout(form)
+    L, vec = lay.kernel, form.vectors(qp, qp.b)
+    data = (lay.to_batched(vec.g), lay.to_batched(vec.e), vec.d, vec.beta)
+    n_v, m_r, m_b = L[8][-1], L[22][-1], L[19].size
+    work = kernels.new_work(L, lay.max_lanes, lay.max_nv)
+    iw = kernels.inequality_work(m_r, m_b)
+    delta = 1e-4 * lay.hessian_scale
+    it = (np.zeros(n_v), np.zeros(n_v), np.ones(m_r), np.ones(m_r), np.ones(m_b), np.ones(m_b))
+    res = (np.zeros(n_v), np.zeros(n_v), np.zeros(m_r), np.zeros(m_b))
+    mu0, _ = kernels._initial_point(L, data, it, res, work, kernels.start_work(L), delta)
+    norms = np.zeros(2)
+    for _ in range(4):
+        kernels._residuals(L, data, it, res, norms, work[4], work[5], work[12])
+        mu = (it[2] @ it[3] + it[4] @ it[5]) / (m_r + m_b)
+        alpha = kernels._predictor_corrector(L, it, res, work, iw, mu, mu0, delta)
+        assert 0.0 < alpha <= 1.0
+        predicted = tuple(r.copy() for r in res)
+        kernels._predict(predicted, alpha, delta, work[7])
+        kernels._residuals(L, data, it, res, norms, work[4], work[5], work[12])
+        delta_term = np.abs(alpha * delta * work[7]).max()
+        for p, r, size in zip(predicted, res, (norms[0], norms[1], norms[1], norms[1]),
+                              strict=True):  # fmt: skip
+            np.testing.assert_allclose(p, r, rtol=0.0, atol=1e-9 * max(size, 1e-300))
+        assert delta_term > 10 * 1e-9 * norms[0]  # the delta term is more than rounding
+
+
 def test_stagewise_tree_has_do_mpcs_nodes_and_a_delayed_root_decides_the_shared_inputs():
     qp = msmpc.qp.assemble(rm.build_problem(2, horizon=6))
     form = node_form(qp, qp.with_initial_state(rm.X0))

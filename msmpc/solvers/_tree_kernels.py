@@ -37,6 +37,9 @@ __all__ = ["inequality_work", "ipm_solve", "new_work", "start_work"]
 
 # status codes of ipm_solve
 CONVERGED, MAX_ITER, NUMERICAL = 0, 1, 2
+#: Factor of the stopping rule's tolerances within which an iteration computes its residuals
+#: (farther out they are predicted from the last step, :func:`_predict`).
+NEAR = 100.0
 
 
 @njit(cache=True, error_model="numpy")
@@ -632,7 +635,10 @@ def inequality_work(m_r, m_b):
 
 @njit(cache=True, error_model="numpy")
 def _predictor_corrector(L, it, res, work, iw, mu, mu0, delta):
-    """Mehrotra's step: affine direction, centring from its gain, corrected direction."""
+    """Mehrotra's step: affine direction, centring from its gain, corrected direction.
+
+    Returns the step length taken (-1 when it is too short to go on).
+    """
     v, pi, s_r, lam_r, s_b, lam_b = it
     dv, dpi = work[7], work[8]
     w_r, w_b, a0, a1, a2, a3, d0, d1, d2, d3, rc_r, rc_b = iw
@@ -654,14 +660,14 @@ def _predictor_corrector(L, it, res, work, iw, mu, mu0, delta):
     alpha = min(_max_step(s_r, d0, tau), _max_step(s_b, d2, tau),
                 _max_step(lam_r, d1, tau), _max_step(lam_b, d3, tau))  # fmt: skip
     if alpha < 1e-12:
-        return False
+        return -1.0
     _axpy(alpha, dv, v)
     _axpy(alpha, dpi, pi)
     _axpy(alpha, d0, s_r)
     _axpy(alpha, d1, lam_r)
     _axpy(alpha, d2, s_b)
     _axpy(alpha, d3, lam_b)
-    return True
+    return alpha
 
 
 @njit(cache=True, error_model="numpy")
@@ -694,6 +700,41 @@ def _converged(res, it, norms, eps_abs, eps_rel, eps_gap):
 
 
 @njit(cache=True, error_model="numpy")
+def _predict(res, alpha, delta, dv):
+    """Residuals after a step of length ``alpha`` along ``dv``, to rounding.
+
+    The Newton direction zeroes the linearised dynamics and slack rows by construction and
+    the stationarity rows up to the static regularisation (it solves the system with
+    ``M + delta I``), so the step leaves ``(1 - alpha)`` of each residual and
+    ``rd = (1 - alpha) rd - alpha delta dv``.
+    """
+    f = 1.0 - alpha
+    rd = res[0]
+    for i in range(rd.size):
+        rd[i] = f * rd[i] - alpha * delta * dv[i]
+    for r in res[1:]:
+        for i in range(r.size):
+            r[i] *= f
+
+
+@njit(cache=True, error_model="numpy")
+def _near(res, it, norms, eps_abs, eps_rel, eps_gap):
+    """Whether the stopping rule could hold within :data:`NEAR` (so residuals are computed).
+
+    ``res`` are predicted residuals and ``norms`` the last computed sizes; a NaN anywhere
+    counts as near (the exact residuals then report it).
+    """
+    rd, re, rp_r, rp_b = res
+    v, pi, s_r, lam_r, s_b, lam_b = it
+    r_p = max(_max_abs(re), _max_abs(rp_r), _max_abs(rp_b))
+    c_max = max(_max_product(s_r, lam_r), _max_product(s_b, lam_b))
+    far = (_max_abs(rd) > NEAR * (eps_abs + eps_rel * norms[0])
+           or r_p > NEAR * (eps_abs + eps_rel * norms[1])
+           or c_max > NEAR * (eps_abs * eps_abs + eps_gap * norms[0] * norms[1]))  # fmt: skip
+    return not far
+
+
+@njit(cache=True, error_model="numpy")
 def new_work(L, max_lanes, max_nv):
     """Scratch of the sweeps for layout ``L``: ``M, P, S, Q, acc, tmp`` and seven vectors."""
     n_v = L[8][-1]
@@ -716,7 +757,10 @@ def ipm_solve(L, work, iw, start, data, eps_abs, eps_rel, eps_gap, max_iter, del
     ``(status, iterations, v, pi, lam_r, lam_b)`` (``v``, ``pi`` batched); status 0
     converged (residuals below ``eps_abs + eps_rel * size``, every complementarity
     product below ``eps_abs**2 + eps_gap * dual size * primal size``), 1 out of
-    iterations, 2 numerical trouble.
+    iterations, 2 numerical trouble.  An iteration computes the residuals (a pass over
+    every block) only when the ones predicted from the last step (:func:`_predict`, exact
+    to rounding) are within :data:`NEAR` of the stopping rule; the rule is only ever
+    tested on computed residuals.
     """
     n_v, m_r, m_b = L[8][-1], L[22][-1], L[19].size
     it = (np.zeros(n_v), np.zeros(n_v), np.ones(m_r), np.ones(m_r), np.ones(m_b), np.ones(m_b))
@@ -727,14 +771,19 @@ def ipm_solve(L, work, iw, start, data, eps_abs, eps_rel, eps_gap, max_iter, del
     norms = np.zeros(2)
     status = MAX_ITER
     k = 0
+    exact = True
     for k in range(1, max_iter + 1):  # noqa: B007 - the count is returned
-        _residuals(L, data, it, res, norms, work[4], work[5], work[12])
-        state = _converged(res, it, norms, eps_abs, eps_rel, eps_gap)
-        if state != 0:
-            status = CONVERGED if state == 1 else NUMERICAL
-            break
+        if exact:
+            _residuals(L, data, it, res, norms, work[4], work[5], work[12])
+            state = _converged(res, it, norms, eps_abs, eps_rel, eps_gap)
+            if state != 0:
+                status = CONVERGED if state == 1 else NUMERICAL
+                break
         mu = (_dot(it[2], it[3]) + _dot(it[4], it[5])) / (m_r + m_b)
-        if not _predictor_corrector(L, it, res, work, iw, mu, mu0, delta):
+        alpha = _predictor_corrector(L, it, res, work, iw, mu, mu0, delta)
+        if alpha < 0.0:
             status = NUMERICAL
             break
+        _predict(res, alpha, delta, work[7])
+        exact = _near(res, it, norms, eps_abs, eps_rel, eps_gap)
     return status, k, it[0], it[1], it[3], it[5]

@@ -15,6 +15,12 @@ once on do-mpc's 81-scenario tree) and compiles to vector instructions.  A contr
 compiles the kernels (about 50 s once per installation; numba caches them on disk, and
 later processes load them in about 0.5 s).
 
+Far from the stopping rule an iteration does not compute its residuals: a step of length
+:math:`\alpha` along the Newton direction leaves :math:`1 - \alpha` of each (and of
+stationarity :math:`-\alpha\delta\,\Delta v`, the static regularisation's share), to
+rounding; within a factor 100 of the rule they are computed, and the rule is tested on
+them only.
+
 The start's Newton matrix (every inequality weight 1) depends on the matrices only, so
 the first solve on a layout factorises it and later ones reuse its factors; the start's
 residuals (at the origin) are written down, not computed.  The certificate of a tree
