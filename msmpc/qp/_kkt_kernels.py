@@ -115,6 +115,28 @@ def _gather(data, rows, ptr, y, y_abs, out, out_abs):
 
 
 @njit(cache=True, error_model="numpy")
+def _scatter_gather(data, rows, ptr, x, s, y, y_abs, ax, as_, out, out_abs):
+    """:func:`_scatter` and :func:`_gather` of one CSC matrix in one pass over its entries.
+
+    The same sums in the same order as the two passes (each column's scatter, each
+    column's dot), so the same numbers to the bit; the matrix is read once.
+    """
+    ax[:] = 0.0
+    as_[:] = 0.0
+    for j in range(ptr.size - 1):
+        xj, sj = x[j], s[j]
+        g, ga = 0.0, 0.0
+        for k in range(ptr[j], ptr[j + 1]):
+            r, a = rows[k], data[k]
+            ax[r] += a * xj
+            as_[r] += abs(a) * sj
+            g += a * y[r]
+            ga += abs(a) * y_abs[r]
+        out[j] = g
+        out_abs[j] = ga
+
+
+@njit(cache=True, error_model="numpy")
 def _primal(b, z, sizes, bounds, Av, As, Gv, Gs):
     """``certificate._primal``; leaves the row values in ``Av``, ``Gv``, the sizes in ``Gs``."""
     lb, ub, h_fin, h_fin_mask = bounds[0], bounds[1], bounds[4], bounds[5]
@@ -244,7 +266,11 @@ def kkt_residuals_compiled(mats, q, b, z, y, lam, mu, units, bounds, scalars, ze
     n, n_eq, m = z.size, b.size, lam.size
     sizes = _sizes(z, b, units, f_h, tightest, floor_frac, bound_range)
     Av, As = np.empty(n_eq), np.empty(n_eq)
-    _scatter(Ad, Ai, Ap, z, sizes, Av, As)
+    aty, aty_abs = np.empty(n), np.empty(n)
+    if zero_cost:
+        _scatter(Ad, Ai, Ap, z, sizes, Av, As)
+    else:  # A z, |A| s and A' y, |A|' |y| in one pass over A
+        _scatter_gather(Ad, Ai, Ap, z, sizes, y, np.abs(y), Av, As, aty, aty_abs)
     Gv, Gs = np.empty(m), np.empty(m)
     if m:
         _scatter(Gd, Gi, Gp, z, sizes, Gv, Gs)
@@ -253,8 +279,6 @@ def kkt_residuals_compiled(mats, q, b, z, y, lam, mu, units, bounds, scalars, ze
         return primal, 0.0, 0.0
     Pz, Ps = np.empty(n), np.empty(n)
     _scatter(Pd, Pi, Pp, z, sizes, Pz, Ps)
-    aty, aty_abs = np.empty(n), np.empty(n)
-    _gather(Ad, Ai, Ap, y, np.abs(y), aty, aty_abs)
     gtl, gtl_abs, gt_neg = np.empty(n), np.empty(n), np.empty(n)
     if m:
         _gather(Gd, Gi, Gp, lam, np.abs(lam), gtl, gtl_abs)

@@ -497,15 +497,6 @@ def _slack_steps(L, it, res, dv, rc_r, rc_b, ds_r, dl_r, ds_b, dl_b):
 
 
 @njit(cache=True)
-def _max_step(x, dx, tau):
-    alpha = 1.0
-    for i in range(x.size):
-        if dx[i] < 0.0:
-            alpha = min(alpha, -tau * x[i] / dx[i])
-    return alpha
-
-
-@njit(cache=True)
 def _dot(a, b):
     acc = 0.0
     for i in range(a.size):
@@ -589,20 +580,6 @@ def _direction(L, it, res, work, rc_r, rc_b, steps):
 
 
 @njit(cache=True, error_model="numpy")
-def _ratio(num, den, out):
-    for i in range(out.size):
-        out[i] = num[i] / den[i]
-    return out
-
-
-@njit(cache=True, error_model="numpy")
-def _products(a, b, out):
-    for i in range(out.size):
-        out[i] = a[i] * b[i]
-    return out
-
-
-@njit(cache=True, error_model="numpy")
 def _shifted_dot(s, ds, ap, lam, dl, ad):
     """``(s + ap ds)' (lam + ad dl)``."""
     acc = 0.0
@@ -620,9 +597,31 @@ def _corrector_target(s, lam, ds, dl, sm, out):
 
 
 @njit(cache=True, error_model="numpy")
-def _axpy(alpha, x, y):
-    for i in range(y.size):
-        y[i] += alpha * x[i]
+def _weights(s, lam, w, prod):
+    """``w = lam / s`` (the Newton matrix's weights) and ``prod = s lam``, in one pass."""
+    for i in range(s.size):
+        w[i] = lam[i] / s[i]
+        prod[i] = s[i] * lam[i]
+
+
+@njit(cache=True)
+def _step_pair(s, ds, lam, dl, tau):
+    """:func:`_max_step` of ``(s, ds)`` and of ``(lam, dl)`` in one pass."""
+    a_s, a_l = 1.0, 1.0
+    for i in range(s.size):
+        if ds[i] < 0.0:
+            a_s = min(a_s, -tau * s[i] / ds[i])
+        if dl[i] < 0.0:
+            a_l = min(a_l, -tau * lam[i] / dl[i])
+    return a_s, a_l
+
+
+@njit(cache=True, error_model="numpy")
+def _axpy2(alpha, dx, x, dy, y):
+    """``x += alpha dx`` and ``y += alpha dy`` (arrays of one size) in one pass."""
+    for i in range(x.size):
+        x[i] += alpha * dx[i]
+        y[i] += alpha * dy[i]
 
 
 @njit(cache=True, error_model="numpy")
@@ -644,11 +643,14 @@ def _predictor_corrector(L, it, res, work, iw, mu, mu0, delta):
     w_r, w_b, a0, a1, a2, a3, d0, d1, d2, d3, rc_r, rc_b = iw
     m = s_r.size + s_b.size
     M, Pm, S, Q, acc = work[0], work[1], work[2], work[3], work[4]
-    _factor(L, _ratio(lam_r, s_r, w_r), _ratio(lam_b, s_b, w_b), delta, M, Pm, S, Q, acc)
+    _weights(s_r, lam_r, w_r, rc_r)
+    _weights(s_b, lam_b, w_b, rc_b)
+    _factor(L, w_r, w_b, delta, M, Pm, S, Q, acc)
     aff = (a0, a1, a2, a3)
-    _direction(L, it, res, work, _products(s_r, lam_r, rc_r), _products(s_b, lam_b, rc_b), aff)
-    ap = min(_max_step(s_r, a0, 1.0), _max_step(s_b, a2, 1.0))
-    ad = min(_max_step(lam_r, a1, 1.0), _max_step(lam_b, a3, 1.0))
+    _direction(L, it, res, work, rc_r, rc_b, aff)
+    sp_r, sd_r = _step_pair(s_r, a0, lam_r, a1, 1.0)
+    sp_b, sd_b = _step_pair(s_b, a2, lam_b, a3, 1.0)
+    ap, ad = min(sp_r, sp_b), min(sd_r, sd_b)
     mu_aff = (_shifted_dot(s_r, a0, ap, lam_r, a1, ad)
               + _shifted_dot(s_b, a2, ap, lam_b, a3, ad)) / m  # fmt: skip
     sigma = min(1.0, (mu_aff / mu) ** 3) if mu > 0.0 else 0.0
@@ -657,16 +659,14 @@ def _predictor_corrector(L, it, res, work, iw, mu, mu0, delta):
     _direction(L, it, res, work, _corrector_target(s_r, lam_r, a0, a1, sm, rc_r),
                _corrector_target(s_b, lam_b, a2, a3, sm, rc_b), steps)  # fmt: skip
     tau = min(0.9999, max(0.99, 1.0 - mu / mu0))
-    alpha = min(_max_step(s_r, d0, tau), _max_step(s_b, d2, tau),
-                _max_step(lam_r, d1, tau), _max_step(lam_b, d3, tau))  # fmt: skip
+    cp_r, cd_r = _step_pair(s_r, d0, lam_r, d1, tau)
+    cp_b, cd_b = _step_pair(s_b, d2, lam_b, d3, tau)
+    alpha = min(cp_r, cp_b, cd_r, cd_b)
     if alpha < 1e-12:
         return -1.0
-    _axpy(alpha, dv, v)
-    _axpy(alpha, dpi, pi)
-    _axpy(alpha, d0, s_r)
-    _axpy(alpha, d1, lam_r)
-    _axpy(alpha, d2, s_b)
-    _axpy(alpha, d3, lam_b)
+    _axpy2(alpha, dv, v, dpi, pi)
+    _axpy2(alpha, d0, s_r, d1, lam_r)
+    _axpy2(alpha, d2, s_b, d3, lam_b)
     return alpha
 
 
