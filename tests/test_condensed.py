@@ -10,7 +10,7 @@ from test_vocabulary import CASES, random_instance
 
 import msmpc
 from msmpc.errors import InfeasibleError, UnknownOptionError, ValidationError
-from msmpc.qp.condensed import condense_qp, condensed_bytes
+from msmpc.qp.condensed import condense_qp, condensed_bytes, singular_by_count
 from msmpc.qp.stepping import step_data, step_qp
 from msmpc.solvers.auto import condensed_size, prefers_condensed
 from msmpc.solvers.daqp_backend import DAQPWorkspace
@@ -167,6 +167,30 @@ def test_rank_deficient_terminal_cost_is_routed_to_piqp_and_solved_when_forced()
     plan = msmpc.solve(prob, np.zeros(2), solver="daqp")  # DAQP's proximal iterations
     assert plan.objective == pytest.approx(ref.objective, rel=1e-6, abs=1e-8)
     assert plan.primal_residual < 1e-9
+
+
+@pytest.mark.parametrize("robust_horizon", [1, 2])
+def test_a_count_calls_singular_only_hessians_that_are_not_positive_definite(robust_horizon):
+    # rank(T'PT) <= rank(P) <= the number of P's columns with an entry: with a terminal-only
+    # cost, a horizon with more condensed inputs than that is singular, and condensing says so
+    kj = [(2.4, 0.55), (3.6, 1.45)]
+    systems = [msmpc.LinearSystem([[0, 1], [-k / j, 0]], [[0], [1 / j]]).discretize(0.05)
+               for k, j in kj]  # fmt: skip
+    said = []
+    for horizon in range(1, 9):
+        prob = msmpc.MultiStageProblem(
+            systems=systems, horizon=horizon, robust_horizon=min(robust_horizon, horizon),
+            terminal_cost=msmpc.QuadraticCost(Q=np.diag([1.0, 200.0])), u_min=-1.0, u_max=1.0,
+        )  # fmt: skip
+        qp = msmpc.qp.assemble(prob)
+        singular = singular_by_count(qp)
+        if singular:
+            assert not condense_qp(qp).positive_definite
+        said.append(singular)
+    assert said[0] is False and said[-1] is True  # short horizons: not by count; long: yes
+    for seed in range(3):  # stage costs: never singular by count
+        problem, _, _ = random_instance(seed, robust_horizon, "delayed")
+        assert not singular_by_count(msmpc.qp.assemble(problem))
 
 
 def test_rule_sends_large_trees_to_piqp(sasa_problem):

@@ -69,6 +69,24 @@ def test_scaling_is_exact_in_floating_point():
     np.testing.assert_array_equal(scaled_qp.lb * factors.d * sigma, qp.lb)
 
 
+def test_an_equilibration_is_computed_once_per_set_of_matrices():
+    # a fallback chain equilibrates one QP for several solves: the second call returns the
+    # first's factors, which are those of a fresh computation; other matrices, other ones
+    problem, x0 = random_problem(3, robust_horizon=1)
+    qp = step(problem, x0)
+    first = eq.equilibrate(qp)
+    assert eq.equilibrate(qp) is first
+    fresh = eq._equilibrated(qp, eq.RUIZ_ITERATIONS, None)
+    for a, b in [(first.d, fresh.d), (first.e, fresh.e), (first.f, fresh.f),
+                 (first.P.data, fresh.P.data), (first.A.data, fresh.A.data)]:  # fmt: skip
+        np.testing.assert_array_equal(a, b)
+    assert first.cost == fresh.cost
+    other = step(rescaled(problem, x0, sx=1e6)[0], x0)
+    assert eq.equilibrate(other) is not first
+    assert eq.equilibrate(qp, iterations=eq.RUIZ_ITERATIONS + 1) is not first
+    assert eq.equilibrate(qp, like=first) is not first  # a start is a computation of its own
+
+
 def test_a_state_component_shares_one_factor_across_stages_and_scenarios():
     problem, x0 = random_problem(3, n_scenarios=3, robust_horizon=1)
     scaled, y0 = rescaled(problem, x0, sx=1e5)

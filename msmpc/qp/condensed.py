@@ -56,6 +56,7 @@ __all__ = [
     "constraint_keys",
     "equality_multipliers",
     "shift_map",
+    "singular_by_count",
     "state_recursion",
 ]
 
@@ -756,6 +757,19 @@ def shift_map(new: CondensedQP, old: CondensedQP) -> np.ndarray:
             src[i] = old_keys.get((kind, s, k + 1, comp), -1)
     cache[id(old)] = (old, src)
     return src
+
+
+def singular_by_count(qp: TreeQP) -> bool:
+    r"""Whether the condensed Hessian of ``qp`` is singular by a count, without condensing.
+
+    :math:`H = T^\top P T` has rank at most :math:`\operatorname{rank} P`, which is at most
+    the number of columns of :math:`P` with a stored entry; more condensed variables than
+    that (a terminal-only cost over a long horizon) leave :math:`H` singular, so the
+    condensed path (which needs it positive definite) is out.  ``False`` says nothing.
+    """
+    n_w, _ = condensed_size(qp)
+    P = qp.P if getattr(qp.P, "format", None) == "csc" else sp.csc_matrix(qp.P)
+    return n_w > int(np.count_nonzero(np.diff(P.indptr)))
 
 
 def condensed_size(qp: TreeQP) -> tuple[int, int]:

@@ -559,6 +559,38 @@ def equilibrate(
     integer = isinstance(iterations, (int, np.integer)) and not isinstance(iterations, bool)
     if not integer or iterations < 1:
         raise ValidationError(f"iterations must be an integer >= 1, got {iterations!r}")
+    if like is None:
+        return _recent_equilibration(qp, int(iterations))
+    return _equilibrated(qp, int(iterations), like)
+
+
+#: The last few equilibrations computed from no starting point, by their matrices'
+#: identity: a fallback chain equilibrates one QP for several solves (other scaling,
+#: tight, the infeasibility check's re-solve), the same computation each time.
+_RECENT = _BoundedCache(8, 64 * 2**20)
+
+
+def _recent_equilibration(qp: Any, iterations: int) -> Equilibration:
+    """:func:`equilibrate` from no start, kept for as long as the matrices are these."""
+    mats = (qp.P, qp.A, qp.G)
+    key = (*(id(m) for m in mats), iterations)
+    hit = _RECENT.get(key)
+    if hit is not None and all(r() is m for r, m in zip(hit.source, mats, strict=True)):
+        return hit
+    out = _equilibrated(qp, iterations, None)
+    if len(out.source) == 3:  # matrices that take weak references only
+        _RECENT.put(key, out, _equilibration_bytes(out))
+    return out
+
+
+def _equilibration_bytes(eq: Equilibration) -> int:
+    arrays = [eq.d, eq.e, eq.f, *(a for M in (eq.P, eq.A, eq.G)
+                                  for a in (M.data, M.indices, M.indptr))]  # fmt: skip
+    return sum(a.nbytes for a in arrays)
+
+
+def _equilibrated(qp: Any, iterations: int, like: Equilibration | None) -> Equilibration:
+    """Run the Ruiz sweeps of :func:`equilibrate` (``like``: their start, or None)."""
     start = None
     if like is not None and like.P.shape == qp.P.shape and like.A.shape == qp.A.shape:
         if like.G.shape == qp.G.shape and like.A.nnz == qp.A.nnz:
