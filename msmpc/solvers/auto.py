@@ -44,8 +44,8 @@ scenarios, ``--table scaling``).
 The kernels sweep the nodes of a stage side by side, so their advantage grows with the
 tree's width and the nodes' size; measured by ``benchmarks/tree_solver.py`` (``--table
 scaling`` and ``--table rule``): do-mpc's rotating masses (8 states) 1.1× PIQP at 9
-scenarios, 2.4× at 27, 3.4× at 81, 4.4× at 243 (one certified solve; 4.4× in the warm
-81-scenario loop); the paper's plant (2 states) with a stage
+scenarios, 2.4× at 27, 3.4× at 81, 4.4× at 243 (one certified solve; the warm
+81-scenario loop's median step 5.1–5.4×); the paper's plant (2 states) with a stage
 cost 0.8× at 30 scenarios and 1.4× at 64, terminal-only against the reduced path 0.8× at
 144 and 2× at 256; a single chain of 200 stages 0.3×.  Anything the tree does not certify
 is solved by PIQP, which gives every verdict.
