@@ -5,7 +5,9 @@ Tables (``--table``, default all):
 ``loop``
     do-mpc's rotating masses (``examples/rotating_masses.py``: 8 states, 2 inputs, N = 20,
     9 realisations, stagewise tree) for robust horizon 1 (9 scenarios) and 2 (81): a warm
-    receding loop of ``--steps`` steps per backend after one untimed loop; median step time,
+    receding loop of ``--steps`` steps per backend after one untimed loop, the backends'
+    loops in turn for ``--rounds`` rounds, every step timed: median and mean step, the
+    median over rounds of each round's ratio to PIQP (with the lowest and highest round),
     the backend the records name, and the closed loop's largest distance from PIQP's.
 ``scaling``
     One certified solve of the rotating-masses tree QP from do-mpc's start for
@@ -22,9 +24,10 @@ Tables (``--table``, default all):
     do-mpc's own tool on the same rotating masses (do-mpc 5, a ``discrete`` model whose
     right-hand side is the exact ZOH of the realisation its two uncertain indices select,
     ``set_uncertainty_values`` over 3 × 3 indices, n_robust 1 and 2, IPOPT tol 1e-10)
-    against msmpc's ``auto`` (the tree interior point at 81 scenarios): per-step wall time
-    of the controller call over ``--steps`` closed-loop steps on the nominal plant, after
-    both loops agree (max |Δx| ≤ 1e-5).  Needs ``pip install -e ".[bench]"``.
+    against msmpc's ``auto`` (the tree interior point at 81 scenarios): each controller
+    call's wall time over ``--steps`` closed-loop steps on the nominal plant, the two loops
+    in turn for ``--rounds`` rounds (median and mean step, the median of the rounds'
+    ratios), every round's loops agreeing (max |Δx| ≤ 1e-5).  Needs ``pip install -e ".[bench]"``.
 ``rule``
     The cases behind ``solver="auto"``'s tree rule (:func:`msmpc.solvers.auto.prefers_tree`):
     warm receding loops of tree, PIQP and auto on trees of different width and node size.

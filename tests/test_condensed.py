@@ -10,7 +10,12 @@ from test_vocabulary import CASES, random_instance
 
 import msmpc
 from msmpc.errors import InfeasibleError, UnknownOptionError, ValidationError
-from msmpc.qp.condensed import condense_qp, condensed_bytes, singular_by_count
+from msmpc.qp.condensed import (
+    condense_qp,
+    condensed_bytes,
+    condenses_positive_definite,
+    singular_by_count,
+)
 from msmpc.qp.stepping import step_data, step_qp
 from msmpc.solvers.auto import condensed_size, prefers_condensed
 from msmpc.solvers.daqp_backend import DAQPWorkspace
@@ -186,11 +191,22 @@ def test_a_count_calls_singular_only_hessians_that_are_not_positive_definite(rob
         singular = singular_by_count(qp)
         if singular:
             assert not condense_qp(qp).positive_definite
+        assert condenses_positive_definite(qp) == condense_qp(qp).positive_definite
         said.append(singular)
     assert said[0] is False and said[-1] is True  # short horizons: not by count; long: yes
     for seed in range(3):  # stage costs: never singular by count
         problem, _, _ = random_instance(seed, robust_horizon, "delayed")
         assert not singular_by_count(msmpc.qp.assemble(problem))
+
+
+def test_the_count_and_the_test_take_only_a_tree_qp_and_a_callable():
+    with pytest.raises(ValidationError, match="TreeQP"):
+        singular_by_count("qp")
+    with pytest.raises(ValidationError, match="TreeQP"):
+        condenses_positive_definite(np.eye(2))
+    problem, _, _ = random_instance(0, 1, "delayed")
+    with pytest.raises(ValidationError, match="condense must be callable"):
+        condenses_positive_definite(msmpc.qp.assemble(problem), condense=3)
 
 
 def test_rule_sends_large_trees_to_piqp(sasa_problem):

@@ -15,7 +15,7 @@ from typing import Any
 from ..problem.multistage import MultiStageProblem
 from ..qp.assembly import TreeQP, assemble
 from ..qp.certificate import certify
-from ..qp.condensed import singular_by_count
+from ..qp.condensed import condenses_positive_definite
 from ..qp.reduced import ReducedQP, reduce_qp
 from ..solvers.auto import prefers_condensed, prefers_reduced, prefers_tree, reduction_pays
 from ..solvers.daqp_backend import DAQPWorkspace
@@ -103,7 +103,7 @@ def choose_path(solver: str, candidates: tuple[str, ...], qp: TreeQP, daqp: Any,
         return "piqp"
     if solver == "daqp" or prefers_condensed(qp):
         ws: DAQPWorkspace = daqp()
-        if solver == "daqp" or (not singular_by_count(qp) and ws.condensed(qp).positive_definite):
+        if solver == "daqp" or condenses_positive_definite(qp, ws.condensed):
             return "daqp"
     return "tree" if tree and prefers_tree(qp) else "piqp"
 

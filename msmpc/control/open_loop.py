@@ -152,13 +152,13 @@ def minimiser_is_unique(qp: TreeQP) -> bool | None:
     eliminated by the dynamics) is factorised when it fits the condensed path's size
     limits (:mod:`msmpc.solvers.auto`).
     """
-    from ..qp.condensed import condense_qp, singular_by_count
+    from ..qp.condensed import condenses_positive_definite
     from ..solvers.auto import DENSE_WORK_LIMIT, MAX_CONDENSED_VARIABLES, condensed_size
 
     n_w, m = condensed_size(qp)
     if n_w > MAX_CONDENSED_VARIABLES or n_w * (n_w + m) > DENSE_WORK_LIMIT:
         return None
-    return bool(not singular_by_count(qp) and condense_qp(qp).positive_definite)
+    return condenses_positive_definite(qp)
 
 
 def _backend_for(qp: TreeQP, solver: str, solver_options: Any) -> str:

@@ -53,6 +53,7 @@ __all__ = [
     "StateRecursion",
     "condense_qp",
     "condensed_size",
+    "condenses_positive_definite",
     "constraint_keys",
     "equality_multipliers",
     "shift_map",
@@ -770,6 +771,20 @@ def singular_by_count(qp: TreeQP) -> bool:
     n_w, _ = condensed_size(qp)
     P = qp.P if getattr(qp.P, "format", None) == "csc" else sp.csc_matrix(qp.P)
     return n_w > int(np.count_nonzero(np.diff(P.indptr)))
+
+
+def condenses_positive_definite(qp: TreeQP, condense: Any = None) -> bool:
+    """Whether the condensed Hessian of ``qp`` is positive definite (the condensed path's need).
+
+    :func:`singular_by_count` first, so a QP singular by its count is never condensed;
+    otherwise ``condense(qp)`` (default :func:`condense_qp`; a workspace passes its own
+    cached condensation) decides by its Cholesky test.
+    """
+    if condense is not None and not callable(condense):
+        raise ValidationError(f"condense must be callable or None, got {type(condense).__name__}")
+    if singular_by_count(qp):
+        return False
+    return bool((condense or condense_qp)(qp).positive_definite)
 
 
 def condensed_size(qp: TreeQP) -> tuple[int, int]:

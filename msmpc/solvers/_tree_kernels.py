@@ -606,7 +606,10 @@ def _weights(s, lam, w, prod):
 
 @njit(cache=True)
 def _step_pair(s, ds, lam, dl, tau):
-    """:func:`_max_step` of ``(s, ds)`` and of ``(lam, dl)`` in one pass."""
+    """Return the longest steps (at most 1, ``tau`` of the way to the bound) along ``ds``, ``dl``.
+
+    ``s + a_s ds >= (1 - tau) s`` and ``lam + a_l dl >= (1 - tau) lam``, both in one pass.
+    """
     a_s, a_l = 1.0, 1.0
     for i in range(s.size):
         if ds[i] < 0.0:

@@ -172,9 +172,9 @@ def auto_backend(qp: TreeQP, tree: bool = False) -> str:
     :func:`prefers_tree`; else the sparse path.
     """
     if prefers_condensed(qp):
-        from ..qp.condensed import condense_qp, singular_by_count
+        from ..qp.condensed import condenses_positive_definite
 
-        if not singular_by_count(qp) and condense_qp(qp).positive_definite:
+        if condenses_positive_definite(qp):
             return "daqp"
     return "tree" if tree and prefers_tree(qp) else "piqp"
 

@@ -442,11 +442,11 @@ def _solve_condensed(qp, b, options, workspace, verdict=True):
 
     ``verdict=False`` returns DAQP's own non-optimal status (a fallback's answer).
     """
-    from ..qp.condensed import singular_by_count
+    from ..qp.condensed import condenses_positive_definite
     from .daqp_backend import DAQPWorkspace
 
     ws = workspace if isinstance(workspace, DAQPWorkspace) else DAQPWorkspace(**options)
-    if not verdict and (singular_by_count(qp) or not ws.condensed(qp).positive_definite):
+    if not verdict and not condenses_positive_definite(qp, ws.condensed):
         raise SolverError("not a positive definite condensed QP", status="skipped",
                           solver="daqp")  # fmt: skip
     sol = ws.solve(qp, b)
