@@ -131,9 +131,10 @@ def alternating_loops(prob, solvers, x0, plant, steps: int, rounds: int, u0=None
     return out
 
 
-def _round_ratio(num: list[float], den: list[float]) -> float:
-    """Return the median over rounds of ``num / den`` (the rounds' own ratios)."""
-    return float(np.median(np.asarray(num) / np.asarray(den)))
+def _round_ratios(num: list[float], den: list[float]) -> tuple[float, float, float]:
+    """Return the median, lowest and highest over rounds of ``num / den`` (each round's ratio)."""
+    ratios = np.asarray(num) / np.asarray(den)
+    return float(np.median(ratios)), float(ratios.min()), float(ratios.max())
 
 
 def loop_rows(steps: int, rounds: int) -> list[dict]:
@@ -144,13 +145,12 @@ def loop_rows(steps: int, rounds: int) -> list[dict]:
                                 rounds, np.zeros(2))  # fmt: skip
         ref = out["piqp"]
         for s, o in out.items():
+            speedup, lowest, highest = _round_ratios(ref["median"], o["median"])
             rows.append({"S": prob.n_scenarios, "solver": s, "used": ",".join(o["used"]),
                          "median_ms": 1e3 * float(np.median(o["median"])),
                          "mean_ms": 1e3 * float(np.median(o["mean"])),
-                         "speedup": _round_ratio(ref["median"], o["median"]),
-                         "speedup_lo": float(np.min(np.asarray(ref["median"]) / o["median"])),
-                         "speedup_hi": float(np.max(np.asarray(ref["median"]) / o["median"])),
-                         "speedup_mean": _round_ratio(ref["mean"], o["mean"]),
+                         "speedup": speedup, "speedup_lo": lowest, "speedup_hi": highest,
+                         "speedup_mean": _round_ratios(ref["mean"], o["mean"])[0],
                          "dx": float(np.abs(o["x"] - ref["x"]).max())})  # fmt: skip
     return rows
 
@@ -408,13 +408,13 @@ def dompc_rows(steps: int, rounds: int) -> list[dict]:
         if dx > 1e-5:
             raise SystemExit(f"do-mpc and msmpc disagree at n_robust {r}: max |dx| = {dx:.2e}")
         ms, dm = stats["msmpc"], stats["dompc"]
+        ratio, lowest, _ = _round_ratios(dm["median"], ms["median"])
         used = ",".join(sorted({c.solver for c in ctrl.records}))
         rows.append({"S": prob.n_scenarios, "used": used,
                      "msmpc_ms": 1e3 * float(np.median(ms["median"])),
                      "dompc_ms": 1e3 * float(np.median(dm["median"])),
-                     "ratio": _round_ratio(dm["median"], ms["median"]),
-                     "ratio_lo": float(np.min(np.asarray(dm["median"]) / ms["median"])),
-                     "ratio_mean": _round_ratio(dm["mean"], ms["mean"]),
+                     "ratio": ratio, "ratio_lo": lowest,
+                     "ratio_mean": _round_ratios(dm["mean"], ms["mean"])[0],
                      "dompc_setup_s": setup, "dx": dx})  # fmt: skip
         print(f"S = {prob.n_scenarios}: msmpc {rows[-1]['msmpc_ms']:.1f} ms, do-mpc "
               f"{rows[-1]['dompc_ms']:.1f} ms", file=sys.stderr, flush=True)  # fmt: skip
