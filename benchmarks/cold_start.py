@@ -20,7 +20,8 @@ Cases: the README's MSC quick start (4 scenarios, N = 99, shrinking, ``auto``) �
 vs_dompc's ``shrinking`` case — with ``grid16`` (16 scenarios) and ``receding20``; do-mpc's
 oscillating masses at r = 1…3 and r = 0 (the nominal model alone, as do-mpc's n_robust = 0
 predicts with one branch) (receding, 50 steps); do-mpc's rotating masses at r = 1
-(9 scenarios, N = 20, 20 steps).  The plant is the nominal model of each case, simulated
+(9 scenarios, N = 20, 20 steps: the condensed path) and r = 2 (81 scenarios: the tree
+interior point).  The plant is the nominal model of each case, simulated
 by its own matrices (no API beyond ``MPC``/``step``/``reset``, so old commits run it too).
 
 The old checkout is a ``git worktree`` of ``--base`` (default: the commit before the
@@ -48,7 +49,7 @@ from _common import machine, table, write_json  # noqa: E402
 
 DEFAULT_BASE = "aadc120"
 CASES = ("msc-quickstart", "grid16", "receding20", "oscillating-r0", "oscillating-r1",
-         "oscillating-r2", "oscillating-r3", "rotating-r1")  # fmt: skip
+         "oscillating-r2", "oscillating-r3", "rotating-r1", "rotating-r2")  # fmt: skip
 
 
 # ---- the child: one case in a fresh process -----------------------------------------------

@@ -40,6 +40,12 @@ def test_the_registry_lists_the_native_paths_and_every_qpsolvers_backend():
         registry.check_solver("gurobi9")
     with pytest.raises(msmpc.SolverNotFoundError):
         registry.check_solver("auto", allow_auto=False)
+    # is_native knows the native paths alone (without importing qpsolvers' list)
+    assert registry.is_native("piqp") and registry.is_native("daqp")
+    assert not registry.is_native("clarabel") and not registry.is_native("auto")
+    assert registry.is_native("tree") == ("tree" in names)
+    with pytest.raises(msmpc.ValidationError, match="name must be"):
+        registry.is_native(None)
 
 
 def test_a_registered_backend_is_known_to_every_solver_argument_and_names_are_unique():

@@ -337,6 +337,53 @@ def test_mpc_on_the_tree_path_gives_piqps_closed_loop():
     assert np.abs(loops["tree"].x - loops["piqp"].x).max() <= 1e-6
 
 
+def test_a_controllers_alternating_qps_keep_their_node_forms():
+    # the first step (no u_prev) and the later ones (a rate term on u_0 - u_prev) are two
+    # QPs: every reset alternates them, and each node form is built once, not per loop
+    ctrl = msmpc.MPC(rm.build_problem(1, horizon=6), solver="tree")
+    loops = [msmpc.closed_loop(rm.plant(), ctrl, rm.X0, 5).x for _ in range(3)]
+    ws = ctrl._tree[(6, False)]
+    assert (ws.n_setups, ws.n_updates) == (2, 13)
+    assert {r.solver for r in ctrl.records} == {"tree"}
+    assert all(np.array_equal(loops[0], x) for x in loops[1:])  # the same solves, bitwise
+
+
+def test_controllers_of_one_shared_qp_share_its_node_forms():
+    from msmpc.solvers.tree_ipm import shared_node_form
+
+    loops, forms = [], []
+    for _ in range(2):  # equal problems: the second controller takes the first's QPs
+        ctrl = msmpc.MPC(rm.build_problem(1, horizon=6), solver="tree")
+        loops.append(msmpc.closed_loop(rm.plant(), ctrl, rm.X0, 3).x)
+        forms.append([e.form for e in ctrl._tree[(6, False)]._forms])
+    assert len(forms[1]) == 2 and all(a is b for a, b in zip(*forms, strict=True))
+    assert np.array_equal(*loops)
+    qp = ctrl.horizons[(6, False)].qp
+    assert shared_node_form(qp, qp.with_initial_state(rm.X0)) in forms[0]
+    other = msmpc.qp.assemble(rm.build_problem(1, horizon=6))  # equal, other matrices
+    assert shared_node_form(other, other.with_initial_state(rm.X0)) not in forms[0]
+    with pytest.raises(msmpc.ValidationError, match="TreeQP"):
+        shared_node_form("not a qp", np.zeros(3))
+
+
+def test_a_tree_workspace_keeps_a_bounded_number_of_forms_for_live_matrices():
+    from msmpc.solvers.tree_ipm import MAX_FORMS
+
+    ws = TreeWorkspace()
+    qps = [msmpc.qp.assemble(rm.build_problem(1, horizon=3 + i)) for i in range(MAX_FORMS + 1)]
+    answers = [ws.solve(qp, qp.with_initial_state(rm.X0)).z for qp in qps]
+    assert ws.n_setups == MAX_FORMS + 1
+    again = ws.solve(qps[-1], qps[-1].with_initial_state(rm.X0))  # kept: updated
+    assert (ws.n_setups, ws.n_updates) == (MAX_FORMS + 1, 1)
+    assert np.array_equal(again.z, answers[-1])
+    ws.solve(qps[0], qps[0].with_initial_state(rm.X0))  # the least recently used: dropped
+    assert ws.n_setups == MAX_FORMS + 2
+    # an equal QP of other matrix objects is not answered on a kept form (identity, held weakly)
+    fresh = msmpc.qp.assemble(rm.build_problem(1, horizon=3))
+    ws.solve(fresh, fresh.with_initial_state(rm.X0))
+    assert ws.n_setups == MAX_FORMS + 3
+
+
 def test_a_long_closed_loop_on_the_tree_path_keeps_flat_memory():
     sys_ = msmpc.DiscreteSystem([[1.0, 0.1], [0.0, 1.0]], [[0.005], [0.1]])
     prob = msmpc.MultiStageProblem(

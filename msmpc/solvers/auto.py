@@ -150,13 +150,13 @@ def reduction_pays(qp: TreeQP, reduced) -> bool:
 def prefers_tree(qp: TreeQP) -> bool:
     """Whether ``auto``'s sparse path takes the tree interior point (module docstring)."""
     from ..qp.reduced import observed_states
-    from .registry import available_solvers
+    from .registry import is_native
 
     if not isinstance(qp, TreeQP):
         raise ValidationError(f"qp must be a TreeQP (msmpc.qp.assemble), got {type(qp).__name__}")
     S, _, nx = qp.index.x.shape
     wide = next(S >= least for states, least in TREE_MIN_SCENARIOS if nx >= states)
-    if not wide or qp.n_variables < TREE_MIN_VARIABLES or "tree" not in available_solvers():
+    if not wide or qp.n_variables < TREE_MIN_VARIABLES or not is_native("tree"):
         return False
     if observed_states(qp).size >= TREE_MIN_OBSERVED_FRACTION * qp.index.x.size:
         return True

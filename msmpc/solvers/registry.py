@@ -28,6 +28,7 @@ __all__ = [
     "available_solvers",
     "backend",
     "check_solver",
+    "is_native",
     "register_backend",
 ]
 
@@ -101,6 +102,15 @@ def available_solvers() -> list[str]:
     """QP backends usable here (sorted): the native ones and every installed qpsolvers one."""
     _fill_qpsolvers()
     return sorted(_BACKENDS)
+
+
+def is_native(name: str) -> bool:
+    """Whether ``name`` is a native backend installed here (qpsolvers is not imported)."""
+    if not isinstance(name, str):
+        raise ValidationError(f"name must be a backend's name (a str), got {type(name).__name__}")
+    _fill()
+    entry = _BACKENDS.get(name)
+    return entry is not None and entry.family == NATIVE
 
 
 def backend(name: str) -> Backend:

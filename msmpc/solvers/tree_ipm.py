@@ -53,7 +53,7 @@ from __future__ import annotations
 import threading
 import time
 import weakref
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -66,7 +66,14 @@ from ._node_scaling import NodeScaling, node_scaling
 from ._tree_layout import TreeLayout, tree_layout
 from .solution import FAILED, MAX_ITER, OPTIMAL, QPSolution
 
-__all__ = ["TIGHTER", "TREE_DEFAULTS", "TreeWorkspace", "solve_node_qp"]
+__all__ = [
+    "MAX_FORMS",
+    "TIGHTER",
+    "TREE_DEFAULTS",
+    "TreeWorkspace",
+    "shared_node_form",
+    "solve_node_qp",
+]
 
 #: Default settings of :class:`TreeWorkspace` (module docstring).
 TREE_DEFAULTS: dict[str, Any] = {"eps_abs": 1e-10, "eps_rel": 1e-9, "eps_gap": 1e-14,
@@ -95,8 +102,81 @@ def _checked_settings(settings: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+#: Node forms a :class:`TreeWorkspace` keeps, most recently used first: a controller's QP
+#: of its first step (no ``u_prev``) and of the later ones (with it) alternate at every
+#: reset, so each would otherwise be built anew twice a loop.
+MAX_FORMS = 4
+
+
+@dataclass(eq=False)
+class _FormEntry:
+    """A kept node form, weak references to its matrices and what was done on it.
+
+    ``checked``: its first answer went through the certificate (:meth:`TreeWorkspace.solve`);
+    ``scaling``: its balanced units, once the workspace solves in them.
+    """
+
+    form: NodeForm
+    refs: tuple[Any, Any, Any]
+    checked: bool = False
+    scaling: NodeScaling | None = None
+
+    def holds(self, qp: TreeQP, b: np.ndarray) -> bool:
+        """Whether this is the node form of ``qp`` (its matrices alive, the same) with ``b``."""
+        return _same_matrices(self.refs, qp) and self.form.applies_to(qp, b)
+
+
+_SHARED: dict[tuple[int, int, int], list[tuple[tuple[Any, Any, Any], NodeForm]]] = {}
+_SHARED_LOCK = threading.Lock()
+
+
+def _forget(key: tuple[int, int, int]) -> None:
+    with _SHARED_LOCK:
+        _SHARED.pop(key, None)
+
+
+def shared_node_form(qp: TreeQP, b: np.ndarray) -> NodeForm | None:
+    """Return the node form of ``qp`` with ``b``, shared by every workspace of its matrices.
+
+    A node form is read-only once built, so the controllers of one shared QP
+    (:mod:`msmpc.control.shared_structure`) and their threads use one: up to
+    :data:`MAX_FORMS` per set of matrices, kept while the matrices live (weak references;
+    the entry dropped when ``P`` is collected).  None: no tree holds ``qp``.
+    """
+    if not isinstance(qp, TreeQP):
+        raise ValidationError(f"qp must be a TreeQP, got {type(qp).__name__}")
+    key = (id(qp.P), id(qp.A), id(qp.G))
+    with _SHARED_LOCK:
+        kept = list(_SHARED.get(key, ()))
+    for refs, kept_form in kept:
+        if _same_matrices(refs, qp) and kept_form.applies_to(qp, b):
+            return kept_form
+    form = node_form(qp, b)
+    if form is None:
+        return None
+    with _SHARED_LOCK:
+        if key not in _SHARED:
+            weakref.finalize(qp.P, _forget, key)
+        _SHARED[key] = [(_matrix_refs(qp), form), *_SHARED.get(key, [])[: MAX_FORMS - 1]]
+    return form
+
+
+def _matrix_refs(qp: TreeQP) -> tuple[Any, Any, Any]:
+    """Weak references to ``qp``'s matrices ``P, A, G``."""
+    return weakref.ref(qp.P), weakref.ref(qp.A), weakref.ref(qp.G)
+
+
+def _same_matrices(refs: tuple[Any, Any, Any], qp: TreeQP) -> bool:
+    """Whether ``refs`` (:func:`_matrix_refs`) still point at ``qp``'s own matrices."""
+    return refs[0]() is qp.P and refs[1]() is qp.A and refs[2]() is qp.G
+
+
 class TreeWorkspace:
-    """The tree interior-point method, its node form and multiplier map kept per matrices.
+    """The tree interior-point method, its node forms and multiplier maps kept per matrices.
+
+    Up to :data:`MAX_FORMS` node forms are kept (the least recently used dropped first),
+    each for as long as its matrices live; a form comes from :func:`shared_node_form`, so
+    the workspaces of one set of matrices build it once.
 
     Parameters
     ----------
@@ -109,43 +189,45 @@ class TreeWorkspace:
         self.settings = _checked_settings(settings)
         tol = ("eps_abs", "eps_rel", "eps_gap")
         self._tighter = {k: v * TIGHTER if k in tol else v for k, v in self.settings.items()}
-        self._form: NodeForm | None = None
+        self._forms: list[_FormEntry] = []  # most recently used first
         self._reason: tuple[tuple[int, int, int], str] | None = None
-        self._scaling: tuple[NodeForm, NodeScaling] | None = None
         self._balanced = False  # set by the first answer the certificate rejects
-        self._checked: NodeForm | None = None  # the form whose first answer was checked
         self.n_setups = 0
         self.n_updates = 0
 
     @property
     def node_form(self) -> NodeForm | None:
         """The node form of the last QP solved (None before the first solve)."""
-        return self._form
+        return self._forms[0].form if self._forms else None
 
-    def _form_for(self, qp: TreeQP, b: np.ndarray) -> NodeForm | None:
-        form = self._form
-        if form is not None and form.applies_to(qp, b):
-            self.n_updates += 1
-            return form
+    def _entry_for(self, qp: TreeQP, b: np.ndarray) -> _FormEntry | None:
+        """Return the kept node form of ``qp`` with ``b``, built (and kept) if none is."""
+        for i, entry in enumerate(self._forms):
+            if entry.holds(qp, b):
+                if i:
+                    self._forms.insert(0, self._forms.pop(i))
+                self.n_updates += 1
+                return entry
         ids = (id(qp.P), id(qp.A), id(qp.G))
         if self._reason is not None and self._reason[0] == ids:
             return None
-        form = node_form(qp, b)
+        form = shared_node_form(qp, b)
         if form is None:
             self._reason = (ids, node_form_reason(qp, b) or "")
             return None
-        self._form = form
+        entry = _FormEntry(form, _matrix_refs(qp))
+        self._forms = [entry, *self._forms[: MAX_FORMS - 1]]
         self.n_setups += 1
-        return form
+        return entry
 
-    def _scaling_for(self, form: NodeForm, qp: TreeQP) -> NodeScaling | None:
-        """Return the balanced units of ``form`` once this workspace needs them (else None)."""
+    def _scaling_for(self, entry: _FormEntry, qp: TreeQP) -> NodeScaling | None:
+        """Return the balanced units of a form once this workspace needs them (else None)."""
         if not self._balanced:
             return None
-        if self._scaling is None or self._scaling[0] is not form:
+        if entry.scaling is None:
             bal = qp_frame(qp).balance
-            self._scaling = (form, node_scaling(form, bal.d, bal.f, bal.cost))
-        return self._scaling[1]
+            entry.scaling = node_scaling(entry.form, bal.d, bal.f, bal.cost)
+        return entry.scaling
 
     def solve(self, qp: TreeQP, b: np.ndarray, tighter: bool = False) -> QPSolution:
         """Solve ``qp`` with right-hand side ``b`` (status ``"failed"`` when no tree holds it).
@@ -168,31 +250,31 @@ class TreeWorkspace:
             raise ValidationError(f"qp must be a TreeQP, got {type(qp).__name__}")
         if not isinstance(tighter, bool):
             raise ValidationError(f"tighter must be True or False, got {tighter!r}")
-        form = self._form_for(qp, b)
-        if form is None:
+        entry = self._entry_for(qp, b)
+        if entry is None:
             reason = self._reason[1] if self._reason else "no node form"
             return _failed(qp, f"tree: {reason}", time.perf_counter() - t0)
-        node_qp, _ = form.forward(qp, b)
+        node_qp, _ = entry.form.forward(qp, b)
         settings = self._tighter if tighter else self.settings
-        back = self._solved(form, qp, b, node_qp, settings)
-        if not self._balanced and self._checked is not form:  # once per set of matrices
-            self._checked = form
+        back = self._solved(entry, qp, b, node_qp, settings)
+        if not self._balanced and not entry.checked:  # once per set of matrices
+            entry.checked = True
             if certify(qp, b, back, FEASIBILITY_TOL).status != OPTIMAL:
                 self._balanced = True
                 first = back.solve_time
-                back = self._solved(form, qp, b, node_qp, settings)
+                back = self._solved(entry, qp, b, node_qp, settings)
                 back = replace(back, solve_time=back.solve_time + first)
         return replace(back, setup_time=time.perf_counter() - t0 - back.solve_time)
 
-    def _solved(self, form: NodeForm, qp: TreeQP, b: np.ndarray, node_qp: NodeQP,
+    def _solved(self, entry: _FormEntry, qp: TreeQP, b: np.ndarray, node_qp: NodeQP,
                 settings: dict[str, Any]) -> Any:  # fmt: skip
         """One interior-point solve of ``node_qp`` (balanced if needed), mapped to ``qp``."""
-        scaling = self._scaling_for(form, qp)
+        scaling = self._scaling_for(entry, qp)
         if scaling is None:
             point = solve_node_qp(node_qp, settings)
         else:
             point = scaling.inverse(solve_node_qp(scaling.forward(node_qp), settings))
-        return form.inverse(qp, b, point)
+        return entry.form.inverse(qp, b, point)
 
 
 def solve_node_qp(node_qp: NodeQP, settings: dict[str, Any] | None = None) -> QPSolution:
