@@ -33,7 +33,7 @@ from kkt_reference import sparse_products
 
 def _polished_cases(designs: list[float]):
     """Return (qp, b, first answer) of every tail whose answer went to the polish."""
-    import msmpc.control.mpc as mpc
+    import msmpc.control._step_solver as steps
     import msmpc.solvers.certified as certified
     from uccd.formulations import MSCEvaluator
 
@@ -48,13 +48,13 @@ def _polished_cases(designs: list[float]):
             cases.append((qp, b.copy(), first))
         return sol
 
-    mpc.solve_certified = recording
+    steps.solve_certified = recording
     try:
         ev = MSCEvaluator(robust_horizon=10)
         for m in designs:
             ev.evaluate(m)
     finally:
-        mpc.solve_certified = original
+        steps.solve_certified = original
     return cases
 
 

@@ -282,7 +282,7 @@ def _loop_node_qps(robust_horizon: int):
         msmpc.closed_loop(rm.plant(), ctrl, rm.X0, 20)
     finally:
         _horizon.certify = certify_
-    form = next(iter(ctrl._tree.values())).node_form
+    form = next(iter(ctrl._steps.tree.values())).node_form
     lay = tree_layout(form)
     datas = []
     for qp, b in seen[::2]:

@@ -290,7 +290,7 @@ def test_shift_keeps_daqps_working_set_after_a_short_solve():
     saturated = [r.iterations for r, (u, _) in zip(fast.records, out["fast"][-40:], strict=True)
                  if u[0] == 0.5]  # fmt: skip
     assert len(saturated) >= 8 and max(saturated[2:]) == 1  # kept: no stage to add back
-    ws = fast._daqp
+    ws = fast.daqp_workspace
     assert ws.keeps(ws.last_active[0]) == (ws.last_iterations <= KEEP_ITERATIONS)
     x = np.array([0.0, 0.0])
     for k in range(40):  # every step is the optimum: a cold solve of the same QP agrees
@@ -303,7 +303,7 @@ def test_shift_keeps_daqps_working_set_after_a_short_solve():
 def test_the_keep_rule_and_a_moved_working_set():
     prob, plant = _saturated()
     ctrl, _ = _stepped(prob, plant, [0.0, 0.0], 5)
-    ws = ctrl._daqp
+    ws = ctrl.daqp_workspace
     cq, lam = ws.last_active
     ws.record(cq, lam, 3)
     assert not ws.keeps(cq)  # a long solve: the shifted start
@@ -323,7 +323,7 @@ def test_an_uncertified_kernel_run_leaves_the_next_solve_as_it_would_have_been()
         if k >= 3:  # on one controller, a kernel run that is not taken moves DAQP's set
             kernel = next(iter(_x_kernels(ctrls[0]).values()))
             assert kernel.run(np.append(xs[0] + [0.3, -0.2], 1.0), tol=-1.0) is None
-            assert ctrls[0]._daqp.model_moved
+            assert ctrls[0].daqp_workspace.model_moved
         us = [c.step(x) for c, x in zip(ctrls, xs, strict=True)]
         np.testing.assert_allclose(us[0], us[1], rtol=0, atol=1e-12)
         assert ctrls[0].records[-1].iterations == ctrls[1].records[-1].iterations

@@ -137,7 +137,7 @@ def test_shrinking_horizon_shift_across_tail_problems():
     daqp = msmpc.MPC(prob, mode="shrinking", solver="daqp")
     piqp = msmpc.MPC(prob, mode="shrinking", solver="piqp")
     np.testing.assert_allclose(_loop(daqp, x0, 8, plant), _loop(piqp, x0, 8, plant), atol=1e-6)
-    assert daqp._daqp.n_setups == 8  # one condensation per horizon length, then updates
+    assert daqp.daqp_workspace.n_setups == 8  # one condensation per horizon length, then updates
 
 
 def test_infeasible_steps_follow_the_same_policy_on_both_paths():

@@ -187,7 +187,7 @@ def test_mpc_in_other_units_applies_the_same_inputs(mode):
     scaled, y0 = rescaled(problem, x0, sx=1e6, su=1e-4)
     ctrl = msmpc.MPC(scaled, mode=mode)
     loop = msmpc.closed_loop(scaled.systems[0], ctrl, y0, 5)
-    assert ctrl._well_scaled == {False: False}  # checked once, and scaled
+    assert ctrl._steps.well_scaled == {False: False}  # checked once, and scaled
     np.testing.assert_allclose(loop.u / 1e-4, base.u, atol=1e-6 * np.abs(base.u).max())
     np.testing.assert_allclose(loop.x / 1e6, base.x, atol=1e-6 * np.abs(base.x).max())
 

@@ -57,3 +57,24 @@ def test_the_badly_scaled_answer_is_the_well_scaled_statements():
     assert sol.status == "optimal"
     ref = solve_certified(*_qp(1.0), solver="piqp")
     assert np.allclose(sol.z[qp.index.u[0, 0]], ref.z[qp.index.u[0, 0]], atol=1e-6)
+
+
+def test_settle_is_solve_certified_with_its_first_solve_given():
+    import pytest
+
+    from msmpc.solvers.certified import settle
+
+    for sx in (1.0, 1e8):
+        qp, b = _qp(sx)
+        eq = not is_well_scaled(qp)
+        first = solve_qp(qp, b, solver="piqp", equilibrate=eq)
+        settled = settle(qp, b, first, solver="piqp", equilibrate=eq)
+        direct = solve_certified(qp, b, solver="piqp", equilibrate=eq)
+        assert settled.status == direct.status == "optimal"
+        np.testing.assert_array_equal(settled.z, direct.z)
+        # a rejected answer takes the fallbacks, as solve_certified's would
+        bad = replace(first, z=first.z + 1e-2)
+        again = settle(qp, b, bad, solver="piqp", equilibrate=eq)
+        assert again.status == "optimal" and "attempts" in again.solver_status
+    with pytest.raises(msmpc.ValidationError, match="answer must be"):
+        settle(qp, b, "not an answer")

@@ -143,3 +143,40 @@ def test_solve_step_takes_no_step_and_take_step_takes_it(sasa_problem):
         ctrl.solve_step(x, x_reff=[0.0, 0.0])
     with pytest.raises(msmpc.ValidationError, match="certified answer"):
         ctrl.take_step("not a step")
+
+
+def test_a_trial_step_is_the_backends_answer_and_is_applied_only_once_certified(sasa_problem):
+    from dataclasses import replace
+
+    from msmpc.qp import kkt_residuals
+
+    problem = sasa_problem(robust_horizon=1, horizon=20)
+    ctrl, reference = msmpc.MPC(problem, solver="piqp"), msmpc.MPC(problem, solver="piqp")
+    x = np.array([0.1, 0.0])
+    trial = ctrl.trial_step(x)
+    assert not trial.certified and trial.solution.status == "optimal"
+    with pytest.raises(msmpc.ValidationError, match="certified answer"):
+        ctrl.take_step(trial)
+    certified = ctrl.certify_step(trial)
+    assert certified.certified and ctrl.certify_step(certified) is certified
+    sol = reference.solve_step(x).solution  # the same QP, the same PIQP solve, certified
+    np.testing.assert_array_equal(certified.solution.z, sol.z)
+    assert np.array_equal(ctrl.take_step(certified), reference.take_step(reference.solve_step(x)))
+    # an answer the certificate rejects is not applied: the fallbacks answer its QP
+    x = np.array([0.05, 0.01])
+    trial = ctrl.trial_step(x)
+    bad = replace(trial, solution=replace(trial.solution, z=trial.solution.z + 1e-3))
+    fixed = ctrl.certify_step(bad)
+    assert fixed.certified and fixed.solution.status == "optimal"
+    assert "attempts" in fixed.solution.solver_status
+    r = kkt_residuals(fixed.qp, fixed.b, fixed.solution.z, fixed.solution.y, fixed.solution.lam,
+                      fixed.solution.mu)  # fmt: skip
+    assert r.holds(ctrl.feasibility_tol)
+    # the terminal-only cost has many minimisers: the same optimal value
+    value = fixed.qp.objective(fixed.solution.z)
+    assert value == pytest.approx(trial.qp.objective(trial.solution.z), rel=1e-7, abs=1e-9)
+    with pytest.raises(msmpc.ValidationError, match="LastStep"):
+        ctrl.certify_step("not a step")
+    # the condensed path has no trial: its answers are certified as ever
+    condensed = msmpc.MPC(problem.with_options(stage_cost=msmpc.QuadraticCost(R=[[1e-2]])))
+    assert condensed.trial_step(x).certified

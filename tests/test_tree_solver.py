@@ -342,7 +342,7 @@ def test_a_controllers_alternating_qps_keep_their_node_forms():
     # QPs: every reset alternates them, and each node form is built once, not per loop
     ctrl = msmpc.MPC(rm.build_problem(1, horizon=6), solver="tree")
     loops = [msmpc.closed_loop(rm.plant(), ctrl, rm.X0, 5).x for _ in range(3)]
-    ws = ctrl._tree[(6, False)]
+    ws = ctrl._steps.tree[(6, False)]
     assert (ws.n_setups, ws.n_updates) == (2, 13)
     assert {r.solver for r in ctrl.records} == {"tree"}
     assert all(np.array_equal(loops[0], x) for x in loops[1:])  # the same solves, bitwise
@@ -355,7 +355,7 @@ def test_controllers_of_one_shared_qp_share_its_node_forms():
     for _ in range(2):  # equal problems: the second controller takes the first's QPs
         ctrl = msmpc.MPC(rm.build_problem(1, horizon=6), solver="tree")
         loops.append(msmpc.closed_loop(rm.plant(), ctrl, rm.X0, 3).x)
-        forms.append([e.form for e in ctrl._tree[(6, False)]._forms])
+        forms.append([e.form for e in ctrl._steps.tree[(6, False)]._forms])
     assert len(forms[1]) == 2 and all(a is b for a, b in zip(*forms, strict=True))
     assert np.array_equal(*loops)
     qp = ctrl.horizons[(6, False)].qp

@@ -67,7 +67,8 @@ class LastStep:
     ``b`` is None when the answer carries its own right-hand side (the condensed path's);
     ``data`` is the step's :class:`~msmpc.qp.StepData` when the step wrote it into the QP,
     ``online`` the keyword data it was given, ``fallback`` whether it was softened
-    (``on_infeasible="soften"``).
+    (``on_infeasible="soften"``), ``certified`` False for a trial's answer the backend
+    called optimal and the certificate has not judged (:meth:`MPC.trial_step`).
     """
 
     problem: MultiStageProblem
@@ -79,6 +80,7 @@ class LastStep:
     x: Any
     online: dict
     fallback: bool = False
+    certified: bool = True
 
 
 def qp_entries(qp: TreeQP) -> int:

@@ -46,25 +46,19 @@ from ..errors import (
     ValidationError,
 )
 from ..problem.multistage import MultiStageProblem
-from ..qp.assembly import TreeQP
-from ..qp.certificate import FEASIBILITY_TOL, certify
+from ..qp.certificate import FEASIBILITY_TOL
 from ..qp.diagnostics import raise_for_status
-from ..qp.equilibration import is_well_scaled
 from ..qp.stepping import step_data, step_qp
-from ..solvers.affine_kernel import AffineKernel
-from ..solvers.auto import COST_LIMIT, native_candidates
-from ..solvers.certified import solve_certified
 from ..solvers.daqp_backend import FLAG_TEXT, CondensedSolution, DAQPWorkspace
 from ..solvers.piqp_backend import PIQPWorkspace
-from ..solvers.registry import AUTO, check_solver
-from ._horizon import Horizon, HorizonCache, LastStep, reduced_solution, tree_solution
+from ..solvers.registry import check_solver
+from ._horizon import Horizon, LastStep
 from ._kernels import (
-    affine_solution,
-    build_data_kernel,
     data_kernel_input,
     kernel_last_step,
     x_kernel_input,
 )
+from ._step_solver import StepSolver
 from .plan import Plan
 from .records import StepLog, StepRecord
 
@@ -142,28 +136,17 @@ class MPC:
         self.feasibility_tol = FEASIBILITY_TOL
         #: PIQP workspaces keyed by (remaining horizon, soft), shareable between controllers.
         self.workspaces: dict[Any, PIQPWorkspace] = {} if workspaces is None else workspaces
-        self._candidates = native_candidates(solver, self.solver_options)
-        self._daqp: DAQPWorkspace | None = None
-        self._tree: dict[tuple[int, bool], Any] = {}  # TreeWorkspace per horizon
-        self._cache = HorizonCache(problem, mode, solver, self._candidates, self.workspaces,
-                                   self._daqp_workspace)  # fmt: skip
-        self._well_scaled: dict[bool, bool] = {}  # per soft flag, from the first QP solved
-        self._kernel_ok: bool | None = None  # kernels certify this problem (decided once)
-        self._n_kernels = 0
+        self._needs_data = _needs_step_data(problem)
+        self._steps = StepSolver(problem, mode, solver, self.solver_options, self.workspaces,
+                                 self._needs_data)  # fmt: skip
         self._stage = 0
         self._last: LastStep | tuple | None = None
         self._log = StepLog(self.max_records, bounded=mode == "receding")
-        self._needs_data = _needs_step_data(problem)
-
-    def _daqp_workspace(self) -> DAQPWorkspace:
-        if self._daqp is None:
-            self._daqp = DAQPWorkspace(**self._options_for("daqp"))
-        return self._daqp
 
     @property
     def daqp_workspace(self) -> DAQPWorkspace | None:
         """The condensed path's workspace (``None`` until a step takes that path)."""
-        return self._daqp
+        return self._steps.daqp
 
     @property
     def records(self) -> list[StepRecord]:
@@ -173,7 +156,7 @@ class MPC:
     @property
     def horizons(self) -> dict[tuple[int, bool], Horizon]:
         """The :class:`~msmpc.control._horizon.Horizon` record per (remaining horizon, soft)."""
-        return self._cache.records
+        return self._steps.cache.records
 
     @property
     def remaining_horizon(self) -> int:
@@ -195,8 +178,8 @@ class MPC:
         self._last = None
         self.applied_input = self.initial_input
         self._log.clear()
-        if self._daqp is not None:
-            self._daqp.forget_warm_start()  # every run starts from the same state
+        if self._steps.daqp is not None:
+            self._steps.daqp.forget_warm_start()  # every run starts from the same state
 
     def update_systems(self, systems: Any) -> None:
         """Replace the problem's systems by others of the same structure (same count, sizes).
@@ -213,98 +196,7 @@ class MPC:
         """
         new = _same_structure(self.problem.with_systems(systems), self.problem)
         self.problem = new
-        self._cache.update_systems(new)
-        self._n_kernels = 0
-        if self._daqp is not None:
-            self._daqp.forget_matrices()
-        for ws in self.workspaces.values():
-            ws.keep_scaling = True  # the first scaling stays exact for the new matrices
-
-    def _solve(self, remaining: int, soft: bool, x: np.ndarray, online: dict) -> LastStep:
-        h = self._cache.get(remaining, soft)
-        prob, qp, path = h.problem, h.qp, h.path
-        if path == "daqp" and set(online) <= {"u_prev"}:
-            sol = self._solve_affine(h, soft, x, online.get("u_prev"))
-            if sol.status == "optimal":
-                return LastStep(prob, qp, None, sol, None, path, x, online)  # b: sol.b
-        if online or self._needs_data:
-            data = step_data(prob, x, **online)
-            stepped = step_qp(qp, data)
-            b = stepped.b
-            if not _only_b_differs(stepped, qp):
-                qp = stepped  # else: the cached object, so the workspace updates b alone
-        else:
-            data, b = None, qp.with_initial_state(x)
-        if path == "daqp":
-            sol = certify(qp, b, self._daqp.solve(qp, b, warm_start="shift"), self.feasibility_tol)
-            if sol.status == "optimal":
-                if not soft and set(online) - {"u_prev"} and self._kernel_certifies(qp) \
-                        and self.mode == "receding":  # fmt: skip
-                    before = len(h.data_kernels)
-                    build_data_kernel(self._daqp, h.data_kernels, prob, h.qp, x, online)
-                    self._n_kernels += len(h.data_kernels) - before
-                return LastStep(prob, qp, b, sol, data, path, x, online)
-            return self._solve_sparse((remaining, soft), qp, b, data, x, online, verdict=True)
-        return self._solve_sparse((remaining, soft), qp, b, data, x, online, verdict=False)
-
-    def _solve_sparse(self, key, qp, b, data, x, online, verdict: bool) -> LastStep:
-        """Solve on PIQP (reduced first under ``auto``), the tree or another backend; certified.
-
-        ``verdict``: the condensed path's answer was not optimal, so the full sparse QP gives it.
-        """
-        h = self.horizons[key]
-        path = "piqp" if verdict else h.path
-        ws = None
-        tol = self.feasibility_tol
-        if path == "tree":  # anything not certified: PIQP answers and gives every verdict
-            sol = tree_solution(self._tree, key, qp, b, self._options_for("tree"), tol)
-            if sol.status == "optimal":
-                return LastStep(h.problem, qp, b, sol, data, path, x, online)
-            path = "piqp"
-        if path == "piqp":
-            if key not in self.workspaces:
-                self.workspaces[key] = PIQPWorkspace(**self._options_for("piqp"))
-            ws = self.workspaces[key]
-            if not verdict and self.solver == AUTO and not self._needs_scaling(qp, key[1], path):
-                sol = reduced_solution(h, key, qp, b, ws, self._cache.structure_key(), tol)
-                if sol is not None:
-                    return LastStep(h.problem, qp, b, sol, data, path, x, online)
-        sol = solve_certified(
-            qp, b, solver=path, solver_options=self._options_for(path), workspace=ws,
-            equilibrate=self._needs_scaling(qp, key[1], path), tol=self.feasibility_tol,
-        )  # fmt: skip
-        return LastStep(h.problem, qp, b, sol, data, path, x, online)
-
-    def _solve_affine(self, h: Horizon, soft: bool, x, u_prev) -> Any:
-        """Solve condensed from the affine map of (x, u_prev); the horizon's kernel from it."""
-        sol = affine_solution(self._daqp, h, x, u_prev, self.feasibility_tol)
-        has_u = u_prev is not None
-        if not soft and sol.status == "optimal" and has_u not in h.kernels \
-                and self._kernel_certifies(h.qp):  # fmt: skip
-            u_lo, u_up = h.problem.input_bounds
-            h.kernels[has_u] = AffineKernel(self._daqp, h.affine[has_u], u_lo[0], u_up[0])
-            self._n_kernels += 1
-        return sol
-
-    def _kernel_certifies(self, qp: TreeQP) -> bool:
-        """Whether a kernel's absolute check is this QP's certificate (module docstring)."""
-        if self._kernel_ok is None:
-            self._kernel_ok = is_well_scaled(qp, cost_limit=COST_LIMIT)
-        return self._kernel_ok and self._daqp.condensed(qp).positive_definite
-
-    def _options_for(self, path: str) -> dict[str, Any]:
-        return self.solver_options if path in self._candidates else {}
-
-    def _needs_scaling(self, qp: TreeQP, soft: bool, path: str) -> bool:
-        """Whether the solve may equilibrate: for PIQP decided on the first QP, once.
-
-        A well-scaled full-horizon QP has well-scaled tails (their rows and columns are its own).
-        """
-        if path != "piqp":
-            return True
-        if soft not in self._well_scaled:
-            self._well_scaled[soft] = is_well_scaled(qp)
-        return not self._well_scaled[soft]
+        self._steps.update_systems(new)
 
     def step(
         self,
@@ -343,7 +235,7 @@ class MPC:
         All of these are written into the cached QP's vectors (no re-assembly).  The
         returned input always lies within the stage-0 input bounds.
         """
-        if self._n_kernels and disturbance_bounds is None and y_ref is None \
+        if self._steps.n_kernels and disturbance_bounds is None and y_ref is None \
                 and dynamics_offset is None:  # fmt: skip
             if u_prev is None and x_ref is None and u_ref is None and bounds is None:
                 u = self._kernel_step(x)  # the common step, on the condensed kernel
@@ -373,7 +265,54 @@ class MPC:
         _check_step_data(data)
         return self._certified_step(_measured_state(x, self.problem.nx), data)
 
-    def _certified_step(self, x: np.ndarray, data: dict[str, Any]) -> LastStep:
+    def trial_step(self, x: Any, **data: Any) -> LastStep:
+        """Solve the next step's QP as :meth:`solve_step` does, its answer not yet certified.
+
+        On the sparse path the backend's own optimum is returned unjudged (``certified``
+        False): a search direction, which :meth:`take_step` refuses until
+        :meth:`certify_step` has certified it.  Any other answer, and every other path's,
+        is :meth:`solve_step`'s.  The iterations of
+        :class:`~msmpc.SuccessiveLinearizationMPC` solve their QPs this way.
+
+        Parameters
+        ----------
+        x : array_like, shape (nx,)
+            Measured (or estimated) state.
+        **data
+            The step data of :meth:`step`.
+        """
+        _check_step_data(data)
+        return self._certified_step(_measured_state(x, self.problem.nx), data, trial=True)
+
+    def certify_step(self, last: LastStep) -> LastStep:
+        """Return a :meth:`trial_step` answer certified, or what its fallbacks give.
+
+        The answer goes through the certificate and, where it fails, the fallback chain of
+        :func:`~msmpc.solvers.solve_certified` (:func:`~msmpc.solvers.settle`), then
+        softening (``on_infeasible="soften"``) — :meth:`solve_step`'s answer to its QP.
+        A certified answer is returned as it is.
+
+        Parameters
+        ----------
+        last : LastStep
+            An answer of :meth:`trial_step` for this controller's next step.
+        """
+        if not isinstance(last, LastStep):
+            raise ValidationError(
+                f"last must be a LastStep of trial_step, got {type(last).__name__}"
+            )
+        if last.certified:
+            return last
+
+        def settled() -> LastStep:
+            out = self._steps.settle(last, self.feasibility_tol)
+            if out.solution.status == "optimal":
+                return out
+            return self._solve_or_soften(last.problem.horizon, last.x, last.online)
+
+        return self._judged(settled)
+
+    def _certified_step(self, x: np.ndarray, data: dict[str, Any], trial: bool = False) -> LastStep:
         N = self.problem.horizon
         if self.mode == "shrinking" and self._stage >= N:
             raise ValidationError(
@@ -382,8 +321,12 @@ class MPC:
         remaining = N - self._stage if self.mode == "shrinking" else N
         online = step_keywords(self.problem, self.mode, remaining, self._needs_data,
                                self.applied_input, **data)  # fmt: skip
+        return self._judged(lambda: self._solve_or_soften(remaining, x, online, trial))
+
+    def _judged(self, solve: Any) -> LastStep:
+        """Run ``solve``; raise for a status other than optimal, naming the step."""
         try:
-            last = self._solve_or_soften(remaining, x, online)
+            last = solve()
             raise_for_status(last.solution, last.path, last.qp)
         except SolverError as exc:
             raise type(exc)(
@@ -399,27 +342,32 @@ class MPC:
         Parameters
         ----------
         last : LastStep
-            A certified answer of :meth:`solve_step` for this controller's next step.
+            A certified answer of :meth:`solve_step` (or :meth:`certify_step`) for this
+            controller's next step.
         """
-        if not isinstance(last, LastStep) or last.solution.status != "optimal":
-            raise ValidationError("take_step needs a certified answer of solve_step")
+        if not isinstance(last, LastStep) or not last.certified \
+                or last.solution.status != "optimal":  # fmt: skip
+            raise ValidationError("take_step needs a certified answer of solve_step or "
+                                  "certify_step")  # fmt: skip
         self._last = last
         self._log.add(_log_entry(self._stage, last))
         self._stage += 1
         self.applied_input = _first_input(last)
         return self.applied_input
 
-    def _solve_or_soften(self, remaining: int, x: np.ndarray, online: dict) -> LastStep:
+    def _solve_or_soften(self, remaining: int, x: np.ndarray, online: dict,
+                         trial: bool = False) -> LastStep:  # fmt: skip
         """Solve the step; with ``on_infeasible="soften"`` a failed one again, softened."""
         try:
-            last = self._solve(remaining, False, x, online)
+            last = self._steps.solve(remaining, False, x, online, self.feasibility_tol, trial)
             failed = last.solution.status != "optimal"
         except InfeasibleError:  # e.g. bounds empty by intersection, caught before PIQP
             if self.on_infeasible != "soften":
                 raise
             failed = True
         if failed and self.on_infeasible == "soften":
-            return replace(self._solve(remaining, True, x, online), fallback=True)
+            soft = self._steps.solve(remaining, True, x, online, self.feasibility_tol, trial)
+            return replace(soft, fallback=True)
         return last
 
     def _kernel_step(self, x: Any) -> np.ndarray | None:
@@ -593,12 +541,6 @@ def _check_input(name: str, value: Any, nu: int) -> None:
     arr = check_finite(name, as_array(name, value)).reshape(-1)
     if arr.shape != (nu,):
         raise ShapeError(f"{name} must have shape ({nu},), got {np.shape(value)}")
-
-
-def _only_b_differs(stepped: TreeQP, qp: TreeQP) -> bool:
-    """Whether ``step_qp`` changed nothing but ``b`` (every other array the same object)."""
-    same = all(getattr(stepped, f) is getattr(qp, f) for f in ("P", "q", "G", "h", "lb", "ub"))
-    return same and stepped.offset == qp.offset
 
 
 def _checked_max_records(max_records: Any) -> int:

@@ -30,9 +30,12 @@ linear constraint holds along the segment (both ends satisfy it), so only the dy
 defects :math:`d` enter the merit.
 
 Convergence: the QP at the iterate returns the iterate, :math:`|\Delta_i| \le
-\text{tol}\,(1 + |\bar z_i|)` for every variable.  The control applied is the first input of
-the last QP — certified as every step's answer is; :class:`SQPRecord` says how far that QP's
-linearisation point was from its solution.
+\text{tol}\,(1 + |\bar z_i|)` for every variable.  The QPs are search directions, taken
+as their backend's optimum before the certificate judges them
+(:meth:`~msmpc.control.MPC.trial_step`); the control applied is the first input of the
+last QP's answer once certified (:meth:`~msmpc.control.MPC.certify_step`: the certificate,
+then the fallbacks of every step's answer where it fails); :class:`SQPRecord` says how far
+that QP's linearisation point was from its (uncertified) solution.
 """
 
 from __future__ import annotations

@@ -275,7 +275,7 @@ class SuccessiveLinearizationMPC:
         it, solves = self._shifted_plan(x), 0
         if it is None:  # the first step: a real-time iteration about (x, u_prev) first
             self.mpc.update_systems(self._first_systems(x, online))
-            last, solves = self.mpc.solve_step(x, **online), 1
+            last, solves = self.mpc.trial_step(x, **online), 1
             it = self._iterate_at(last, last.solution.z)
         limit = self.max_iterations if self.iterations == "converge" else self.iterations
         mu, alphas, lin = 0.0, [], time.perf_counter() - t1
@@ -283,7 +283,7 @@ class SuccessiveLinearizationMPC:
             t1 = time.perf_counter()
             self.mpc.update_systems(it.systems)
             lin += time.perf_counter() - t1
-            last, solves = self.mpc.solve_step(x, **online), solves + 1
+            last, solves = self.mpc.trial_step(x, **online), solves + 1
             delta = last.solution.z - it.z
             size = float(np.max(np.abs(delta) / (1.0 + np.abs(it.z)), initial=0.0))
             if size <= self.tol or solves >= limit:
@@ -296,7 +296,7 @@ class SuccessiveLinearizationMPC:
         defect = float(np.max(np.abs(it.defect)))
         self.sqp_records.append(SQPRecord(solves, size <= self.tol, size, defect, tuple(alphas)))
         self.linearize_time.append(lin)
-        return self.mpc.take_step(last)
+        return self.mpc.take_step(self.mpc.certify_step(last))
 
     def _line_search(self, it: Iterate, delta: np.ndarray, last: LastStep, mu: float):
         """Backtrack on the L1 merit (Armijo); return the new iterate and its step length."""

@@ -6,6 +6,7 @@ Imports only :mod:`msmpc.qp` and the layers below it.
 from .affine_kernel import AffineKernel as AffineKernel
 from .certified import available_solvers as available_solvers
 from .certified import polish as polish
+from .certified import settle as settle
 from .certified import solve_certified as solve_certified
 from .certified import solve_qp as solve_qp
 from .daqp_backend import AffineData as AffineData
@@ -29,6 +30,7 @@ __all__ = [
     "affine_data",
     "available_solvers",
     "polish",
+    "settle",
     "solve_certified",
     "solve_qp",
 ]

@@ -48,6 +48,7 @@ __all__ = [
     "polish",
     "polished_if_better",
     "recession_direction",
+    "settle",
     "solve_certified",
     "solve_qp",
 ]
@@ -209,8 +210,35 @@ def solve_certified(
     its ``solver_status``.  ``attempts`` (a field of the returned solution, where it has
     one, else in ``solver_status``) lists ``"backend[, scaling]: status"`` per solve.
     """
-    first = certify(qp, b, solve_qp(qp, b, solver=solver, solver_options=solver_options,
-                                    workspace=workspace, equilibrate=equilibrate), tol)  # fmt: skip
+    answer = solve_qp(qp, b, solver=solver, solver_options=solver_options, workspace=workspace,
+                      equilibrate=equilibrate)  # fmt: skip
+    return settle(qp, b, answer, solver=solver, solver_options=solver_options,
+                  equilibrate=equilibrate, tol=tol)  # fmt: skip
+
+
+def settle(
+    qp: TreeQP,
+    b: np.ndarray,
+    answer: Any,
+    *,
+    solver: str = "piqp",
+    solver_options: dict[str, Any] | None = None,
+    equilibrate: bool = True,
+    tol: float = FEASIBILITY_TOL,
+) -> Any:
+    """Certify an answer of :func:`solve_qp`; one that does not certify takes the fallbacks.
+
+    :func:`solve_certified` with its first solve done: ``answer`` is what
+    :func:`solve_qp` returned for ``qp``, ``b`` with these ``solver``, ``solver_options``
+    and ``equilibrate`` (a search direction taken uncertified, certified once it is to be
+    applied: :meth:`msmpc.control.MPC.certify_step`).  The same chain, the same result.
+    """
+    if not all(hasattr(answer, f) for f in ("z", "y", "lam", "mu", "status")):
+        raise ValidationError(
+            f"answer must be a solution of solve_qp (z, y, lam, mu, status), got "
+            f"{type(answer).__name__}"
+        )
+    first = certify(qp, b, answer, tol)
     budget = BUDGET_OPTIONS & set(solver_options or {})
     if is_settled(first) or budget:  # a limit the caller set is the caller's
         return first
