@@ -177,6 +177,16 @@ def test_a_trial_step_is_the_backends_answer_and_is_applied_only_once_certified(
     assert value == pytest.approx(trial.qp.objective(trial.solution.z), rel=1e-7, abs=1e-9)
     with pytest.raises(msmpc.ValidationError, match="LastStep"):
         ctrl.certify_step("not a step")
+    # a trial of an infeasible step is softened, and certified softened
+    infeasible = sasa_problem(robust_horizon=1, horizon=20, terminal_x_max=[-1.0, np.inf])
+    soft = msmpc.MPC(infeasible, solver="piqp", on_infeasible="soften")
+    trial = soft.trial_step([0.0, 0.0])
+    assert trial.fallback
+    done = soft.certify_step(trial)
+    assert done.certified and done.fallback and done.solution.status == "optimal"
+    ref = msmpc.MPC(infeasible, solver="piqp", on_infeasible="soften").solve_step([0.0, 0.0])
+    assert done.qp.objective(done.solution.z) == pytest.approx(
+        ref.qp.objective(ref.solution.z), rel=1e-7, abs=1e-9)  # fmt: skip
     # the condensed path has no trial: its answers are certified as ever
     condensed = msmpc.MPC(problem.with_options(stage_cost=msmpc.QuadraticCost(R=[[1e-2]])))
     assert condensed.trial_step(x).certified

@@ -151,7 +151,7 @@ class StepSolver:
             return last
         sol = settle(last.qp, last.b, last.solution, solver=last.path, tol=tol,
                      solver_options=self.options_for(last.path),
-                     equilibrate=self.needs_scaling(last.qp, False, last.path))  # fmt: skip
+                     equilibrate=self.needs_scaling(last.qp, last.fallback, last.path))  # fmt: skip
         return replace(last, solution=sol, certified=True)
 
     def _solve_affine(self, h: Horizon, soft: bool, x, u_prev, tol: float) -> Any:
