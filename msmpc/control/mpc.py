@@ -304,11 +304,11 @@ class MPC:
         if last.certified:
             return last
 
-        def settled() -> LastStep:
+        def settled() -> LastStep:  # the chain ran: soften without solving the hard QP again
             out = self._steps.settle(last, self.feasibility_tol)
-            if out.solution.status == "optimal":
+            if out.solution.status == "optimal" or last.fallback or self.on_infeasible != "soften":
                 return out
-            return self._solve_or_soften(last.problem.horizon, last.x, last.online)
+            return self._softened(last.problem.horizon, last.x, last.online)
 
         return self._judged(settled)
 
@@ -366,9 +366,13 @@ class MPC:
                 raise
             failed = True
         if failed and self.on_infeasible == "soften":
-            soft = self._steps.solve(remaining, True, x, online, self.feasibility_tol, trial)
-            return replace(soft, fallback=True)
+            return self._softened(remaining, x, online, trial)
         return last
+
+    def _softened(self, remaining: int, x: np.ndarray, online: dict, trial: bool = False):
+        """Solve the step with soft constraints (``on_infeasible="soften"``), marked so."""
+        soft = self._steps.solve(remaining, True, x, online, self.feasibility_tol, trial)
+        return replace(soft, fallback=True)
 
     def _kernel_step(self, x: Any) -> np.ndarray | None:
         """Take the step on its horizon's :class:`AffineKernel` (None: the general path).
